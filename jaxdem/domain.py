@@ -1,0 +1,46 @@
+"""The simulation domain: periodic in x and y, flat plates at the bottom and the top.
+
+x in [0, Lx), y in [0, Ly) with minimum-image displacements; the plates sit at
+z = z_bottom and z = z_top. The bottom plate attracts (JKR, van der Waals); the
+top plate is contact only (paper §4.1.1).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class Domain:
+    """Box lengths [m]. Hashable: it is a static argument of the jitted step."""
+
+    lx: float
+    ly: float
+    z_bottom: float = 0.0
+    z_top: float = 1.0
+    periodic_z: bool = False  # True only for fully periodic test boxes (no plates)
+
+    @property
+    def height(self):
+        return self.z_top - self.z_bottom
+
+    @property
+    def lengths(self):
+        return (self.lx, self.ly, self.height)
+
+    def displacement(self, r_i, r_j):
+        """r_j - r_i with the minimum image in x and y (and z if periodic_z) [m]."""
+        d = r_j - r_i
+        L = jnp.array(self.lengths)
+        periodic = jnp.array([True, True, self.periodic_z])
+        return jnp.where(periodic, d - L * jnp.round(d / L), d)
+
+    def wrap(self, position):
+        """Map positions into [0, Lx) x [0, Ly) (and [z_bottom, z_top) if periodic_z)."""
+        x = jnp.mod(position[..., 0], self.lx)
+        y = jnp.mod(position[..., 1], self.ly)
+        z = position[..., 2]
+        if self.periodic_z:
+            z = self.z_bottom + jnp.mod(z - self.z_bottom, self.height)
+        return jnp.stack([x, y, z], axis=-1)

@@ -1,0 +1,193 @@
+"""Neighbour search on sorted cells, in the style of ``jax_md.partition``.
+
+``neighbor_list(domain, cutoff, skin)`` returns functions ``allocate`` (host:
+measures the capacities it needs) and ``update`` (jittable, static shapes).
+The list is a *half* list in dense format: ``idx[i, k]`` holds the k-th
+neighbour j > i of particle i within ``cutoff + skin``, padded with N.
+
+Why not a dense cell grid: the paper's columns are 13 333 cube edges tall and
+mostly empty, so a grid over the full height would cost memory in proportion
+to empty space. Here each active particle gets an integer cell key
+(cz * ncy + cy) * ncx + cx, the particles are sorted by key and the 27 cells
+around a particle are found by binary search in the sorted keys. Memory is
+O(N * 27 * cell_capacity) whatever the height of the domain.
+
+Overflow: a cell holding more than ``cell_capacity`` particles, or a row with
+more than ``max_neighbors`` entries, sets ``did_overflow``; the host must then
+reallocate (larger capacities) and redo the work. Nothing is silently lost.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem._pytree import pytree_dataclass
+from jaxdem.domain import Domain
+
+
+@pytree_dataclass(static=("max_neighbors", "cell_capacity"))
+class NeighborList:
+    idx: jax.Array  # (N, max_neighbors) int32, padded with N
+    reference_position: jax.Array  # (N, 3) positions at the last build
+    reference_active: jax.Array  # (N,) active mask at the last build
+    did_overflow: jax.Array  # () bool
+    n_builds: jax.Array  # () int, builds since allocation
+    max_neighbors: int
+    cell_capacity: int
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighborFns:
+    allocate: Callable
+    update: Callable
+    build: Callable
+    cutoff: float
+    skin: float
+
+
+def _offsets(n_cells):
+    """Distinct periodic cell offsets among -1, 0, 1 for a row of n_cells cells."""
+    return sorted({(o % n_cells) for o in (-1, 0, 1)}) if n_cells < 3 else [-1, 0, 1]
+
+
+def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
+    """Build the neighbour functions for interaction range ``cutoff`` [m] and Verlet ``skin`` [m]."""
+    r_list = cutoff + skin
+    ncx = max(1, int(math.floor(domain.lx / r_list)))
+    ncy = max(1, int(math.floor(domain.ly / r_list)))
+    wx, wy = domain.lx / ncx, domain.ly / ncy
+    wz = r_list
+    ncz = max(1, int(math.floor(domain.height / wz))) if domain.periodic_z else None
+    if domain.periodic_z:
+        wz = domain.height / ncz
+    dxs, dys = _offsets(ncx), _offsets(ncy)
+    dzs = _offsets(ncz) if domain.periodic_z else [-1, 0, 1]
+    stencil = np.array([(dx, dy, dz) for dz in dzs for dy in dys for dx in dxs], dtype=np.int64)
+    sentinel = np.iinfo(np.int64).max
+
+    def cell_coords(position):
+        cx = jnp.clip(jnp.floor(position[:, 0] / wx).astype(jnp.int64), 0, ncx - 1)
+        cy = jnp.clip(jnp.floor(position[:, 1] / wy).astype(jnp.int64), 0, ncy - 1)
+        cz = jnp.floor((position[:, 2] - domain.z_bottom) / wz).astype(jnp.int64)
+        if domain.periodic_z:
+            cz = jnp.clip(cz, 0, ncz - 1)
+        return cx, cy, cz
+
+    def key_of(cx, cy, cz):
+        return (cz * ncy + cy) * ncx + cx
+
+    def candidates(position, active, cell_capacity):
+        """(N, S*C) candidate neighbour ids (N = none) and whether a cell overflowed."""
+        n = position.shape[0]
+        cx, cy, cz = cell_coords(position)
+        key = jnp.where(active, key_of(cx, cy, cz), sentinel)
+        order = jnp.argsort(key)
+        sorted_key = key[order]
+        st = jnp.asarray(stencil)
+        ncx_ = (cx[:, None] + st[None, :, 0]) % ncx
+        ncy_ = (cy[:, None] + st[None, :, 1]) % ncy
+        ncz_ = cz[:, None] + st[None, :, 2]
+        if domain.periodic_z:
+            ncz_ = ncz_ % ncz
+        nkey = key_of(ncx_, ncy_, ncz_)
+        ok = jnp.broadcast_to(active[:, None], nkey.shape)
+        nkey = jnp.where(ok, nkey, sentinel - 1)
+        start = jnp.searchsorted(sorted_key, nkey, side="left")
+        stop = jnp.searchsorted(sorted_key, nkey, side="right")
+        count = jnp.where(ok, stop - start, 0)
+        overflow = jnp.any(count > cell_capacity)
+        k = jnp.arange(cell_capacity)
+        slot = start[:, :, None] + k[None, None, :]
+        valid = k[None, None, :] < count[:, :, None]
+        cand = jnp.where(valid, order[jnp.clip(slot, 0, n - 1)], n)
+        return cand.reshape(n, -1), overflow
+
+    def pair_mask(position, active, cand):
+        n = position.shape[0]
+        i = jnp.arange(n)[:, None]
+        j_safe = jnp.where(cand < n, cand, 0)
+        d = domain.displacement(position[:, None, :], position[j_safe])
+        close = jnp.sum(d * d, axis=-1) < r_list**2
+        return (cand < n) & (cand > i) & close & active[:, None]
+
+    def build(position, active, max_neighbors, cell_capacity):
+        """Fresh list (jittable); returns (idx, overflow)."""
+        n = position.shape[0]
+        cand, cell_overflow = candidates(position, active, cell_capacity)
+        mask = pair_mask(position, active, cand)
+        pos = jnp.cumsum(mask, axis=1) - 1
+        row_count = jnp.sum(mask, axis=1)
+        col = jnp.where(mask & (pos < max_neighbors), pos, max_neighbors)
+        idx = jnp.full((n, max_neighbors + 1), n, dtype=jnp.int32)
+        idx = idx.at[jnp.arange(n)[:, None], col].set(jnp.where(mask, cand, n).astype(jnp.int32))
+        overflow = cell_overflow | jnp.any(row_count > max_neighbors)
+        return idx[:, :max_neighbors], overflow
+
+    def needs_rebuild(position, active, nbrs):
+        d = domain.displacement(nbrs.reference_position, position)
+        moved = jnp.max(jnp.where(active, jnp.sum(d * d, axis=-1), 0.0), initial=0.0)
+        return (moved > (0.5 * skin) ** 2) | jnp.any(active != nbrs.reference_active)
+
+    def update(position, active, nbrs: NeighborList, force=False):
+        """Rebuild if any particle moved more than skin/2 (or the active set changed).
+
+        Returns (new list, rebuilt flag). Static shapes; jittable.
+        """
+        def rebuild(_):
+            idx, overflow = build(position, active, nbrs.max_neighbors, nbrs.cell_capacity)
+            return dataclasses.replace(
+                nbrs, idx=idx, reference_position=position, reference_active=active,
+                did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
+
+        do = needs_rebuild(position, active, nbrs) | force
+        return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
+
+    _count_cells = jax.jit(lambda p, a: _max_cell_occupancy(p, a))
+
+    def _max_cell_occupancy(position, active):
+        cx, cy, cz = cell_coords(position)
+        key = jnp.where(active, key_of(cx, cy, cz), sentinel)
+        sk = jnp.sort(key)
+        first = jnp.searchsorted(sk, sk, side="left")
+        last = jnp.searchsorted(sk, sk, side="right")
+        return jnp.max(jnp.where(sk < sentinel, last - first, 0), initial=0)
+
+    _build_jit = jax.jit(build, static_argnums=(2, 3))
+
+    def allocate(position, active, capacity_factor=1.25, min_neighbors=4, min_cell=2):
+        """Host: measure the capacities this configuration needs (times a margin) and build."""
+        position = jnp.asarray(position)
+        active = jnp.asarray(active, dtype=bool)
+        occ = int(_count_cells(position, active))
+        cell_capacity = max(min_cell, int(math.ceil(occ * capacity_factor)) + 1)
+        cand_width = len(stencil) * cell_capacity
+        idx, _ = _build_jit(position, active, cand_width, cell_capacity)
+        row_max = int(jnp.max(jnp.sum(idx < position.shape[0], axis=1), initial=0))
+        max_neighbors = max(min_neighbors, int(math.ceil(row_max * capacity_factor)) + 1)
+        idx, overflow = _build_jit(position, active, max_neighbors, cell_capacity)
+        return NeighborList(idx=idx, reference_position=position, reference_active=active,
+                            did_overflow=overflow, n_builds=jnp.asarray(1),
+                            max_neighbors=max_neighbors, cell_capacity=cell_capacity)
+
+    return NeighborFns(allocate=allocate, update=update, build=build, cutoff=cutoff, skin=skin)
+
+
+def remap_pair_history(old_idx, new_idx, history, fill=0.0):
+    """Carry per-pair history (N, M_old, ...) over to a new list's slots (N, M_new, ...).
+
+    A pair keeps its history when j appears in row i of both lists; new pairs
+    start from ``fill``. Works for different capacities M_old and M_new.
+    """
+    n = old_idx.shape[0]
+    match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] < n)
+    found = jnp.any(match, axis=2)
+    src = jnp.argmax(match, axis=2)
+    gathered = jnp.take_along_axis(
+        history, src.reshape(src.shape + (1,) * (history.ndim - 2)), axis=1)
+    mask = found.reshape(found.shape + (1,) * (history.ndim - 2))
+    return jnp.where(mask, gathered, fill)

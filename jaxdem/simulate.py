@@ -1,0 +1,107 @@
+"""Host side of a run: building the initial SimState and advancing it chunk by chunk.
+
+Each chunk is one jitted ``lax.scan``. After a chunk the host checks the status:
+a neighbour overflow is recovered by reallocating larger capacities and redoing
+the chunk from its start (so nothing is lost and the result is that of a run
+with ample capacity); a non-finite value or an excessive overlap raises
+``SimulationFailure`` naming the step and the particle, with the last good
+state kept for a checkpoint.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem._pytree import replace
+from jaxdem.contact.force_model import ForceModel, interaction_range
+from jaxdem.domain import Domain
+from jaxdem.forces import Params, compute_forces
+from jaxdem.neighbors import NeighborList, neighbor_list, remap_pair_history
+from jaxdem.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
+
+
+class SimulationFailure(RuntimeError):
+    """A run that blew up: ``step``, ``particle``, ``reason`` and the last good ``state``."""
+
+    def __init__(self, reason, step, particle, state, checkpoint=None):
+        self.reason, self.step, self.particle, self.state, self.checkpoint = reason, step, particle, state, checkpoint
+        where = f"; last good state written to {checkpoint}" if checkpoint else ""
+        super().__init__(f"simulation stopped at step {step}: {reason} (particle {particle}){where}")
+
+
+@dataclasses.dataclass
+class Simulation:
+    """A domain, a force model and run controls; holds the compiled step.
+
+    skin: Verlet skin [m]. max_overlap_fraction: a contact overlap beyond this
+    fraction of the smaller radius stops the run.
+    """
+
+    domain: Domain
+    model: ForceModel
+    max_radius: float
+    d_max: float
+    skin: float
+    max_overlap_fraction: float = 0.5
+    capacity_factor: float = 1.25
+
+    def __post_init__(self):
+        self.cutoff = 2.0 * self.max_radius + interaction_range(self.model, self.d_max)
+        self.neighbor_fns = neighbor_list(self.domain, self.cutoff, self.skin)
+        self.step_fn = make_step(self.domain, self.model, self.neighbor_fns, self.max_overlap_fraction)
+        self._chunk = jax.jit(lambda s, prm, n: run_chunk(self.step_fn, s, prm, n), static_argnums=2)
+        self._build = jax.jit(self.neighbor_fns.build, static_argnums=(2, 3))
+        self._forces = jax.jit(lambda p, idx, t, wt, prm: compute_forces(
+            self.domain, self.model, p, idx, t, wt, prm, jnp.zeros_like(prm.dt)))
+        self.n_reallocations = 0
+
+    # -- state -----------------------------------------------------------------
+    def initial_state(self, particles, params: Params) -> SimState:
+        """Allocate the neighbour list and evaluate the forces at t = 0."""
+        nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor)
+        n, m = nbrs.idx.shape
+        sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((n, m, 3)),
+                       wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
+                       contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
+                       max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
+                       failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
+        return self.refresh_forces(sim, params)
+
+    def refresh_forces(self, sim: SimState, params: Params) -> SimState:
+        """Recompute forces and torques at the current state without advancing the springs."""
+        fr = self._forces(sim.particles, sim.neighbors.idx, sim.tangential, sim.wall_tangential, params)
+        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque),
+                       contacts=fr.contacts, wall_contacts=fr.wall_contacts,
+                       max_overlap_ratio=jnp.max(fr.overlap_ratio))
+
+    def reallocate(self, sim: SimState, grow=1.5, force_rebuild=False) -> SimState:
+        """New neighbour list with larger capacities at the current positions; history carried over."""
+        old: NeighborList = sim.neighbors
+        p = sim.particles
+        fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
+        m = max(fresh.max_neighbors, int(math.ceil(old.max_neighbors * grow)) if not force_rebuild else 0)
+        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)) if not force_rebuild else 0)
+        idx, overflow = self._build(p.position, p.active, m, c)
+        nbrs = NeighborList(idx=idx, reference_position=p.position, reference_active=p.active,
+                            did_overflow=overflow, n_builds=old.n_builds + 1, max_neighbors=m, cell_capacity=c)
+        tang = remap_pair_history(old.idx, idx, sim.tangential)
+        self.n_reallocations += 1
+        return replace(sim, neighbors=nbrs, tangential=tang, status=jnp.asarray(STATUS_OK, jnp.int32),
+                       failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
+
+    # -- time stepping -----------------------------------------------------------
+    def advance(self, sim: SimState, params: Params, n_steps: int) -> SimState:
+        """Advance ``n_steps`` in one chunk, recovering from neighbour overflow."""
+        for _ in range(20):
+            out = self._chunk(sim, params, int(n_steps))
+            status = int(out.status)
+            if status == STATUS_OK:
+                return out
+            if status == STATUS_NEIGHBOR_OVERFLOW:
+                sim = self.reallocate(sim)
+                continue
+            raise SimulationFailure(STATUS_TEXT[status], int(out.failed_step), int(out.failed_particle), sim)
+        raise RuntimeError("neighbour list kept overflowing after 20 reallocations")

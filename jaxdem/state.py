@@ -1,0 +1,55 @@
+"""The particle state: a plain pytree with static shapes and an ``active`` mask.
+
+Capacity N is fixed; particles not yet inserted have ``active = False``, sit
+where they were parked and cost no force work (they are in no neighbour row).
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem._pytree import pytree_dataclass
+from jaxdem.materials import sphere_mass, sphere_moment_of_inertia
+
+SPHERE = 0
+SUPERQUADRIC = 1
+
+
+@pytree_dataclass
+class ParticleState:
+    position: jnp.ndarray  # (N, 3) [m]
+    velocity: jnp.ndarray  # (N, 3) [m/s]
+    orientation: jnp.ndarray  # (N, 4) unit quaternion (w, x, y, z), body -> lab
+    angular_velocity: jnp.ndarray  # (N, 3) [rad/s], lab frame
+    force: jnp.ndarray  # (N, 3) [N] at the current positions
+    torque: jnp.ndarray  # (N, 3) [N m], lab frame
+    radius: jnp.ndarray  # (N,) [m] volume-equivalent radius
+    mass: jnp.ndarray  # (N,) [kg]
+    inertia: jnp.ndarray  # (N, 3) [kg m^2] principal moments (body frame)
+    material_id: jnp.ndarray  # (N,) int
+    shape_id: jnp.ndarray  # (N,) int (SPHERE, SUPERQUADRIC)
+    active: jnp.ndarray  # (N,) bool
+
+    @property
+    def capacity(self):
+        return self.position.shape[0]
+
+
+def make_spheres(position, radius, density, velocity=None, active=None, material_id=None):
+    """A ParticleState of spheres; radius and density may be scalars or (N,) arrays."""
+    position = np.asarray(position, dtype=np.float64)
+    n = position.shape[0]
+    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,)).copy()
+    mass = np.asarray(sphere_mass(radius, np.asarray(density, dtype=np.float64)))
+    inertia = np.repeat(np.asarray(sphere_moment_of_inertia(radius, mass))[:, None], 3, axis=1)
+    velocity = np.zeros((n, 3)) if velocity is None else np.asarray(velocity, dtype=np.float64)
+    active = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
+    material_id = np.zeros(n, np.int32) if material_id is None else np.asarray(material_id, np.int32)
+    q = np.zeros((n, 4)); q[:, 0] = 1.0
+    return ParticleState(
+        position=jnp.asarray(position), velocity=jnp.asarray(velocity),
+        orientation=jnp.asarray(q), angular_velocity=jnp.zeros((n, 3)),
+        force=jnp.zeros((n, 3)), torque=jnp.zeros((n, 3)),
+        radius=jnp.asarray(radius), mass=jnp.asarray(mass), inertia=jnp.asarray(inertia),
+        material_id=jnp.asarray(material_id), shape_id=jnp.full((n,), SPHERE, jnp.int32),
+        active=jnp.asarray(active))
