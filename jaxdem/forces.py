@@ -127,3 +127,14 @@ def compute_forces(domain: Domain, model: ForceModel, particles, idx, tangential
     return ForceResult(force=force, torque=torque, tangential=jnp.where(valid[..., None], pf.history, 0.0),
                        wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
                        overlap_ratio=ratio)
+
+
+def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:
+    """Params from one Material or a list of them (index = material id); the plates
+    default to the first material."""
+    mats = [materials] if isinstance(materials, Material) else list(materials)
+    table = jax.tree.map(lambda *xs: jnp.asarray(xs, dtype=jnp.float64), *mats)
+    wall = mats[0] if wall is None else wall
+    wall = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.float64), wall)
+    return Params(material=table, wall=wall, gravity=jnp.asarray(gravity, dtype=jnp.float64),
+                  dt=jnp.asarray(dt, dtype=jnp.float64))

@@ -1,0 +1,55 @@
+"""Small builders shared by the tests."""
+import jax
+import numpy as np
+
+import jaxdem  # noqa: F401  (float64)
+from jaxdem.contact.force_model import ForceModel
+from jaxdem.domain import Domain
+from jaxdem.forces import make_params
+from jaxdem.materials import Material
+from jaxdem.simulate import Simulation
+from jaxdem.state import make_spheres
+
+R = 1.82e-6  # the paper cube's volume-equivalent radius [m]
+RHO = 2730.0
+
+
+def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravity=(0, 0, 0),
+          box=(40e-6, 40e-6, 40e-6), periodic_z=False, radius=R, skin=None, capacity_factor=1.25,
+          max_overlap_fraction=0.5, damping_stiffness="overlap"):
+    material = material or Material()
+    dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
+    sim = Simulation(dom, ForceModel(model, damping_stiffness), max_radius=float(np.max(radius)),
+                     d_max=material.d_max, skin=skin if skin is not None else 0.3 * float(np.max(radius)),
+                     max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor)
+    params = make_params(material, dt=dt, gravity=gravity)
+    ps = make_spheres(np.asarray(positions, float), radius, material.density, velocity=np.asarray(velocities, float))
+    return sim, params, sim.initial_state(ps, params)
+
+
+def kinetic_energy(state):
+    p = state.particles
+    return float(0.5 * np.sum(np.asarray(p.mass)[:, None] * np.asarray(p.velocity) ** 2)
+                 + 0.5 * np.sum(np.asarray(p.inertia) * np.asarray(p.angular_velocity) ** 2))
+
+
+def run_until(sim, params, state, n_total, chunk=500):
+    done = 0
+    while done < n_total:
+        k = min(chunk, n_total - done)
+        state = sim.advance(state, params, k)
+        done += k
+    return state
+
+
+def head_on_pair(speed, gap=2e-8, model="jkr", material=None, dt=2e-9, **kw):
+    """Two spheres on the x axis approaching each other at relative speed `speed`."""
+    x0 = 20e-6
+    pos = [[x0 - R - gap / 2, 20e-6, 20e-6], [x0 + R + gap / 2, 20e-6, 20e-6]]
+    vel = [[speed / 2, 0, 0], [-speed / 2, 0, 0]]
+    return build(pos, vel, model=model, material=material, dt=dt, **kw)
+
+
+def jax_tree_close(a, b, rtol):
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return all(np.allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=0) for x, y in zip(la, lb))
