@@ -59,9 +59,19 @@ class Simulation:
         self.n_reallocations = 0
 
     # -- state -----------------------------------------------------------------
-    def initial_state(self, particles, params: Params) -> SimState:
-        """Allocate the neighbour list and evaluate the forces at t = 0."""
+    def initial_state(self, particles, params: Params, max_neighbors=None, cell_capacity=None) -> SimState:
+        """Allocate the neighbour list and evaluate the forces at t = 0.
+
+        max_neighbors, cell_capacity: fixed capacities instead of measured ones
+        (too small ones overflow and are grown by ``advance``).
+        """
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor)
+        if max_neighbors is not None or cell_capacity is not None:
+            m = max_neighbors or nbrs.max_neighbors
+            c = cell_capacity or nbrs.cell_capacity
+            idx, overflow = self._build(particles.position, particles.active, m, c)
+            nbrs = NeighborList(idx=idx, reference_position=particles.position, reference_active=particles.active,
+                                did_overflow=overflow, n_builds=nbrs.n_builds, max_neighbors=m, cell_capacity=c)
         n, m = nbrs.idx.shape
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((n, m, 3)),
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),

@@ -16,7 +16,7 @@ RHO = 2730.0
 
 def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravity=(0, 0, 0),
           box=(40e-6, 40e-6, 40e-6), periodic_z=False, radius=R, skin=None, capacity_factor=1.25,
-          max_overlap_fraction=0.5, damping_stiffness="overlap"):
+          max_overlap_fraction=0.5, damping_stiffness="overlap", capacities=(None, None)):
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
     sim = Simulation(dom, ForceModel(model, damping_stiffness), max_radius=float(np.max(radius)),
@@ -24,7 +24,7 @@ def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravit
                      max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor)
     params = make_params(material, dt=dt, gravity=gravity)
     ps = make_spheres(np.asarray(positions, float), radius, material.density, velocity=np.asarray(velocities, float))
-    return sim, params, sim.initial_state(ps, params)
+    return sim, params, sim.initial_state(ps, params, *capacities)
 
 
 def kinetic_energy(state):

@@ -39,7 +39,8 @@ def contact_radius_jkr(overlap, r_eff, E_eff, gamma):
     c = adhesion_parameter(gamma, E_eff)
     P = r_eff * jnp.maximum(overlap, 0.0)
     half_neg_Q = 0.25 * (r_eff * c) ** 2  # -Q/2
-    u = jnp.cbrt(half_neg_Q + jnp.sqrt(half_neg_Q**2 + P**3 / 27.0))
+    arg = half_neg_Q + safe_sqrt(half_neg_Q**2 + P**3 / 27.0)
+    u = jnp.where(arg > 0, jnp.cbrt(jnp.where(arg > 0, arg, 1.0)), 0.0)
     u_safe = jnp.where(u > 0, u, 1.0)
     v = jnp.where(u > 0, P / (3.0 * u_safe), 0.0)
     D = u**2 + u * v + v**2

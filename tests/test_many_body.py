@@ -1,0 +1,78 @@
+"""Many-particle invariants: momentum, neighbour-list overflow recovery, rebuild frequency."""
+import numpy as np
+import pytest
+
+from helpers import R, build, run_until
+from jaxdem.domain import Domain
+from jaxdem.insertion import random_positions
+from jaxdem.materials import Material
+
+BOX = 30e-6
+
+
+def _gas(n=60, seed=1, sigma=0.3):
+    rng = np.random.default_rng(seed)
+    dom = Domain(lx=BOX, ly=BOX, z_bottom=0.0, z_top=BOX, periodic_z=True)
+    pos = random_positions(dom, n, R, 0.0, BOX, rng)
+    vel = rng.normal(0.0, sigma, (n, 3))
+    vel -= vel.mean(axis=0)
+    return pos, vel
+
+
+def test_momentum_is_conserved_in_a_fully_periodic_box():
+    pos, vel = _gas()
+    sim, params, s = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
+                           box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9)
+    p0 = np.asarray(s.particles.mass)[:, None] * np.asarray(s.particles.velocity)
+    s = run_until(sim, params, s, 3000, chunk=1000)
+    assert int(s.neighbors.n_builds) > 2 and int(s.contacts) > 0
+    p1 = np.asarray(s.particles.mass)[:, None] * np.asarray(s.particles.velocity)
+    scale = np.abs(p0).sum()
+    np.testing.assert_allclose(p1.sum(axis=0), p0.sum(axis=0), atol=1e-12 * scale)
+
+
+def _final(capacity_factor=1.25, skin=0.3 * R, n_steps=1500, capacities=(None, None)):
+    pos, vel = _gas(seed=2)
+    sim, params, s = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
+                           box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=skin,
+                           capacity_factor=capacity_factor, capacities=capacities)
+    return sim, run_until(sim, params, s, n_steps, chunk=500)
+
+
+def test_overflow_recovery_matches_a_run_with_ample_capacity():
+    sim_small, small = _final(capacity_factor=1.0, capacities=(2, 2))
+    sim_big, big = _final(capacity_factor=4.0)
+    assert sim_small.n_reallocations >= 1, "the tight run should have overflowed"
+    assert sim_big.n_reallocations == 0
+    np.testing.assert_allclose(np.asarray(small.particles.position), np.asarray(big.particles.position),
+                               rtol=0, atol=1e-9 * R)
+    np.testing.assert_allclose(np.asarray(small.particles.velocity), np.asarray(big.particles.velocity),
+                               rtol=1e-6, atol=1e-9)
+
+
+def test_rebuild_frequency_does_not_change_results():
+    _, a = _final(skin=0.15 * R)
+    _, b = _final(skin=0.6 * R)
+    assert int(a.neighbors.n_builds) > int(b.neighbors.n_builds)
+    np.testing.assert_allclose(np.asarray(a.particles.position), np.asarray(b.particles.position),
+                               rtol=0, atol=1e-9 * R)
+    np.testing.assert_allclose(np.asarray(a.particles.velocity), np.asarray(b.particles.velocity),
+                               rtol=1e-6, atol=1e-9)
+
+
+def test_tangential_history_survives_rebuilds():
+    """A sliding, sticking contact keeps its spring through forced rebuilds."""
+    mat = Material(surface_energy=0.004)
+    pos = [[10e-6, 10e-6, 10e-6], [10e-6 + 2 * R - 2e-8, 10e-6, 10e-6]]
+    vel = [[0, -0.01, 0], [0, 0.01, 0]]
+    sim, params, s = build(pos, vel, model="jkr", material=mat, box=(BOX, BOX, BOX), periodic_z=True,
+                           dt=2e-9, skin=0.3 * R)
+    s = run_until(sim, params, s, 200)
+    xi = np.asarray(s.tangential)
+    assert np.abs(xi).max() > 0
+    s2 = sim.reallocate(s, grow=2.0)
+    assert s2.neighbors.max_neighbors > s.neighbors.max_neighbors
+    row = np.asarray(s2.neighbors.idx[0])
+    k = int(np.argmax(row == 1))
+    k_old = int(np.argmax(np.asarray(s.neighbors.idx[0]) == 1))
+    np.testing.assert_array_equal(np.asarray(s2.tangential)[0, k], xi[0, k_old])
