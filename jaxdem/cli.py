@@ -1,0 +1,83 @@
+"""Command line: ``jaxdem run | info | demo | plot | keys``."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from importlib import resources
+
+
+def _demo_case_path():
+    return str(resources.files("jaxdem") / "cases" / "demo_cohesive_pour.toml")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for fine, cohesive powders")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a case file")
+    r.add_argument("case")
+    r.add_argument("--out", required=True, help="run directory (run.h5, summary.json, figures, checkpoint.h5)")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case key")
+    r.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5")
+    r.add_argument("--no-progress", action="store_true")
+    i = sub.add_parser("info", help="print derived quantities of a case")
+    i.add_argument("case")
+    i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    i.add_argument("--json", action="store_true")
+    d = sub.add_parser("demo", help="run the embedded default job (a small cohesive pour of spheres)")
+    d.add_argument("--out", default="demo_output")
+    p = sub.add_parser("plot", help="remake the figures of a run directory")
+    p.add_argument("run_dir")
+    sub.add_parser("keys", help="print the case-file reference")
+    args = ap.parse_args(argv)
+
+    from jaxdem.config import ConfigError, load_case, reference_markdown
+    from jaxdem.simulate import SimulationFailure
+
+    try:
+        if args.cmd == "keys":
+            print(reference_markdown())
+            return 0
+        if args.cmd == "plot":
+            from jaxdem.plots import run_figures
+            for path in run_figures(args.run_dir):
+                print(path)
+            return 0
+        if args.cmd == "info":
+            from jaxdem.runner import derived_quantities
+            q = derived_quantities(load_case(args.case, args.set))
+            if args.json:
+                print(json.dumps(q, indent=2))
+            else:
+                width = max(len(k) for k in q)
+                for k, v in q.items():
+                    print(f"{k:<{width}}  {v:.6g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+            return 0
+        from jaxdem.runner import run_case
+        if args.cmd == "demo":
+            case, out, resume, prog = load_case(_demo_case_path()), args.out, False, None
+        else:
+            case, out, resume, prog = load_case(args.case, args.set), args.out, args.resume, \
+                (False if args.no_progress else None)
+        summary = run_case(case, out, resume=resume, progress=prog)
+        print(f"results: {os.path.join(out, 'run.h5')}  summary: {os.path.join(out, 'summary.json')}")
+        for f in summary.get("figures", []):
+            print(f"figure:  {f}")
+        keys = ("particles", "time_s", "bed_height_m", "bed_packing_fraction", "contacts_per_particle",
+                "particle_steps_per_s", "wall_time_s")
+        print(json.dumps({k: summary[k] for k in keys}, indent=2))
+        return 0
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except SimulationFailure as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    except FileNotFoundError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""Case files (TOML) and their validation.
+
+A case is a TOML file with the sections below. Every key is checked: unknown
+keys, missing required keys, wrong types and out-of-range values raise
+``ConfigError`` naming the key, the value and what is allowed. ``SCHEMA`` is
+the single source of the case-file reference (``jaxdem keys`` prints it).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+
+from jaxdem.contact.force_model import DAMPING_STIFFNESS, FORCE_MODELS
+
+
+class ConfigError(ValueError):
+    """A case file (or --set override) that cannot be run, with the key, value and what is allowed."""
+
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Key:
+    kind: type | tuple
+    default: object
+    doc: str
+    check: object = None  # callable(value) -> error text or None
+    unit: str = ""
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _in(lo, hi, lo_open=True, hi_open=False):
+    def f(v):
+        ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+        return None if ok else f"must be in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    return f
+
+
+def _one_of(options):
+    return lambda v: None if v in options else f"must be one of {list(options)}"
+
+
+def _vec3(v):
+    return None if (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)) \
+        else "must be a list of 3 numbers"
+
+
+def _dt(v):
+    if v == "auto":
+        return None
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
+        return None
+    return 'must be "auto" or a number > 0'
+
+
+SCHEMA = {
+    "run": {
+        "name": Key(str, "run", "label written to the outputs"),
+        "duration": Key(float, REQUIRED, "simulated time", _positive, "s"),
+        "dt": Key((str, float), "auto", 'time step; "auto" = dt_fraction x Rayleigh time', _dt, "s"),
+        "dt_fraction": Key(float, 0.2, "fraction of the Rayleigh time used when dt = \"auto\"", _in(0, 0.5)),
+        "chunk_steps": Key(int, 1000, "steps per jitted lax.scan chunk", _positive),
+        "snapshots": Key(int, 10, "number of state snapshots written over the run", _non_negative),
+        "checkpoint_every": Key(int, 20, "chunks between checkpoints", _positive),
+        "seed": Key(int, 0, "random seed of the insertion"),
+        "max_overlap_fraction": Key(float, 0.5, "stop when an overlap exceeds this fraction of the radius",
+                                    _in(0, 1)),
+        "progress": Key(bool, True, "show a progress bar"),
+    },
+    "material": {
+        "density": Key(float, 2730.0, "particle density", _positive, "kg/m^3"),
+        "youngs_modulus": Key(float, 5e6, "Young's modulus E", _positive, "Pa"),
+        "poisson_ratio": Key(float, 0.3, "Poisson's ratio nu", _in(-1, 0.5, hi_open=True)),
+        "friction": Key(float, 0.5, "coefficient of sliding friction mu_s", _non_negative),
+        "restitution": Key(float, 0.3, "coefficient of restitution e", _in(0, 1)),
+        "surface_energy": Key(float, 0.0, "surface energy density gamma of one surface", _non_negative, "J/m^2"),
+        "d_min": Key(float, 1.65e-10, "van der Waals minimum distance D_min", _positive, "m"),
+        "d_max": Key(float, 1e-6, "van der Waals cut-off distance D_max", _positive, "m"),
+    },
+    "particles": {
+        "shape": Key(str, "sphere", "particle shape", _one_of(("sphere",))),
+        "radius": Key(float, 1.82e-6, "sphere radius (volume-equivalent radius)", _positive, "m"),
+        "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
+    },
+    "domain": {
+        "lx": Key(float, REQUIRED, "periodic length in x", _positive, "m"),
+        "ly": Key(float, REQUIRED, "periodic length in y", _positive, "m"),
+        "lz": Key(float, REQUIRED, "height between the bottom and the top plate", _positive, "m"),
+        "gravity": Key(list, [0.0, 0.0, -9.81], "gravitational acceleration", _vec3, "m/s^2"),
+    },
+    "force_model": {
+        "model": Key(str, "jkr+vdw", "force model", _one_of(FORCE_MODELS)),
+        "damping_stiffness": Key(str, "overlap", "stiffness in the damping: sqrt(R* delta) or the JKR a",
+                                 _one_of(DAMPING_STIFFNESS)),
+    },
+    "insertion": {
+        "kind": Key(str, "at_once", "insertion method", _one_of(("at_once",))),
+        "z_min": Key(float, 0.0, "bottom of the insertion region", _non_negative, "m"),
+        "z_max": Key(float, -1.0, "top of the insertion region (-1: the top plate)", None, "m"),
+        "v_ad": Key(float, 0.0, "average downward velocity (paper Eq. 15)", _non_negative, "m/s"),
+        "v_vf": Key(float, 0.0, "vertical velocity fluctuation (paper Eq. 15)", _non_negative, "m/s"),
+    },
+    "neighbors": {
+        "skin": Key(float, 0.4, "Verlet skin as a fraction of the radius", _positive),
+        "capacity_factor": Key(float, 1.25, "margin on measured neighbour capacities", _in(1, 10, lo_open=False)),
+    },
+}
+
+
+def _type_ok(kind, v):
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    for k in kinds:
+        if k is float and isinstance(v, (int, float)) and not isinstance(v, bool):
+            return True
+        if k is int and isinstance(v, int) and not isinstance(v, bool):
+            return True
+        if k is not float and k is not int and isinstance(v, k):
+            return True
+    return False
+
+
+def _type_name(kind):
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return " or ".join({float: "a number", int: "an integer", str: "a string", bool: "true/false",
+                        list: "a list"}[k] for k in kinds)
+
+
+def validate(raw: dict) -> dict:
+    """Check a parsed case against SCHEMA; return it with defaults filled in."""
+    if not isinstance(raw, dict):
+        raise ConfigError("a case must be a TOML table")
+    for section in raw:
+        if section not in SCHEMA:
+            raise ConfigError(f"unknown section [{section}]; allowed sections: {sorted(SCHEMA)}")
+    case = {}
+    for section, keys in SCHEMA.items():
+        given = raw.get(section, {})
+        if not isinstance(given, dict):
+            raise ConfigError(f"[{section}] must be a table, got {given!r}")
+        for k in given:
+            if k not in keys:
+                raise ConfigError(f"unknown key [{section}] {k} = {given[k]!r}; allowed keys: {sorted(keys)}")
+        out = {}
+        for k, spec in keys.items():
+            if k not in given:
+                if spec.default is REQUIRED:
+                    raise ConfigError(f"missing key [{section}] {k}: {spec.doc}"
+                                      + (f" [{spec.unit}]" if spec.unit else ""))
+                out[k] = copy.deepcopy(spec.default)
+                continue
+            v = given[k]
+            if not _type_ok(spec.kind, v):
+                raise ConfigError(f"[{section}] {k} = {v!r} has the wrong type: must be {_type_name(spec.kind)}")
+            if isinstance(v, int) and not isinstance(v, bool) and spec.kind is float:
+                v = float(v)
+            if spec.check is not None:
+                msg = spec.check(v)
+                if msg:
+                    raise ConfigError(f"[{section}] {k} = {v!r} is not allowed: {msg}"
+                                      + (f" [{spec.unit}]" if spec.unit else ""))
+            out[k] = v
+        case[section] = out
+    _cross_checks(case)
+    return case
+
+
+def _cross_checks(case):
+    m, p, d, ins = case["material"], case["particles"], case["domain"], case["insertion"]
+    r = p["radius"]
+    if m["d_max"] <= m["d_min"]:
+        raise ConfigError(f"[material] d_max = {m['d_max']!r} is not allowed: must be > d_min = {m['d_min']!r}")
+    reach = 2 * r + (m["d_max"] if case["force_model"]["model"] == "jkr+vdw" else 0.0)
+    reach += case["neighbors"]["skin"] * r
+    for k in ("lx", "ly"):
+        if d[k] < 2 * r:
+            raise ConfigError(f"[domain] {k} = {d[k]!r} is not allowed: the box is smaller than a particle "
+                              f"(diameter {2 * r!r} m)")
+        if d[k] < 2 * reach:
+            raise ConfigError(f"[domain] {k} = {d[k]!r} is not allowed: a periodic length must be at least twice "
+                              f"the interaction reach 2r + D_max + skin = {reach:.4g} m, i.e. >= {2 * reach:.4g} m")
+    if d["lz"] < 2 * r:
+        raise ConfigError(f"[domain] lz = {d['lz']!r} is not allowed: the box is smaller than a particle "
+                          f"(diameter {2 * r!r} m)")
+    z_max = d["lz"] if ins["z_max"] < 0 else ins["z_max"]
+    if not (0 <= ins["z_min"] < z_max <= d["lz"]):
+        raise ConfigError(f"[insertion] z_min = {ins['z_min']!r}, z_max = {ins['z_max']!r} is not allowed: "
+                          f"need 0 <= z_min < z_max <= lz = {d['lz']!r}")
+    if case["run"]["dt"] != "auto":
+        t_r = rayleigh_time_of(case)
+        if case["run"]["dt"] > 0.5 * t_r:
+            raise ConfigError(f"[run] dt = {case['run']['dt']!r} is not allowed: above the stability limit "
+                              f"0.5 x Rayleigh time = {0.5 * t_r:.4g} s")
+
+
+def rayleigh_time_of(case):
+    from jaxdem.materials import rayleigh_time
+    m = case["material"]
+    return rayleigh_time(case["particles"]["radius"], m["density"], m["youngs_modulus"], m["poisson_ratio"])
+
+
+def time_step_of(case):
+    """The run's time step [s]: given, or dt_fraction x Rayleigh time."""
+    dt = case["run"]["dt"]
+    return case["run"]["dt_fraction"] * rayleigh_time_of(case) if dt == "auto" else float(dt)
+
+
+def parse_override(text: str):
+    """'section.key=value' -> (section, key, value); value parsed as TOML, else kept as a string."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise ConfigError(f"--set {text!r} is not allowed: use section.key=value, e.g. material.surface_energy=0.004")
+    path, value = text.split("=", 1)
+    section, key = path.strip().split(".", 1)
+    try:
+        v = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        v = value.strip()
+    return section, key, v
+
+
+def load_case(path_or_text, overrides=(), is_text=False) -> dict:
+    """Read, apply ``--set`` overrides and validate a case file."""
+    if is_text:
+        text = path_or_text
+    else:
+        try:
+            with open(path_or_text, "rb") as fh:
+                text = fh.read().decode()
+        except OSError as exc:
+            raise ConfigError(f"cannot read case file {path_or_text!r}: {exc.strerror}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"case file {path_or_text if not is_text else '<text>'} is not valid TOML: {exc}") from None
+    for o in overrides:
+        section, key, v = parse_override(o)
+        raw.setdefault(section, {})
+        if not isinstance(raw[section], dict):
+            raise ConfigError(f"--set {o!r}: [{section}] is not a table")
+        raw[section][key] = v
+    return validate(raw)
+
+
+def to_toml(case: dict) -> str:
+    """Write a validated case back as TOML text (stored with every run)."""
+    lines = []
+    for section, keys in case.items():
+        lines.append(f"[{section}]")
+        for k, v in keys.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+    return repr(v)
+
+
+def reference_markdown() -> str:
+    """The case-file reference as a Markdown table (for the README and ``jaxdem keys``)."""
+    rows = ["| section | key | default | unit | meaning |", "|---|---|---|---|---|"]
+    for section, keys in SCHEMA.items():
+        for k, spec in keys.items():
+            default = "required" if spec.default is REQUIRED else _toml_value(spec.default)
+            rows.append(f"| [{section}] | {k} | {default} | {spec.unit} | {spec.doc} |")
+    return "\n".join(rows)

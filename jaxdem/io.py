@@ -1,0 +1,179 @@
+"""Run output: HDF5 (h5py) snapshots and time series, checkpoints, summary.json, a reader.
+
+Layout of ``run.h5``::
+
+    attrs: case (TOML text), jaxdem_version, dt
+    /timeseries/<name>      one row per chunk: step, time, kinetic_energy, contacts,
+                            wall_contacts, max_overlap_ratio, n_active, n_builds
+    /snapshots/<k:06d>/     position, velocity, orientation, angular_velocity, radius,
+                            active (attrs step, time)
+
+``checkpoint.h5`` holds the whole SimState bit for bit, so a restarted run
+continues exactly as if it had not stopped.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import h5py
+import jax.numpy as jnp
+import numpy as np
+
+import jaxdem
+from jaxdem.neighbors import NeighborList
+from jaxdem.state import ParticleState
+from jaxdem.step import SimState
+
+TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "max_overlap_ratio", "n_active",
+              "n_builds")
+SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "active")
+_CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList)}
+
+
+def kinetic_energy(particles) -> float:
+    """Translational + rotational kinetic energy of the active particles [J]."""
+    p = particles
+    act = np.asarray(p.active)
+    m = np.asarray(p.mass)[act]
+    tr = 0.5 * np.sum(m[:, None] * np.asarray(p.velocity)[act] ** 2)
+    rot = 0.5 * np.sum(np.asarray(p.inertia)[act] * np.asarray(p.angular_velocity)[act] ** 2)
+    return float(tr + rot)
+
+
+class RunWriter:
+    """Appends time series and snapshots to ``run.h5`` in a run directory."""
+
+    def __init__(self, out_dir, case_toml, dt, append=False):
+        os.makedirs(out_dir, exist_ok=True)
+        self.path = os.path.join(out_dir, "run.h5")
+        mode = "a" if append and os.path.exists(self.path) else "w"
+        with h5py.File(self.path, mode) as f:
+            if mode == "w":
+                f.attrs["case"] = case_toml
+                f.attrs["jaxdem_version"] = jaxdem.__version__
+                f.attrs["dt"] = dt
+                ts = f.create_group("timeseries")
+                for name in TIMESERIES:
+                    ts.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8")
+                f.create_group("snapshots")
+
+    def record(self, sim: SimState, dt):
+        p = sim.particles
+        row = {"step": int(sim.step), "time": int(sim.step) * dt, "kinetic_energy": kinetic_energy(p),
+               "contacts": int(sim.contacts), "wall_contacts": int(sim.wall_contacts),
+               "max_overlap_ratio": float(sim.max_overlap_ratio), "n_active": int(np.sum(np.asarray(p.active))),
+               "n_builds": int(sim.neighbors.n_builds)}
+        with h5py.File(self.path, "a") as f:
+            ts = f["timeseries"]
+            keep = ts["step"][:] < row["step"]  # on resume, drop rows past the checkpoint
+            for name in TIMESERIES:
+                d = ts[name]
+                old = d[:][keep]
+                d.resize((len(old) + 1,))
+                d[: len(old)] = old
+                d[len(old)] = row[name]
+        return row
+
+    def snapshot(self, sim: SimState, dt):
+        p = sim.particles
+        with h5py.File(self.path, "a") as f:
+            g = f["snapshots"]
+            name = f"{int(sim.step):012d}"
+            if name in g:
+                del g[name]
+            s = g.create_group(name)
+            for k in SNAPSHOT_FIELDS:
+                s.create_dataset(k, data=np.asarray(getattr(p, k)), compression="gzip", compression_opts=1)
+            s.attrs["step"] = int(sim.step)
+            s.attrs["time"] = int(sim.step) * dt
+
+
+def _save_tree(group, obj):
+    group.attrs["__class__"] = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            _save_tree(group.create_group(f.name), v)
+        elif isinstance(v, (int, float)) and not hasattr(v, "shape"):
+            group.attrs[f.name] = v
+        else:
+            group.create_dataset(f.name, data=np.asarray(v))
+
+
+def _load_tree(group):
+    cls = _CLASSES[group.attrs["__class__"]]
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if f.name in group:
+            item = group[f.name]
+            kw[f.name] = _load_tree(item) if isinstance(item, h5py.Group) else jnp.asarray(item[()])
+        else:
+            kw[f.name] = int(group.attrs[f.name])
+    return cls(**kw)
+
+
+def write_checkpoint(path, sim: SimState, case_toml="", extra=None):
+    """Write the whole SimState (bit for bit) and the case to ``path``."""
+    tmp = path + ".tmp"
+    with h5py.File(tmp, "w") as f:
+        f.attrs["case"] = case_toml
+        f.attrs["jaxdem_version"] = jaxdem.__version__
+        for k, v in (extra or {}).items():
+            f.attrs[k] = v
+        _save_tree(f.create_group("state"), sim)
+    os.replace(tmp, path)
+    return path
+
+
+def read_checkpoint(path):
+    """(SimState, attrs dict) from a checkpoint file."""
+    with h5py.File(path, "r") as f:
+        return _load_tree(f["state"]), dict(f.attrs)
+
+
+def write_summary(out_dir, summary: dict):
+    path = os.path.join(out_dir, "summary.json")
+    with open(path, "w") as fh:
+        json.dump(summary, fh, indent=2, sort_keys=True)
+    return path
+
+
+@dataclasses.dataclass
+class RunData:
+    """A run loaded back: the case, the time series, the snapshot steps and a loader for each."""
+
+    path: str
+    case_toml: str
+    dt: float
+    timeseries: dict
+    snapshot_names: list
+    summary: dict
+
+    def snapshot(self, k=-1) -> dict:
+        """Snapshot k (default: the last) as a dict of numpy arrays plus step and time."""
+        with h5py.File(self.path, "r") as f:
+            g = f["snapshots"][self.snapshot_names[k]]
+            out = {name: g[name][()] for name in g}
+            out["step"], out["time"] = int(g.attrs["step"]), float(g.attrs["time"])
+        return out
+
+    @property
+    def case(self):
+        import tomllib
+        return tomllib.loads(self.case_toml)
+
+
+def load_run(run_dir) -> RunData:
+    """Read a run directory written by ``jaxdem run``."""
+    path = os.path.join(run_dir, "run.h5")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no run.h5 in {run_dir!r}")
+    with h5py.File(path, "r") as f:
+        ts = {k: f["timeseries"][k][()] for k in f["timeseries"]}
+        names = sorted(f["snapshots"].keys())
+        case, dt = str(f.attrs["case"]), float(f.attrs["dt"])
+    sp = os.path.join(run_dir, "summary.json")
+    summary = json.load(open(sp)) if os.path.exists(sp) else {}
+    return RunData(path=path, case_toml=case, dt=dt, timeseries=ts, snapshot_names=names, summary=summary)

@@ -1,0 +1,189 @@
+"""From a validated case to a finished run: set-up, the host loop, outputs.
+
+case -> materials, domain, force model, params -> initial state (insertion) ->
+chunks of jitted lax.scan steps -> time series, snapshots, checkpoints ->
+summary.json and figures.
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+
+import jax
+import numpy as np
+
+import jaxdem
+from jaxdem.config import time_step_of, to_toml
+from jaxdem.contact.force_model import ForceModel
+from jaxdem.domain import Domain
+from jaxdem.forces import make_params
+from jaxdem.insertion import at_once_velocities, random_positions
+from jaxdem.io import RunWriter, kinetic_energy, read_checkpoint, write_checkpoint, write_summary
+from jaxdem.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
+                              hertz_contact_time, pull_off_force, rayleigh_time, sphere_mass)
+from jaxdem.simulate import Simulation, SimulationFailure
+from jaxdem.state import make_spheres
+
+
+def material_of(case) -> Material:
+    return Material(**case["material"])
+
+
+def domain_of(case) -> Domain:
+    d = case["domain"]
+    return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"])
+
+
+def simulation_of(case) -> Simulation:
+    r = case["particles"]["radius"]
+    return Simulation(domain_of(case), ForceModel(case["force_model"]["model"], case["force_model"]["damping_stiffness"]),
+                      max_radius=r, d_max=case["material"]["d_max"], skin=case["neighbors"]["skin"] * r,
+                      max_overlap_fraction=case["run"]["max_overlap_fraction"],
+                      capacity_factor=case["neighbors"]["capacity_factor"])
+
+
+def params_of(case):
+    return make_params(material_of(case), dt=time_step_of(case), gravity=case["domain"]["gravity"])
+
+
+def steps_of(case):
+    """(number of chunks, steps per chunk): whole chunks covering the duration."""
+    dt, chunk = time_step_of(case), case["run"]["chunk_steps"]
+    return max(1, math.ceil(case["run"]["duration"] / (dt * chunk))), chunk
+
+
+def initial_particles(case):
+    """At-once insertion: random overlap-free positions in the region, Eq. 15 velocities."""
+    rng = np.random.default_rng(case["run"]["seed"])
+    ins, p = case["insertion"], case["particles"]
+    dom = domain_of(case)
+    z_max = dom.z_top if ins["z_max"] < 0 else ins["z_max"]
+    pos = random_positions(dom, p["count"], p["radius"], ins["z_min"], z_max, rng)
+    vel = at_once_velocities(p["count"], ins["v_ad"], ins["v_vf"], rng)
+    return make_spheres(pos, p["radius"], case["material"]["density"], velocity=vel)
+
+
+def derived_quantities(case) -> dict:
+    """What `jaxdem info` prints: masses, reduced quantities, forces, time step, cost."""
+    m, p = case["material"], case["particles"]
+    r = p["radius"]
+    mass = float(sphere_mass(r, m["density"]))
+    E_eff = float(effective_youngs_modulus(m["youngs_modulus"], m["poisson_ratio"], m["youngs_modulus"],
+                                           m["poisson_ratio"]))
+    r_eff = float(effective_radius(r, r))
+    dt = time_step_of(case)
+    n_chunks, chunk = steps_of(case)
+    n = p["count"]
+    sim = simulation_of(case)
+    # rough capacity: neighbours within the list radius at a dense packing of 0.6
+    m_slots = int(math.ceil(0.5 * 0.6 * ((sim.cutoff + sim.skin) / r) ** 3 * 1.25)) + 1
+    mem = n * (12 * 8 * 3 + m_slots * (4 + 3 * 8) * 3) + n * 27 * 4 * 8 * 3
+    rate = 2.0e5  # particle-steps/s measured on 2 CPU cores (benchmarks/RESULTS.md)
+    return {
+        "particle mass [kg]": mass,
+        "volume-equivalent radius [m]": r,
+        "R* particle-particle [m]": r_eff,
+        "E* particle-particle [Pa]": E_eff,
+        "m* particle-particle [kg]": float(effective_mass(mass, mass)),
+        "JKR pull-off force F_c = 3 pi gamma R* [N]": float(pull_off_force(m["surface_energy"], r_eff)),
+        "largest JKR attraction (8/9) F_c [N]": 8 / 9 * float(pull_off_force(m["surface_energy"], r_eff)),
+        "vdW force at contact A_H R*/(6 D_min^2) [N]": 4 * math.pi * m["surface_energy"] * r_eff,
+        "weight m g [N]": mass * float(np.linalg.norm(case["domain"]["gravity"])),
+        "Rayleigh time [s]": rayleigh_time(r, m["density"], m["youngs_modulus"], m["poisson_ratio"]),
+        "Hertz contact time at 1 m/s [s]": float(hertz_contact_time(mass / 2, r_eff, E_eff, 1.0)),
+        "time step [s]": dt,
+        "steps": n_chunks * chunk,
+        "chunks x steps per chunk": f"{n_chunks} x {chunk}",
+        "simulated time [s]": n_chunks * chunk * dt,
+        "particles": n,
+        "neighbour list reach [m]": sim.cutoff + sim.skin,
+        "estimated memory [MB]": mem / 1e6,
+        "estimated run time on 2 CPU cores [s]": n * n_chunks * chunk / rate,
+    }
+
+
+def run_case(case, out_dir, resume=False, progress=None, make_figures=True, log=print):
+    """Run a validated case into ``out_dir``; return the summary dict.
+
+    resume=True continues from ``out_dir/checkpoint.h5`` bit for bit.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    case_toml = to_toml(case)
+    sim_obj = simulation_of(case)
+    params = params_of(case)
+    dt = float(params.dt)
+    n_chunks, chunk = steps_of(case)
+    ckpt = os.path.join(out_dir, "checkpoint.h5")
+    if resume:
+        if not os.path.exists(ckpt):
+            raise FileNotFoundError(f"--resume: no checkpoint at {ckpt!r}")
+        state, _ = read_checkpoint(ckpt)
+    else:
+        state = sim_obj.initial_state(initial_particles(case), params)
+    writer = RunWriter(out_dir, case_toml, dt, append=resume)
+    done = int(state.step) // chunk
+    snap_every = max(1, n_chunks // case["run"]["snapshots"]) if case["run"]["snapshots"] else None
+    if not resume:
+        writer.record(state, dt)
+        if snap_every:
+            writer.snapshot(state, dt)
+    show = case["run"]["progress"] if progress is None else progress
+    bar = None
+    if show:
+        from tqdm import tqdm
+        bar = tqdm(total=n_chunks * chunk, initial=done * chunk, unit="step", dynamic_ncols=True, mininterval=1.0)
+    t0 = time.perf_counter()
+    steps_run = 0
+    try:
+        for k in range(done, n_chunks):
+            try:
+                state = sim_obj.advance(state, params, chunk)
+            except SimulationFailure as fail:
+                path = write_checkpoint(os.path.join(out_dir, "checkpoint_failure.h5"), fail.state, case_toml,
+                                        {"failed_step": fail.step, "failed_particle": fail.particle,
+                                         "reason": fail.reason})
+                raise SimulationFailure(fail.reason, fail.step, fail.particle, fail.state, path) from None
+            steps_run += chunk
+            row = writer.record(state, dt)
+            if snap_every and ((k + 1) % snap_every == 0 or k + 1 == n_chunks):
+                writer.snapshot(state, dt)
+            if (k + 1) % case["run"]["checkpoint_every"] == 0 or k + 1 == n_chunks:
+                write_checkpoint(ckpt, state, case_toml)
+            if bar is not None:
+                wall = time.perf_counter() - t0
+                bar.update(chunk)
+                bar.set_postfix(t=f"{row['time']:.3e}s", N=row["n_active"], contacts=row["contacts"],
+                                rate=f"{row['n_active'] * steps_run / max(wall, 1e-9):.3g}p-st/s")
+    finally:
+        if bar is not None:
+            bar.close()
+    jax.block_until_ready(state)
+    wall = time.perf_counter() - t0
+    summary = summarize(case, state, dt, wall, steps_run, sim_obj)
+    write_summary(out_dir, summary)
+    if make_figures:
+        from jaxdem.plots import run_figures
+        summary["figures"] = run_figures(out_dir)
+        write_summary(out_dir, summary)
+    return summary
+
+
+def summarize(case, state, dt, wall, steps_run, sim_obj) -> dict:
+    from jaxdem.analysis import bed_average, bed_height, packing_profile
+    p = state.particles
+    r = case["particles"]["radius"]
+    d = case["domain"]
+    h = bed_height(p.position, p.radius, p.active)
+    z, phi = packing_profile(p.position, p.radius, d["lx"], d["ly"], 4 * r, 0.0, h, p.active)
+    n = int(np.sum(np.asarray(p.active)))
+    return {
+        "name": case["run"]["name"], "jaxdem_version": jaxdem.__version__,
+        "steps": int(state.step), "time_s": int(state.step) * dt, "dt_s": dt, "particles": n,
+        "kinetic_energy_J": kinetic_energy(p), "contacts": int(state.contacts),
+        "contacts_per_particle": 2 * int(state.contacts) / max(n, 1),
+        "max_overlap_ratio": float(state.max_overlap_ratio), "bed_height_m": h,
+        "bed_packing_fraction": bed_average(z, phi, h), "neighbour_builds": int(state.neighbors.n_builds),
+        "neighbour_reallocations": sim_obj.n_reallocations, "wall_time_s": wall,
+        "particle_steps_per_s": n * steps_run / max(wall, 1e-9),
+    }

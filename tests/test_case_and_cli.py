@@ -1,0 +1,109 @@
+"""Case-file validation, the CLI, output files, failure handling and bit-identical restarts."""
+import json
+import os
+
+import h5py
+import numpy as np
+import pytest
+
+from jaxdem.cli import main
+from jaxdem.config import ConfigError, load_case
+from jaxdem.io import load_run, read_checkpoint
+from jaxdem.runner import run_case
+
+SMALL = """
+[run]
+name = "small"
+duration = 2.0e-5
+chunk_steps = 100
+snapshots = 2
+checkpoint_every = 2
+progress = false
+[material]
+surface_energy = 0.004
+[particles]
+count = 30
+[domain]
+lx = 24e-6
+ly = 24e-6
+lz = 60e-6
+[insertion]
+v_ad = 0.5
+v_vf = 0.5
+"""
+
+
+def case(*overrides):
+    return load_case(SMALL, overrides, is_text=True)
+
+
+@pytest.mark.parametrize("override, words", [
+    ("material.youngs_modulus=-5e6", ["[material] youngs_modulus", "-5000000.0", "> 0"]),
+    ("material.restitution=1.5", ["restitution", "1.5", "(0, 1]"]),
+    ("material.restitution=0", ["restitution", "0", "(0, 1]"]),
+    ("material.surface_energy=-0.1", ["surface_energy", "-0.1", ">= 0"]),
+    ("material.youngs=1", ["unknown key", "youngs", "allowed keys"]),
+    ("domain.lx=1e-6", ["[domain] lx", "1e-06", "smaller than a particle"]),
+    ("domain.lx=8e-6", ["[domain] lx", "twice"]),
+    ("run.dt=1e-6", ["[run] dt", "1e-06", "stability limit"]),
+    ("force_model.model=\"dmt\"", ["force_model", "dmt", "hertz"]),
+    ("particles.count=2.5", ["count", "2.5", "integer"]),
+    ("insertion.z_min=1.0", ["[insertion]", "z_min"]),
+])
+def test_bad_input_names_key_value_and_allowed(override, words):
+    with pytest.raises(ConfigError) as exc:
+        case(override)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_missing_key_and_unknown_section():
+    with pytest.raises(ConfigError, match=r"missing key \[run\] duration"):
+        load_case(SMALL.replace("duration = 2.0e-5", ""), is_text=True)
+    with pytest.raises(ConfigError, match=r"unknown section \[mesh\]"):
+        load_case(SMALL + "\n[mesh]\nx = 1\n", is_text=True)
+
+
+def test_cli_info_and_errors(tmp_path, capsys):
+    path = tmp_path / "c.toml"
+    path.write_text(SMALL)
+    assert main(["info", str(path), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["time step [s]"] == pytest.approx(0.2 * info["Rayleigh time [s]"])
+    assert info["largest JKR attraction (8/9) F_c [N]"] == pytest.approx(8 / 9 * 3 * np.pi * 0.004 * 0.91e-6)
+    assert main(["info", str(path), "--set", "material.poisson_ratio=0.7"]) == 2
+    assert "poisson_ratio = 0.7" in capsys.readouterr().err
+
+
+def test_run_writes_outputs_and_restart_is_bit_identical(tmp_path):
+    c = case()
+    full = run_case(c, str(tmp_path / "full"), make_figures=False)
+    run = load_run(str(tmp_path / "full"))
+    assert run.timeseries["step"][-1] == full["steps"]
+    assert len(run.snapshot_names) >= 2 and "case" in h5py.File(run.path).attrs
+    assert os.path.exists(tmp_path / "full" / "summary.json")
+    # stop half-way (a shorter duration, same chunks), then resume with the full duration
+    half = dict(c, run=dict(c["run"], duration=c["run"]["duration"] / 2))
+    run_case(half, str(tmp_path / "split"), make_figures=False)
+    resumed = run_case(c, str(tmp_path / "split"), resume=True, make_figures=False)
+    assert resumed["steps"] == full["steps"]
+    a, _ = read_checkpoint(str(tmp_path / "full" / "checkpoint.h5"))
+    b, _ = read_checkpoint(str(tmp_path / "split" / "checkpoint.h5"))
+    for x, y in zip(__import__("jax").tree.leaves(a), __import__("jax").tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_blow_up_stops_with_step_particle_and_checkpoint(tmp_path, capsys):
+    path = tmp_path / "c.toml"
+    # far too soft for the impact speed: the overlap exceeds 5 % of the radius
+    path.write_text(SMALL.replace("v_ad = 0.5", "v_ad = 3.0"))
+    rc = main(["run", str(path), "--out", str(tmp_path / "o"), "--no-progress",
+               "--set", "run.max_overlap_fraction=0.05", "--set", "material.youngs_modulus=5e5"])
+    err = capsys.readouterr().err
+    assert rc == 3
+    assert "stopped at step" in err and "particle" in err and "overlap" in err
+    ck = tmp_path / "o" / "checkpoint_failure.h5"
+    assert ck.exists()
+    state, attrs = read_checkpoint(str(ck))
+    assert int(state.step) < int(attrs["failed_step"])
+    assert np.all(np.isfinite(np.asarray(state.particles.position)))
