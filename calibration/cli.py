@@ -1,0 +1,205 @@
+"""``jaxdem-calibrate``: equivalent surface energies, potential curves, sweeps, verification runs."""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+
+PARAMS = ("youngs_modulus", "poisson_ratio", "d_min", "d_max", "radius")
+ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "D_min": "d_min", "D_max": "d_max", "r": "radius"}
+
+
+def _material(path):
+    import jaxdem  # noqa: F401
+    from jaxdem.config import load_case
+    from jaxdem.materials import Material
+    if path is None:
+        return Material(), 1.82e-6
+    text = open(path).read()
+    import tomllib
+    raw = tomllib.loads(text)
+    if "material" not in raw:
+        raw = {"material": raw}
+    minimal = {"run": {"duration": 1.0}, "particles": {"count": 1, "radius": raw.get("particles", {}).get(
+        "radius", 1.82e-6)}, "domain": {"lx": 1.0, "ly": 1.0, "lz": 1.0}, "material": raw["material"]}
+    case = load_case(_dump(minimal), is_text=True)
+    return Material(**case["material"]), case["particles"]["radius"]
+
+
+def _dump(d):
+    from jaxdem.config import _toml_value
+    out = []
+    for s, kv in d.items():
+        out.append(f"[{s}]")
+        out += [f"{k} = {_toml_value(v)}" for k, v in kv.items()]
+    return "\n".join(out)
+
+
+def cmd_equivalent(args):
+    from calibration.equivalent import equivalence_table
+    mat, r = _material(args.material)
+    rows = equivalence_table(args.gamma, mat, r, args.source, args.target)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    print(f"Equivalent surface energy: {args.source} -> {args.target}  (E = {mat.youngs_modulus:g} Pa, "
+          f"nu = {mat.poisson_ratio:g}, r = {r:g} m, D_min = {mat.d_min:g} m, D_max = {mat.d_max:g} m)")
+    head = (f"{'gamma ' + args.source + ' [J/m2]':>24} {'gamma ' + args.target + ' [J/m2]':>20} {'ratio':>8} "
+            f"{'well depth [J]':>16} {'delta_eq src [m]':>17} {'delta_eq eqv [m]':>17}")
+    print(head)
+    for row in rows:
+        print(f"{row['gamma_source']:>24.6g} {row['gamma_equivalent']:>20.6g} {row['ratio']:>8.4f} "
+              f"{row['well_depth_source_J']:>16.5g} {row['equilibrium_overlap_source_m']:>17.5g} "
+              f"{row['equilibrium_overlap_equivalent_m']:>17.5g}")
+    return 0
+
+
+def cmd_curves(args):
+    import jax.numpy as jnp
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from calibration.equivalent import equivalent_surface_energy
+    from calibration.pair_potential import pair_system, potential_energy
+    mat, r = _material(args.material)
+    os.makedirs(args.out, exist_ok=True)
+    paths = []
+    for g in args.gamma:
+        ge = float(equivalent_surface_energy(g, mat, r, args.source, args.target))
+        s_src, s_eq = pair_system(mat, r, gamma=g), pair_system(mat, r, gamma=ge)
+        d = jnp.linspace(-args.min_gap, args.max_overlap, 2001)
+        u_src = np.asarray(potential_energy(args.source, d, s_src))
+        u_eq = np.asarray(potential_energy(args.target, d, s_eq))
+        stem = os.path.join(args.out, f"potential_gamma_{g:g}")
+        with open(stem + ".csv", "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["overlap_m", f"U_{args.source}_gamma_{g:g}_J", f"U_{args.target}_gamma_{ge:.6g}_J"])
+            w.writerows(zip(np.asarray(d), u_src, u_eq))
+        fig, ax = plt.subplots(figsize=(5, 4))
+        ax.plot(np.asarray(d) * 1e9, u_src, label=f"{args.source}, gamma = {g:g} J/m2")
+        ax.plot(np.asarray(d) * 1e9, u_eq, "--", label=f"{args.target}, gamma = {ge:.4g} J/m2")
+        ax.set_xlabel("overlap [nm]")
+        ax.set_ylabel("total potential energy U [J]")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(stem + ".png", dpi=120)
+        plt.close(fig)
+        paths += [stem + ".png", stem + ".csv"]
+    for p in paths:
+        print(p)
+    return 0
+
+
+def ratio_and_sensitivity(param, values, gamma, material, radius, source="jkr+vdw", target="jkr"):
+    """(ratio gamma'/gamma, d ratio / d param) for each value of ``param`` (autodiff)."""
+    import jax
+    import jax.numpy as jnp
+
+    from calibration.equivalent import equivalent_surface_energy
+    from jaxdem._pytree import replace
+
+    def ratio(v):
+        mat, r = material, radius
+        if param == "radius":
+            r = v
+        else:
+            mat = replace(material, **{param: v})
+        return equivalent_surface_energy(gamma, mat, r, source, target, check=False) / gamma
+
+    vals = jnp.asarray(values, dtype=jnp.float64)
+    f = jax.jit(jax.vmap(jax.value_and_grad(ratio)))
+    rat, sens = f(vals)
+    return np.asarray(rat), np.asarray(sens)
+
+
+def cmd_sweep(args):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    param = ALIASES.get(args.param, args.param)
+    if param not in PARAMS:
+        print(f"error: --param {args.param!r} is not allowed: one of {list(PARAMS)} (or {list(ALIASES)})",
+              file=sys.stderr)
+        return 2
+    mat, r = _material(args.material)
+    rat, sens = ratio_and_sensitivity(param, args.values, args.gamma, mat, r, args.source, args.target)
+    os.makedirs(args.out, exist_ok=True)
+    stem = os.path.join(args.out, f"sweep_{param}")
+    with open(stem + ".csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow([param, "ratio", f"d_ratio_d_{param}", "elasticity_dlnratio_dlnparam"])
+        for v, a, b in zip(args.values, rat, sens):
+            w.writerow([v, a, b, b * v / a])
+    fig, ax = plt.subplots(2, 1, figsize=(5, 6), sharex=True)
+    ax[0].semilogx(args.values, rat, "o-")
+    ax[0].set_ylabel(f"gamma_{args.target} / gamma_{args.source}")
+    ax[1].semilogx(args.values, sens * np.asarray(args.values) / rat, "o-")
+    ax[1].set_ylabel("d ln ratio / d ln " + param)
+    ax[1].set_xlabel(param)
+    fig.tight_layout()
+    fig.savefig(stem + ".png", dpi=120)
+    plt.close(fig)
+    for v, a, b in zip(args.values, rat, sens):
+        print(f"{param} = {v:<12g} ratio = {a:.5f}   d ratio/d {param} = {b:.5g}")
+    print(stem + ".png")
+    print(stem + ".csv")
+    return 0
+
+
+def cmd_verify(args):
+    from calibration.verify import verify_case
+    report = verify_case(args.case, args.out, tolerance=args.tolerance, overrides=args.set)
+    print(json.dumps(report, indent=2))
+    return 0 if report["verdict"] == "equivalent" else 1
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="jaxdem-calibrate",
+                                 description="Equivalent JKR surface energy by pair-potential autodiff")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    def common(p):
+        p.add_argument("--material", help="TOML with a [material] table (default: the paper's Table 1)")
+        p.add_argument("--from", dest="source", default="jkr+vdw", choices=("jkr+vdw", "jkr"))
+        p.add_argument("--to", dest="target", default="jkr", choices=("jkr+vdw", "jkr"))
+
+    e = sub.add_parser("equivalent", help="equivalent surface energies (paper Table 3)")
+    e.add_argument("--gamma", type=float, nargs="+", required=True)
+    e.add_argument("--json", action="store_true")
+    common(e)
+    c = sub.add_parser("curves", help="potential-energy curves of both models (paper Fig. 5)")
+    c.add_argument("--gamma", type=float, nargs="+", required=True)
+    c.add_argument("--out", required=True)
+    c.add_argument("--min-gap", type=float, default=5e-9, help="most negative overlap plotted [m]")
+    c.add_argument("--max-overlap", type=float, default=1.5e-7, help="largest overlap plotted [m]")
+    common(c)
+    s = sub.add_parser("sweep", help="how the ratio moves with a material parameter, with its sensitivity")
+    s.add_argument("--param", required=True, help=f"one of {PARAMS} (aliases {list(ALIASES)})")
+    s.add_argument("--values", type=float, nargs="+", required=True)
+    s.add_argument("--gamma", type=float, default=0.004)
+    s.add_argument("--out", required=True)
+    common(s)
+    v = sub.add_parser("verify", help="run a packing case with both models at equivalent energies and compare")
+    v.add_argument("case", nargs="?", default=None, help="case file (default: the embedded laptop-scale case)")
+    v.add_argument("--out", default="verify_output")
+    v.add_argument("--tolerance", type=float, default=0.05, help="allowed |difference| of bed packing fraction")
+    v.add_argument("--set", action="append", default=[])
+    args = ap.parse_args(argv)
+    from calibration.equivalent import CalibrationError
+    from jaxdem.config import ConfigError
+    try:
+        return {"equivalent": cmd_equivalent, "curves": cmd_curves, "sweep": cmd_sweep, "verify": cmd_verify}[
+            args.cmd](args)
+    except (CalibrationError, ConfigError, ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

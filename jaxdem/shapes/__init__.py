@@ -1,0 +1,1 @@
+"""Particle shapes: sphere and superquadric (volume, volume-equivalent radius)."""

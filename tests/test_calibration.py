@@ -1,0 +1,113 @@
+"""Pair potentials and equivalent surface energies (paper §2.5, §3, Table 3)."""
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from calibration.cli import main as calibrate
+from calibration.equivalent import CalibrationError, equivalent_surface_energy
+from calibration.pair_potential import (equilibrium_overlap, normal_force, pair_system, potential_energy,
+                                        well_depth)
+from jaxdem._pytree import replace
+from jaxdem.materials import Material
+
+MAT = Material()  # the paper's Table 1
+R = 1.82e-6
+
+
+@pytest.mark.parametrize("gamma, expected", [(0.0004, 0.00105), (0.004, 0.0105)])
+def test_table_3(gamma, expected):
+    assert float(equivalent_surface_energy(gamma, MAT, R)) == pytest.approx(expected, rel=0.01)
+
+
+@pytest.mark.parametrize("model", ["jkr", "jkr+vdw"])
+def test_force_is_minus_gradient_of_potential(model):
+    s = pair_system(MAT, R, gamma=0.004)
+    dU = jax.vmap(jax.grad(lambda d: potential_energy(model, d, s)))
+    d = jnp.concatenate([jnp.linspace(-9.9e-7, -1e-10, 50), jnp.linspace(1e-10, 2e-7, 50)])
+    np.testing.assert_allclose(np.asarray(dU(d)), np.asarray(normal_force(model, d, s)), rtol=1e-9, atol=1e-22)
+    # against central finite differences of U itself
+    h = 1e-12
+    fd = (potential_energy(model, d + h, s) - potential_energy(model, d - h, s)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(fd), np.asarray(normal_force(model, d, s)), rtol=1e-4,
+                               atol=1e-6 * float(jnp.max(jnp.abs(normal_force(model, d, s)))))
+
+
+@pytest.mark.parametrize("model", ["jkr", "jkr+vdw"])
+def test_potential_is_continuous_at_contact_and_cut_off(model):
+    s = pair_system(MAT, R, gamma=0.004)
+    eps = 1e-18
+    for x in (0.0, -float(s.d_max)):
+        lo, hi = float(potential_energy(model, x - eps, s)), float(potential_energy(model, x + eps, s))
+        assert abs(hi - lo) <= 1e-6 * float(well_depth(model, s))  # a jump would be O(W)
+    assert float(potential_energy(model, -2e-6, s)) == 0.0
+
+
+def test_equilibrium_is_where_the_force_vanishes():
+    for model in ("jkr", "jkr+vdw"):
+        s = pair_system(MAT, R, gamma=0.004)
+        d = equilibrium_overlap(model, s)
+        assert float(d) > 0
+        f_scale = 3 * np.pi * 0.004 * float(s.r_eff)
+        assert abs(float(normal_force(model, d, s))) < 1e-10 * f_scale
+        # and it is the minimum of U
+        assert float(potential_energy(model, d, s)) < float(potential_energy(model, d * 1.01, s))
+        assert float(potential_energy(model, d, s)) < float(potential_energy(model, d * 0.99, s))
+
+
+def test_solve_converges_over_the_range_and_round_trips():
+    gammas = jnp.geomspace(1e-5, 1e-1, 9)
+    for E in (1e6, 1e8, 1e10):
+        mat = replace(MAT, youngs_modulus=E)
+        ge = equivalent_surface_energy(gammas, mat, R)  # raises if any solve did not converge
+        back = equivalent_surface_energy(ge, mat, R, source="jkr", target="jkr+vdw")
+        np.testing.assert_allclose(np.asarray(back), np.asarray(gammas), rtol=1e-9)
+        w_src = jax.vmap(lambda g: well_depth("jkr+vdw", pair_system(mat, R, gamma=g)))(gammas)
+        w_eq = jax.vmap(lambda g: well_depth("jkr", pair_system(mat, R, gamma=g)))(ge)
+        np.testing.assert_allclose(np.asarray(w_eq), np.asarray(w_src), rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["gamma", "youngs_modulus", "poisson_ratio", "d_min", "radius"])
+def test_derivatives_match_finite_differences(name):
+    base = {"gamma": 0.004, "youngs_modulus": 5e6, "poisson_ratio": 0.3, "d_min": 1.65e-10, "radius": R}
+
+    def f(x):
+        kw = dict(base, **{name: x})
+        mat = replace(MAT, youngs_modulus=kw["youngs_modulus"], poisson_ratio=kw["poisson_ratio"], d_min=kw["d_min"])
+        return equivalent_surface_energy(kw["gamma"], mat, kw["radius"], check=False)
+
+    x0 = base[name]
+    g = float(jax.grad(f)(x0))
+    h = 1e-5 * x0
+    fd = float((f(x0 + h) - f(x0 - h)) / (2 * h))
+    assert g == pytest.approx(fd, rel=1e-5)
+
+
+def test_clear_errors():
+    with pytest.raises(CalibrationError, match="gamma"):
+        equivalent_surface_energy(-0.001, MAT, R)
+    with pytest.raises(CalibrationError, match="hertz"):
+        equivalent_surface_energy(0.004, MAT, R, source="hertz")
+    assert float(equivalent_surface_energy(0.0, MAT, R)) == 0.0  # cohesionless stays cohesionless
+
+
+def test_cli_equivalent_json(capsys):
+    assert calibrate(["equivalent", "--gamma", "0.0004", "0.004", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    keys = {"gamma_source", "gamma_equivalent", "ratio", "well_depth_source_J", "well_depth_equivalent_J",
+            "equilibrium_overlap_source_m", "equilibrium_overlap_equivalent_m"}
+    assert all(set(r) == keys for r in rows)
+    assert rows[0]["gamma_equivalent"] == pytest.approx(0.00105, rel=0.01)
+    assert rows[1]["ratio"] == pytest.approx(2.62, abs=0.01)
+
+
+def test_cli_curves_and_sweep_write_figures(tmp_path, capsys):
+    assert calibrate(["curves", "--gamma", "0.004", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "potential_gamma_0.004.png").stat().st_size > 1000
+    rows = np.loadtxt(tmp_path / "potential_gamma_0.004.csv", delimiter=",", skiprows=1)
+    assert rows.shape[1] == 3 and rows[:, 1].min() < 0
+    assert calibrate(["sweep", "--param", "E", "--values", "1e6", "1e8", "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "sweep_youngs_modulus.png").exists()
+    assert calibrate(["sweep", "--param", "colour", "--values", "1", "--out", str(tmp_path)]) == 2
