@@ -14,11 +14,13 @@ $(STAMP): pyproject.toml
 
 demo: $(STAMP)
 	$(BIN)/jaxdem demo --out demo_output
+	$(BIN)/jaxdem-calibrate equivalent --gamma 0.0004 0.004
 
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
+	$(BIN)/python -m pip install -q lammps mpich
 	$(BIN)/python benchmarks/bench_spheres.py
 
 clean:

@@ -74,7 +74,7 @@ def bench_jax_md(dom, pos, vel, steps, repeats):
     nbrs = nbr_fn.allocate(jnp.asarray(pos))
     mass = MAT.density * 4 / 3 * np.pi * R**3
     init, apply = simulate.nve(e_fn, shift, dt=DT)
-    st = init(jax.random.PRNGKey(0), jnp.asarray(pos), mass=mass, neighbor=nbrs)
+    st = init(jax.random.PRNGKey(0), jnp.asarray(pos), 0.0, mass=mass, neighbor=nbrs)
     st = st.set(momentum=jnp.asarray(vel) * mass)
 
     @jax.jit
