@@ -1,0 +1,82 @@
+"""Sorted-cell neighbour list: exact against brute force, memory independent of the column height."""
+import jax
+import numpy as np
+import pytest
+
+import jaxdem  # noqa: F401
+from jaxdem.domain import Domain
+from jaxdem.neighbors import neighbor_list, remap_pair_history
+
+R = 1.82e-6
+
+
+def _brute_pairs(pos, active, dom, reach):
+    n = len(pos)
+    d = pos[None, :, :] - pos[:, None, :]
+    d[..., 0] -= dom.lx * np.round(d[..., 0] / dom.lx)
+    d[..., 1] -= dom.ly * np.round(d[..., 1] / dom.ly)
+    if dom.periodic_z:
+        d[..., 2] -= dom.height * np.round(d[..., 2] / dom.height)
+    close = np.sum(d * d, axis=-1) < reach**2
+    i, j = np.nonzero(np.triu(close, 1) & active[:, None] & active[None, :])
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def _list_pairs(idx):
+    n = idx.shape[0]
+    return {(i, int(j)) for i in range(n) for j in idx[i] if j < n}
+
+
+@pytest.mark.parametrize("periodic_z, box", [(True, (20e-6, 20e-6, 20e-6)), (False, (12e-6, 30e-6, 50e-6)),
+                                             (True, (11e-6, 11e-6, 25e-6))])
+def test_list_equals_brute_force(periodic_z, box):
+    rng = np.random.default_rng(3)
+    dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
+    n = 150
+    pos = rng.uniform([0, 0, 0], box, (n, 3))
+    active = rng.uniform(size=n) > 0.2
+    fns = neighbor_list(dom, cutoff=2 * R + 1e-6, skin=0.5e-6)
+    nbrs = fns.allocate(pos, active)
+    assert not bool(nbrs.did_overflow)
+    got = _list_pairs(np.asarray(nbrs.idx))
+    assert got == _brute_pairs(pos, active, dom, fns.cutoff + fns.skin)
+    assert all(i < j for i, j in got)
+
+
+def test_overflow_is_flagged_not_silent():
+    rng = np.random.default_rng(4)
+    dom = Domain(lx=20e-6, ly=20e-6, z_bottom=0.0, z_top=20e-6, periodic_z=True)
+    pos = rng.uniform(0, 20e-6, (300, 3))
+    fns = neighbor_list(dom, cutoff=2 * R, skin=0.3e-6)
+    full = fns.allocate(pos, np.ones(300, bool))
+    _, overflow = jax.jit(fns.build, static_argnums=(2, 3))(pos, np.ones(300, bool), 2, full.cell_capacity)
+    assert bool(overflow)
+    _, overflow = jax.jit(fns.build, static_argnums=(2, 3))(pos, np.ones(300, bool), full.max_neighbors, 1)
+    assert bool(overflow)
+
+
+def test_memory_does_not_grow_with_empty_column_height():
+    """A 20 x 20 x 13 333 cube-edge column costs what a short box costs for the same particles."""
+    edge = 3e-6
+    rng = np.random.default_rng(5)
+    pos = rng.uniform([0, 0, 0], [20 * edge, 20 * edge, 30 * edge], (400, 3))
+    act = np.ones(400, bool)
+    sizes = []
+    for height in (40 * edge, 13333 * edge):
+        dom = Domain(lx=20 * edge, ly=20 * edge, z_bottom=0.0, z_top=height)
+        fns = neighbor_list(dom, cutoff=2 * R + 1e-6, skin=0.7e-6)
+        compiled = jax.jit(fns.build, static_argnums=(2, 3)).lower(pos, act, 16, 8).compile()
+        mem = compiled.memory_analysis()
+        sizes.append(mem.temp_size_in_bytes + mem.output_size_in_bytes)
+    assert sizes[1] == sizes[0]
+
+
+def test_remap_keeps_history_of_surviving_pairs():
+    old = np.array([[1, 2, 4], [3, 4, 4], [4, 4, 4], [4, 4, 4]], np.int32)  # N = 4 padding
+    new = np.array([[2, 3, 4, 4], [3, 4, 4, 4], [3, 4, 4, 4], [4, 4, 4, 4]], np.int32)
+    hist = np.arange(4 * 3 * 3, dtype=float).reshape(4, 3, 3) + 1
+    out = np.asarray(remap_pair_history(old, new, hist))
+    np.testing.assert_array_equal(out[0, 0], hist[0, 1])  # (0, 2) survived
+    np.testing.assert_array_equal(out[0, 1], 0)  # (0, 3) is new
+    np.testing.assert_array_equal(out[1, 0], hist[1, 0])  # (1, 3) survived
+    np.testing.assert_array_equal(out[2, 0], 0)
