@@ -39,9 +39,21 @@ def _dump(d):
     return "\n".join(out)
 
 
+def _material_and_radius(args):
+    mat, r = _material(args.material)
+    if args.superquadric is not None:
+        from jaxdem.shapes.superquadric import volume_equivalent_radius
+        r = float(volume_equivalent_radius(*args.superquadric))
+    elif args.radius is not None:
+        r = args.radius
+    if not r > 0:
+        raise ValueError(f"radius = {r!r} is not allowed: must be > 0 m")
+    return mat, r
+
+
 def cmd_equivalent(args):
     from calibration.equivalent import equivalence_table
-    mat, r = _material(args.material)
+    mat, r = _material_and_radius(args)
     rows = equivalence_table(args.gamma, mat, r, args.source, args.target)
     if args.json:
         print(json.dumps(rows, indent=2))
@@ -66,7 +78,7 @@ def cmd_curves(args):
 
     from calibration.equivalent import equivalent_surface_energy
     from calibration.pair_potential import pair_system, potential_energy
-    mat, r = _material(args.material)
+    mat, r = _material_and_radius(args)
     os.makedirs(args.out, exist_ok=True)
     paths = []
     for g in args.gamma:
@@ -127,7 +139,7 @@ def cmd_sweep(args):
         print(f"error: --param {args.param!r} is not allowed: one of {list(PARAMS)} (or {list(ALIASES)})",
               file=sys.stderr)
         return 2
-    mat, r = _material(args.material)
+    mat, r = _material_and_radius(args)
     rat, sens = ratio_and_sensitivity(param, args.values, args.gamma, mat, r, args.source, args.target)
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"sweep_{param}")
@@ -168,6 +180,9 @@ def main(argv=None):
         p.add_argument("--material", help="TOML with a [material] table (default: the paper's Table 1)")
         p.add_argument("--from", dest="source", default="jkr+vdw", choices=("jkr+vdw", "jkr"))
         p.add_argument("--to", dest="target", default="jkr", choices=("jkr+vdw", "jkr"))
+        p.add_argument("--radius", type=float, default=None, help="volume-equivalent particle radius [m]")
+        p.add_argument("--superquadric", type=float, nargs=5, metavar=("A", "B", "C", "N1", "N2"), default=None,
+                       help="particle shape; its volume-equivalent radius is used (paper cube: 1.5e-6 x3, 8 8)")
 
     e = sub.add_parser("equivalent", help="equivalent surface energies (paper Table 3)")
     e.add_argument("--gamma", type=float, nargs="+", required=True)

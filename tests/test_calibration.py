@@ -111,3 +111,25 @@ def test_cli_curves_and_sweep_write_figures(tmp_path, capsys):
     assert calibrate(["sweep", "--param", "E", "--values", "1e6", "1e8", "--out", str(tmp_path)]) == 0
     assert (tmp_path / "sweep_youngs_modulus.png").exists()
     assert calibrate(["sweep", "--param", "colour", "--values", "1", "--out", str(tmp_path)]) == 2
+
+
+def test_cli_superquadric_uses_volume_equivalent_radius(capsys):
+    assert calibrate(["equivalent", "--gamma", "0.004", "--json", "--superquadric", "1.5e-6", "1.5e-6", "1.5e-6",
+                      "8", "8"]) == 0
+    cube = json.loads(capsys.readouterr().out)[0]
+    assert calibrate(["equivalent", "--gamma", "0.004", "--json", "--radius", "1.8228e-6"]) == 0
+    sphere = json.loads(capsys.readouterr().out)[0]
+    assert cube["gamma_equivalent"] == pytest.approx(sphere["gamma_equivalent"], rel=1e-4)
+
+
+def test_verify_runs_both_models_and_reports(tmp_path):
+    from calibration.verify import verify_case
+    rep = verify_case(None, str(tmp_path), overrides=["particles.count=40", "run.duration=2e-5",
+                                                       "run.chunk_steps=100", "domain.lz=80e-6",
+                                                       "insertion.z_min=10e-6"])
+    assert rep["gamma_jkr_equivalent"] == pytest.approx(0.0105, rel=0.01)
+    assert set(rep["runs"]) == {"jkr+vdw", "jkr"}
+    for r in rep["runs"].values():
+        assert sum(r["coordination_histogram"]) == pytest.approx(1.0)
+    assert rep["verdict"] in ("equivalent", "not equivalent")
+    assert (tmp_path / "report.json").exists()
