@@ -1,8 +1,8 @@
 """Total force and torque on every particle: pairs (half neighbour list), plates, gravity.
 
-Pairs live in the dense half list ``idx`` (N, M): each pair once, in the row of
-its smaller index. The force on i is summed along the row; the reaction on j
-is scattered with a segment sum, so momentum balance is exact pair by pair.
+Pairs come from the compacted half list (i < j, each pair once). Each pair's
+force and torques are computed once and scattered onto i and j with one
+segment sum, so the momentum balance is exact pair by pair.
 
 Mixing rules for unlike materials: E*, G* as in materials.py; e and mu_s the
 arithmetic mean, gamma the geometric mean, D_min, D_max the arithmetic mean.
@@ -36,11 +36,12 @@ class Params:
 class ForceResult:
     force: jnp.ndarray  # (N, 3)
     torque: jnp.ndarray  # (N, 3)
-    tangential: jnp.ndarray  # (N, M, 3)
+    tangential: jnp.ndarray  # (P, 3)
     wall_tangential: jnp.ndarray  # (N, 2, 3)
     contacts: jnp.ndarray  # () number of pair contacts (delta > 0)
     wall_contacts: jnp.ndarray  # ()
-    overlap_ratio: jnp.ndarray  # (N,) largest delta / r of each particle (pairs and plates)
+    max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
+    max_overlap_particle: jnp.ndarray  # () a particle of that contact
 
 
 def _pair_properties(mat: Material, mi, mj, r_i, r_j, m_i, m_j):
@@ -72,61 +73,61 @@ def _velocity_at(v, omega, arm):
     return v + jnp.cross(omega, arm)
 
 
-def compute_forces(domain: Domain, model: ForceModel, particles, idx, tangential, wall_tangential,
+def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j, tangential, wall_tangential,
                    params: Params, dt) -> ForceResult:
     """Forces [N] and torques [N m] on all particles; updated tangential histories.
 
-    ``dt`` advances the tangential springs (pass 0 to evaluate without advancing).
+    pair_i, pair_j: the half pair list (padded with N). ``dt`` advances the
+    tangential springs (pass 0 to evaluate without advancing them).
     """
     p = particles
-    n, m_slots = idx.shape
-    valid = idx < n
-    j = jnp.where(valid, idx, 0)
-    d = domain.displacement(p.position[:, None, :], p.position[j])
-    geom = sphere_sphere(d, p.radius[:, None], p.radius[j])
+    n = p.position.shape[0]
+    valid = pair_i < n
+    i = jnp.where(valid, pair_i, 0)
+    j = jnp.where(valid, pair_j, 0)
+    d = domain.displacement(p.position[i], p.position[j])
+    geom = sphere_sphere(d, p.radius[i], p.radius[j])
     geom = type(geom)(overlap=jnp.where(valid, geom.overlap, FAR), normal=geom.normal,
                       arm_i=geom.arm_i, arm_j=geom.arm_j)
-    v_i = _velocity_at(p.velocity[:, None, :], p.angular_velocity[:, None, :], geom.arm_i)
+    v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
     v_j = _velocity_at(p.velocity[j], p.angular_velocity[j], geom.arm_j)
-    props = _pair_properties(params.material, p.material_id[:, None], p.material_id[j],
-                             p.radius[:, None], p.radius[j], p.mass[:, None], p.mass[j])
+    props = _pair_properties(params.material, p.material_id[i], p.material_id[j], p.radius[i], p.radius[j],
+                             p.mass[i], p.mass[j])
     pf = pair_force(model, geom, v_j - v_i, props, tangential, dt)
-    f = jnp.where(valid[..., None], pf.force_i, 0.0)
-    flat_j = j.reshape(-1)
-    force = jnp.sum(f, axis=1) - jax.ops.segment_sum(f.reshape(-1, 3), flat_j, num_segments=n)
-    torque = (jnp.sum(jnp.cross(geom.arm_i, f), axis=1)
-              + jax.ops.segment_sum(jnp.cross(geom.arm_j, -f).reshape(-1, 3), flat_j, num_segments=n))
+    f = jnp.where(valid[:, None], pf.force_i, 0.0)
+    load_i = jnp.concatenate([f, jnp.cross(geom.arm_i, f)], axis=1)
+    load_j = jnp.concatenate([-f, jnp.cross(geom.arm_j, -f)], axis=1)
+    load = jax.ops.segment_sum(jnp.concatenate([load_i, load_j]), jnp.concatenate([i, j]), num_segments=n)
+    force, torque = load[:, :3], load[:, 3:]
     contact = pf.in_contact & valid
-    ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(p.radius[:, None], p.radius[j]), 0.0)
-    ratio = jnp.maximum(jnp.max(ratio_pair, axis=1, initial=0.0),
-                        jax.ops.segment_max(ratio_pair.reshape(-1), flat_j, num_segments=n))
+    ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(p.radius[i], p.radius[j]), 0.0)
+    k = jnp.argmax(ratio_pair)
+    max_ratio, culprit = ratio_pair[k], i[k]
 
     # plates: bottom (attracts) and top (contact only)
-    wall_f, wall_t, wall_hist, wall_c = [], [], [], []
-    wprops = _wall_properties(params.material, params.wall, p.material_id, p.radius, p.mass)
+    n_wall = jnp.asarray(0)
     if not domain.periodic_z:
-        for k, (z_plate, up, attract) in enumerate(((domain.z_bottom, True, True),
-                                                     (domain.z_top, False, False))):
+        wprops = _wall_properties(params.material, params.wall, p.material_id, p.radius, p.mass)
+        hist = []
+        for w, (z_plate, up, attract) in enumerate(((domain.z_bottom, True, True), (domain.z_top, False, False))):
             wg = sphere_plate(p.position[:, 2], p.radius, z_plate, up)
             v_rel = -_velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
-            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, k], dt, attraction=attract)
+            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=attract)
             fw = jnp.where(p.active[:, None], wf.force_i, 0.0)
-            wall_f.append(fw)
-            wall_t.append(jnp.cross(wg.arm_i, fw))
-            wall_hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
+            force = force + fw
+            torque = torque + jnp.cross(wg.arm_i, fw)
+            hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
             cw = wf.in_contact & p.active
-            wall_c.append(jnp.sum(cw))
-            ratio = jnp.maximum(ratio, jnp.where(cw, wg.overlap / p.radius, 0.0))
-        force = force + wall_f[0] + wall_f[1]
-        torque = torque + wall_t[0] + wall_t[1]
-        wall_tangential = jnp.stack(wall_hist, axis=1)
-        n_wall = wall_c[0] + wall_c[1]
-    else:
-        n_wall = jnp.asarray(0)
+            n_wall = n_wall + jnp.sum(cw)
+            ratio_w = jnp.where(cw, wg.overlap / p.radius, 0.0)
+            kw = jnp.argmax(ratio_w)
+            culprit = jnp.where(ratio_w[kw] > max_ratio, kw, culprit)
+            max_ratio = jnp.maximum(max_ratio, ratio_w[kw])
+        wall_tangential = jnp.stack(hist, axis=1)
     force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
-    return ForceResult(force=force, torque=torque, tangential=jnp.where(valid[..., None], pf.history, 0.0),
+    return ForceResult(force=force, torque=torque, tangential=jnp.where(valid[:, None], pf.history, 0.0),
                        wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
-                       overlap_ratio=ratio)
+                       max_overlap_ratio=max_ratio, max_overlap_particle=culprit)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:

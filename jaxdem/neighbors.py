@@ -2,8 +2,9 @@
 
 ``neighbor_list(domain, cutoff, skin)`` returns functions ``allocate`` (host:
 measures the capacities it needs) and ``update`` (jittable, static shapes).
-The list is a *half* list in dense format: ``idx[i, k]`` holds the k-th
-neighbour j > i of particle i within ``cutoff + skin``, padded with N.
+The list is a compacted *half* pair list: ``i[p] < j[p]`` for every pair of
+active particles closer than ``cutoff + skin``, sorted by i, padded with
+i = j = N up to a static ``capacity``. Only listed pairs cost force work.
 
 Why not a dense cell grid: the paper's columns are 13 333 cube edges tall and
 mostly empty, so a grid over the full height would cost memory in proportion
@@ -12,8 +13,8 @@ to empty space. Here each active particle gets an integer cell key
 around a particle are found by binary search in the sorted keys. Memory is
 O(N * 27 * cell_capacity) whatever the height of the domain.
 
-Overflow: a cell holding more than ``cell_capacity`` particles, or a row with
-more than ``max_neighbors`` entries, sets ``did_overflow``; the host must then
+Overflow: a cell holding more than ``cell_capacity`` particles, or more pairs
+than ``capacity``, sets ``did_overflow``; the host must then
 reallocate (larger capacities) and redo the work. Nothing is silently lost.
 """
 from __future__ import annotations
@@ -30,14 +31,16 @@ from jaxdem._pytree import pytree_dataclass
 from jaxdem.domain import Domain
 
 
-@pytree_dataclass(static=("max_neighbors", "cell_capacity"))
+@pytree_dataclass(static=("capacity", "cell_capacity"))
 class NeighborList:
-    idx: jax.Array  # (N, max_neighbors) int32, padded with N
+    i: jax.Array  # (capacity,) int32, first particle of each pair, padded with N
+    j: jax.Array  # (capacity,) int32, second particle (j > i), padded with N
+    n_pairs: jax.Array  # () int, pairs found at the last build (may exceed capacity on overflow)
     reference_position: jax.Array  # (N, 3) positions at the last build
     reference_active: jax.Array  # (N,) active mask at the last build
     did_overflow: jax.Array  # () bool
     n_builds: jax.Array  # () int, builds since allocation
-    max_neighbors: int
+    capacity: int
     cell_capacity: int
 
 
@@ -115,18 +118,19 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         close = jnp.sum(d * d, axis=-1) < r_list**2
         return (cand < n) & (cand > i) & close & active[:, None]
 
-    def build(position, active, max_neighbors, cell_capacity):
-        """Fresh list (jittable); returns (idx, overflow)."""
+    def build(position, active, capacity, cell_capacity):
+        """Fresh pair list (jittable); returns (i, j, n_pairs, overflow)."""
         n = position.shape[0]
         cand, cell_overflow = candidates(position, active, cell_capacity)
-        mask = pair_mask(position, active, cand)
-        pos = jnp.cumsum(mask, axis=1) - 1
-        row_count = jnp.sum(mask, axis=1)
-        col = jnp.where(mask & (pos < max_neighbors), pos, max_neighbors)
-        idx = jnp.full((n, max_neighbors + 1), n, dtype=jnp.int32)
-        idx = idx.at[jnp.arange(n)[:, None], col].set(jnp.where(mask, cand, n).astype(jnp.int32))
-        overflow = cell_overflow | jnp.any(row_count > max_neighbors)
-        return idx[:, :max_neighbors], overflow
+        mask = pair_mask(position, active, cand).reshape(-1)
+        pos = jnp.cumsum(mask) - 1
+        n_pairs = jnp.sum(mask)
+        dest = jnp.where(mask & (pos < capacity), pos, capacity)
+        rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], cand.shape).reshape(-1)
+        pi = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(rows)
+        pj = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(cand.reshape(-1).astype(jnp.int32))
+        overflow = cell_overflow | (n_pairs > capacity)
+        return pi[:capacity], pj[:capacity], n_pairs, overflow
 
     def needs_rebuild(position, active, nbrs):
         d = domain.displacement(nbrs.reference_position, position)
@@ -139,9 +143,9 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         Returns (new list, rebuilt flag). Static shapes; jittable.
         """
         def rebuild(_):
-            idx, overflow = build(position, active, nbrs.max_neighbors, nbrs.cell_capacity)
+            pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.cell_capacity)
             return dataclasses.replace(
-                nbrs, idx=idx, reference_position=position, reference_active=active,
+                nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                 did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
 
         do = needs_rebuild(position, active, nbrs) | force
@@ -159,35 +163,42 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
 
     _build_jit = jax.jit(build, static_argnums=(2, 3))
 
-    def allocate(position, active, capacity_factor=1.25, min_neighbors=4, min_cell=2):
-        """Host: measure the capacities this configuration needs (times a margin) and build."""
+    def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
+                 cell_capacity=None):
+        """Host: measure the capacities this configuration needs (times a margin) and build.
+
+        capacity, cell_capacity: use these instead (too small ones flag overflow).
+        """
         position = jnp.asarray(position)
         active = jnp.asarray(active, dtype=bool)
-        occ = int(_count_cells(position, active))
-        cell_capacity = max(min_cell, int(math.ceil(occ * capacity_factor)) + 1)
-        cand_width = len(stencil) * cell_capacity
-        idx, _ = _build_jit(position, active, cand_width, cell_capacity)
-        row_max = int(jnp.max(jnp.sum(idx < position.shape[0], axis=1), initial=0))
-        max_neighbors = max(min_neighbors, int(math.ceil(row_max * capacity_factor)) + 1)
-        idx, overflow = _build_jit(position, active, max_neighbors, cell_capacity)
-        return NeighborList(idx=idx, reference_position=position, reference_active=active,
+        if cell_capacity is None:
+            occ = int(_count_cells(position, active))
+            cell_capacity = max(min_cell, int(math.ceil(occ * capacity_factor)) + 1)
+        if capacity is None:
+            _, _, n_pairs, _ = _build_jit(position, active, 1, cell_capacity)
+            capacity = max(min_pairs, int(math.ceil(int(n_pairs) * capacity_factor)) + 8)
+        pi, pj, n_pairs, overflow = _build_jit(position, active, capacity, cell_capacity)
+        return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                             did_overflow=overflow, n_builds=jnp.asarray(1),
-                            max_neighbors=max_neighbors, cell_capacity=cell_capacity)
+                            capacity=capacity, cell_capacity=cell_capacity)
 
     return NeighborFns(allocate=allocate, update=update, build=build, cutoff=cutoff, skin=skin)
 
 
-def remap_pair_history(old_idx, new_idx, history, fill=0.0):
-    """Carry per-pair history (N, M_old, ...) over to a new list's slots (N, M_new, ...).
+def remap_pair_history(old: NeighborList, new: NeighborList, history, fill=0.0):
+    """Carry per-pair history (P_old, ...) over to a new list's slots (P_new, ...).
 
-    A pair keeps its history when j appears in row i of both lists; new pairs
-    start from ``fill``. Works for different capacities M_old and M_new.
+    A pair keeps its history when (i, j) is in both lists; new pairs start from
+    ``fill``. Works for different capacities (sort + binary search on i N + j).
     """
-    n = old_idx.shape[0]
-    match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] < n)
-    found = jnp.any(match, axis=2)
-    src = jnp.argmax(match, axis=2)
-    gathered = jnp.take_along_axis(
-        history, src.reshape(src.shape + (1,) * (history.ndim - 2)), axis=1)
-    mask = found.reshape(found.shape + (1,) * (history.ndim - 2))
+    n = old.reference_position.shape[0]
+    big = jnp.iinfo(jnp.int64).max
+    old_key = jnp.where(old.i < n, old.i.astype(jnp.int64) * n + old.j, big)
+    order = jnp.argsort(old_key)
+    sorted_key = old_key[order]
+    new_key = new.i.astype(jnp.int64) * n + new.j
+    at = jnp.clip(jnp.searchsorted(sorted_key, new_key), 0, old_key.shape[0] - 1)
+    found = (sorted_key[at] == new_key) & (new.i < n)
+    gathered = history[order[at]]
+    mask = found.reshape(found.shape + (1,) * (history.ndim - 1))
     return jnp.where(mask, gathered, fill)

@@ -54,50 +54,47 @@ class Simulation:
         self.step_fn = make_step(self.domain, self.model, self.neighbor_fns, self.max_overlap_fraction)
         self._chunk = jax.jit(lambda s, prm, n: run_chunk(self.step_fn, s, prm, n), static_argnums=2)
         self._build = jax.jit(self.neighbor_fns.build, static_argnums=(2, 3))
-        self._forces = jax.jit(lambda p, idx, t, wt, prm: compute_forces(
-            self.domain, self.model, p, idx, t, wt, prm, jnp.zeros_like(prm.dt)))
+        self._forces = jax.jit(lambda p, pi, pj, t, wt, prm: compute_forces(
+            self.domain, self.model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt)))
         self.n_reallocations = 0
 
     # -- state -----------------------------------------------------------------
-    def initial_state(self, particles, params: Params, max_neighbors=None, cell_capacity=None) -> SimState:
+    def initial_state(self, particles, params: Params, pair_capacity=None, cell_capacity=None) -> SimState:
         """Allocate the neighbour list and evaluate the forces at t = 0.
 
-        max_neighbors, cell_capacity: fixed capacities instead of measured ones
+        pair_capacity, cell_capacity: fixed capacities instead of measured ones
         (too small ones overflow and are grown by ``advance``).
         """
-        nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor)
-        if max_neighbors is not None or cell_capacity is not None:
-            m = max_neighbors or nbrs.max_neighbors
-            c = cell_capacity or nbrs.cell_capacity
-            idx, overflow = self._build(particles.position, particles.active, m, c)
-            nbrs = NeighborList(idx=idx, reference_position=particles.position, reference_active=particles.active,
-                                did_overflow=overflow, n_builds=nbrs.n_builds, max_neighbors=m, cell_capacity=c)
-        n, m = nbrs.idx.shape
-        sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((n, m, 3)),
+        nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
+                                          capacity=pair_capacity, cell_capacity=cell_capacity)
+        n = particles.position.shape[0]
+        sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
+        while bool(sim.neighbors.did_overflow):  # forces must never see a truncated list
+            sim = self.reallocate(sim)
         return self.refresh_forces(sim, params)
 
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
         """Recompute forces and torques at the current state without advancing the springs."""
-        fr = self._forces(sim.particles, sim.neighbors.idx, sim.tangential, sim.wall_tangential, params)
+        nb = sim.neighbors
+        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, params)
         return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque),
-                       contacts=fr.contacts, wall_contacts=fr.wall_contacts,
-                       max_overlap_ratio=jnp.max(fr.overlap_ratio))
+                       contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
     def reallocate(self, sim: SimState, grow=1.5, force_rebuild=False) -> SimState:
         """New neighbour list with larger capacities at the current positions; history carried over."""
         old: NeighborList = sim.neighbors
         p = sim.particles
         fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
-        m = max(fresh.max_neighbors, int(math.ceil(old.max_neighbors * grow)) if not force_rebuild else 0)
+        m = max(fresh.capacity, int(math.ceil(old.capacity * grow)) if not force_rebuild else 0)
         c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)) if not force_rebuild else 0)
-        idx, overflow = self._build(p.position, p.active, m, c)
-        nbrs = NeighborList(idx=idx, reference_position=p.position, reference_active=p.active,
-                            did_overflow=overflow, n_builds=old.n_builds + 1, max_neighbors=m, cell_capacity=c)
-        tang = remap_pair_history(old.idx, idx, sim.tangential)
+        pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
+        nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
+                            did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c)
+        tang = remap_pair_history(old, nbrs, sim.tangential)
         self.n_reallocations += 1
         return replace(sim, neighbors=nbrs, tangential=tang, status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))

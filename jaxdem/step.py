@@ -28,7 +28,7 @@ STATUS_TEXT = {STATUS_OK: "ok", STATUS_NEIGHBOR_OVERFLOW: "neighbour list overfl
 class SimState:
     particles: object  # ParticleState
     neighbors: NeighborList
-    tangential: jnp.ndarray  # (N, M, 3) tangential spring of each listed pair [m]
+    tangential: jnp.ndarray  # (P, 3) tangential spring of each listed pair [m]
     wall_tangential: jnp.ndarray  # (N, 2, 3) springs against bottom, top plate [m]
     step: jnp.ndarray  # () int64, steps done
     contacts: jnp.ndarray  # () pair contacts at the last step
@@ -49,20 +49,20 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction):
         x = domain.wrap(drift(p.position, v, dt, p.active))
         q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
         nbrs, rebuilt = neighbor_fns.update(x, p.active, sim.neighbors)
-        tang = jax.lax.cond(rebuilt, lambda: remap_pair_history(sim.neighbors.idx, nbrs.idx, sim.tangential),
+        tang = jax.lax.cond(rebuilt, lambda: remap_pair_history(sim.neighbors, nbrs, sim.tangential),
                             lambda: sim.tangential)
         moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
-        fr = compute_forces(domain, model, moved, nbrs.idx, tang, sim.wall_tangential, params, dt)
+        fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt)
         v = half_kick(v, fr.force, p.mass, dt, p.active)
         w = half_kick_rotation_isotropic(w, fr.torque, p.inertia, dt, p.active)
         new_p = replace(moved, velocity=v, angular_velocity=w, force=fr.force, torque=fr.torque)
         bad = ~(jnp.all(jnp.isfinite(x), axis=1) & jnp.all(jnp.isfinite(v), axis=1)
                 & jnp.all(jnp.isfinite(fr.force), axis=1)) & p.active
-        max_ratio = jnp.max(fr.overlap_ratio)
+        max_ratio = fr.max_overlap_ratio
         status = jnp.where(nbrs.did_overflow, STATUS_NEIGHBOR_OVERFLOW,
                            jnp.where(jnp.any(bad), STATUS_NON_FINITE,
                                      jnp.where(max_ratio > max_overlap_fraction, STATUS_OVERLAP, STATUS_OK)))
-        culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), jnp.argmax(fr.overlap_ratio))
+        culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
         failed = status != STATUS_OK
         return SimState(
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, wall_tangential=fr.wall_tangential,

@@ -50,6 +50,21 @@ def test_overflow_recovery_matches_a_run_with_ample_capacity():
                                rtol=1e-6, atol=1e-9)
 
 
+def test_overflow_mid_run_is_redone_from_the_chunk_start():
+    pos, vel = _gas(seed=2)
+    sim, params, s = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
+                           box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=0.3 * R)
+    exact = int(s.neighbors.n_pairs)  # no margin at all: the first new pair overflows
+    sim_t, params, tight = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
+                                 box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=0.3 * R, capacities=(exact, None))
+    assert sim_t.n_reallocations == 0
+    tight = run_until(sim_t, params, tight, 1500, chunk=500)
+    ample = run_until(sim, params, s, 1500, chunk=500)
+    assert sim_t.n_reallocations >= 1 and sim.n_reallocations == 0
+    np.testing.assert_allclose(np.asarray(tight.particles.position), np.asarray(ample.particles.position),
+                               rtol=0, atol=1e-9 * R)
+
+
 def test_rebuild_frequency_does_not_change_results():
     _, a = _final(skin=0.15 * R)
     _, b = _final(skin=0.6 * R)
@@ -71,8 +86,7 @@ def test_tangential_history_survives_rebuilds():
     xi = np.asarray(s.tangential)
     assert np.abs(xi).max() > 0
     s2 = sim.reallocate(s, grow=2.0)
-    assert s2.neighbors.max_neighbors > s.neighbors.max_neighbors
-    row = np.asarray(s2.neighbors.idx[0])
-    k = int(np.argmax(row == 1))
-    k_old = int(np.argmax(np.asarray(s.neighbors.idx[0]) == 1))
-    np.testing.assert_array_equal(np.asarray(s2.tangential)[0, k], xi[0, k_old])
+    assert s2.neighbors.capacity > s.neighbors.capacity
+    slot = lambda nb: int(np.argmax((np.asarray(nb.i) == 0) & (np.asarray(nb.j) == 1)))  # noqa: E731
+    np.testing.assert_array_equal(np.asarray(s2.tangential)[slot(s2.neighbors)], xi[slot(s.neighbors)])
+    assert np.abs(xi[slot(s.neighbors)]).max() > 0

@@ -22,9 +22,9 @@ def _brute_pairs(pos, active, dom, reach):
     return set(zip(i.tolist(), j.tolist()))
 
 
-def _list_pairs(idx):
-    n = idx.shape[0]
-    return {(i, int(j)) for i in range(n) for j in idx[i] if j < n}
+def _list_pairs(nbrs):
+    n = nbrs.reference_position.shape[0]
+    return {(int(i), int(j)) for i, j in zip(np.asarray(nbrs.i), np.asarray(nbrs.j)) if i < n}
 
 
 @pytest.mark.parametrize("periodic_z, box", [(True, (20e-6, 20e-6, 20e-6)), (False, (12e-6, 30e-6, 50e-6)),
@@ -38,7 +38,8 @@ def test_list_equals_brute_force(periodic_z, box):
     fns = neighbor_list(dom, cutoff=2 * R + 1e-6, skin=0.5e-6)
     nbrs = fns.allocate(pos, active)
     assert not bool(nbrs.did_overflow)
-    got = _list_pairs(np.asarray(nbrs.idx))
+    got = _list_pairs(nbrs)
+    assert int(nbrs.n_pairs) == len(got)
     assert got == _brute_pairs(pos, active, dom, fns.cutoff + fns.skin)
     assert all(i < j for i, j in got)
 
@@ -49,9 +50,12 @@ def test_overflow_is_flagged_not_silent():
     pos = rng.uniform(0, 20e-6, (300, 3))
     fns = neighbor_list(dom, cutoff=2 * R, skin=0.3e-6)
     full = fns.allocate(pos, np.ones(300, bool))
-    _, overflow = jax.jit(fns.build, static_argnums=(2, 3))(pos, np.ones(300, bool), 2, full.cell_capacity)
+    build = jax.jit(fns.build, static_argnums=(2, 3))
+    *_, overflow = build(pos, np.ones(300, bool), full.capacity, full.cell_capacity)
+    assert not bool(overflow)
+    *_, overflow = build(pos, np.ones(300, bool), 2, full.cell_capacity)
     assert bool(overflow)
-    _, overflow = jax.jit(fns.build, static_argnums=(2, 3))(pos, np.ones(300, bool), full.max_neighbors, 1)
+    *_, overflow = build(pos, np.ones(300, bool), full.capacity, 1)
     assert bool(overflow)
 
 
@@ -65,18 +69,26 @@ def test_memory_does_not_grow_with_empty_column_height():
     for height in (40 * edge, 13333 * edge):
         dom = Domain(lx=20 * edge, ly=20 * edge, z_bottom=0.0, z_top=height)
         fns = neighbor_list(dom, cutoff=2 * R + 1e-6, skin=0.7e-6)
-        compiled = jax.jit(fns.build, static_argnums=(2, 3)).lower(pos, act, 16, 8).compile()
+        compiled = jax.jit(fns.build, static_argnums=(2, 3)).lower(pos, act, 4000, 8).compile()
         mem = compiled.memory_analysis()
         sizes.append(mem.temp_size_in_bytes + mem.output_size_in_bytes)
     assert sizes[1] == sizes[0]
 
 
 def test_remap_keeps_history_of_surviving_pairs():
-    old = np.array([[1, 2, 4], [3, 4, 4], [4, 4, 4], [4, 4, 4]], np.int32)  # N = 4 padding
-    new = np.array([[2, 3, 4, 4], [3, 4, 4, 4], [3, 4, 4, 4], [4, 4, 4, 4]], np.int32)
-    hist = np.arange(4 * 3 * 3, dtype=float).reshape(4, 3, 3) + 1
+    from jaxdem.neighbors import NeighborList
+
+    def nl(i, j):
+        return NeighborList(i=np.array(i, np.int32), j=np.array(j, np.int32), n_pairs=len(i),
+                            reference_position=np.zeros((4, 3)), reference_active=np.ones(4, bool),
+                            did_overflow=False, n_builds=1, capacity=len(i), cell_capacity=1)
+
+    old = nl([0, 0, 1, 4], [1, 2, 3, 4])  # N = 4 padding
+    new = nl([0, 0, 1, 2, 4], [2, 3, 3, 3, 4])
+    hist = np.arange(4 * 3, dtype=float).reshape(4, 3) + 1
     out = np.asarray(remap_pair_history(old, new, hist))
-    np.testing.assert_array_equal(out[0, 0], hist[0, 1])  # (0, 2) survived
-    np.testing.assert_array_equal(out[0, 1], 0)  # (0, 3) is new
-    np.testing.assert_array_equal(out[1, 0], hist[1, 0])  # (1, 3) survived
-    np.testing.assert_array_equal(out[2, 0], 0)
+    np.testing.assert_array_equal(out[0], hist[1])  # (0, 2) survived
+    np.testing.assert_array_equal(out[1], 0)  # (0, 3) is new
+    np.testing.assert_array_equal(out[2], hist[2])  # (1, 3) survived
+    np.testing.assert_array_equal(out[3], 0)
+    np.testing.assert_array_equal(out[4], 0)  # padding
