@@ -3,7 +3,7 @@
 ``neighbor_list(domain, cutoff, skin)`` returns functions ``allocate`` (host:
 measures the capacities it needs) and ``update`` (jittable, static shapes).
 The list is a compacted *half* pair list: ``i[p] < j[p]`` for every pair of
-active particles closer than ``cutoff + skin``, sorted by i, padded with
+active particles closer than ``cutoff + skin``, each pair once, sorted by (i, j), padded with
 i = j = N up to a static ``capacity``. Only listed pairs cost force work.
 
 Why not a dense cell grid: the paper's columns are 13 333 cube edges tall and
@@ -70,7 +70,16 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         wz = domain.height / ncz
     dxs, dys = _offsets(ncx), _offsets(ncy)
     dzs = _offsets(ncz) if domain.periodic_z else [-1, 0, 1]
-    stencil = np.array([(dx, dy, dz) for dz in dzs for dy in dys for dx in dxs], dtype=np.int64)
+    full = [(dx, dy, dz) for dz in dzs for dy in dys for dx in dxs]
+    # Half stencil: the own cell (pairs j > i) and the 13 cells "ahead" of it, each other
+    # pair found once from one side. Needs >= 3 distinct cells along every periodic axis
+    # (else +1 and -1 are the same cell); otherwise the full stencil with j > i.
+    half = ncx >= 3 and ncy >= 3 and (not domain.periodic_z or ncz >= 3)
+    if half:
+        full = [(0, 0, 0)] + [o for o in full if (o[2], o[1], o[0]) > (0, 0, 0)]
+    else:
+        full = [(0, 0, 0)] + [o for o in full if o != (0, 0, 0)]
+    stencil = np.array(full, dtype=np.int64)
     sentinel = np.iinfo(np.int64).max
 
     def cell_coords(position):
@@ -110,27 +119,32 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         cand = jnp.where(valid, order[jnp.clip(slot, 0, n - 1)], n)
         return cand.reshape(n, -1), overflow
 
-    def pair_mask(position, active, cand):
+    def pair_mask(position, active, cand, cell_capacity):
         n = position.shape[0]
         i = jnp.arange(n)[:, None]
         j_safe = jnp.where(cand < n, cand, 0)
         d = domain.displacement(position[:, None, :], position[j_safe])
         close = jnp.sum(d * d, axis=-1) < r_list**2
-        return (cand < n) & (cand > i) & close & active[:, None]
+        own_cell = jnp.arange(cand.shape[1])[None, :] < cell_capacity  # stencil entry 0 is (0, 0, 0)
+        once = (cand > i) if not half else ((cand > i) | ~own_cell)
+        return (cand < n) & once & close & active[:, None]
 
     def build(position, active, capacity, cell_capacity):
         """Fresh pair list (jittable); returns (i, j, n_pairs, overflow)."""
         n = position.shape[0]
         cand, cell_overflow = candidates(position, active, cell_capacity)
-        mask = pair_mask(position, active, cand).reshape(-1)
+        mask = pair_mask(position, active, cand, cell_capacity).reshape(-1)
         pos = jnp.cumsum(mask) - 1
         n_pairs = jnp.sum(mask)
         dest = jnp.where(mask & (pos < capacity), pos, capacity)
         rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], cand.shape).reshape(-1)
-        pi = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(rows)
-        pj = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(cand.reshape(-1).astype(jnp.int32))
+        cols = cand.reshape(-1).astype(jnp.int32)
+        pi = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.minimum(rows, cols))
+        pj = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.maximum(rows, cols))
+        pi, pj = pi[:capacity], pj[:capacity]
+        order = jnp.argsort(pi.astype(jnp.int64) * (n + 1) + pj)  # by i, then j: locality for the force pass
         overflow = cell_overflow | (n_pairs > capacity)
-        return pi[:capacity], pj[:capacity], n_pairs, overflow
+        return pi[order], pj[order], n_pairs, overflow
 
     def needs_rebuild(position, active, nbrs):
         d = domain.displacement(nbrs.reference_position, position)
