@@ -14,7 +14,8 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.contact.force_model import ForceModel, PairProperties, pair_force
-from jaxdem.contact.geometry_sphere import sphere_plate, sphere_sphere
+from jaxdem.contact.geometry_sphere import ContactGeometry, sphere_plate, sphere_sphere
+from jaxdem.contact.geometry_superquadric import superquadric_pair, superquadric_plate
 from jaxdem.domain import Domain
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
                               effective_youngs_modulus)
@@ -42,6 +43,9 @@ class ForceResult:
     wall_contacts: jnp.ndarray  # ()
     max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
     max_overlap_particle: jnp.ndarray  # () a particle of that contact
+    midway: jnp.ndarray  # (P, 4) superquadric midway points (warm starts) [m] and lambda
+    newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
+    newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
 
 
 def _pair_properties(mat: Material, mi, mj, r_i, r_j, m_i, m_j):
@@ -73,12 +77,20 @@ def _velocity_at(v, omega, arm):
     return v + jnp.cross(omega, arm)
 
 
+def _select(mask, a: ContactGeometry, b: ContactGeometry) -> ContactGeometry:
+    m = mask[..., None]
+    return ContactGeometry(overlap=jnp.where(mask, a.overlap, b.overlap), normal=jnp.where(m, a.normal, b.normal),
+                           arm_i=jnp.where(m, a.arm_i, b.arm_i), arm_j=jnp.where(m, a.arm_j, b.arm_j))
+
+
 def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j, tangential, wall_tangential,
-                   params: Params, dt) -> ForceResult:
+                   params: Params, dt, midway=None, superquadric=False, reach=0.0) -> ForceResult:
     """Forces [N] and torques [N m] on all particles; updated tangential histories.
 
     pair_i, pair_j: the half pair list (padded with N). ``dt`` advances the
     tangential springs (pass 0 to evaluate without advancing them).
+    superquadric (static): use the midway-point geometry for pairs that are not two
+    spheres (``midway`` holds their warm starts); reach: range beyond contact [m].
     """
     p = particles
     n = p.position.shape[0]
@@ -87,6 +99,17 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     j = jnp.where(valid, pair_j, 0)
     d = domain.displacement(p.position[i], p.position[j])
     geom = sphere_sphere(d, p.radius[i], p.radius[j])
+    n_iter, n_fail = jnp.asarray(0), jnp.asarray(0)
+    if midway is None:
+        midway = jnp.zeros(pair_i.shape + (4,))
+    if superquadric:
+        both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
+        need = valid & ~both_spheres
+        gq, midway, converged, iters = superquadric_pair(
+            d, p.orientation[i], p.shape[i], p.bounding_radius[i], p.orientation[j], p.shape[j],
+            p.bounding_radius[j], reach, midway, mask=need)
+        geom = _select(both_spheres, geom, gq)
+        n_iter, n_fail = jnp.sum(iters), jnp.sum(need & ~converged)
     geom = type(geom)(overlap=jnp.where(valid, geom.overlap, FAR), normal=geom.normal,
                       arm_i=geom.arm_i, arm_j=geom.arm_j)
     v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
@@ -111,6 +134,9 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
         hist = []
         for w, (z_plate, up, attract) in enumerate(((domain.z_bottom, True, True), (domain.z_top, False, False))):
             wg = sphere_plate(p.position[:, 2], p.radius, z_plate, up)
+            if superquadric:
+                wq = superquadric_plate(p.position, p.orientation, p.shape, z_plate, up)
+                wg = _select(p.shape_id == 0, wg, wq)
             v_rel = -_velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
             wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=attract)
             fw = jnp.where(p.active[:, None], wf.force_i, 0.0)
@@ -127,7 +153,8 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
     return ForceResult(force=force, torque=torque, tangential=jnp.where(valid[:, None], pf.history, 0.0),
                        wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
-                       max_overlap_ratio=max_ratio, max_overlap_particle=culprit)
+                       max_overlap_ratio=max_ratio, max_overlap_particle=culprit, midway=midway,
+                       newton_iterations=n_iter, newton_failures=n_fail)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:

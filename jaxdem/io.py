@@ -33,12 +33,16 @@ _CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList)}
 
 
 def kinetic_energy(particles) -> float:
-    """Translational + rotational kinetic energy of the active particles [J]."""
+    """Translational + rotational kinetic energy of the active particles [J]:
+    sum m v^2/2 + omega_b . I omega_b / 2 with omega_b the body-frame angular velocity."""
     p = particles
     act = np.asarray(p.active)
     m = np.asarray(p.mass)[act]
     tr = 0.5 * np.sum(m[:, None] * np.asarray(p.velocity)[act] ** 2)
-    rot = 0.5 * np.sum(np.asarray(p.inertia)[act] * np.asarray(p.angular_velocity)[act] ** 2)
+    from jaxdem.contact.geometry_superquadric import quaternion_to_matrix
+    R = np.asarray(quaternion_to_matrix(p.orientation))[act]
+    w_body = np.einsum("nji,nj->ni", R, np.asarray(p.angular_velocity)[act])  # principal axes
+    rot = 0.5 * np.sum(np.asarray(p.inertia)[act] * w_body**2)
     return float(tr + rot)
 
 

@@ -47,15 +47,20 @@ class Simulation:
     skin: float
     max_overlap_fraction: float = 0.5
     capacity_factor: float = 1.25
+    superquadric: bool = False
 
     def __post_init__(self):
-        self.cutoff = 2.0 * self.max_radius + interaction_range(self.model, self.d_max)
+        """max_radius: the largest bounding radius [m]; superquadric: any non-sphere particles."""
+        reach = interaction_range(self.model, self.d_max)
+        self.cutoff = 2.0 * self.max_radius + reach
         self.neighbor_fns = neighbor_list(self.domain, self.cutoff, self.skin)
-        self.step_fn = make_step(self.domain, self.model, self.neighbor_fns, self.max_overlap_fraction)
+        self.step_fn = make_step(self.domain, self.model, self.neighbor_fns, self.max_overlap_fraction,
+                                 superquadric=self.superquadric, reach=reach)
         self._chunk = jax.jit(lambda s, prm, n: run_chunk(self.step_fn, s, prm, n), static_argnums=2)
         self._build = jax.jit(self.neighbor_fns.build, static_argnums=(2, 3))
-        self._forces = jax.jit(lambda p, pi, pj, t, wt, prm: compute_forces(
-            self.domain, self.model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt)))
+        self._forces = jax.jit(lambda p, pi, pj, t, wt, mid, prm: compute_forces(
+            self.domain, self.model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), midway=mid,
+            superquadric=self.superquadric, reach=reach))
         self.n_reallocations = 0
 
     # -- state -----------------------------------------------------------------
@@ -69,6 +74,8 @@ class Simulation:
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
         n = particles.position.shape[0]
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
+                       midway=jnp.zeros((nbrs.capacity, 4)), newton_iterations=jnp.asarray(0),
+                       newton_failures=jnp.asarray(0),
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
@@ -80,8 +87,8 @@ class Simulation:
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
         """Recompute forces and torques at the current state without advancing the springs."""
         nb = sim.neighbors
-        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, params)
-        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque),
+        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.midway, params)
+        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), midway=fr.midway,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
     def reallocate(self, sim: SimState, grow=1.5, force_rebuild=False) -> SimState:
@@ -95,8 +102,9 @@ class Simulation:
         nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
                             did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c)
         tang = remap_pair_history(old, nbrs, sim.tangential)
+        mid = remap_pair_history(old, nbrs, sim.midway)
         self.n_reallocations += 1
-        return replace(sim, neighbors=nbrs, tangential=tang, status=jnp.asarray(STATUS_OK, jnp.int32),
+        return replace(sim, neighbors=nbrs, tangential=tang, midway=mid, status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
 
     # -- time stepping -----------------------------------------------------------

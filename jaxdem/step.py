@@ -12,7 +12,9 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass, replace
 from jaxdem.forces import Params, compute_forces
-from jaxdem.integrate import drift, half_kick, half_kick_rotation_isotropic, rotate_orientation
+from jaxdem.contact.geometry_superquadric import quaternion_to_matrix
+from jaxdem.integrate import (drift, half_kick, half_kick_rigid, half_kick_rotation_isotropic, rotate_orientation,
+                              rotation_step_rigid)
 from jaxdem.neighbors import NeighborList, remap_pair_history
 
 STATUS_OK = 0
@@ -29,6 +31,7 @@ class SimState:
     particles: object  # ParticleState
     neighbors: NeighborList
     tangential: jnp.ndarray  # (P, 3) tangential spring of each listed pair [m]
+    midway: jnp.ndarray  # (P, 4) superquadric midway point of each pair (warm start) and lambda
     wall_tangential: jnp.ndarray  # (N, 2, 3) springs against bottom, top plate [m]
     step: jnp.ndarray  # () int64, steps done
     contacts: jnp.ndarray  # () pair contacts at the last step
@@ -37,24 +40,40 @@ class SimState:
     status: jnp.ndarray  # () int32, STATUS_*
     failed_step: jnp.ndarray  # () int64, -1 if none
     failed_particle: jnp.ndarray  # () int64, -1 if none
+    newton_iterations: jnp.ndarray  # () midway-point iterations summed over pairs, last step
+    newton_failures: jnp.ndarray  # () pairs whose midway solve fell back, last step
 
 
-def make_step(domain, model, neighbor_fns, max_overlap_fraction):
-    """Return ``step(sim, params) -> sim`` for a domain, force model and neighbour functions."""
+def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0):
+    """Return ``step(sim, params) -> sim`` for a domain, force model and neighbour functions.
+
+    superquadric (static): midway-point contact geometry and rigid-body rotation with a
+    general inertia tensor (body-frame splitting); otherwise the sphere fast path.
+    """
 
     def advance(sim: SimState, params: Params) -> SimState:
         p, dt = sim.particles, params.dt
         v = half_kick(p.velocity, p.force, p.mass, dt, p.active)
-        w = half_kick_rotation_isotropic(p.angular_velocity, p.torque, p.inertia, dt, p.active)
         x = domain.wrap(drift(p.position, v, dt, p.active))
-        q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
+        if superquadric:
+            q, w = rotation_step_rigid(p.orientation, p.angular_velocity, p.torque, p.inertia, dt, p.active,
+                                       quaternion_to_matrix)
+        else:
+            w = half_kick_rotation_isotropic(p.angular_velocity, p.torque, p.inertia, dt, p.active)
+            q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
         nbrs, rebuilt = neighbor_fns.update(x, p.active, sim.neighbors)
-        tang = jax.lax.cond(rebuilt, lambda: remap_pair_history(sim.neighbors, nbrs, sim.tangential),
-                            lambda: sim.tangential)
+        tang, mid = jax.lax.cond(
+            rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
+                              remap_pair_history(sim.neighbors, nbrs, sim.midway)),
+            lambda: (sim.tangential, sim.midway))
         moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
-        fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt)
+        fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
+                            midway=mid, superquadric=superquadric, reach=reach)
         v = half_kick(v, fr.force, p.mass, dt, p.active)
-        w = half_kick_rotation_isotropic(w, fr.torque, p.inertia, dt, p.active)
+        if superquadric:
+            w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)
+        else:
+            w = half_kick_rotation_isotropic(w, fr.torque, p.inertia, dt, p.active)
         new_p = replace(moved, velocity=v, angular_velocity=w, force=fr.force, torque=fr.torque)
         bad = ~(jnp.all(jnp.isfinite(x), axis=1) & jnp.all(jnp.isfinite(v), axis=1)
                 & jnp.all(jnp.isfinite(fr.force), axis=1)) & p.active
@@ -65,7 +84,9 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction):
         culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
         failed = status != STATUS_OK
         return SimState(
-            particles=new_p, neighbors=nbrs, tangential=fr.tangential, wall_tangential=fr.wall_tangential,
+            particles=new_p, neighbors=nbrs, tangential=fr.tangential, midway=fr.midway,
+            wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
+            newton_failures=fr.newton_failures,
             step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
             max_overlap_ratio=max_ratio, status=status.astype(jnp.int32),
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))

@@ -28,9 +28,8 @@ def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravit
 
 
 def kinetic_energy(state):
-    p = state.particles
-    return float(0.5 * np.sum(np.asarray(p.mass)[:, None] * np.asarray(p.velocity) ** 2)
-                 + 0.5 * np.sum(np.asarray(p.inertia) * np.asarray(p.angular_velocity) ** 2))
+    from jaxdem.io import kinetic_energy as ke
+    return ke(state.particles)
 
 
 def run_until(sim, params, state, n_total, chunk=500):
@@ -53,3 +52,16 @@ def head_on_pair(speed, gap=2e-8, model="jkr", material=None, dt=2e-9, **kw):
 def jax_tree_close(a, b, rtol):
     la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
     return all(np.allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=0) for x, y in zip(la, lb))
+
+
+def build_superquadrics(positions, shape, orientations=None, velocities=None, model="jkr+vdw", material=None,
+                        dt=2e-9, gravity=(0, 0, 0), box=(40e-6, 40e-6, 40e-6), periodic_z=False, skin=0.5e-6):
+    from jaxdem.state import make_superquadrics
+    material = material or Material()
+    dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
+    ps = make_superquadrics(np.asarray(positions, float), shape, material.density, velocity=velocities,
+                            orientation=orientations)
+    sim = Simulation(dom, ForceModel(model), max_radius=float(np.max(ps.bounding_radius)), d_max=material.d_max,
+                     skin=skin, superquadric=True)
+    params = make_params(material, dt=dt, gravity=gravity)
+    return sim, params, sim.initial_state(ps, params)

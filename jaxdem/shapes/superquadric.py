@@ -1,10 +1,25 @@
-"""Superquadric f(X) = (|X/a|^n2 + |Y/b|^n2)^(n1/n2) + |Z/c|^n1 - 1 (paper Eq. 4).
+"""Superquadric particles (paper Eq. 4):
 
-Volume in closed form (Jaklic, Leonardis & Solina 2000) with eps1 = 2/n1, eps2 = 2/n2:
-    V = 2 a b c eps1 eps2 B(eps1/2 + 1, eps1) B(eps2/2, eps2/2).
+    f(X) = (|X/a|^n2 + |Y/b|^n2)^(n1/n2) + |Z/c|^n1 - 1      (body frame, surface f = 0)
+
+For contact detection we use the degree-one homogeneous form
+h(X) = (f(X) + 1)^(1/n1), with h = 1 on the surface and h(t X) = t h(X): it
+grows like a distance, which keeps Newton's method well behaved for blocky
+shapes (n = 8) where f itself is flat inside and steep outside.
+
+Volume and inertia in closed form (Jaklic, Leonardis & Solina 2000) with
+eps1 = 2/n1 (z), eps2 = 2/n2 (x-y), B the beta function:
+    V    = 2 a b c eps1 eps2 B(eps1/2 + 1, eps1) B(eps2/2, eps2/2)
+    I_xx = rho a b c eps1 eps2 / 2 (b^2 B(3eps2/2, eps2/2) B(eps1/2, 2eps1+1)
+                                    + 4 c^2 B(eps2/2, eps2/2+1) B(3eps1/2, eps1+1))
+    I_yy = the same with a^2 for b^2
+    I_zz = rho a b c eps1 eps2 / 2 (a^2 + b^2) B(3eps2/2, eps2/2) B(eps1/2, 2eps1+1)
 """
+import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln
+
+TINY = 1e-150  # floor for |x| in powers |x|^(n-2): finite values and derivatives at x = 0
 
 
 def _beta(x, y):
@@ -17,14 +32,83 @@ def superquadric_volume(a, b, c, n1, n2):
     return 2.0 * a * b * c * e1 * e2 * _beta(e1 / 2.0 + 1.0, e1) * _beta(e2 / 2.0, e2 / 2.0)
 
 
+def superquadric_inertia(a, b, c, n1, n2, density):
+    """Principal moments (I_xx, I_yy, I_zz) [kg m^2] about the body axes."""
+    e1, e2 = 2.0 / n1, 2.0 / n2
+    k = 0.5 * density * a * b * c * e1 * e2
+    t1 = _beta(1.5 * e2, 0.5 * e2) * _beta(0.5 * e1, 2.0 * e1 + 1.0)
+    t2 = 4.0 * c**2 * _beta(0.5 * e2, 0.5 * e2 + 1.0) * _beta(1.5 * e1, e1 + 1.0)
+    return jnp.stack([k * (b**2 * t1 + t2), k * (a**2 * t1 + t2), k * (a**2 + b**2) * t1], axis=-1)
+
+
 def volume_equivalent_radius(a, b, c, n1, n2):
     """r with 4/3 pi r^3 = V [m] (1.82 um for the paper's cube: a = b = c = 1.5 um, n = 8)."""
     return (3.0 * superquadric_volume(a, b, c, n1, n2) / (4.0 * jnp.pi)) ** (1.0 / 3.0)
 
 
 def bounding_radius(a, b, c, n1, n2):
-    """Radius of the smallest centred sphere enclosing the superquadric [m], for a = b = c
-    (the corner direction): r_b = a (2^(n1/n2) ... ) evaluated along the diagonal."""
-    # along the body diagonal X = Y = Z = t a: (2 t^n2)^(n1/n2) + t^n1 = 1
-    t = (2.0 ** (n1 / n2) + 1.0) ** (-1.0 / n1)
-    return jnp.sqrt(3.0) * t * a
+    """Radius of a centred sphere enclosing the superquadric [m].
+
+    Exact for a = b = c (the farthest point lies on the body diagonal: 2.26 um for the
+    paper's cube); otherwise the enclosing box's half-diagonal sqrt(a^2 + b^2 + c^2).
+    """
+    t = (2.0 ** (n1 / n2) + 1.0) ** (-1.0 / n1)  # X = Y = Z = t a on the surface
+    equal = jnp.sqrt(3.0) * t * a
+    return jnp.where((a == b) & (b == c), equal, jnp.sqrt(a**2 + b**2 + c**2))
+
+
+def _safe_abs(x):
+    return jnp.maximum(jnp.abs(x), TINY)
+
+
+def inside_outside(X, shape):
+    """h(X) = (f(X) + 1)^(1/n1) [-] for body-frame points X (..., 3); shape = (a, b, c, n1, n2)."""
+    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
+    u = _safe_abs(X[..., 0] / a) ** n2 + _safe_abs(X[..., 1] / b) ** n2
+    w = u ** (n1 / n2) + _safe_abs(X[..., 2] / c) ** n1
+    return w ** (1.0 / n1)
+
+
+def inside_outside_gradient(X, shape):
+    """dh/dX (..., 3) in closed form: with u = |x/a|^n2 + |y/b|^n2, w = u^(n1/n2) + |z/c|^n1,
+    dh/dx = w^(1/n1 - 1) u^(n1/n2 - 1) sgn(x)|x/a|^(n2-1) / a (same for y with b) and
+    dh/dz = w^(1/n1 - 1) sgn(z)|z/c|^(n1-1) / c."""
+    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
+    xa, yb, zc = X[..., 0] / a, X[..., 1] / b, X[..., 2] / c
+    px, py, pz = _safe_abs(xa), _safe_abs(yb), _safe_abs(zc)
+    u = px**n2 + py**n2
+    w = u ** (n1 / n2) + pz**n1
+    s = w ** (1.0 / n1 - 1.0)
+    g_xy = s * u ** (n1 / n2 - 1.0)
+    gx = g_xy * xa * px ** (n2 - 2.0) / a
+    gy = g_xy * yb * py ** (n2 - 2.0) / b
+    gz = s * zc * pz ** (n1 - 2.0) / c
+    return jnp.stack([gx, gy, gz], axis=-1)
+
+
+def inside_outside_hessian(X, shape):
+    """d^2h/dX^2 (..., 3, 3): forward-mode derivative of the closed-form gradient
+    (three tangent evaluations, fused by XLA; as fast here as writing it out)."""
+    g = lambda x, s: inside_outside_gradient(x, s)  # noqa: E731
+    flat = X.reshape(-1, 3)
+    sh = jnp.broadcast_to(shape, X.shape[:-1] + (5,)).reshape(-1, 5)
+    H = jax.vmap(jax.jacfwd(g))(flat, sh)
+    return H.reshape(X.shape + (3,))
+
+
+def support_point(d, shape):
+    """Body-frame surface point farthest along the unit body-frame direction d (closed form).
+
+    With A = (a|d_x|)^(n2/(n2-1)) + (b|d_y|)^(n2/(n2-1)) and
+    q = [A^(n1/n2) + (A^(n1/n2-1) c|d_z|)^(n1/(n1-1))]^(-1/n1):
+    x = sgn(d_x) a (a|d_x|)^(1/(n2-1)) q, y likewise, z = sgn(d_z) c q (A^(n1/n2-1) c|d_z|)^(1/(n1-1)).
+    """
+    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
+    ax, by, cz = _safe_abs(a * d[..., 0]), _safe_abs(b * d[..., 1]), _safe_abs(c * d[..., 2])
+    A = jnp.maximum(ax ** (n2 / (n2 - 1.0)) + by ** (n2 / (n2 - 1.0)), TINY)
+    Z = A ** (n1 / n2 - 1.0) * cz
+    q = (A ** (n1 / n2) + Z ** (n1 / (n1 - 1.0))) ** (-1.0 / n1)
+    x = jnp.sign(d[..., 0]) * a * ax ** (1.0 / (n2 - 1.0)) * q
+    y = jnp.sign(d[..., 1]) * b * by ** (1.0 / (n2 - 1.0)) * q
+    z = jnp.sign(d[..., 2]) * c * q * Z ** (1.0 / (n1 - 1.0))
+    return jnp.stack([x, y, z], axis=-1)

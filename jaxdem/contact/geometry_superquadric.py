@@ -1,0 +1,206 @@
+"""Contact geometry of superquadrics: the midway-point method (Podlozhnyuk, Pirker & Kloss 2017).
+
+For a pair A, B (centres c_A, c_B = c_A + d, rotations R_A, R_B) we look for the
+midway point x where both inside-outside functions are equal and their gradients
+anti-parallel:
+
+    grad h_A(x) + lambda grad h_B(x) = 0,    h_A(x) - h_B(x) = 0,    lambda > 0,
+
+with h(X) = (f(X) + 1)^(1/n1) (see shapes/superquadric.py). Newton's method on
+these four equations (lengths scaled by the mean radius), warm-started from the
+pair's previous midway point, with a step limit and an iteration cap. The normal
+is n = grad h_A / |grad h_A| (from A towards B). The surface points of A and B on
+the line x + t n are found by 1-D Newton on h(x + t n) = 1; the overlap is
+t_A - t_B (> 0 in contact, < 0 apart, as needed for the van der Waals force),
+the contact point (or midway point when apart) is their mean.
+
+Tests before Newton: bounding spheres, then oriented bounding boxes (separating
+axes), both widened by the interaction range. A pair that fails to converge falls
+back to the support-function estimate along the centre line, which is finite
+for every input.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem.contact.geometry_sphere import ContactGeometry
+from jaxdem.shapes.superquadric import (inside_outside, inside_outside_gradient, inside_outside_hessian,
+                                        support_point)
+
+MAX_ITERATIONS = 30
+TOLERANCE = 1e-11  # on the scaled residual
+MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
+SURFACE_ITERATIONS = 6
+FAR = -1.0
+
+
+def quaternion_to_matrix(q):
+    """Rotation matrix (..., 3, 3) of unit quaternions (w, x, y, z), body -> lab."""
+    w, x, y, z = (q[..., k] for k in range(4))
+    return jnp.stack([
+        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
+def _mv(R, v):
+    return jnp.einsum("...ij,...j->...i", R, v)
+
+
+def _mtv(R, v):
+    return jnp.einsum("...ji,...j->...i", R, v)
+
+
+def _h(x, centre, R, shape):
+    return inside_outside(_mtv(R, x - centre), shape)
+
+
+def _g(x, centre, R, shape):
+    return _mv(R, inside_outside_gradient(_mtv(R, x - centre), shape))
+
+
+def _H(x, centre, R, shape):
+    Hb = inside_outside_hessian(_mtv(R, x - centre), shape)
+    return jnp.einsum("...ij,...jk,...lk->...il", R, Hb, R)
+
+
+def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
+    """Separating-axis test of two oriented boxes (centres 0 and d); True where they overlap
+    (after widening both by margin/2)."""
+    margin = jnp.asarray(margin)[..., None]
+    half_A = half_A + 0.5 * margin
+    half_B = half_B + 0.5 * margin
+    axes = [R_A[..., :, k] for k in range(3)] + [R_B[..., :, k] for k in range(3)]
+    for ka in range(3):
+        for kb in range(3):
+            axes.append(jnp.cross(R_A[..., :, ka], R_B[..., :, kb]))
+    sep = jnp.zeros(d.shape[:-1], bool)
+    for ax in axes:
+        norm = jnp.linalg.norm(ax, axis=-1)
+        ok = norm > 1e-9
+        u = ax / jnp.where(ok, norm, 1.0)[..., None]
+        ra = jnp.sum(half_A * jnp.abs(jnp.einsum("...ij,...i->...j", R_A, u)), -1)
+        rb = jnp.sum(half_B * jnp.abs(jnp.einsum("...ij,...i->...j", R_B, u)), -1)
+        sep = sep | (ok & (jnp.abs(jnp.sum(d * u, -1)) > ra + rb))
+    return ~sep
+
+
+def _support_fallback(d, R_A, shape_A, R_B, shape_B):
+    """Overlap of the two support extents along the centre line (finite for every input)."""
+    dist = jnp.linalg.norm(d, axis=-1)
+    n = d / jnp.maximum(dist, 1e-300)[..., None]
+    ext_A = jnp.sum(_mv(R_A, support_point(_mtv(R_A, n), shape_A)) * n, -1)
+    ext_B = jnp.sum(_mv(R_B, support_point(_mtv(R_B, -n), shape_B)) * (-n), -1)
+    overlap = ext_A + ext_B - dist
+    x_mid = (ext_A - 0.5 * overlap)[..., None] * n
+    return overlap, n, x_mid
+
+
+def _surface_parameter(x, n, centre, R, shape, t0):
+    """t with h(x + t n) = 1 by 1-D Newton from t0."""
+    def body(_, t):
+        p = x + t[..., None] * n
+        slope = jnp.sum(_g(p, centre, R, shape) * n, -1)
+        slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
+        return t - (_h(p, centre, R, shape) - 1.0) / slope
+    return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
+
+
+def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None):
+    """Geometry of pairs of superquadrics.
+
+    d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
+    (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
+    contact [m] (D_max with vdW); warm: (P, 4) previous midway point relative to A
+    [m] and lambda (lambda <= 0: no warm start); mask: pairs to consider (others FAR).
+    Returns (ContactGeometry, new warm (P, 4), converged (P,), iterations (P,)).
+    """
+    R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
+    dist = jnp.linalg.norm(d, axis=-1)
+    near = dist < bound_A + bound_B + reach
+    if mask is not None:
+        near = near & mask
+    near = near & obb_overlap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3], reach)
+    L = 0.5 * (bound_A + bound_B)  # length scale
+    sA = shape_A.at[..., :3].divide(L[..., None])
+    sB = shape_B.at[..., :3].divide(L[..., None])
+    dB = d / L[..., None]
+    zero = jnp.zeros_like(dB)
+
+    # start: previous midway point, else the point dividing the centre line by the bounding radii
+    has_warm = warm[..., 3] > 0
+    x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
+    x0 = jnp.where(has_warm[..., None], warm[..., :3] / L[..., None], x_cold)
+    gA0, gB0 = _g(x0, zero, R_A, sA), _g(x0, dB, R_B, sB)
+    lam_cold = jnp.linalg.norm(gA0, axis=-1) / jnp.maximum(jnp.linalg.norm(gB0, axis=-1), 1e-300)
+    lam0 = jnp.where(has_warm, warm[..., 3], lam_cold)
+
+    def residual(x, lam):
+        gA, gB = _g(x, zero, R_A, sA), _g(x, dB, R_B, sB)
+        r1 = gA + lam[..., None] * gB
+        r2 = _h(x, zero, R_A, sA) - _h(x, dB, R_B, sB)
+        scale = jnp.linalg.norm(gA, axis=-1)
+        return r1, r2, gA, gB, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
+
+    def cond(c):
+        x, lam, it, done, iters = c
+        return (it < MAX_ITERATIONS) & jnp.any(~done)
+
+    def body(c):
+        x, lam, it, done, iters = c
+        r1, r2, gA, gB, err = residual(x, lam)
+        now = done | (err < TOLERANCE) | ~near
+        HA, HB = _H(x, zero, R_A, sA), _H(x, dB, R_B, sB)
+        top = jnp.concatenate([HA + lam[..., None, None] * HB, gB[..., :, None]], -1)
+        bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
+        J = jnp.concatenate([top, bottom], -2)
+        rhs = -jnp.concatenate([r1, r2[..., None]], -1)
+        step = jnp.linalg.solve(J + 1e-14 * jnp.eye(4), rhs[..., None])[..., 0]
+        dx, dl = step[..., :3], step[..., 3]
+        size = jnp.linalg.norm(dx, axis=-1)
+        scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
+        ok = jnp.all(jnp.isfinite(step), -1) & ~now
+        x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
+        lam_new = lam + scale * dl
+        lam_new = jnp.where(lam_new > 0, lam_new, 0.5 * lam)
+        lam_new = jnp.where(ok, lam_new, lam)
+        return x_new, lam_new, it + 1, now, iters + (~now).astype(jnp.int32)
+
+    init = (x0, lam0, jnp.asarray(0), ~near, jnp.zeros(dist.shape, jnp.int32))
+    x, lam, _, _, iters = jax.lax.while_loop(cond, body, init)
+    *_, gA, gB, err = residual(x, lam)
+    converged = (err < 1e3 * TOLERANCE) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
+
+    n = gA / jnp.maximum(jnp.linalg.norm(gA, axis=-1), 1e-300)[..., None]
+    t0A = (1.0 - _h(x, zero, R_A, sA)) / jnp.sum(gA * n, -1)
+    t0B = (1.0 - _h(x, dB, R_B, sB)) / jnp.minimum(jnp.sum(gB * n, -1), -1e-12)
+    tA = _surface_parameter(x, n, zero, R_A, sA, t0A)
+    tB = _surface_parameter(x, n, dB, R_B, sB, t0B)
+    overlap = (tA - tB) * L
+    contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
+    good = converged & jnp.isfinite(overlap) & jnp.all(jnp.isfinite(contact_point), -1)
+
+    fb_overlap, fb_n, fb_x = _support_fallback(d, R_A, shape_A, R_B, shape_B)
+    overlap = jnp.where(good, overlap, fb_overlap)
+    n = jnp.where(good[..., None], n, fb_n)
+    contact_point = jnp.where(good[..., None], contact_point, fb_x)
+    overlap = jnp.where(near, overlap, FAR)
+    new_warm = jnp.concatenate([x * L[..., None], jnp.where(good & near, lam, 0.0)[..., None]], -1)
+    geom = ContactGeometry(overlap=overlap, normal=n, arm_i=contact_point, arm_j=contact_point - d)
+    return geom, new_warm, good | ~near, iters
+
+
+def superquadric_plate(position, q, shape, z_plate, facing_up):
+    """A superquadric against a horizontal plate, in closed form (the deepest point).
+
+    facing_up=True: bottom plate (normal (0, 0, -1)); False: top plate ((0, 0, +1)).
+    """
+    R = quaternion_to_matrix(q)
+    nz = -1.0 if facing_up else 1.0
+    n_lab = jnp.zeros(position.shape).at[..., 2].set(nz)
+    tip = _mv(R, support_point(_mtv(R, n_lab), shape))  # farthest surface point towards the plate
+    z_tip = position[..., 2] + tip[..., 2]
+    overlap = (z_plate - z_tip) if facing_up else (z_tip - z_plate)
+    arm = tip - (0.5 * overlap)[..., None] * n_lab
+    return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))

@@ -1,0 +1,200 @@
+"""Superquadric shape, midway-point contact, rigid-body rotation (issue 4)."""
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from helpers import build, build_superquadrics, kinetic_energy, run_until
+from jaxdem._pytree import replace
+from jaxdem.contact.force_model import ForceModel
+from jaxdem.contact.geometry_superquadric import quaternion_to_matrix, superquadric_pair
+from jaxdem.domain import Domain
+from jaxdem.forces import compute_forces, make_params
+from jaxdem.materials import Material
+from jaxdem.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume, support_point,
+                                        volume_equivalent_radius)
+from jaxdem.state import make_spheres, make_superquadrics, random_orientations
+
+A = 1.5e-6
+CUBE = jnp.array([A, A, A, 8.0, 8.0])
+RB = float(bounding_radius(A, A, A, 8.0, 8.0))
+pair = jax.jit(superquadric_pair)
+
+
+def _cubes(d, qa=None, qb=None, shape=CUBE, warm=None):
+    d = jnp.atleast_2d(jnp.asarray(d, float))
+    p = d.shape[0]
+    ident = jnp.tile(jnp.array([1.0, 0, 0, 0]), (p, 1))
+    qa = ident if qa is None else jnp.atleast_2d(qa)
+    qb = ident if qb is None else jnp.atleast_2d(qb)
+    sh = jnp.tile(shape, (p, 1))
+    rb = jnp.full(p, float(bounding_radius(*shape)))
+    return pair(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 4)) if warm is None else warm)
+
+
+def _axis_angle(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return jnp.asarray(np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis]))
+
+
+def test_paper_cube_volume_radius_and_inertia():
+    # the paper's values to the digits it gives (1.82 um, DESIGN.md: 2.26 um)
+    assert float(volume_equivalent_radius(*CUBE)) == pytest.approx(1.82e-6, abs=0.005e-6)
+    assert RB == pytest.approx(2.26e-6, abs=0.005e-6)
+    # n = 2 is the ellipsoid: V = 4/3 pi abc, I_xx = m (b^2 + c^2) / 5
+    V = float(superquadric_volume(1.0, 2.0, 3.0, 2.0, 2.0))
+    assert V == pytest.approx(4 / 3 * math.pi * 6)
+    np.testing.assert_allclose(superquadric_inertia(1.0, 2.0, 3.0, 2.0, 2.0, 1.0), V * np.array([13, 10, 5]) / 5)
+    # n -> large is the box: I = m (2a)^2 (1 + 1) / 12 for a cube of edge 2
+    np.testing.assert_allclose(superquadric_inertia(1.0, 1.0, 1.0, 200.0, 200.0, 1.0), 8 * 8 / 12, rtol=0.02)
+
+
+def test_sphere_shaped_superquadric_equals_sphere_path():
+    rng = np.random.default_rng(0)
+    r = 1.82e-6
+    n = 40
+    dom = Domain(lx=30e-6, ly=30e-6, z_bottom=0.0, z_top=30e-6)
+    pos = rng.uniform(3e-6, 27e-6, (n, 3))
+    pos[1::2] = pos[::2] + rng.normal(size=(n // 2, 3)) / np.sqrt(3) * (2 * r - 1e-7)  # pairs near contact
+    pos[:, 2] = np.clip(pos[:, 2], r - 3e-8, 30e-6 - r)
+    vel = rng.normal(0, 0.1, (n, 3))
+    mat = Material(surface_energy=0.004)
+    params = make_params(mat, 2e-9, gravity=(0, 0, -9.81))
+    sph = make_spheres(pos, r, mat.density, velocity=vel)
+    sq = make_superquadrics(pos, [r, r, r, 2.0, 2.0], mat.density, velocity=vel, orientation=random_orientations(n, rng))
+    sq = replace(sq, angular_velocity=jnp.asarray(rng.normal(0, 1e4, (n, 3))))
+    sph = replace(sph, angular_velocity=sq.angular_velocity)
+    i, j = np.triu_indices(n, 1)
+    out = []
+    for p, flag in ((sph, False), (sq, True)):
+        fr = compute_forces(dom, ForceModel("jkr+vdw"), p, jnp.asarray(i), jnp.asarray(j), jnp.zeros((len(i), 3)),
+                            jnp.zeros((n, 2, 3)), params, params.dt, superquadric=flag, reach=1e-6)
+        out.append(fr)
+    assert int(out[0].contacts) > 3 and int(out[1].newton_failures) == 0
+    scale = float(jnp.max(jnp.abs(out[0].force)))
+    np.testing.assert_allclose(out[1].force, out[0].force, rtol=1e-8, atol=1e-8 * scale)
+    np.testing.assert_allclose(out[1].torque, out[0].torque, rtol=1e-8, atol=1e-8 * scale * r)
+    np.testing.assert_allclose(float(out[1].max_overlap_ratio), float(out[0].max_overlap_ratio), rtol=1e-8)
+
+
+@pytest.mark.parametrize("gap", [-5e-8, -1e-8, 1e-9, 2e-7])
+def test_cubes_face_to_face(gap):
+    g, _, conv, _ = _cubes([[2 * A + gap, 0.0, 0.0]])
+    assert bool(conv[0])
+    assert float(g.overlap[0]) == pytest.approx(-gap, rel=1e-6, abs=1e-15)
+    np.testing.assert_allclose(g.normal[0], [1, 0, 0], atol=1e-9)
+
+
+def test_swap_flips_normal_and_rotation_keeps_overlap():
+    rng = np.random.default_rng(1)
+    qa, qb = jnp.asarray(random_orientations(50, rng)), jnp.asarray(random_orientations(50, rng))
+    n = rng.normal(size=(50, 3))
+    d = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True) * 2.0 * A)
+    g, _, c1, _ = _cubes(d, qa, qb)
+    g_sw, _, c2, _ = _cubes(-d, qb, qa)
+    ok = np.asarray(c1 & c2 & (g.overlap > -1e-6))
+    assert ok.sum() > 40
+    np.testing.assert_allclose(np.asarray(g_sw.overlap)[ok], np.asarray(g.overlap)[ok], rtol=1e-7, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(g_sw.normal)[ok], -np.asarray(g.normal)[ok], atol=1e-6)
+    rot = _axis_angle([0.3, -0.2, 0.9], 1.1)
+    Rm = quaternion_to_matrix(rot)
+    from jaxdem.integrate import quaternion_multiply
+    g_rot, _, c3, _ = _cubes(d @ Rm.T, quaternion_multiply(rot, qa), quaternion_multiply(rot, qb))
+    np.testing.assert_allclose(np.asarray(g_rot.overlap)[ok], np.asarray(g.overlap)[ok], rtol=1e-7, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(g_rot.normal)[ok], np.asarray(g.normal @ Rm.T)[ok], atol=1e-6)
+
+
+def test_edge_and_corner_against_a_face():
+    # B along +x, rotated so that an edge (45 deg about z) or a corner points at A's +x face
+    edge = _axis_angle([0, 0, 1], math.pi / 4)
+    corner = jnp.asarray([0.88807383, 0.0, 0.32505758, -0.32505758])  # (1,1,1) diagonal -> -x
+    for qb, least in ((edge, 1.25 * A), (corner, 1.45 * A)):  # extents of a sharp cube: 1.41 a, 1.73 a
+        Rm = np.asarray(quaternion_to_matrix(qb))
+        ext = float(np.dot(Rm @ np.asarray(support_point(jnp.asarray(Rm.T @ [-1.0, 0, 0]), CUBE)), [-1.0, 0, 0]))
+        d = [[A + ext - 2e-8, 0.0, 0.0]]
+        g, _, conv, _ = _cubes(d, qb=qb)
+        assert bool(conv[0])
+        np.testing.assert_allclose(g.normal[0], [1, 0, 0], atol=1e-3)
+        assert float(g.overlap[0]) == pytest.approx(2e-8, rel=0.05)
+        assert ext > least  # it really is an edge / a corner pointing at the face
+
+
+def test_midway_point_solves_converge_for_random_pairs_near_contact():
+    rng = np.random.default_rng(2)
+    p = 100_000
+    qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
+    n = rng.normal(size=(p, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    sh = jnp.tile(CUBE, (p, 1))
+    Ra, Rb = quaternion_to_matrix(qa), quaternion_to_matrix(qb)
+    ext_a = jnp.sum(jnp.einsum("pij,pj->pi", Ra, support_point(jnp.einsum("pji,pj->pi", Ra, n), sh)) * n, 1)
+    ext_b = -jnp.sum(jnp.einsum("pij,pj->pi", Rb, support_point(jnp.einsum("pji,pj->pi", Rb, -n), sh)) * n, 1)
+    target = rng.uniform(-1e-6, 0.1 * A, p)  # centre-line overlap: 1 um apart to 10 % of a
+    d = jnp.asarray(n) * (ext_a + ext_b - target)[:, None]
+    g, warm, conv, iters = _cubes(d, qa, qb)
+    assert float(jnp.mean(conv)) >= 0.999
+    assert bool(jnp.all(jnp.isfinite(g.overlap))) and bool(jnp.all(jnp.isfinite(g.normal)))
+    # warm start after a small motion: one to three iterations for most pairs
+    g2, _, conv2, iters2 = _cubes(d * (1 + 1e-4), qa, qb, warm=warm)
+    assert float(jnp.mean(conv2)) >= 0.999
+    near = np.asarray(g2.overlap) > -1.0
+    assert np.mean(np.asarray(iters2)[near] <= 3) > 0.9
+
+
+def test_torque_free_asymmetric_body_conserves_energy_and_angular_momentum():
+    q = np.array([[0.8, 0.2, -0.4, 0.4]])
+    q /= np.linalg.norm(q)
+    sim, params, s = build_superquadrics([[20e-6, 20e-6, 20e-6]], [1.0e-6, 1.5e-6, 2.2e-6, 4.0, 3.0], orientations=q,
+                                         model="hertz", dt=5e-8)
+    s = replace(s, particles=replace(s.particles, angular_velocity=jnp.asarray([[3000.0, -5000.0, 8000.0]])))
+
+    def ang_mom(s):
+        p = s.particles
+        R = quaternion_to_matrix(p.orientation[0])
+        return np.asarray(R @ (p.inertia[0] * (R.T @ p.angular_velocity[0])))
+
+    e0, l0 = kinetic_energy(s), ang_mom(s)
+    s = run_until(sim, params, s, 100_000, chunk=20_000)
+    assert kinetic_energy(s) == pytest.approx(e0, rel=1e-6)
+    np.testing.assert_allclose(ang_mom(s), l0, rtol=0, atol=1e-6 * np.linalg.norm(l0))
+    assert float(jnp.linalg.norm(s.particles.orientation[0])) == pytest.approx(1.0, abs=1e-12)
+
+
+def _upright(q):
+    """Largest |cos| between a body axis and the vertical (1: a face is down)."""
+    return float(jnp.max(jnp.abs(quaternion_to_matrix(q)[2, :])))
+
+
+def test_dropped_cube_comes_to_rest_face_down_at_height_a():
+    th = 0.1
+    q = [[math.cos(th / 2), math.sin(th / 2), 0.0, 0.0]]
+    sim, params, s = build_superquadrics([[20e-6, 20e-6, 1.02 * A * (math.cos(th) + math.sin(th))]], CUBE,
+                                         orientations=q, model="hertz",
+                                         material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
+                                         gravity=(0, 0, -9.81))
+    s = run_until(sim, params, s, 100_000, chunk=20_000)
+    weight_scale = float(s.particles.mass[0]) * 9.81 * A  # tipping over an edge costs 0.41 of this
+    for _ in range(3):  # at rest: stays face-down at height a over the last 40 000 steps
+        s = run_until(sim, params, s, 20_000, chunk=20_000)
+        p = s.particles
+        assert float(p.position[0, 2]) == pytest.approx(A, rel=0.01)
+        assert _upright(p.orientation[0]) > math.cos(math.radians(2))
+        assert kinetic_energy(s) < 1e-2 * weight_scale
+
+
+def test_cube_balanced_on_an_edge_topples_onto_a_face():
+    th = math.pi / 4 + 0.05  # an edge down, slightly off balance
+    q = [[math.cos(th / 2), math.sin(th / 2), 0.0, 0.0]]
+    R0 = np.asarray(quaternion_to_matrix(jnp.asarray(q[0])))
+    tip = float(-np.asarray(support_point(jnp.asarray(R0.T @ [0, 0, -1.0]), CUBE)) @ R0[2])  # centre height on the edge
+    sim, params, s = build_superquadrics([[20e-6, 20e-6, tip]], CUBE, orientations=q, model="hertz",
+                                         material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
+                                         gravity=(0, 0, -9.81))
+    assert _upright(s.particles.orientation[0]) < 0.75  # starts on the edge
+    s = run_until(sim, params, s, 160_000, chunk=20_000)
+    # it fell onto a face (edge-balanced the centre sits at 1.30 a); the rocking that remains
+    # decays slowly because the rounded face rolls (no rolling resistance, as in the paper)
+    assert _upright(s.particles.orientation[0]) > math.cos(math.radians(15))
+    assert float(s.particles.position[0, 2]) < 1.15 * A
