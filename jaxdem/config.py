@@ -88,8 +88,13 @@ SCHEMA = {
         "d_max": Key(float, 1e-6, "van der Waals cut-off distance D_max", _positive, "m"),
     },
     "particles": {
-        "shape": Key(str, "sphere", "particle shape", _one_of(("sphere",))),
-        "radius": Key(float, 1.82e-6, "sphere radius (volume-equivalent radius)", _positive, "m"),
+        "shape": Key(str, "sphere", "particle shape", _one_of(("sphere", "superquadric"))),
+        "radius": Key(float, 1.82e-6, "sphere radius (spheres only)", _positive, "m"),
+        "a": Key(float, 1.5e-6, "superquadric half-axis along body x (paper: 1.5e-6)", _positive, "m"),
+        "b": Key(float, 1.5e-6, "superquadric half-axis along body y", _positive, "m"),
+        "c": Key(float, 1.5e-6, "superquadric half-axis along body z", _positive, "m"),
+        "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4)", _in(2, 100, lo_open=False)),
+        "n2": Key(float, 8.0, "superquadric blockiness n2 (x-y)", _in(2, 100, lo_open=False)),
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
     "domain": {
@@ -174,9 +179,19 @@ def validate(raw: dict) -> dict:
     return case
 
 
+def particle_radii(case):
+    """(volume-equivalent radius, bounding radius, half size 'a' for the profile slabs) [m]."""
+    p = case["particles"]
+    if p["shape"] == "sphere":
+        return p["radius"], p["radius"], p["radius"]
+    from jaxdem.shapes.superquadric import bounding_radius, volume_equivalent_radius
+    args = (p["a"], p["b"], p["c"], p["n1"], p["n2"])
+    return float(volume_equivalent_radius(*args)), float(bounding_radius(*args)), max(p["a"], p["b"], p["c"])
+
+
 def _cross_checks(case):
     m, p, d, ins = case["material"], case["particles"], case["domain"], case["insertion"]
-    r = p["radius"]
+    r = particle_radii(case)[1]  # the bounding radius sets the reach
     if m["d_max"] <= m["d_min"]:
         raise ConfigError(f"[material] d_max = {m['d_max']!r} is not allowed: must be > d_min = {m['d_min']!r}")
     reach = 2 * r + (m["d_max"] if case["force_model"]["model"] == "jkr+vdw" else 0.0)
@@ -205,7 +220,7 @@ def _cross_checks(case):
 def rayleigh_time_of(case):
     from jaxdem.materials import rayleigh_time
     m = case["material"]
-    return rayleigh_time(case["particles"]["radius"], m["density"], m["youngs_modulus"], m["poisson_ratio"])
+    return rayleigh_time(particle_radii(case)[0], m["density"], m["youngs_modulus"], m["poisson_ratio"])
 
 
 def time_step_of(case):

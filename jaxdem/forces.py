@@ -46,6 +46,7 @@ class ForceResult:
     midway: jnp.ndarray  # (P, 4) superquadric midway points (warm starts) [m] and lambda
     newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
     newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
+    newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
 
 
 def _pair_properties(mat: Material, mi, mj, r_i, r_j, m_i, m_j):
@@ -99,7 +100,7 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     j = jnp.where(valid, pair_j, 0)
     d = domain.displacement(p.position[i], p.position[j])
     geom = sphere_sphere(d, p.radius[i], p.radius[j])
-    n_iter, n_fail = jnp.asarray(0), jnp.asarray(0)
+    n_iter, n_fail, n_solved = jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)
     if midway is None:
         midway = jnp.zeros(pair_i.shape + (4,))
     if superquadric:
@@ -110,8 +111,10 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
             p.bounding_radius[j], reach, midway, mask=need)
         geom = _select(both_spheres, geom, gq)
         n_iter, n_fail = jnp.sum(iters), jnp.sum(need & ~converged)
-    geom = type(geom)(overlap=jnp.where(valid, geom.overlap, FAR), normal=geom.normal,
-                      arm_i=geom.arm_i, arm_j=geom.arm_j)
+        n_solved = jnp.sum(need & (gq.overlap > 0.5 * FAR))
+    vm = valid[:, None]
+    geom = type(geom)(overlap=jnp.where(valid, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
+                      arm_i=jnp.where(vm, geom.arm_i, 0.0), arm_j=jnp.where(vm, geom.arm_j, 0.0))
     v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
     v_j = _velocity_at(p.velocity[j], p.angular_velocity[j], geom.arm_j)
     props = _pair_properties(params.material, p.material_id[i], p.material_id[j], p.radius[i], p.radius[j],
@@ -154,7 +157,7 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     return ForceResult(force=force, torque=torque, tangential=jnp.where(valid[:, None], pf.history, 0.0),
                        wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
                        max_overlap_ratio=max_ratio, max_overlap_particle=culprit, midway=midway,
-                       newton_iterations=n_iter, newton_failures=n_fail)
+                       newton_iterations=n_iter, newton_failures=n_fail, newton_pairs=n_solved)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:

@@ -14,7 +14,7 @@ import jax
 import numpy as np
 
 import jaxdem
-from jaxdem.config import time_step_of, to_toml
+from jaxdem.config import particle_radii, time_step_of, to_toml
 from jaxdem.contact.force_model import ForceModel
 from jaxdem.domain import Domain
 from jaxdem.forces import make_params
@@ -23,7 +23,7 @@ from jaxdem.io import RunWriter, kinetic_energy, read_checkpoint, write_checkpoi
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
                               hertz_contact_time, pull_off_force, rayleigh_time, sphere_mass)
 from jaxdem.simulate import Simulation, SimulationFailure
-from jaxdem.state import make_spheres
+from jaxdem.state import make_spheres, make_superquadrics, random_orientations
 
 
 def material_of(case) -> Material:
@@ -36,11 +36,12 @@ def domain_of(case) -> Domain:
 
 
 def simulation_of(case) -> Simulation:
-    r = case["particles"]["radius"]
+    r, r_bound, _ = particle_radii(case)
     return Simulation(domain_of(case), ForceModel(case["force_model"]["model"], case["force_model"]["damping_stiffness"]),
-                      max_radius=r, d_max=case["material"]["d_max"], skin=case["neighbors"]["skin"] * r,
+                      max_radius=r_bound, d_max=case["material"]["d_max"], skin=case["neighbors"]["skin"] * r,
                       max_overlap_fraction=case["run"]["max_overlap_fraction"],
-                      capacity_factor=case["neighbors"]["capacity_factor"])
+                      capacity_factor=case["neighbors"]["capacity_factor"],
+                      superquadric=case["particles"]["shape"] == "superquadric")
 
 
 def params_of(case):
@@ -59,16 +60,21 @@ def initial_particles(case):
     ins, p = case["insertion"], case["particles"]
     dom = domain_of(case)
     z_max = dom.z_top if ins["z_max"] < 0 else ins["z_max"]
-    pos = random_positions(dom, p["count"], p["radius"], ins["z_min"], z_max, rng)
+    r, r_bound, _ = particle_radii(case)
+    # superquadrics: no overlap of their bounding spheres (conservative), random orientations
+    pos = random_positions(dom, p["count"], r_bound, ins["z_min"], z_max, rng)
     vel = at_once_velocities(p["count"], ins["v_ad"], ins["v_vf"], rng)
-    return make_spheres(pos, p["radius"], case["material"]["density"], velocity=vel)
+    if p["shape"] == "sphere":
+        return make_spheres(pos, r, case["material"]["density"], velocity=vel)
+    return make_superquadrics(pos, [p["a"], p["b"], p["c"], p["n1"], p["n2"]], case["material"]["density"],
+                              velocity=vel, orientation=random_orientations(p["count"], rng))
 
 
 def derived_quantities(case) -> dict:
     """What `jaxdem info` prints: masses, reduced quantities, forces, time step, cost."""
     m, p = case["material"], case["particles"]
-    r = p["radius"]
-    mass = float(sphere_mass(r, m["density"]))
+    r, r_bound, _ = particle_radii(case)
+    mass = float(sphere_mass(r, m["density"]))  # the volume-equivalent sphere has the particle's volume
     E_eff = float(effective_youngs_modulus(m["youngs_modulus"], m["poisson_ratio"], m["youngs_modulus"],
                                            m["poisson_ratio"]))
     r_eff = float(effective_radius(r, r))
@@ -83,6 +89,7 @@ def derived_quantities(case) -> dict:
     return {
         "particle mass [kg]": mass,
         "volume-equivalent radius [m]": r,
+        "bounding radius [m]": r_bound,
         "R* particle-particle [m]": r_eff,
         "E* particle-particle [Pa]": E_eff,
         "m* particle-particle [kg]": float(effective_mass(mass, mass)),
@@ -172,10 +179,11 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True, log=
 def summarize(case, state, dt, wall, steps_run, sim_obj) -> dict:
     from jaxdem.analysis import bed_average, bed_height, packing_profile
     p = state.particles
-    r = case["particles"]["radius"]
+    half = particle_radii(case)[2]
     d = case["domain"]
     h = bed_height(p.position, p.radius, p.active)
-    z, phi = packing_profile(p.position, p.radius, d["lx"], d["ly"], 4 * r, 0.0, h, p.active)
+    # slabs of 2 x (2a) (paper §4.1.1); superquadrics: volume-equivalent spheres (exact volume)
+    z, phi = packing_profile(p.position, p.radius, d["lx"], d["ly"], 4 * half, 0.0, h, p.active)
     n = int(np.sum(np.asarray(p.active)))
     return {
         "name": case["run"]["name"], "jaxdem_version": jaxdem.__version__,
@@ -185,5 +193,6 @@ def summarize(case, state, dt, wall, steps_run, sim_obj) -> dict:
         "max_overlap_ratio": float(state.max_overlap_ratio), "bed_height_m": h,
         "bed_packing_fraction": bed_average(z, phi, h), "neighbour_builds": int(state.neighbors.n_builds),
         "neighbour_reallocations": sim_obj.n_reallocations, "wall_time_s": wall,
+        "shape": case["particles"]["shape"],
         "particle_steps_per_s": n * steps_run / max(wall, 1e-9),
     }

@@ -75,7 +75,7 @@ class Simulation:
         n = particles.position.shape[0]
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
                        midway=jnp.zeros((nbrs.capacity, 4)), newton_iterations=jnp.asarray(0),
-                       newton_failures=jnp.asarray(0),
+                       newton_failures=jnp.asarray(0), newton_pairs=jnp.asarray(0),
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),

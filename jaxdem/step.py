@@ -22,7 +22,7 @@ STATUS_NEIGHBOR_OVERFLOW = 1
 STATUS_NON_FINITE = 2
 STATUS_OVERLAP = 3
 STATUS_TEXT = {STATUS_OK: "ok", STATUS_NEIGHBOR_OVERFLOW: "neighbour list overflow",
-               STATUS_NON_FINITE: "non-finite position, velocity or force",
+               STATUS_NON_FINITE: "non-finite position, velocity, orientation, force or torque",
                STATUS_OVERLAP: "overlap beyond the allowed fraction of the radius"}
 
 
@@ -42,6 +42,7 @@ class SimState:
     failed_particle: jnp.ndarray  # () int64, -1 if none
     newton_iterations: jnp.ndarray  # () midway-point iterations summed over pairs, last step
     newton_failures: jnp.ndarray  # () pairs whose midway solve fell back, last step
+    newton_pairs: jnp.ndarray  # () pairs that went through the midway solve, last step
 
 
 def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0):
@@ -76,7 +77,8 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
             w = half_kick_rotation_isotropic(w, fr.torque, p.inertia, dt, p.active)
         new_p = replace(moved, velocity=v, angular_velocity=w, force=fr.force, torque=fr.torque)
         bad = ~(jnp.all(jnp.isfinite(x), axis=1) & jnp.all(jnp.isfinite(v), axis=1)
-                & jnp.all(jnp.isfinite(fr.force), axis=1)) & p.active
+                & jnp.all(jnp.isfinite(fr.force), axis=1) & jnp.all(jnp.isfinite(fr.torque), axis=1)
+                & jnp.all(jnp.isfinite(q), axis=1) & jnp.all(jnp.isfinite(w), axis=1)) & p.active
         max_ratio = fr.max_overlap_ratio
         status = jnp.where(nbrs.did_overflow, STATUS_NEIGHBOR_OVERFLOW,
                            jnp.where(jnp.any(bad), STATUS_NON_FINITE,
@@ -86,7 +88,7 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
         return SimState(
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, midway=fr.midway,
             wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
-            newton_failures=fr.newton_failures,
+            newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs,
             step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
             max_overlap_ratio=max_ratio, status=status.astype(jnp.int32),
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))

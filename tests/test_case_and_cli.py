@@ -107,3 +107,23 @@ def test_blow_up_stops_with_step_particle_and_checkpoint(tmp_path, capsys):
     state, attrs = read_checkpoint(str(ck))
     assert int(state.step) < int(attrs["failed_step"])
     assert np.all(np.isfinite(np.asarray(state.particles.position)))
+
+
+def test_superquadric_case_runs_a_cube_pour(tmp_path):
+    c = case("particles.shape=\"superquadric\"", "particles.count=20", "run.duration=9.3e-6",
+             "insertion.z_min=5e-6")
+    s = run_case(c, str(tmp_path / "cubes"), make_figures=False)
+    assert s["shape"] == "superquadric" and s["particles"] == 20
+    state, _ = read_checkpoint(str(tmp_path / "cubes" / "checkpoint.h5"))
+    p = state.particles
+    np.testing.assert_allclose(np.asarray(p.shape)[:, 3:], 8.0)
+    assert np.all(np.abs(np.linalg.norm(np.asarray(p.orientation), axis=1) - 1) < 1e-12)
+    assert float(np.asarray(p.radius)[0]) == pytest.approx(1.8228e-6, rel=1e-4)  # volume-equivalent
+    assert int(state.newton_failures) == 0
+
+
+def test_superquadric_keys_are_validated():
+    with pytest.raises(ConfigError, match=r"n1 = 1.5"):
+        case("particles.shape=\"superquadric\"", "particles.n1=1.5")
+    with pytest.raises(ConfigError, match=r"shape = 'cube'"):
+        case("particles.shape=\"cube\"")

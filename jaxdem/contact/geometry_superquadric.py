@@ -29,9 +29,9 @@ from jaxdem.shapes.superquadric import (inside_outside, inside_outside_gradient,
                                         support_point)
 
 MAX_ITERATIONS = 30
-TOLERANCE = 1e-11  # on the scaled residual
+TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
-SURFACE_ITERATIONS = 6
+SURFACE_ITERATIONS = 3
 FAR = -1.0
 
 
@@ -181,11 +181,15 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
     good = converged & jnp.isfinite(overlap) & jnp.all(jnp.isfinite(contact_point), -1)
 
-    fb_overlap, fb_n, fb_x = _support_fallback(d, R_A, shape_A, R_B, shape_B)
+    fb_overlap, fb_n, fb_x = jax.lax.cond(  # rare: only pay for the fallback when a pair needs it
+        jnp.any(~good & near), lambda: _support_fallback(d, R_A, shape_A, R_B, shape_B),
+        lambda: (overlap, n, contact_point))
     overlap = jnp.where(good, overlap, fb_overlap)
     n = jnp.where(good[..., None], n, fb_n)
     contact_point = jnp.where(good[..., None], contact_point, fb_x)
     overlap = jnp.where(near, overlap, FAR)
+    n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
+    contact_point = jnp.where(near[..., None], contact_point, 0.0)
     new_warm = jnp.concatenate([x * L[..., None], jnp.where(good & near, lam, 0.0)[..., None]], -1)
     geom = ContactGeometry(overlap=overlap, normal=n, arm_i=contact_point, arm_j=contact_point - d)
     return geom, new_warm, good | ~near, iters

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.special import gammaln
 
-TINY = 1e-150  # floor for |x| in powers |x|^(n-2): finite values and derivatives at x = 0
+TINY = 1e-100  # floor for |x| in powers |x|^(n-2): finite values and derivatives at x = 0
 
 
 def _beta(x, y):
@@ -61,28 +61,37 @@ def _safe_abs(x):
     return jnp.maximum(jnp.abs(x), TINY)
 
 
+def _powers(X, shape):
+    """Shared powers: |x/a|^n2, |y/b|^n2, |z/c|^n1 from one log each (pow is the costly op)."""
+    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
+    xa, yb, zc = X[..., 0] / a, X[..., 1] / b, X[..., 2] / c
+    px, py, pz = _safe_abs(xa), _safe_abs(yb), _safe_abs(zc)
+    # |x/a|^(n2-2) etc. (no division: derivatives stay finite at x = 0)
+    qx, qy, qz = jnp.exp((n2 - 2.0) * jnp.log(px)), jnp.exp((n2 - 2.0) * jnp.log(py)), jnp.exp((n1 - 2.0) * jnp.log(pz))
+    return (a, b, c, n1, n2), (xa, yb, zc), (qx, qy, qz), (qx * px * px, qy * py * py, qz * pz * pz)
+
+
 def inside_outside(X, shape):
     """h(X) = (f(X) + 1)^(1/n1) [-] for body-frame points X (..., 3); shape = (a, b, c, n1, n2)."""
-    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
-    u = _safe_abs(X[..., 0] / a) ** n2 + _safe_abs(X[..., 1] / b) ** n2
-    w = u ** (n1 / n2) + _safe_abs(X[..., 2] / c) ** n1
-    return w ** (1.0 / n1)
+    (a, b, c, n1, n2), _, _, (ex, ey, ez) = _powers(X, shape)
+    u = ex + ey
+    w = jnp.exp((n1 / n2) * jnp.log(u)) + ez
+    return jnp.exp(jnp.log(w) / n1)
 
 
 def inside_outside_gradient(X, shape):
     """dh/dX (..., 3) in closed form: with u = |x/a|^n2 + |y/b|^n2, w = u^(n1/n2) + |z/c|^n1,
     dh/dx = w^(1/n1 - 1) u^(n1/n2 - 1) sgn(x)|x/a|^(n2-1) / a (same for y with b) and
     dh/dz = w^(1/n1 - 1) sgn(z)|z/c|^(n1-1) / c."""
-    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
-    xa, yb, zc = X[..., 0] / a, X[..., 1] / b, X[..., 2] / c
-    px, py, pz = _safe_abs(xa), _safe_abs(yb), _safe_abs(zc)
-    u = px**n2 + py**n2
-    w = u ** (n1 / n2) + pz**n1
-    s = w ** (1.0 / n1 - 1.0)
-    g_xy = s * u ** (n1 / n2 - 1.0)
-    gx = g_xy * xa * px ** (n2 - 2.0) / a
-    gy = g_xy * yb * py ** (n2 - 2.0) / b
-    gz = s * zc * pz ** (n1 - 2.0) / c
+    (a, b, c, n1, n2), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers(X, shape)
+    log_u = jnp.log(ex + ey)
+    w = jnp.exp((n1 / n2) * log_u) + ez
+    log_w = jnp.log(w)
+    s = jnp.exp((1.0 / n1 - 1.0) * log_w)  # w^(1/n1 - 1)
+    g_xy = s * jnp.exp((n1 / n2 - 1.0) * log_u)
+    gx = g_xy * xa * qx / a  # sgn(x)|x/a|^(n2-1) = (x/a)|x/a|^(n2-2)
+    gy = g_xy * yb * qy / b
+    gz = s * zc * qz / c
     return jnp.stack([gx, gy, gz], axis=-1)
 
 

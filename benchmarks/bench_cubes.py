@@ -1,0 +1,89 @@
+"""Cost of the paper's cubes against spheres of the same volume-equivalent radius (issue 4).
+
+Work: N superquadric cubes (a = b = c = 1.5 um, n1 = n2 = 8) or N spheres (r = 1.8228 um,
+the cubes' volume-equivalent radius), JKR + vdW, gamma = 0.004 J/m^2, the same centres
+(random, bounding spheres not overlapping, volume fraction 0.15), random orientations,
+random velocities sigma 0.3 m/s, fully periodic box, dt = 0.2 Rayleigh time, neighbour
+rebuilds included, compile excluded, median of repeats. Reports particle-steps/s, the
+cube/sphere cost ratio and the mean midway-point Newton iterations per pair per step.
+
+    python benchmarks/bench_cubes.py [--sizes 4000 32000] [--steps 100] [--repeats 3]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import jax
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+import jaxdem  # noqa: E402,F401
+from jaxdem.contact.force_model import ForceModel  # noqa: E402
+from jaxdem.domain import Domain  # noqa: E402
+from jaxdem.forces import make_params  # noqa: E402
+from jaxdem.insertion import random_positions  # noqa: E402
+from jaxdem.materials import Material, rayleigh_time  # noqa: E402
+from jaxdem.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
+from jaxdem.simulate import Simulation  # noqa: E402
+from jaxdem.state import make_spheres, make_superquadrics, random_orientations  # noqa: E402
+
+A = 1.5e-6
+CUBE = (A, A, A, 8.0, 8.0)
+R_EQ = float(volume_equivalent_radius(*CUBE))
+R_B = float(bounding_radius(*CUBE))
+MAT = Material(surface_energy=0.004)
+DT = 0.2 * rayleigh_time(R_EQ, MAT.density, MAT.youngs_modulus, MAT.poisson_ratio)
+PHI = 0.15
+
+
+def run(n, cubes, steps, repeats, seed=0):
+    L = (n * 4 / 3 * np.pi * R_EQ**3 / PHI) ** (1 / 3)
+    dom = Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
+    rng = np.random.default_rng(seed)
+    pos = random_positions(dom, n, R_B, 0.0, L, rng)
+    vel = rng.normal(0.0, 0.3, (n, 3))
+    vel -= vel.mean(axis=0)
+    q = random_orientations(n, rng)
+    if cubes:
+        ps = make_superquadrics(pos, CUBE, MAT.density, velocity=vel, orientation=q)
+    else:
+        ps = make_spheres(pos, R_EQ, MAT.density, velocity=vel)
+    sim = Simulation(dom, ForceModel("jkr+vdw"), R_B if cubes else R_EQ, MAT.d_max, skin=0.4 * R_EQ,
+                     superquadric=cubes)
+    params = make_params(MAT, DT, gravity=(0, 0, 0))
+    s = sim.initial_state(ps, params)
+    s = jax.block_until_ready(sim.advance(s, params, steps))
+    times, its, pairs = [], [], []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        s = jax.block_until_ready(sim.advance(s, params, steps))
+        times.append(time.perf_counter() - t)
+        its.append(int(s.newton_iterations))
+        pairs.append(max(int(s.newton_pairs), 1))
+    return n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n, int(s.newton_failures)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[4000, 32000])
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
+          f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
+    print("| N | spheres [p-steps/s] | cubes [p-steps/s] | cube / sphere cost | Newton iterations per pair per step "
+          "(last step) | contacts/particle (cubes) | fallbacks |")
+    print("|---|---|---|---|---|---|---|")
+    for n in args.sizes:
+        steps = args.steps if n <= 8000 else max(10, args.steps // 4)
+        sph, _, _, _ = run(n, False, steps, args.repeats)
+        cub, iters, z, fails = run(n, True, steps, args.repeats)
+        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {iters:.2f} | {z:.2f} | {fails} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
