@@ -15,12 +15,13 @@ import jax.numpy as jnp
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.contact.force_model import ForceModel, PairProperties, pair_force
 from jaxdem.contact.geometry_sphere import ContactGeometry, sphere_plate, sphere_sphere
-from jaxdem.contact.geometry_superquadric import superquadric_pair, superquadric_plate
+from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair, superquadric_plate
 from jaxdem.domain import Domain
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
                               effective_youngs_modulus)
 
 FAR = -1.0  # overlap [m] given to empty neighbour slots: far outside every range
+NEWTON_COLD_PER_STEP = 8  # midway-point iterations per step for a pair without a warm start
 
 
 @pytree_dataclass
@@ -43,7 +44,7 @@ class ForceResult:
     wall_contacts: jnp.ndarray  # ()
     max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
     max_overlap_particle: jnp.ndarray  # () a particle of that contact
-    midway: jnp.ndarray  # (P, 4) superquadric midway points (warm starts) [m] and lambda
+    midway: jnp.ndarray  # (P, 7) superquadric midway-point warm starts (see geometry_superquadric)
     newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
     newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
     newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
@@ -102,13 +103,13 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     geom = sphere_sphere(d, p.radius[i], p.radius[j])
     n_iter, n_fail, n_solved = jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)
     if midway is None:
-        midway = jnp.zeros(pair_i.shape + (4,))
+        midway = jnp.zeros(pair_i.shape + (MIDWAY_STATE,))
     if superquadric:
         both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
         need = valid & ~both_spheres
         gq, midway, converged, iters = superquadric_pair(
             d, p.orientation[i], p.shape[i], p.bounding_radius[i], p.orientation[j], p.shape[j],
-            p.bounding_radius[j], reach, midway, mask=need)
+            p.bounding_radius[j], reach, midway, mask=need, max_iterations=NEWTON_COLD_PER_STEP)
         geom = _select(both_spheres, geom, gq)
         n_iter, n_fail = jnp.sum(iters), jnp.sum(need & ~converged)
         n_solved = jnp.sum(need & (gq.overlap > 0.5 * FAR))

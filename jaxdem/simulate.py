@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import replace
 from jaxdem.contact.force_model import ForceModel, interaction_range
+from jaxdem.contact.geometry_superquadric import MIDWAY_STATE
 from jaxdem.domain import Domain
 from jaxdem.forces import Params, compute_forces
 from jaxdem.neighbors import NeighborList, neighbor_list, remap_pair_history
@@ -74,7 +75,7 @@ class Simulation:
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
         n = particles.position.shape[0]
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
-                       midway=jnp.zeros((nbrs.capacity, 4)), newton_iterations=jnp.asarray(0),
+                       midway=jnp.zeros((nbrs.capacity, MIDWAY_STATE)), newton_iterations=jnp.asarray(0),
                        newton_failures=jnp.asarray(0), newton_pairs=jnp.asarray(0),
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),

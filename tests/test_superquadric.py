@@ -31,7 +31,7 @@ def _cubes(d, qa=None, qb=None, shape=CUBE, warm=None):
     qb = ident if qb is None else jnp.atleast_2d(qb)
     sh = jnp.tile(shape, (p, 1))
     rb = jnp.full(p, float(bounding_radius(*shape)))
-    return pair(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 4)) if warm is None else warm)
+    return pair(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)) if warm is None else warm)
 
 
 def _axis_angle(axis, angle):

@@ -8,7 +8,8 @@ anti-parallel:
 
 with h(X) = (f(X) + 1)^(1/n1) (see shapes/superquadric.py). Newton's method on
 these four equations (lengths scaled by the mean radius), warm-started from the
-pair's previous midway point, with a step limit and an iteration cap. The normal
+pair's previous midway point, with a step limit and an iteration cap (a few
+iterations per step once warm: the solve goes on converging over the steps). The normal
 is n = grad h_A / |grad h_A| (from A towards B). The surface points of A and B on
 the line x + t n are found by 1-D Newton on h(x + t n) = 1; the overlap is
 t_A - t_B (> 0 in contact, < 0 apart, as needed for the van der Waals force),
@@ -28,11 +29,14 @@ from jaxdem.contact.geometry_sphere import ContactGeometry
 from jaxdem.shapes.superquadric import (inside_outside, inside_outside_gradient, inside_outside_hessian,
                                         support_point)
 
-MAX_ITERATIONS = 30
+MAX_ITERATIONS = 30  # for a pair without a warm start
+MAX_ITERATIONS_WARM = 3  # per step for a warm-started pair; it goes on converging next step
 TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
+ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
 SURFACE_ITERATIONS = 3
 FAR = -1.0
+MIDWAY_STATE = 7  # per-pair warm start: midway point in A's body frame (3), lambda, d (3)
 
 
 def quaternion_to_matrix(q):
@@ -107,14 +111,18 @@ def _surface_parameter(x, n, centre, R, shape, t0):
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
 
 
-def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None):
+def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
+                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
     (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
-    contact [m] (D_max with vdW); warm: (P, 4) previous midway point relative to A
-    [m] and lambda (lambda <= 0: no warm start); mask: pairs to consider (others FAR).
-    Returns (ContactGeometry, new warm (P, 4), converged (P,), iterations (P,)).
+    contact [m] (D_max with vdW); warm: (P, 7) previous midway point relative to A in A's
+    body frame [m], lambda (<= 0: no warm start) and the d it was found for;
+    mask: pairs to consider (others FAR). max_iterations(_warm): Newton iterations allowed
+    this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
+    the next call's warm start and uses the support fallback meanwhile.
+    Returns (ContactGeometry, new warm (P, 7), converged (P,), iterations (P,)).
     """
     R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
     dist = jnp.linalg.norm(d, axis=-1)
@@ -129,9 +137,12 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     zero = jnp.zeros_like(dB)
 
     # start: previous midway point, else the point dividing the centre line by the bounding radii
+    # warm start: the previous midway point, carried in A's body frame (so it turns with A)
+    # and moved by half the change of the centre-to-centre vector since then
     has_warm = warm[..., 3] > 0
     x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
-    x0 = jnp.where(has_warm[..., None], warm[..., :3] / L[..., None], x_cold)
+    x_prev = (_mv(R_A, warm[..., :3]) + 0.5 * (d - warm[..., 4:7])) / L[..., None]
+    x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
     gA0, gB0 = _g(x0, zero, R_A, sA), _g(x0, dB, R_B, sB)
     lam_cold = jnp.linalg.norm(gA0, axis=-1) / jnp.maximum(jnp.linalg.norm(gB0, axis=-1), 1e-300)
     lam0 = jnp.where(has_warm, warm[..., 3], lam_cold)
@@ -143,14 +154,16 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         scale = jnp.linalg.norm(gA, axis=-1)
         return r1, r2, gA, gB, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
 
+    cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
+
     def cond(c):
         x, lam, it, done, iters = c
-        return (it < MAX_ITERATIONS) & jnp.any(~done)
+        return (it < max(max_iterations, max_iterations_warm)) & jnp.any(~done)
 
     def body(c):
         x, lam, it, done, iters = c
         r1, r2, gA, gB, err = residual(x, lam)
-        now = done | (err < TOLERANCE) | ~near
+        now = done | (err < TOLERANCE) | ~near | (iters >= cap)
         HA, HB = _H(x, zero, R_A, sA), _H(x, dB, R_B, sB)
         top = jnp.concatenate([HA + lam[..., None, None] * HB, gB[..., :, None]], -1)
         bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
@@ -170,7 +183,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     init = (x0, lam0, jnp.asarray(0), ~near, jnp.zeros(dist.shape, jnp.int32))
     x, lam, _, _, iters = jax.lax.while_loop(cond, body, init)
     *_, gA, gB, err = residual(x, lam)
-    converged = (err < 1e3 * TOLERANCE) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
+    converged = (err < ACCEPT) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
 
     n = gA / jnp.maximum(jnp.linalg.norm(gA, axis=-1), 1e-300)[..., None]
     t0A = (1.0 - _h(x, zero, R_A, sA)) / jnp.sum(gA * n, -1)
@@ -190,7 +203,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     overlap = jnp.where(near, overlap, FAR)
     n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
     contact_point = jnp.where(near[..., None], contact_point, 0.0)
-    new_warm = jnp.concatenate([x * L[..., None], jnp.where(good & near, lam, 0.0)[..., None]], -1)
+    keep = near & jnp.all(jnp.isfinite(x), -1) & (lam > 0) & (err < 1.0)  # worth continuing next step
+    new_warm = jnp.concatenate([_mtv(R_A, x * L[..., None]), jnp.where(keep, lam, 0.0)[..., None], d], -1)
     geom = ContactGeometry(overlap=overlap, normal=n, arm_i=contact_point, arm_j=contact_point - d)
     return geom, new_warm, good | ~near, iters
 
