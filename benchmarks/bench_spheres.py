@@ -61,7 +61,7 @@ def bench_jaxdem(dom, pos, vel, steps, repeats):
         s = jax.block_until_ready(sim.advance(s, params, steps))
         times.append(time.perf_counter() - t)
     builds = (int(s.neighbors.n_builds) - builds0) / (repeats * steps)
-    return len(pos) * steps / np.median(times), 2 * int(s.contacts) / len(pos), builds, s.neighbors.max_neighbors
+    return len(pos) * steps / np.median(times), 2 * int(s.contacts) / len(pos), builds, s.neighbors.capacity
 
 
 def bench_jax_md(dom, pos, vel, steps, repeats):
