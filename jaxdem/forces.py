@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.contact.force_model import ForceModel, PairProperties, pair_force
 from jaxdem.contact.geometry_sphere import ContactGeometry, sphere_plate, sphere_sphere
-from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair, superquadric_plate
+from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, broad_phase, superquadric_pair, superquadric_plate
 from jaxdem.domain import Domain
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
                               effective_youngs_modulus)
@@ -48,6 +48,8 @@ class ForceResult:
     newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
     newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
     newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
+    near_pairs: jnp.ndarray  # () superquadric pairs that passed the broad phase
+    near_overflow: jnp.ndarray  # () bool, more of them than near_capacity
 
 
 def _pair_properties(mat: Material, mi, mj, r_i, r_j, m_i, m_j):
@@ -86,13 +88,17 @@ def _select(mask, a: ContactGeometry, b: ContactGeometry) -> ContactGeometry:
 
 
 def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j, tangential, wall_tangential,
-                   params: Params, dt, midway=None, superquadric=False, reach=0.0) -> ForceResult:
+                   params: Params, dt, midway=None, superquadric=False, reach=0.0,
+                   near_capacity=0) -> ForceResult:
     """Forces [N] and torques [N m] on all particles; updated tangential histories.
 
     pair_i, pair_j: the half pair list (padded with N). ``dt`` advances the
     tangential springs (pass 0 to evaluate without advancing them).
     superquadric (static): use the midway-point geometry for pairs that are not two
     spheres (``midway`` holds their warm starts); reach: range beyond contact [m].
+    near_capacity (static): when > 0, the pairs that pass the broad phase are compacted
+    into a buffer of this size before the midway-point solve (``near_overflow`` if it is
+    too small; the host then grows it).
     """
     p = particles
     n = p.position.shape[0]
@@ -102,16 +108,36 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     d = domain.displacement(p.position[i], p.position[j])
     geom = sphere_sphere(d, p.radius[i], p.radius[j])
     n_iter, n_fail, n_solved = jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)
+    n_near, near_overflow = jnp.asarray(0), jnp.asarray(False)
     if midway is None:
         midway = jnp.zeros(pair_i.shape + (MIDWAY_STATE,))
     if superquadric:
         both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
         need = valid & ~both_spheres
-        gq, midway, converged, iters = superquadric_pair(
-            d, p.orientation[i], p.shape[i], p.bounding_radius[i], p.orientation[j], p.shape[j],
-            p.bounding_radius[j], reach, midway, mask=need, max_iterations=NEWTON_COLD_PER_STEP)
+        near = need & broad_phase(d, p.orientation[i], p.shape[i], p.bounding_radius[i], p.orientation[j],
+                                  p.shape[j], p.bounding_radius[j], reach)
+        n_near = jnp.sum(near)
+        npair = pair_i.shape[0]
+        if near_capacity:
+            sel = jnp.nonzero(near, size=near_capacity, fill_value=npair)[0]
+            near_overflow = n_near > near_capacity
+        else:
+            sel = jnp.arange(npair)
+            near_overflow = jnp.asarray(False)
+        ok = sel < npair
+        k = jnp.where(ok, sel, 0)
+        ik, jk = i[k], j[k]
+        gq, mid_k, conv_k, iters = superquadric_pair(
+            d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
+            p.bounding_radius[jk], reach, midway[k], mask=ok & near[k], max_iterations=NEWTON_COLD_PER_STEP)
+        put = lambda full, part: full.at[sel].set(part, mode="drop")  # noqa: E731
+        gq = ContactGeometry(overlap=put(jnp.full((npair,), FAR), gq.overlap),
+                             normal=put(jnp.zeros((npair, 3)), gq.normal),
+                             arm_i=put(jnp.zeros((npair, 3)), gq.arm_i), arm_j=put(jnp.zeros((npair, 3)), gq.arm_j))
+        midway = put(jnp.zeros_like(midway), mid_k)
+        converged = put(jnp.ones((npair,), bool), conv_k)
         geom = _select(both_spheres, geom, gq)
-        n_iter, n_fail = jnp.sum(iters), jnp.sum(need & ~converged)
+        n_iter, n_fail = jnp.sum(jnp.where(ok, iters, 0)), jnp.sum(need & ~converged)
         n_solved = jnp.sum(need & (gq.overlap > 0.5 * FAR))
     vm = valid[:, None]
     geom = type(geom)(overlap=jnp.where(valid, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
@@ -158,7 +184,8 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     return ForceResult(force=force, torque=torque, tangential=jnp.where(valid[:, None], pf.history, 0.0),
                        wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
                        max_overlap_ratio=max_ratio, max_overlap_particle=culprit, midway=midway,
-                       newton_iterations=n_iter, newton_failures=n_fail, newton_pairs=n_solved)
+                       newton_iterations=n_iter, newton_failures=n_fail, newton_pairs=n_solved,
+                       near_pairs=n_near, near_overflow=near_overflow)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:

@@ -31,7 +31,7 @@ from jaxdem._pytree import pytree_dataclass
 from jaxdem.domain import Domain
 
 
-@pytree_dataclass(static=("capacity", "cell_capacity"))
+@pytree_dataclass(static=("capacity", "cell_capacity", "near_capacity"))
 class NeighborList:
     i: jax.Array  # (capacity,) int32, first particle of each pair, padded with N
     j: jax.Array  # (capacity,) int32, second particle (j > i), padded with N
@@ -42,6 +42,7 @@ class NeighborList:
     n_builds: jax.Array  # () int, builds since allocation
     capacity: int
     cell_capacity: int
+    near_capacity: int = 0  # superquadric pairs passing the broad phase solved per step (0: all listed)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -61,7 +61,7 @@ class Simulation:
         self._build = jax.jit(self.neighbor_fns.build, static_argnums=(2, 3))
         self._forces = jax.jit(lambda p, pi, pj, t, wt, mid, prm: compute_forces(
             self.domain, self.model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), midway=mid,
-            superquadric=self.superquadric, reach=reach))
+            superquadric=self.superquadric, reach=reach))  # all listed pairs: measures the near count
         self.n_reallocations = 0
 
     # -- state -----------------------------------------------------------------
@@ -76,20 +76,25 @@ class Simulation:
         n = particles.position.shape[0]
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
                        midway=jnp.zeros((nbrs.capacity, MIDWAY_STATE)), newton_iterations=jnp.asarray(0),
-                       newton_failures=jnp.asarray(0), newton_pairs=jnp.asarray(0),
+                       newton_failures=jnp.asarray(0), newton_pairs=jnp.asarray(0), near_pairs=jnp.asarray(0),
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
         while bool(sim.neighbors.did_overflow):  # forces must never see a truncated list
             sim = self.reallocate(sim)
-        return self.refresh_forces(sim, params)
+        sim = self.refresh_forces(sim, params)
+        if self.superquadric:  # size the broad-phase buffer from what the first evaluation found
+            q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
+            sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
+        return sim
 
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
         """Recompute forces and torques at the current state without advancing the springs."""
         nb = sim.neighbors
         fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.midway, params)
         return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), midway=fr.midway,
+                       near_pairs=fr.near_pairs,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
     def reallocate(self, sim: SimState, grow=1.5, force_rebuild=False) -> SimState:
@@ -100,8 +105,11 @@ class Simulation:
         m = max(fresh.capacity, int(math.ceil(old.capacity * grow)) if not force_rebuild else 0)
         c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)) if not force_rebuild else 0)
         pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
+        near = 0 if not old.near_capacity else max(int(math.ceil(old.near_capacity * grow)),
+                                                    int(math.ceil(int(sim.near_pairs) * 1.25)) + 16)
         nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
-                            did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c)
+                            did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
+                            near_capacity=near)
         tang = remap_pair_history(old, nbrs, sim.tangential)
         mid = remap_pair_history(old, nbrs, sim.midway)
         self.n_reallocations += 1

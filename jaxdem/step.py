@@ -43,6 +43,7 @@ class SimState:
     newton_iterations: jnp.ndarray  # () midway-point iterations summed over pairs, last step
     newton_failures: jnp.ndarray  # () pairs whose midway solve fell back, last step
     newton_pairs: jnp.ndarray  # () pairs that went through the midway solve, last step
+    near_pairs: jnp.ndarray  # () superquadric pairs past the broad phase, last step
 
 
 def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0):
@@ -69,7 +70,8 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
             lambda: (sim.tangential, sim.midway))
         moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
         fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
-                            midway=mid, superquadric=superquadric, reach=reach)
+                            midway=mid, superquadric=superquadric, reach=reach,
+                            near_capacity=nbrs.near_capacity)
         v = half_kick(v, fr.force, p.mass, dt, p.active)
         if superquadric:
             w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)
@@ -80,7 +82,7 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
                 & jnp.all(jnp.isfinite(fr.force), axis=1) & jnp.all(jnp.isfinite(fr.torque), axis=1)
                 & jnp.all(jnp.isfinite(q), axis=1) & jnp.all(jnp.isfinite(w), axis=1)) & p.active
         max_ratio = fr.max_overlap_ratio
-        status = jnp.where(nbrs.did_overflow, STATUS_NEIGHBOR_OVERFLOW,
+        status = jnp.where(nbrs.did_overflow | fr.near_overflow, STATUS_NEIGHBOR_OVERFLOW,
                            jnp.where(jnp.any(bad), STATUS_NON_FINITE,
                                      jnp.where(max_ratio > max_overlap_fraction, STATUS_OVERLAP, STATUS_OK)))
         culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
@@ -88,7 +90,7 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
         return SimState(
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, midway=fr.midway,
             wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
-            newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs,
+            newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
             step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
             max_overlap_ratio=max_ratio, status=status.astype(jnp.int32),
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))

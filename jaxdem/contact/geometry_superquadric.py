@@ -111,6 +111,13 @@ def _surface_parameter(x, n, centre, R, shape, t0):
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
 
 
+def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
+    """Pairs whose bounding spheres and oriented bounding boxes (widened by reach) overlap."""
+    near = jnp.linalg.norm(d, axis=-1) < bound_A + bound_B + reach
+    return near & obb_overlap(d, quaternion_to_matrix(q_A), shape_A[..., :3], quaternion_to_matrix(q_B),
+                              shape_B[..., :3], reach)
+
+
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
                       max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM):
     """Geometry of pairs of superquadrics.
