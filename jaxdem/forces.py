@@ -21,7 +21,8 @@ from jaxdem.materials import (Material, effective_mass, effective_radius, effect
                               effective_youngs_modulus)
 
 FAR = -1.0  # overlap [m] given to empty neighbour slots: far outside every range
-NEWTON_COLD_PER_STEP = 8  # midway-point iterations per step for a pair without a warm start
+NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
+# near-contact cube pairs converge within 12, tests)
 
 
 @pytree_dataclass

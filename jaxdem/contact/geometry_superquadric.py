@@ -30,7 +30,7 @@ from jaxdem.shapes.superquadric import (inside_outside, inside_outside_gradient,
                                         support_point)
 
 MAX_ITERATIONS = 30  # for a pair without a warm start
-MAX_ITERATIONS_WARM = 3  # per step for a warm-started pair; it goes on converging next step
+MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on converging next step
 TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
 ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
