@@ -130,7 +130,8 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
         ik, jk = i[k], j[k]
         gq, mid_k, conv_k, iters = superquadric_pair(
             d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
-            p.bounding_radius[jk], reach, midway[k], mask=ok & near[k], max_iterations=NEWTON_COLD_PER_STEP)
+            p.bounding_radius[jk], reach, midway[k], mask=ok & near[k], max_iterations=NEWTON_COLD_PER_STEP,
+            screened=True)
         put = lambda full, part: full.at[sel].set(part, mode="drop")  # noqa: E731
         gq = ContactGeometry(overlap=put(jnp.full((npair,), FAR), gq.overlap),
                              normal=put(jnp.zeros((npair, 3)), gq.normal),

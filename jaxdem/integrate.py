@@ -9,6 +9,15 @@ For spheres I is isotropic and omega, T are in the lab frame.
 import jax.numpy as jnp
 
 
+def quaternion_to_matrix(q):
+    """Rotation matrix (..., 3, 3) of unit quaternions (w, x, y, z), body -> lab."""
+    w, x, y, z = (q[..., k] for k in range(4))
+    return jnp.stack([
+        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
 def quaternion_multiply(p, q):
     """Hamilton product p q of (w, x, y, z) quaternions."""
     pw, px, py, pz = jnp.moveaxis(p, -1, 0)

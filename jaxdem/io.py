@@ -39,7 +39,7 @@ def kinetic_energy(particles) -> float:
     act = np.asarray(p.active)
     m = np.asarray(p.mass)[act]
     tr = 0.5 * np.sum(m[:, None] * np.asarray(p.velocity)[act] ** 2)
-    from jaxdem.contact.geometry_superquadric import quaternion_to_matrix
+    from jaxdem.integrate import quaternion_to_matrix
     R = np.asarray(quaternion_to_matrix(p.orientation))[act]
     w_body = np.einsum("nji,nj->ni", R, np.asarray(p.angular_velocity)[act])  # principal axes
     rot = 0.5 * np.sum(np.asarray(p.inertia)[act] * w_body**2)

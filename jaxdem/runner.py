@@ -110,7 +110,7 @@ def derived_quantities(case) -> dict:
     }
 
 
-def run_case(case, out_dir, resume=False, progress=None, make_figures=True, log=print):
+def run_case(case, out_dir, resume=False, progress=None, make_figures=True):
     """Run a validated case into ``out_dir``; return the summary dict.
 
     resume=True continues from ``out_dir/checkpoint.h5`` bit for bit.

@@ -12,9 +12,8 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass, replace
 from jaxdem.forces import Params, compute_forces
-from jaxdem.contact.geometry_superquadric import quaternion_to_matrix
-from jaxdem.integrate import (drift, half_kick, half_kick_rigid, half_kick_rotation_isotropic, rotate_orientation,
-                              rotation_step_rigid)
+from jaxdem.integrate import (drift, half_kick, half_kick_rigid, half_kick_rotation_isotropic, quaternion_to_matrix,
+                              rotate_orientation, rotation_step_rigid)
 from jaxdem.neighbors import NeighborList, remap_pair_history
 
 STATUS_OK = 0

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxdem.contact.geometry_sphere import ContactGeometry
+from jaxdem.integrate import quaternion_to_matrix
 from jaxdem.shapes.superquadric import (inside_outside, inside_outside_gradient, inside_outside_hessian,
                                         support_point)
 
@@ -37,15 +38,6 @@ MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
 SURFACE_ITERATIONS = 3
 FAR = -1.0
 MIDWAY_STATE = 7  # per-pair warm start: midway point in A's body frame (3), lambda, d (3)
-
-
-def quaternion_to_matrix(q):
-    """Rotation matrix (..., 3, 3) of unit quaternions (w, x, y, z), body -> lab."""
-    w, x, y, z = (q[..., k] for k in range(4))
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
 def _mv(R, v):
@@ -119,7 +111,7 @@ def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
-                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM):
+                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, screened=False):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
@@ -128,15 +120,19 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     body frame [m], lambda (<= 0: no warm start) and the d it was found for;
     mask: pairs to consider (others FAR). max_iterations(_warm): Newton iterations allowed
     this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
-    the next call's warm start and uses the support fallback meanwhile.
+    the next call's warm start and uses the support fallback meanwhile. screened: the
+    caller already applied ``broad_phase`` (folded into mask), so it is not repeated.
     Returns (ContactGeometry, new warm (P, 7), converged (P,), iterations (P,)).
     """
     R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
     dist = jnp.linalg.norm(d, axis=-1)
-    near = dist < bound_A + bound_B + reach
-    if mask is not None:
-        near = near & mask
-    near = near & obb_overlap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3], reach)
+    if screened:
+        near = mask
+    else:
+        near = dist < bound_A + bound_B + reach
+        if mask is not None:
+            near = near & mask
+        near = near & obb_overlap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3], reach)
     L = 0.5 * (bound_A + bound_B)  # length scale
     sA = shape_A.at[..., :3].divide(L[..., None])
     sB = shape_B.at[..., :3].divide(L[..., None])
