@@ -97,13 +97,13 @@ class Simulation:
                        near_pairs=fr.near_pairs,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
-    def reallocate(self, sim: SimState, grow=1.5, force_rebuild=False) -> SimState:
+    def reallocate(self, sim: SimState, grow=1.5) -> SimState:
         """New neighbour list with larger capacities at the current positions; history carried over."""
         old: NeighborList = sim.neighbors
         p = sim.particles
         fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
-        m = max(fresh.capacity, int(math.ceil(old.capacity * grow)) if not force_rebuild else 0)
-        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)) if not force_rebuild else 0)
+        m = max(fresh.capacity, int(math.ceil(old.capacity * grow)))
+        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)))
         pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
         near = 0 if not old.near_capacity else max(int(math.ceil(old.near_capacity * grow)),
                                                     int(math.ceil(int(sim.near_pairs) * 1.25)) + 16)
