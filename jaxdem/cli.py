@@ -33,6 +33,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     from jaxdem.config import ConfigError, load_case, reference_markdown
+    from jaxdem.insertion import InsertionError
     from jaxdem.simulate import SimulationFailure
 
     try:
@@ -71,7 +72,7 @@ def main(argv=None):
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except SimulationFailure as exc:
+    except (SimulationFailure, InsertionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 3
     except FileNotFoundError as exc:

@@ -109,11 +109,28 @@ SCHEMA = {
                                  _one_of(DAMPING_STIFFNESS)),
     },
     "insertion": {
-        "kind": Key(str, "at_once", "insertion method", _one_of(("at_once",))),
-        "z_min": Key(float, 0.0, "bottom of the insertion region", _non_negative, "m"),
-        "z_max": Key(float, -1.0, "top of the insertion region (-1: the top plate)", None, "m"),
+        "kind": Key(str, "at_once", "insertion method: all particles at t = 0 in [z_min, z_max], or a stream "
+                    "from a factory region", _one_of(("at_once", "stream"))),
+        "z_min": Key(float, 0.0, "bottom of the at-once insertion region", _non_negative, "m"),
+        "z_max": Key(float, -1.0, "top of the at-once insertion region (-1: the top plate)", None, "m"),
         "v_ad": Key(float, 0.0, "average downward velocity (paper Eq. 15)", _non_negative, "m/s"),
         "v_vf": Key(float, 0.0, "vertical velocity fluctuation (paper Eq. 15)", _non_negative, "m/s"),
+        "factory_center": Key(float, -1.0, "stream: centre height of the factory region (-1: its top touches "
+                              "the top plate)", None, "m"),
+        "factory_height": Key(float, -1.0, "stream: height of the factory region (full cross-section; "
+                              "-1: 267 x 2a as in the paper, capped at lz)", None, "m"),
+        "mass_flow_rate": Key(float, 0.0, "stream: mass inserted per second", _non_negative, "kg/s"),
+        "interval": Key((str, float), "auto", 'stream: time between batches, rounded to whole chunks; "auto" = '
+                        "time to fall the factory height from v_ad", _dt, "s"),
+    },
+    "analysis": {
+        "bed_contact_tolerance": Key(float, 0.05, "bounding spheres closer than (1 + tol) x (r_i + r_j) are in "
+                                     "touch (bed = particles linked to the bottom plate through touches)",
+                                     _in(0, 1, lo_open=False)),
+        "falling_z_min": Key(float, -1.0, "bottom of the falling-particle window (-1: 1/3 of the way from "
+                             "the bed top to the factory; paper: 1 mm)", None, "m"),
+        "falling_z_max": Key(float, -1.0, "top of the falling-particle window (-1: 2/3 of the way; paper: 2 mm)",
+                             None, "m"),
     },
     "neighbors": {
         "skin": Key(float, 0.4, "Verlet skin as a fraction of the radius", _positive),
@@ -210,11 +227,66 @@ def _cross_checks(case):
     if not (0 <= ins["z_min"] < z_max <= d["lz"]):
         raise ConfigError(f"[insertion] z_min = {ins['z_min']!r}, z_max = {ins['z_max']!r} is not allowed: "
                           f"need 0 <= z_min < z_max <= lz = {d['lz']!r}")
+    if ins["kind"] == "stream":
+        _check_stream(case)
     if case["run"]["dt"] != "auto":
         t_r = rayleigh_time_of(case)
         if case["run"]["dt"] > 0.5 * t_r:
             raise ConfigError(f"[run] dt = {case['run']['dt']!r} is not allowed: above the stability limit "
                               f"0.5 x Rayleigh time = {0.5 * t_r:.4g} s")
+
+
+FACTORY_PACKING_LIMIT = 0.2  # solid fraction of one batch in the factory above which placement is refused
+
+
+def factory_of(case):
+    """(z_low, z_high) of the stream factory region [m], defaults resolved (paper: 267 x 2a, top at the lid)."""
+    d, ins = case["domain"], case["insertion"]
+    half = particle_radii(case)[2]
+    h = ins["factory_height"] if ins["factory_height"] > 0 else min(267 * 2 * half, d["lz"])
+    zc = ins["factory_center"] if ins["factory_center"] > 0 else d["lz"] - 0.5 * h
+    return zc - 0.5 * h, zc + 0.5 * h
+
+
+def particle_volume_of(case):
+    return 4.0 / 3.0 * math.pi * particle_radii(case)[0] ** 3
+
+
+def particle_mass_of(case):
+    return case["material"]["density"] * particle_volume_of(case)
+
+
+def stream_interval_of(case):
+    """(time between batches [s], chunks between batches): the requested or automatic interval
+    rounded to a whole number (>= 1) of chunks, since batches are inserted between chunks."""
+    from jaxdem.insertion import default_interval
+    ins = case["insertion"]
+    lo, hi = factory_of(case)
+    want = default_interval(hi - lo, ins["v_ad"], abs(case["domain"]["gravity"][2]) or 9.81) \
+        if ins["interval"] == "auto" else float(ins["interval"])
+    chunk_time = case["run"]["chunk_steps"] * time_step_of(case)
+    k = max(1, round(want / chunk_time))
+    return k * chunk_time, k
+
+
+def _check_stream(case):
+    d, ins = case["domain"], case["insertion"]
+    if ins["mass_flow_rate"] <= 0:
+        raise ConfigError(f"[insertion] mass_flow_rate = {ins['mass_flow_rate']!r} is not allowed: stream insertion "
+                          "needs a mass flow rate > 0 [kg/s]")
+    lo, hi = factory_of(case)
+    r_b = particle_radii(case)[1]
+    if lo < 0 or hi > d["lz"] * (1 + 1e-12) or hi - lo < 2 * r_b:
+        raise ConfigError(f"[insertion] factory_center = {ins['factory_center']!r}, factory_height = "
+                          f"{ins['factory_height']!r} is not allowed: the factory z in [{lo:.4g}, {hi:.4g}] m must lie "
+                          f"in [0, lz = {d['lz']!r}] and be at least one particle (2 r = {2 * r_b:.4g} m) high")
+    interval, _ = stream_interval_of(case)
+    per_batch = ins["mass_flow_rate"] * interval / particle_mass_of(case)
+    phi = per_batch * particle_volume_of(case) / (d["lx"] * d["ly"] * (hi - lo))
+    if phi > FACTORY_PACKING_LIMIT:
+        raise ConfigError(f"[insertion] interval = {ins['interval']!r} is not allowed: a batch every {interval:.4g} s "
+                          f"({per_batch:.0f} particles) fills the factory to {phi:.3f} > {FACTORY_PACKING_LIMIT}; "
+                          "use a shorter interval (or fewer chunk_steps), a taller factory or a lower mass flow rate")
 
 
 def rayleigh_time_of(case):

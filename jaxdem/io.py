@@ -5,8 +5,8 @@ Layout of ``run.h5``::
     attrs: case (TOML text), jaxdem_version, dt
     /timeseries/<name>      one row per chunk: step, time, kinetic_energy, contacts,
                             wall_contacts, max_overlap_ratio, n_active, n_builds
-    /snapshots/<k:06d>/     position, velocity, orientation, angular_velocity, radius,
-                            active (attrs step, time)
+    /snapshots/<k:012d>/    position, velocity, orientation, angular_velocity, radius,
+                            bounding_radius, shape (a, b, c, n1, n2), active (attrs step, time)
 
 ``checkpoint.h5`` holds the whole SimState bit for bit, so a restarted run
 continues exactly as if it had not stopped.
@@ -28,7 +28,8 @@ from jaxdem.step import SimState
 
 TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "max_overlap_ratio", "n_active",
               "n_builds")
-SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "active")
+SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "bounding_radius", "shape",
+                   "active")
 _CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList)}
 
 
@@ -89,7 +90,9 @@ class RunWriter:
                 del g[name]
             s = g.create_group(name)
             for k in SNAPSHOT_FIELDS:
-                s.create_dataset(k, data=np.asarray(getattr(p, k)), compression="gzip", compression_opts=1)
+                v = np.asarray(getattr(p, k))
+                v = v.astype(np.uint8) if v.dtype == bool else v  # plain integers: readable by ParaView
+                s.create_dataset(k, data=v, compression="gzip", compression_opts=1)
             s.attrs["step"] = int(sim.step)
             s.attrs["time"] = int(sim.step) * dt
 
@@ -137,6 +140,50 @@ def read_checkpoint(path):
         return _load_tree(f["state"]), dict(f.attrs)
 
 
+_XDMF_ATTRIBUTES = (("velocity", "Vector", 3), ("angular_velocity", "Vector", 3), ("orientation", "Matrix", 4),
+                    ("shape", "Matrix", 5), ("radius", "Scalar", 1), ("bounding_radius", "Scalar", 1),
+                    ("active", "Scalar", 1))
+
+
+def write_xdmf(run_dir) -> str:
+    """Write ``run.xdmf`` beside ``run.h5``: a temporal collection of the snapshots (XDMF 3,
+    Polyvertex), so ParaView opens the run. Attributes: velocity, angular_velocity,
+    orientation (quaternion w, x, y, z, body -> lab), shape (a, b, c, n1, n2; for
+    ParaView's superquadric glyph: scale a, b, c and roundness 2/n1, 2/n2), radius
+    (volume-equivalent), bounding_radius, active (1 = inserted)."""
+    h5 = os.path.join(run_dir, "run.h5")
+    grids = []
+    with h5py.File(h5, "r") as f:
+        for name in sorted(f["snapshots"]):
+            g = f["snapshots"][name]
+            n = g["position"].shape[0]
+            items = [f'   <Grid Name="step {name}" GridType="Uniform">',
+                     f'    <Time Value="{float(g.attrs["time"])!r}"/>',
+                     f'    <Topology TopologyType="Polyvertex" NumberOfElements="{n}"/>',
+                     '    <Geometry GeometryType="XYZ">',
+                     f'     <DataItem Dimensions="{n} 3" NumberType="Float" Precision="8" Format="HDF">'
+                     f'run.h5:/snapshots/{name}/position</DataItem>', '    </Geometry>']
+            for attr, kind, width in _XDMF_ATTRIBUTES:
+                if attr not in g:
+                    continue
+                ds = g[attr]
+                num, prec = ("Float", 8) if ds.dtype.kind == "f" else ("UInt" if ds.dtype.kind == "u" else "Int",
+                                                                        ds.dtype.itemsize)
+                dims = f"{n}" if width == 1 else f"{n} {width}"
+                items += [f'    <Attribute Name="{attr}" AttributeType="{kind}" Center="Node">',
+                          f'     <DataItem Dimensions="{dims}" NumberType="{num}" Precision="{prec}" Format="HDF">'
+                          f'run.h5:/snapshots/{name}/{attr}</DataItem>', '    </Attribute>']
+            items.append("   </Grid>")
+            grids.append("\n".join(items))
+    text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n <Domain>\n'
+            '  <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
+            + "\n".join(grids) + "\n  </Grid>\n </Domain>\n</Xdmf>\n")
+    path = os.path.join(run_dir, "run.xdmf")
+    with open(path, "w") as fh:
+        fh.write(text)
+    return path
+
+
 def write_summary(out_dir, summary: dict):
     path = os.path.join(out_dir, "summary.json")
     with open(path, "w") as fh:
@@ -160,6 +207,7 @@ class RunData:
         with h5py.File(self.path, "r") as f:
             g = f["snapshots"][self.snapshot_names[k]]
             out = {name: g[name][()] for name in g}
+            out["active"] = out["active"].astype(bool)
             out["step"], out["time"] = int(g.attrs["step"]), float(g.attrs["time"])
         return out
 

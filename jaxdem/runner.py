@@ -14,16 +14,17 @@ import jax
 import numpy as np
 
 import jaxdem
-from jaxdem.config import particle_radii, time_step_of, to_toml
+from jaxdem.config import (factory_of, particle_mass_of, particle_radii, particle_volume_of, stream_interval_of,
+                           time_step_of, to_toml)
 from jaxdem.contact.force_model import ForceModel
 from jaxdem.domain import Domain
 from jaxdem.forces import make_params
-from jaxdem.insertion import at_once_velocities, random_positions
+from jaxdem.insertion import Body, InsertionError, StreamInsertion, initial_velocities, place_particles
 from jaxdem.io import RunWriter, kinetic_energy, read_checkpoint, write_checkpoint, write_summary
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
                               hertz_contact_time, pull_off_force, rayleigh_time, sphere_mass)
 from jaxdem.simulate import Simulation, SimulationFailure
-from jaxdem.state import make_spheres, make_superquadrics, random_orientations
+from jaxdem.state import make_spheres, make_superquadrics
 
 
 def material_of(case) -> Material:
@@ -54,20 +55,89 @@ def steps_of(case):
     return max(1, math.ceil(case["run"]["duration"] / (dt * chunk))), chunk
 
 
-def initial_particles(case):
-    """At-once insertion: random overlap-free positions in the region, Eq. 15 velocities."""
-    rng = np.random.default_rng(case["run"]["seed"])
-    ins, p = case["insertion"], case["particles"]
-    dom = domain_of(case)
-    z_max = dom.z_top if ins["z_max"] < 0 else ins["z_max"]
-    r, r_bound, _ = particle_radii(case)
-    # superquadrics: no overlap of their bounding spheres (conservative), random orientations
-    pos = random_positions(dom, p["count"], r_bound, ins["z_min"], z_max, rng)
-    vel = at_once_velocities(p["count"], ins["v_ad"], ins["v_vf"], rng)
+def body_of(case) -> Body:
+    """Placement geometry of the case's particle: bounding radius and, for superquadrics, the box."""
+    p = case["particles"]
+    r_bound = particle_radii(case)[1]
+    return Body(r_bound) if p["shape"] == "sphere" else Body(r_bound, (p["a"], p["b"], p["c"]))
+
+
+def _make_particles(case, pos, vel=None, orientation=None, active=None):
+    p = case["particles"]
+    rho = case["material"]["density"]
     if p["shape"] == "sphere":
-        return make_spheres(pos, r, case["material"]["density"], velocity=vel)
-    return make_superquadrics(pos, [p["a"], p["b"], p["c"], p["n1"], p["n2"]], case["material"]["density"],
-                              velocity=vel, orientation=random_orientations(p["count"], rng))
+        return make_spheres(pos, p["radius"], rho, velocity=vel, active=active)
+    return make_superquadrics(pos, [p["a"], p["b"], p["c"], p["n1"], p["n2"]], rho, velocity=vel,
+                              orientation=orientation, active=active)
+
+
+def initial_particles(case):
+    """The particle state at t = 0.
+
+    at_once: random overlap-free positions (true shape) in [z_min, z_max], random
+    orientations, Eq. 15 velocities. stream: all ``count`` slots allocated and
+    inactive (parked in the factory); ``stream_of`` activates them batch by batch.
+    """
+    rng = np.random.default_rng(case["run"]["seed"])
+    ins, n = case["insertion"], case["particles"]["count"]
+    dom = domain_of(case)
+    if ins["kind"] == "stream":
+        lo, hi = factory_of(case)
+        pos = np.column_stack([np.full(n, 0.5 * dom.lx), np.full(n, 0.5 * dom.ly), np.full(n, 0.5 * (lo + hi))])
+        return _make_particles(case, pos, active=np.zeros(n, bool))
+    z_max = dom.z_top if ins["z_max"] < 0 else ins["z_max"]
+    pos, q = place_particles(dom, n, body_of(case), ins["z_min"], z_max, rng)
+    vel = initial_velocities(n, ins["v_ad"], ins["v_vf"], rng)
+    return _make_particles(case, pos, vel, q)
+
+
+def stream_of(case) -> StreamInsertion | None:
+    """The case's stream insertion (None for at-once insertion)."""
+    ins = case["insertion"]
+    if ins["kind"] != "stream":
+        return None
+    lo, hi = factory_of(case)
+    return StreamInsertion(domain_of(case), body_of(case), 0.5 * (lo + hi), hi - lo, ins["mass_flow_rate"],
+                           particle_mass_of(case), stream_interval_of(case)[0], case["particles"]["count"],
+                           ins["v_ad"], ins["v_vf"])
+
+
+def pair_capacity_of(case):
+    """Pair-list slots for a full dense bed of ``count`` particles (stream insertion allocates
+    once for the whole run): half the neighbours within the list reach at a solid fraction of 0.8."""
+    r = particle_radii(case)[0]
+    sim = simulation_of(case)
+    per_particle = 0.5 * 0.8 * ((sim.cutoff + sim.skin) / r) ** 3
+    return int(math.ceil(case["particles"]["count"] * per_particle * case["neighbors"]["capacity_factor"])) + 64
+
+
+def cell_capacity_of(case):
+    """Particles per neighbour cell (edge = list reach) in a bed at a solid fraction of 0.8."""
+    sim = simulation_of(case)
+    return int(math.ceil(0.8 * (sim.cutoff + sim.skin) ** 3 / particle_volume_of(case)
+                         * case["neighbors"]["capacity_factor"])) + 2
+
+
+def initial_state_of(case, sim_obj, params):
+    """SimState at t = 0; a stream run allocates its capacities once for the full bed."""
+    particles = initial_particles(case)
+    if case["insertion"]["kind"] != "stream":
+        return sim_obj.initial_state(particles, params)
+    n = case["particles"]["count"]
+    near = None if case["particles"]["shape"] == "sphere" else 2 * n + 16
+    return sim_obj.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
+                                 cell_capacity=cell_capacity_of(case), near_capacity=near)
+
+
+def insert_batch(state, stream, t, case, sim_obj, params):
+    """Activate the stream's particles due at time t [s] (deterministic per batch and seed)."""
+    k = int(round(t / stream.interval))
+    rng = np.random.default_rng([case["run"]["seed"], 1, k])
+    particles, added = stream.insert(state.particles, t, rng, gravity=case["domain"]["gravity"])
+    if not added:
+        return state
+    from jaxdem._pytree import replace
+    return replace(state, particles=particles)
 
 
 def derived_quantities(case) -> dict:
@@ -127,7 +197,9 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True):
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt!r}")
         state, _ = read_checkpoint(ckpt)
     else:
-        state = sim_obj.initial_state(initial_particles(case), params)
+        state = initial_state_of(case, sim_obj, params)
+    stream = stream_of(case)
+    batch_chunks = stream_interval_of(case)[1] if stream is not None else 0
     writer = RunWriter(out_dir, case_toml, dt, append=resume)
     done = int(state.step) // chunk
     snap_every = max(1, n_chunks // case["run"]["snapshots"]) if case["run"]["snapshots"] else None
@@ -144,6 +216,13 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True):
     steps_run = 0
     try:
         for k in range(done, n_chunks):
+            if stream is not None and k % batch_chunks == 0:
+                try:
+                    state = insert_batch(state, stream, k * chunk * dt, case, sim_obj, params)
+                except InsertionError as exc:
+                    path = write_checkpoint(os.path.join(out_dir, "checkpoint_failure.h5"), state, case_toml,
+                                            {"reason": str(exc)})
+                    raise InsertionError(f"{exc}; state before the batch written to {path}") from None
             try:
                 state = sim_obj.advance(state, params, chunk)
             except SimulationFailure as fail:
@@ -177,22 +256,25 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True):
 
 
 def summarize(case, state, dt, wall, steps_run, sim_obj) -> dict:
-    from jaxdem.analysis import bed_average, bed_height, packing_profile
+    """Summary of a finished run: counts, energies, the settled bed (``analysis.run_report``)."""
+    from jaxdem.analysis.run_report import snapshot_bed
     p = state.particles
-    half = particle_radii(case)[2]
-    d = case["domain"]
-    h = bed_height(p.position, p.radius, p.active)
-    # slabs of 2 x (2a) (paper §4.1.1); superquadrics: volume-equivalent spheres (exact volume)
-    z, phi = packing_profile(p.position, p.radius, d["lx"], d["ly"], 4 * half, 0.0, h, p.active)
+    snap = {k: np.asarray(getattr(p, k)) for k in ("position", "radius", "bounding_radius", "shape",
+                                                    "orientation", "active")}
+    bed = snapshot_bed(snap, case)
     n = int(np.sum(np.asarray(p.active)))
     return {
         "name": case["run"]["name"], "jaxdem_version": jaxdem.__version__,
         "steps": int(state.step), "time_s": int(state.step) * dt, "dt_s": dt, "particles": n,
+        "bed_particles": int(bed["mask"].sum()),
         "kinetic_energy_J": kinetic_energy(p), "contacts": int(state.contacts),
         "contacts_per_particle": 2 * int(state.contacts) / max(n, 1),
-        "max_overlap_ratio": float(state.max_overlap_ratio), "bed_height_m": h,
-        "bed_packing_fraction": bed_average(z, phi, h), "neighbour_builds": int(state.neighbors.n_builds),
+        "max_overlap_ratio": float(state.max_overlap_ratio), "bed_height_m": bed["height"],
+        "bed_packing_fraction": bed["average"],
+        "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
+        else float("nan"),
+        "neighbour_builds": int(state.neighbors.n_builds),
         "neighbour_reallocations": sim_obj.n_reallocations, "wall_time_s": wall,
-        "shape": case["particles"]["shape"],
+        "shape": case["particles"]["shape"], "insertion": case["insertion"]["kind"],
         "particle_steps_per_s": n * steps_run / max(wall, 1e-9),
     }

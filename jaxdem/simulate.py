@@ -65,11 +65,13 @@ class Simulation:
         self.n_reallocations = 0
 
     # -- state -----------------------------------------------------------------
-    def initial_state(self, particles, params: Params, pair_capacity=None, cell_capacity=None) -> SimState:
+    def initial_state(self, particles, params: Params, pair_capacity=None, cell_capacity=None,
+                      near_capacity=None) -> SimState:
         """Allocate the neighbour list and evaluate the forces at t = 0.
 
-        pair_capacity, cell_capacity: fixed capacities instead of measured ones
-        (too small ones overflow and are grown by ``advance``).
+        pair_capacity, cell_capacity, near_capacity (superquadric broad-phase buffer):
+        fixed capacities instead of measured ones (too small ones overflow and are
+        grown by ``advance``).
         """
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
@@ -86,6 +88,7 @@ class Simulation:
         sim = self.refresh_forces(sim, params)
         if self.superquadric:  # size the broad-phase buffer from what the first evaluation found
             q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
+            q = q if near_capacity is None else max(q, int(near_capacity))
             sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
         return sim
 

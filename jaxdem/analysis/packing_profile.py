@@ -1,7 +1,15 @@
-"""Packing-fraction profile over horizontal slabs (paper §4.1.1) and the bed average (§4.2.2)."""
+"""Packing-fraction profile over horizontal slabs (paper §4.1.1) and the bed average (§4.2.2).
+
+Each particle's volume is split among the slabs it spans: exactly for spheres
+(spherical caps), by a quadrature for superquadrics (a body-frame grid of
+points inside the surface, weighted so that they sum to the closed-form
+volume, rotated with the particle).
+"""
 from __future__ import annotations
 
 import numpy as np
+
+QUADRATURE_POINTS = 10  # per body axis for superquadrics (10^3 cells, those inside the surface kept)
 
 
 def _sphere_volume_below(t, r):
@@ -10,30 +18,85 @@ def _sphere_volume_below(t, r):
     return np.pi * (r + t) ** 2 * (2 * r - t) / 3.0
 
 
-def packing_profile(position, radius, lx, ly, slab_height, z_bottom=0.0, z_top=None, active=None):
-    """(slab centres [m], packing fraction per slab [-]).
+def superquadric_quadrature(shape, points=QUADRATURE_POINTS):
+    """(body-frame points (M, 3) [m], weights (M,) [m^3]) for one superquadric (a, b, c, n1, n2).
 
-    Each sphere's volume is split exactly among the slabs it spans (spherical
-    caps). The slabs cover the whole periodic cross-section lx x ly.
+    Cell centres of a points^3 grid over the bounding box, kept where the shape
+    function is <= 0; the weights are equal and sum to the closed-form volume.
     """
-    position = np.asarray(position)
+    from jaxdem.shapes.superquadric import superquadric_volume
+    a, b, c, n1, n2 = (float(v) for v in shape)
+    u = (np.arange(points) + 0.5) / points * 2.0 - 1.0
+    X, Y, Z = np.meshgrid(a * u, b * u, c * u, indexing="ij")
+    f = (np.abs(X / a) ** n2 + np.abs(Y / b) ** n2) ** (n1 / n2) + np.abs(Z / c) ** n1
+    inside = f <= 1.0
+    pts = np.column_stack([X[inside], Y[inside], Z[inside]])
+    vol = float(superquadric_volume(a, b, c, n1, n2))
+    return pts, np.full(len(pts), vol / len(pts))
+
+
+def _slab_edges(z_bottom, z_top, slab_height):
+    n = max(1, int(np.ceil((z_top - z_bottom) / slab_height - 1e-9)))
+    return z_bottom + slab_height * np.arange(n + 1)
+
+
+def volume_per_slab(position, radius, edges, shape=None, orientation=None):
+    """Solid volume of the particles in each slab between consecutive ``edges`` [m^3].
+
+    shape (N, 5) and orientation (N, 4) given: rows with n1 = n2 = 2 and a = b = c are
+    spheres (exact caps); the others use ``superquadric_quadrature``.
+    """
+    position = np.asarray(position, float)
+    radius = np.broadcast_to(np.asarray(radius, float), (len(position),))
+    vol = np.zeros(len(edges) - 1)
+    sphere = np.ones(len(position), bool)
+    if shape is not None:
+        shape = np.asarray(shape, float)
+        sphere = np.all(shape[:, 3:] == 2.0, axis=1) & np.all(shape[:, :3] == shape[:, :1], axis=1)
+    if np.any(sphere):
+        z, r = position[sphere, 2], radius[sphere]
+        below = _sphere_volume_below(edges[None, :] - z[:, None], r[:, None])
+        vol += np.sum(np.diff(below, axis=1), axis=0)
+    if np.any(~sphere):
+        from jaxdem.integrate import quaternion_to_matrix
+        idx = np.nonzero(~sphere)[0]
+        kinds, inverse = np.unique(shape[idx], axis=0, return_inverse=True)
+        for k, kind in enumerate(kinds):
+            rows = idx[inverse.ravel() == k]
+            pts, w = superquadric_quadrature(kind)
+            for start in range(0, len(rows), 4096):
+                sel = rows[start:start + 4096]
+                R = np.asarray(quaternion_to_matrix(np.asarray(orientation, float)[sel]))
+                z = position[sel, 2][:, None] + np.einsum("mk,nk->nm", pts, R[:, 2, :])  # lab z of the points
+                vol += np.histogram(z.ravel(), bins=edges, weights=np.broadcast_to(w, z.shape).ravel())[0]
+    return vol
+
+
+def packing_profile(position, radius, lx, ly, slab_height, z_bottom=0.0, z_top=None, active=None, shape=None,
+                    orientation=None):
+    """(slab centres [m], packing fraction per slab [-]) over the whole cross-section lx x ly.
+
+    Slabs of ``slab_height`` (paper: 2 x 2a) from z_bottom up to z_top (default: the
+    highest particle top). shape/orientation: see ``volume_per_slab``.
+    """
+    position = np.asarray(position, float)
     radius = np.broadcast_to(np.asarray(radius, float), (len(position),))
     if active is not None:
         act = np.asarray(active, bool)
         position, radius = position[act], radius[act]
+        shape = None if shape is None else np.asarray(shape)[act]
+        orientation = None if orientation is None else np.asarray(orientation)[act]
     if z_top is None:
-        z_top = float(np.max(position[:, 2] + radius)) if len(position) else z_bottom + slab_height
-    n = max(1, int(np.ceil((z_top - z_bottom) / slab_height)))
-    edges = z_bottom + slab_height * np.arange(n + 1)
-    z = position[:, 2]
-    below = _sphere_volume_below(edges[None, :] - z[:, None], radius[:, None])  # (P, n+1)
-    vol = np.sum(np.diff(below, axis=1), axis=0)
+        reach = radius if shape is None else np.max(np.asarray(shape)[:, :3], axis=1) * np.sqrt(3.0)
+        z_top = float(np.max(position[:, 2] + np.maximum(reach, radius))) if len(position) else z_bottom + slab_height
+    edges = _slab_edges(z_bottom, z_top, slab_height)
+    vol = volume_per_slab(position, radius, edges, shape, orientation)
     centres = 0.5 * (edges[:-1] + edges[1:])
     return centres, vol / (lx * ly * slab_height)
 
 
 def bed_height(position, radius, active=None):
-    """Height of the highest particle top [m] (the bed surface after settling)."""
+    """Height of the highest particle top [m] among the given (e.g. bed) particles."""
     position = np.asarray(position)
     radius = np.broadcast_to(np.asarray(radius, float), (len(position),))
     if active is not None:

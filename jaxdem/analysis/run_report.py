@@ -1,0 +1,128 @@
+"""Analysis of a saved run (``jaxdem analyze RUN_DIR``): what the paper measures on its beds.
+
+For the last snapshot: the bed (``bed.bed_mask``), its packing-fraction profile
+over slabs of 2 x (2a) (paper §4.1.1), bed height and bed average with the top
+and bottom 10 % excluded (§4.2.2), and the coordination histogram of the bed
+particles (Figs 17a, 21). Over all snapshots: the bed height against time
+(Fig. 15), and the coordination numbers and cluster sizes of falling
+particles (not in the bed) whose centre is in the falling window (Fig. 17a:
+1 to 2 mm; Fig. 16). Written to ``analysis.json`` in the run directory.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from jaxdem.analysis.bed import bed_mask
+from jaxdem.analysis.clusters import cluster_size_distribution, cluster_sizes, connected_components
+from jaxdem.analysis.coordination import coordination_histogram, touching_pairs
+from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile
+
+COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
+
+
+def _case_defaults(case):
+    from jaxdem.config import validate
+    return validate(case)
+
+
+def half_size(case):
+    p = case["particles"]
+    return p["radius"] if p["shape"] == "sphere" else max(p["a"], p["b"], p["c"])
+
+
+def falling_window(case, bed_top):
+    """(z_low, z_high) [m] of the falling-particle window: given, or the middle third between the
+    bed top and the bottom of the insertion region."""
+    an, ins, d = case["analysis"], case["insertion"], case["domain"]
+    if ins["kind"] == "stream":
+        from jaxdem.config import factory_of
+        source = factory_of(case)[0]
+    else:
+        source = d["lz"] if ins["z_max"] < 0 else ins["z_max"]
+    lo = an["falling_z_min"] if an["falling_z_min"] >= 0 else bed_top + (source - bed_top) / 3.0
+    hi = an["falling_z_max"] if an["falling_z_max"] >= 0 else bed_top + 2.0 * (source - bed_top) / 3.0
+    return lo, hi
+
+
+def snapshot_bed(snap, case):
+    """Bed of one snapshot: mask, height, profile (z, phi), average, and the coordination numbers,
+    positions and bounding radii of all active particles."""
+    d, an = case["domain"], case["analysis"]
+    act = np.asarray(snap["active"], bool)
+    x = np.asarray(snap["position"])[act]
+    rb = np.asarray(snap.get("bounding_radius", snap["radius"]))[act]
+    pairs = touching_pairs(x, rb, d["lx"], d["ly"], an["bed_contact_tolerance"])
+    in_bed = bed_mask(x, rb, d["lx"], d["ly"], 0.0, an["bed_contact_tolerance"], pairs=pairs)
+    r = np.asarray(snap["radius"])[act]
+    shape = np.asarray(snap["shape"])[act] if "shape" in snap else None
+    q = np.asarray(snap["orientation"])[act]
+    h = bed_height(x[in_bed], rb[in_bed])  # bounding-sphere tops: a conservative bed surface
+    slab = 4.0 * half_size(case)
+    if np.any(in_bed):
+        z, phi = packing_profile(x[in_bed], r[in_bed], d["lx"], d["ly"], slab, 0.0, max(h, slab),
+                                 shape=None if shape is None else shape[in_bed], orientation=q[in_bed])
+    else:
+        z, phi = np.zeros(0), np.zeros(0)
+    coord = np.bincount(touching_pairs(x, rb, d["lx"], d["ly"], COORDINATION_TOLERANCE).ravel(), minlength=len(x))
+    return {"mask": in_bed, "height": h, "z": z, "phi": phi, "average": bed_average(z, phi, h) if len(z) else
+            float("nan"), "coordination": coord, "position": x, "bounding_radius": rb}
+
+
+def falling_statistics(case, bed, window):
+    """(coordination numbers of the falling particles with centres in the window, sizes of all
+    falling clusters, sizes of the clusters with a member in the window)."""
+    d = case["domain"]
+    x, rb = bed["position"], bed["bounding_radius"]
+    falling = ~bed["mask"]
+    inside = falling & (x[:, 2] >= window[0]) & (x[:, 2] <= window[1])
+    idx = np.nonzero(falling)[0]
+    pairs = touching_pairs(x[idx], rb[idx], d["lx"], d["ly"], COORDINATION_TOLERANCE)
+    labels = connected_components(len(idx), pairs)
+    in_window = inside[idx]
+    sizes = cluster_sizes(labels)
+    size_of = dict(zip(*np.unique(labels, return_counts=True)))
+    window_sizes = np.array([size_of[lab] for lab in np.unique(labels[in_window])], int)
+    return bed["coordination"][inside], sizes, window_sizes
+
+
+def analyze_run(run_dir, write=True) -> dict:
+    """Analyse a run directory; returns (and writes ``analysis.json``) the bed and falling statistics."""
+    from jaxdem.io import load_run
+    run = load_run(run_dir)
+    case = _case_defaults(run.case)
+    last = run.snapshot(-1)
+    bed = snapshot_bed(last, case)
+    times, heights, averages = [], [], []
+    fall_z, fall_sizes = [], []
+    for k in range(len(run.snapshot_names)):
+        snap = last if k == len(run.snapshot_names) - 1 else run.snapshot(k)
+        b = bed if snap is last else snapshot_bed(snap, case)
+        times.append(snap["time"]); heights.append(b["height"]); averages.append(b["average"])
+        window = falling_window(case, b["height"])
+        z, _, ws = falling_statistics(case, b, window)
+        fall_z.append(z); fall_sizes.append(ws)
+    fall_z = np.concatenate(fall_z) if fall_z else np.zeros(0, int)
+    fall_sizes = np.concatenate(fall_sizes) if fall_sizes else np.zeros(0, int)
+    s, frac = cluster_size_distribution(fall_sizes) if len(fall_sizes) else (np.zeros(0), np.zeros(0))
+    out = {
+        "time_s": float(last["time"]), "particles_active": int(np.sum(last["active"])),
+        "bed_particles": int(bed["mask"].sum()), "falling_particles": int((~bed["mask"]).sum()),
+        "bed_height_m": bed["height"], "bed_packing_fraction": bed["average"],
+        "profile_z_m": bed["z"].tolist(), "profile_phi": bed["phi"].tolist(),
+        "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
+        else float("nan"),
+        "bed_coordination_histogram": coordination_histogram(bed["coordination"][bed["mask"]]).tolist(),
+        "falling_window_m": list(falling_window(case, bed["height"])),
+        "falling_count": int(len(fall_z)),
+        "falling_mean_coordination": float(np.mean(fall_z)) if len(fall_z) else float("nan"),
+        "falling_coordination_histogram": coordination_histogram(fall_z).tolist(),
+        "falling_cluster_size": s.tolist(), "falling_cluster_fraction": frac.tolist(),
+        "bed_height_time_s": times, "bed_height_series_m": heights, "bed_packing_series": averages,
+    }
+    if write:
+        with open(os.path.join(run_dir, "analysis.json"), "w") as fh:
+            json.dump(out, fh, indent=1)
+    return out
