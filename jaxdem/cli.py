@@ -1,4 +1,4 @@
-"""Command line: ``jaxdem run | info | demo | plot | keys``."""
+"""Command line: ``jaxdem run | sweep | analyze | plot | info | demo | keys``."""
 from __future__ import annotations
 
 import argparse
@@ -27,8 +27,17 @@ def main(argv=None):
     i.add_argument("--json", action="store_true")
     d = sub.add_parser("demo", help="run the embedded default job (a small cohesive pour of spheres)")
     d.add_argument("--out", default="demo_output")
-    p = sub.add_parser("plot", help="remake the figures of a run directory")
+    p = sub.add_parser("plot", help="remake the figures (and run.xdmf) of a run directory")
     p.add_argument("run_dir")
+    a = sub.add_parser("analyze", help="bed, profile, coordination and clusters of a saved run -> analysis.json")
+    a.add_argument("run_dir")
+    w = sub.add_parser("sweep", help="run a case for several values of some keys (vmapped where shapes agree)")
+    w.add_argument("case")
+    w.add_argument("--vary", action="append", required=True, metavar="SECTION.KEY=V1,V2,...",
+                   help="a key and its values (repeat for a product)")
+    w.add_argument("--out", required=True, help="sweep directory: one run directory per member, sweep.json/png")
+    w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    w.add_argument("--no-batch", action="store_true", help="run members one by one instead of as vmapped ensembles")
     sub.add_parser("keys", help="print the case-file reference")
     args = ap.parse_args(argv)
 
@@ -44,6 +53,21 @@ def main(argv=None):
             from jaxdem.plots import run_figures
             for path in run_figures(args.run_dir):
                 print(path)
+            return 0
+        if args.cmd == "analyze":
+            from jaxdem.analysis.run_report import analyze_run
+            res = analyze_run(args.run_dir)
+            print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=2))
+            print(f"written: {os.path.join(args.run_dir, 'analysis.json')}")
+            return 0
+        if args.cmd == "sweep":
+            from jaxdem.sweep import run_sweep
+            recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True)
+            for r in recs:
+                s_ = r["summary"]
+                print(f"{r['member']:<40} bed phi {s_['bed_packing_fraction']:.4f}  coordination "
+                      f"{s_['bed_mean_coordination']:.3f}  (ensemble of {r['ensemble_size']})")
+            print(f"written: {os.path.join(args.out, 'sweep.json')}")
             return 0
         if args.cmd == "info":
             from jaxdem.runner import derived_quantities

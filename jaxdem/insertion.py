@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
@@ -46,11 +47,6 @@ class Body:
 
     bounding_radius: float
     half_extents: tuple | None = None
-
-
-def _rotation_matrices(q):
-    from jaxdem.integrate import quaternion_to_matrix
-    return np.asarray(quaternion_to_matrix(jnp.asarray(q)))
 
 
 def _min_image(d, domain: Domain):
@@ -80,12 +76,24 @@ class _Tree:
         return p
 
 
-def _boxes_overlap(d, R_a, R_b, half, clearance):
-    """Oriented-box overlap of pairs (box centres 0 and d, same half extents) widened by clearance."""
+@jax.jit
+def _boxes_overlap_jit(d, q_a, q_b, half, clearance):
     from jaxdem.contact.geometry_superquadric import obb_overlap
-    h = np.broadcast_to(np.asarray(half, float), d.shape)
-    return np.asarray(obb_overlap(jnp.asarray(d), jnp.asarray(R_a), jnp.asarray(h), jnp.asarray(R_b),
-                                  jnp.asarray(h), clearance))
+    from jaxdem.integrate import quaternion_to_matrix
+    h = jnp.broadcast_to(half, d.shape)
+    return obb_overlap(d, quaternion_to_matrix(q_a), h, quaternion_to_matrix(q_b), h, clearance)
+
+
+def _boxes_overlap(d, q_a, q_b, half, clearance):
+    """Oriented-box overlap of pairs (box centres 0 and d, orientations q_a, q_b, the same half
+    extents) widened by clearance; padded to a power of two so that few sizes compile."""
+    m = len(d)
+    size = max(64, 1 << (m - 1).bit_length())
+    pad = lambda a, fill: np.concatenate([a, np.broadcast_to(fill, (size - m,) + a.shape[1:])])  # noqa: E731
+    ident = np.array([1.0, 0, 0, 0])
+    out = _boxes_overlap_jit(pad(d, 1.0), pad(q_a, ident), pad(q_b, ident), jnp.asarray(half, jnp.float64),
+                             jnp.asarray(clearance, jnp.float64))
+    return np.asarray(out)[:m]
 
 
 def place_particles(domain: Domain, n: int, body: Body, z_min: float, z_max: float, rng, existing=None,
@@ -152,8 +160,7 @@ def _pair_conflict(d, qa, qb, body, clearance):
         return hit
     out = np.zeros_like(hit)
     idx = np.nonzero(hit)[0]
-    out[idx] = _boxes_overlap(d[idx], _rotation_matrices(qa[idx]), _rotation_matrices(qb[idx]),
-                              body.half_extents, clearance)
+    out[idx] = _boxes_overlap(d[idx], qa[idx], qb[idx], body.half_extents, clearance)
     return out
 
 

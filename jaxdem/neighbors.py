@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxdem._batch import any_over
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.domain import Domain
 
@@ -152,10 +153,11 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         moved = jnp.max(jnp.where(active, jnp.sum(d * d, axis=-1), 0.0), initial=0.0)
         return (moved > (0.5 * skin) ** 2) | jnp.any(active != nbrs.reference_active)
 
-    def update(position, active, nbrs: NeighborList, force=False):
+    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None):
         """Rebuild if any particle moved more than skin/2 (or the active set changed).
 
-        Returns (new list, rebuilt flag). Static shapes; jittable.
+        Returns (new list, rebuilt flag). Static shapes; jittable. batch_axis: the vmap
+        axis name of an ensemble (every member rebuilds when one must).
         """
         def rebuild(_):
             pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.cell_capacity)
@@ -163,7 +165,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
                 nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                 did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
 
-        do = needs_rebuild(position, active, nbrs) | force
+        do = any_over(needs_rebuild(position, active, nbrs) | force, batch_axis)
         return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
 
     _count_cells = jax.jit(lambda p, a: _max_cell_occupancy(p, a))

@@ -100,16 +100,20 @@ class Simulation:
                        near_pairs=fr.near_pairs,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
-    def reallocate(self, sim: SimState, grow=1.5) -> SimState:
-        """New neighbour list with larger capacities at the current positions; history carried over."""
+    def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0)) -> SimState:
+        """New neighbour list with larger capacities at the current positions; history carried over.
+
+        at_least: (pair, cell, broad-phase) capacities not to go below (an ensemble's
+        members share one set of capacities).
+        """
         old: NeighborList = sim.neighbors
         p = sim.particles
         fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
-        m = max(fresh.capacity, int(math.ceil(old.capacity * grow)))
-        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)))
+        m = max(fresh.capacity, int(math.ceil(old.capacity * grow)), at_least[0])
+        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)), at_least[1])
         pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
         near = 0 if not old.near_capacity else max(int(math.ceil(old.near_capacity * grow)),
-                                                    int(math.ceil(int(sim.near_pairs) * 1.25)) + 16)
+                                                    int(math.ceil(int(sim.near_pairs) * 1.25)) + 16, at_least[2])
         nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
                             did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
                             near_capacity=near)

@@ -45,11 +45,13 @@ class SimState:
     near_pairs: jnp.ndarray  # () superquadric pairs past the broad phase, last step
 
 
-def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0):
+def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0,
+              batch_axis=None):
     """Return ``step(sim, params) -> sim`` for a domain, force model and neighbour functions.
 
     superquadric (static): midway-point contact geometry and rigid-body rotation with a
     general inertia tensor (body-frame splitting); otherwise the sphere fast path.
+    batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.ensemble``).
     """
 
     def advance(sim: SimState, params: Params) -> SimState:
@@ -62,7 +64,7 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
         else:
             w = half_kick_rotation_isotropic(p.angular_velocity, p.torque, p.inertia, dt, p.active)
             q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
-        nbrs, rebuilt = neighbor_fns.update(x, p.active, sim.neighbors)
+        nbrs, rebuilt = neighbor_fns.update(x, p.active, sim.neighbors, batch_axis=batch_axis)
         tang, mid = jax.lax.cond(
             rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
                               remap_pair_history(sim.neighbors, nbrs, sim.midway)),
@@ -70,7 +72,7 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
         moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
         fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
                             midway=mid, superquadric=superquadric, reach=reach,
-                            near_capacity=nbrs.near_capacity)
+                            near_capacity=nbrs.near_capacity, batch_axis=batch_axis)
         v = half_kick(v, fr.force, p.mass, dt, p.active)
         if superquadric:
             w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)

@@ -19,10 +19,11 @@ def _sphere_volume_below(t, r):
 
 
 def superquadric_quadrature(shape, points=QUADRATURE_POINTS):
-    """(body-frame points (M, 3) [m], weights (M,) [m^3]) for one superquadric (a, b, c, n1, n2).
+    """(body-frame cell centres (M, 3) [m], weights (M,) [m^3], cell edges (3,) [m]) for one
+    superquadric (a, b, c, n1, n2).
 
-    Cell centres of a points^3 grid over the bounding box, kept where the shape
-    function is <= 0; the weights are equal and sum to the closed-form volume.
+    Cells of a points^3 grid over the bounding box, kept where the shape function at the
+    centre is <= 0; the weights are equal and sum to the closed-form volume.
     """
     from jaxdem.shapes.superquadric import superquadric_volume
     a, b, c, n1, n2 = (float(v) for v in shape)
@@ -32,7 +33,20 @@ def superquadric_quadrature(shape, points=QUADRATURE_POINTS):
     inside = f <= 1.0
     pts = np.column_stack([X[inside], Y[inside], Z[inside]])
     vol = float(superquadric_volume(a, b, c, n1, n2))
-    return pts, np.full(len(pts), vol / len(pts))
+    return pts, np.full(len(pts), vol / len(pts)), 2.0 * np.array([a, b, c]) / points
+
+
+def _split_cells(z_centre, height, weight, z0, slab, n_slabs):
+    """Volume per slab of cells spread uniformly over [z - height/2, z + height/2] (height < slab)."""
+    lo, hi = z_centre - 0.5 * height, z_centre + 0.5 * height
+    k_lo = np.floor((lo - z0) / slab).astype(np.int64)
+    k_hi = np.floor((hi - z0) / slab).astype(np.int64)
+    edge = z0 + k_hi * slab
+    below = np.where(k_hi > k_lo, np.clip((edge - lo) / height, 0.0, 1.0), 1.0)
+    out = np.zeros(n_slabs + 2)
+    for k, w in ((k_lo, weight * below), (k_hi, weight * (1.0 - below))):
+        out += np.bincount(np.clip(k + 1, 0, n_slabs + 1), weights=w, minlength=n_slabs + 2)
+    return out[1:-1]  # drop what lies below the first or above the last edge
 
 
 def _slab_edges(z_bottom, z_top, slab_height):
@@ -44,7 +58,8 @@ def volume_per_slab(position, radius, edges, shape=None, orientation=None):
     """Solid volume of the particles in each slab between consecutive ``edges`` [m^3].
 
     shape (N, 5) and orientation (N, 4) given: rows with n1 = n2 = 2 and a = b = c are
-    spheres (exact caps); the others use ``superquadric_quadrature``.
+    spheres (exact caps); the others use ``superquadric_quadrature``, each cell's volume
+    spread evenly over its vertical extent so that the split varies smoothly with height.
     """
     position = np.asarray(position, float)
     radius = np.broadcast_to(np.asarray(radius, float), (len(position),))
@@ -61,14 +76,20 @@ def volume_per_slab(position, radius, edges, shape=None, orientation=None):
         from jaxdem.integrate import quaternion_to_matrix
         idx = np.nonzero(~sphere)[0]
         kinds, inverse = np.unique(shape[idx], axis=0, return_inverse=True)
+        slab = float(edges[1] - edges[0])
         for k, kind in enumerate(kinds):
             rows = idx[inverse.ravel() == k]
-            pts, w = superquadric_quadrature(kind)
+            pts, w, cell = superquadric_quadrature(kind)
+            if np.max(cell) * np.sqrt(3.0) >= slab:
+                raise ValueError(f"slab height {slab:.3g} m is not allowed: must exceed the quadrature cell "
+                                 f"diagonal {np.max(cell) * np.sqrt(3.0):.3g} m")
             for start in range(0, len(rows), 4096):
                 sel = rows[start:start + 4096]
                 R = np.asarray(quaternion_to_matrix(np.asarray(orientation, float)[sel]))
-                z = position[sel, 2][:, None] + np.einsum("mk,nk->nm", pts, R[:, 2, :])  # lab z of the points
-                vol += np.histogram(z.ravel(), bins=edges, weights=np.broadcast_to(w, z.shape).ravel())[0]
+                z = position[sel, 2][:, None] + np.einsum("mk,nk->nm", pts, R[:, 2, :])  # lab z of the cells
+                height = np.abs(R[:, 2, :]) @ cell  # lab-z extent of a rotated cell
+                vol += _split_cells(z.ravel(), np.repeat(height, len(pts)), np.tile(w, len(sel)), edges[0], slab,
+                                    len(edges) - 1)
     return vol
 
 

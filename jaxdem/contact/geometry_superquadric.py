@@ -25,6 +25,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxdem._batch import any_over
 from jaxdem.contact.geometry_sphere import ContactGeometry
 from jaxdem.integrate import quaternion_to_matrix
 from jaxdem.shapes.superquadric import (inside_outside, inside_outside_gradient, inside_outside_hessian,
@@ -111,7 +112,7 @@ def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
-                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, screened=False):
+                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, screened=False, batch_axis=None):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
@@ -122,6 +123,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
     the next call's warm start and uses the support fallback meanwhile. screened: the
     caller already applied ``broad_phase`` (folded into mask), so it is not repeated.
+    batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
     Returns (ContactGeometry, new warm (P, 7), converged (P,), iterations (P,)).
     """
     R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
@@ -198,7 +200,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     good = converged & jnp.isfinite(overlap) & jnp.all(jnp.isfinite(contact_point), -1)
 
     fb_overlap, fb_n, fb_x = jax.lax.cond(  # rare: only pay for the fallback when a pair needs it
-        jnp.any(~good & near), lambda: _support_fallback(d, R_A, shape_A, R_B, shape_B),
+        any_over(jnp.any(~good & near), batch_axis), lambda: _support_fallback(d, R_A, shape_A, R_B, shape_B),
         lambda: (overlap, n, contact_point))
     overlap = jnp.where(good, overlap, fb_overlap)
     n = jnp.where(good[..., None], n, fb_n)

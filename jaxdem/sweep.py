@@ -1,0 +1,103 @@
+"""Parameter sweeps (``jaxdem sweep``): one case, some keys varied, members batched where they can be.
+
+``expand(case_path, vary, overrides)`` gives the product of the varied values
+(``section.key=v1,v2,...``); ``run_sweep`` groups the members by
+``ensemble.batch_key`` and runs each group as one vmapped ensemble (a group of
+one, or ``batch=False``, runs alone), then writes each member's figures and
+``sweep.json`` / ``sweep.png`` (bed packing fraction against the first varied key,
+paper Figs 17b, 18b).
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+
+from jaxdem.config import ConfigError, load_case, parse_override
+
+
+def parse_vary(text):
+    """'section.key=v1,v2' -> ('section.key', [v1, v2]) with TOML-parsed values."""
+    if "=" not in text:
+        raise ConfigError(f"--vary {text!r} is not allowed: use section.key=v1,v2,... e.g. insertion.v_vf=0,0.25,0.5")
+    name, values = text.split("=", 1)
+    vals = [parse_override(f"{name}={v}")[2] for v in values.split(",") if v.strip()]
+    if not vals:
+        raise ConfigError(f"--vary {text!r}: no values given")
+    return name.strip(), vals
+
+
+def member_name(assign):
+    return "__".join(f"{k.split('.', 1)[1]}={v}" for k, v in assign)
+
+
+def expand(case_path, vary, overrides=()):
+    """[(assignments [(key, value)], validated case)] for the product of the varied values."""
+    axes = [parse_vary(v) for v in vary]
+    out = []
+    for combo in itertools.product(*[vals for _, vals in axes]):
+        assign = list(zip([name for name, _ in axes], combo))
+        sets = list(overrides) + [f"{k}={_toml(v)}" for k, v in assign]
+        case = load_case(case_path, sets)
+        case["run"]["name"] = f"{case['run']['name']}__{member_name(assign)}"
+        out.append((assign, case))
+    return out
+
+
+def _toml(v):
+    from jaxdem.config import _toml_value
+    return _toml_value(v)
+
+
+def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True):
+    """Run the sweep into out_dir/<member>/; return the list of member records."""
+    from jaxdem.ensemble import batch_key, run_ensemble
+    from jaxdem.runner import run_case
+    members = expand(case_path, vary, overrides)
+    os.makedirs(out_dir, exist_ok=True)
+    groups = {}
+    for m in members:
+        groups.setdefault(batch_key(m[1]) if batch else id(m), []).append(m)
+    records = []
+    for group in groups.values():
+        dirs = [os.path.join(out_dir, member_name(a)) for a, _ in group]
+        if len(group) > 1:
+            summaries = run_ensemble([c for _, c in group], dirs, progress=progress)
+        else:
+            summaries = [run_case(group[0][1], dirs[0], progress=progress, make_figures=False)]
+        for (assign, _), d, s in zip(group, dirs, summaries):
+            if make_figures:
+                from jaxdem.plots import run_figures
+                s["figures"] = run_figures(d)
+            records.append({"member": member_name(assign), "dir": d, "values": dict(assign),
+                             "ensemble_size": len(group), "summary": s})
+    with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
+        json.dump(records, fh, indent=1)
+    if make_figures:
+        sweep_figure(records, out_dir)
+    return records
+
+
+def sweep_figure(records, out_dir):
+    """sweep.png: bed packing fraction against the first varied key (one line per other combination)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from jaxdem.plots import plot_swept
+    first = list(records[0]["values"])[0]
+    lines = {}
+    for r in records:
+        rest = tuple((k, v) for k, v in r["values"].items() if k != first)
+        lines.setdefault(rest, []).append((r["values"][first], r["summary"]["bed_packing_fraction"]))
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for rest, pts in lines.items():
+        pts.sort()
+        plot_swept([p[0] for p in pts], [p[1] for p in pts], first, ax,
+                   label=", ".join(f"{k.split('.', 1)[1]}={v}" for k, v in rest) or None)
+    if any(rest for rest in lines):
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = os.path.join(out_dir, "sweep.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

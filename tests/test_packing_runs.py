@@ -1,0 +1,121 @@
+"""Stream-insertion runs end to end: mass flow, reproducibility, analysis, XDMF, CLI, vmapped sweeps."""
+import json
+import os
+import xml.etree.ElementTree as ET
+
+import h5py
+import jax
+import numpy as np
+import pytest
+
+from jaxdem.cli import main
+from jaxdem.config import load_case, particle_mass_of, stream_interval_of
+from jaxdem.io import load_run, read_checkpoint
+from jaxdem.runner import run_case
+
+STREAM = """
+[run]
+name = "stream"
+duration = 3.6e-4
+chunk_steps = 100
+snapshots = 4
+checkpoint_every = 1000
+progress = false
+[material]
+surface_energy = 0.004
+[particles]
+count = 120
+[domain]
+lx = 24e-6
+ly = 24e-6
+lz = 120e-6
+[insertion]
+kind = "stream"
+factory_height = 30e-6
+mass_flow_rate = 2.3e-8
+interval = 9.3e-6
+v_ad = 0.5
+v_vf = 0.5
+"""
+
+
+@pytest.fixture(scope="module")
+def stream_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("stream") / "a")
+    case = load_case(STREAM, is_text=True)
+    return case, out, run_case(case, out)
+
+
+def test_stream_mass_flow_rate_is_kept_over_time(stream_run):
+    case, out, summary = stream_run
+    ts = load_run(out).timeseries
+    m = particle_mass_of(case)
+    interval, k_chunks = stream_interval_of(case)
+    mdot = case["insertion"]["mass_flow_rate"]
+    t, n = ts["time"][1:], ts["n_active"][1:]  # rows after each chunk (the first is before any batch)
+    batch_start = np.floor(t / interval - 1e-6) * interval
+    filling = n < case["particles"]["count"]
+    assert filling.sum() > 20
+    mass = n[filling] * m
+    assert np.all(np.abs(mass - mdot * (batch_start[filling] + interval)) <= m * (1 + 1e-9))
+    rate = np.polyfit(batch_start[filling], mass, 1)[0]
+    assert rate == pytest.approx(mdot, rel=0.02)
+    assert summary["particles"] == case["particles"]["count"]
+
+
+def test_the_same_seed_gives_the_same_run(stream_run, tmp_path):
+    case, out, _ = stream_run
+    run_case(case, str(tmp_path / "b"), make_figures=False)
+    a, _ = read_checkpoint(os.path.join(out, "checkpoint.h5"))
+    b, _ = read_checkpoint(str(tmp_path / "b" / "checkpoint.h5"))
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_analysis_of_a_saved_run_and_its_files(stream_run, capsys):
+    case, out, summary = stream_run
+    assert main(["analyze", out]) == 0
+    printed = capsys.readouterr().out
+    a = json.load(open(os.path.join(out, "analysis.json")))
+    assert a["bed_particles"] + a["falling_particles"] == a["particles_active"] == 120
+    assert a["bed_particles"] > 40 and a["falling_particles"] > 10 and 0.05 < a["bed_packing_fraction"] < 0.64
+    assert a["bed_height_m"] == pytest.approx(summary["bed_height_m"])
+    assert sum(a["bed_coordination_histogram"]) == pytest.approx(1.0)
+    lx, ly, slab = case["domain"]["lx"], case["domain"]["ly"], 4 * case["particles"]["radius"]
+    v_bed = a["bed_particles"] * 4 / 3 * np.pi * case["particles"]["radius"] ** 3
+    assert np.sum(a["profile_phi"]) * lx * ly * slab == pytest.approx(v_bed, rel=1e-9)  # all bed volume, once
+    assert a["bed_height_m"] * lx * ly * 0.64 > v_bed  # the bed's solid fits below its height
+    assert a["bed_height_series_m"][-1] > a["bed_height_series_m"][1]
+    assert '"bed_packing_fraction"' in printed
+    for f in ("profile.png", "coordination.png", "bed_height.png", "snapshot.png", "timeseries.png"):
+        assert os.path.getsize(os.path.join(out, f)) > 1000
+    # run.xdmf points at datasets that exist, with the right sizes
+    root = ET.parse(os.path.join(out, "run.xdmf")).getroot()
+    items = root.findall(".//DataItem")
+    assert len(items) >= 4 * 8
+    with h5py.File(os.path.join(out, "run.h5")) as f:
+        for it in items:
+            path = it.text.split(":", 1)[1]
+            dims = tuple(int(v) for v in it.attrib["Dimensions"].split())
+            assert f[path].shape == dims
+
+
+def test_a_sweep_runs_as_a_vmapped_ensemble_equal_to_solo_runs(stream_run, tmp_path):
+    case, out, _ = stream_run
+    path = tmp_path / "c.toml"
+    path.write_text(STREAM.replace("duration = 3.6e-4", "duration = 9.3e-5"))
+    assert main(["sweep", str(path), "--vary", "material.surface_energy=0.004,0.0004", "--out",
+                 str(tmp_path / "sw")]) == 0
+    recs = json.load(open(tmp_path / "sw" / "sweep.json"))
+    assert [r["ensemble_size"] for r in recs] == [2, 2]
+    assert os.path.exists(tmp_path / "sw" / "sweep.png")
+    solo = load_case(str(path), ["material.surface_energy=0.0004"])
+    run_case(solo, str(tmp_path / "solo"), make_figures=False)
+    a, _ = read_checkpoint(str(tmp_path / "solo" / "checkpoint.h5"))
+    b, _ = read_checkpoint(os.path.join(recs[1]["dir"], "checkpoint.h5"))
+    pa, pb = a.particles, b.particles
+    np.testing.assert_array_equal(np.asarray(pa.active), np.asarray(pb.active))
+    act = np.asarray(pa.active)
+    assert act.sum() > 30
+    np.testing.assert_allclose(np.asarray(pb.position)[act], np.asarray(pa.position)[act], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(pb.velocity)[act], np.asarray(pa.velocity)[act], rtol=1e-8, atol=1e-12)
