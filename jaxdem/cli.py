@@ -9,7 +9,7 @@ from importlib import resources
 
 
 def _demo_case_path():
-    return str(resources.files("jaxdem") / "cases" / "demo_cohesive_pour.toml")
+    return str(resources.files("jaxdem") / "cases" / "demo_stream_cubes.toml")
 
 
 def main(argv=None):
@@ -25,7 +25,7 @@ def main(argv=None):
     i.add_argument("case")
     i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     i.add_argument("--json", action="store_true")
-    d = sub.add_parser("demo", help="run the embedded default job (a small cohesive pour of spheres)")
+    d = sub.add_parser("demo", help="run the embedded default job (a mini stream-insertion pour of cohesive cubes)")
     d.add_argument("--out", default="demo_output")
     p = sub.add_parser("plot", help="remake the figures (and run.xdmf) of a run directory")
     p.add_argument("run_dir")
@@ -33,8 +33,9 @@ def main(argv=None):
     a.add_argument("run_dir")
     w = sub.add_parser("sweep", help="run a case for several values of some keys (vmapped where shapes agree)")
     w.add_argument("case")
-    w.add_argument("--vary", action="append", required=True, metavar="SECTION.KEY=V1,V2,...",
-                   help="a key and its values (repeat for a product)")
+    w.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
+                   help="a key and its values (repeat for a product; default: the case's [sweep] vary)")
+    w.add_argument("--zip", action="store_true", default=None, help="pair the --vary lists instead of a product")
     w.add_argument("--out", required=True, help="sweep directory: one run directory per member, sweep.json/png")
     w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     w.add_argument("--no-batch", action="store_true", help="run members one by one instead of as vmapped ensembles")
@@ -62,7 +63,8 @@ def main(argv=None):
             return 0
         if args.cmd == "sweep":
             from jaxdem.sweep import run_sweep
-            recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True)
+            recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
+                             zip_lists=args.zip)
             for r in recs:
                 s_ = r["summary"]
                 print(f"{r['member']:<40} bed phi {s_['bed_packing_fraction']:.4f}  coordination "

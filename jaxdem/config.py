@@ -55,6 +55,10 @@ def _vec3(v):
         else "must be a list of 3 numbers"
 
 
+def _strings(v):
+    return None if all(isinstance(x, str) for x in v) else "must be a list of strings"
+
+
 def _dt(v):
     if v == "auto":
         return None
@@ -131,6 +135,11 @@ SCHEMA = {
                              "the bed top to the factory; paper: 1 mm)", None, "m"),
         "falling_z_max": Key(float, -1.0, "top of the falling-particle window (-1: 2/3 of the way; paper: 2 mm)",
                              None, "m"),
+    },
+    "sweep": {
+        "vary": Key(list, [], 'what `jaxdem sweep CASE` varies when no --vary is given: "section.key=v1,v2,..." '
+                    "strings", _strings),
+        "zip": Key(bool, False, "pair the varied lists element by element instead of taking their product"),
     },
     "neighbors": {
         "skin": Key(float, 0.4, "Verlet skin as a fraction of the radius", _positive),

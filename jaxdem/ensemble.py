@@ -115,7 +115,9 @@ def run_ensemble(cases, out_dirs, progress=False):
                 raw = unstack(out, b)[m]
                 raise SimulationFailure(f"ensemble member {m} ({out_dirs[m]}): {STATUS_TEXT[int(status[m])]}",
                                         int(raw.failed_step), int(raw.failed_particle), members[m], path)
-            grown = [sim_obj.reallocate(s) if st == STATUS_NEIGHBOR_OVERFLOW else s for s, st in zip(members, status)]
+            full = np.asarray(out.neighbors.did_overflow)
+            grown = [sim_obj.reallocate(s, grow_list=bool(f), grow_near=not f) if st == STATUS_NEIGHBOR_OVERFLOW
+                     else s for s, st, f in zip(members, status, full)]
             batched = stack(_equalise(sim_obj, grown))
         else:
             raise RuntimeError("ensemble neighbour lists kept overflowing after 20 reallocations")

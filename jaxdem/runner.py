@@ -102,17 +102,23 @@ def stream_of(case) -> StreamInsertion | None:
                            ins["v_ad"], ins["v_vf"])
 
 
+BED_FRACTION_FOR_CAPACITY = 0.3  # solid fraction of the bed the first stream allocation is sized for
+
+
 def pair_capacity_of(case):
-    """Pair-list slots for a full dense bed of ``count`` particles (stream insertion allocates
-    once for the whole run): half the neighbours within the list reach at a solid fraction of 0.8."""
+    """Pair-list slots for a bed of all ``count`` particles at a solid fraction of 0.3 (a loose,
+    cohesive bed): half the neighbours within the list reach. Denser beds overflow the list,
+    which is then grown (and the step recompiled) a few times; every slot costs work each step,
+    so sizing for the densest bed would slow loose beds down."""
     r = particle_radii(case)[0]
     sim = simulation_of(case)
-    per_particle = 0.5 * 0.8 * ((sim.cutoff + sim.skin) / r) ** 3
+    per_particle = 0.5 * BED_FRACTION_FOR_CAPACITY * ((sim.cutoff + sim.skin) / r) ** 3
     return int(math.ceil(case["particles"]["count"] * per_particle * case["neighbors"]["capacity_factor"])) + 64
 
 
 def cell_capacity_of(case):
-    """Particles per neighbour cell (edge = list reach) in a bed at a solid fraction of 0.8."""
+    """Particles per neighbour cell (edge = list reach) in a bed at a solid fraction of 0.8
+    (cells are few and cheap, so they are sized for the densest bed)."""
     sim = simulation_of(case)
     return int(math.ceil(0.8 * (sim.cutoff + sim.skin) ** 3 / particle_volume_of(case)
                          * case["neighbors"]["capacity_factor"])) + 2
@@ -124,7 +130,7 @@ def initial_state_of(case, sim_obj, params):
     if case["insertion"]["kind"] != "stream":
         return sim_obj.initial_state(particles, params)
     n = case["particles"]["count"]
-    near = None if case["particles"]["shape"] == "sphere" else 2 * n + 16
+    near = None if case["particles"]["shape"] == "sphere" else 3 * n + 16
     return sim_obj.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
                                  cell_capacity=cell_capacity_of(case), near_capacity=near)
 

@@ -84,7 +84,7 @@ class Simulation:
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
         while bool(sim.neighbors.did_overflow):  # forces must never see a truncated list
-            sim = self.reallocate(sim)
+            sim = self.reallocate(sim, grow_near=False)
         sim = self.refresh_forces(sim, params)
         if self.superquadric:  # size the broad-phase buffer from what the first evaluation found
             q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
@@ -100,19 +100,23 @@ class Simulation:
                        near_pairs=fr.near_pairs,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
-    def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0)) -> SimState:
+    def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
         """New neighbour list with larger capacities at the current positions; history carried over.
 
-        at_least: (pair, cell, broad-phase) capacities not to go below (an ensemble's
-        members share one set of capacities).
+        grow_list / grow_near: multiply the pair-list and cell capacities / the broad-phase
+        buffer by ``grow`` (grow what overflowed: every slot costs work on every step);
+        each is also at least what the current positions need. at_least: (pair, cell,
+        broad-phase) capacities not to go below (an ensemble's members share one set).
         """
         old: NeighborList = sim.neighbors
         p = sim.particles
         fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
-        m = max(fresh.capacity, int(math.ceil(old.capacity * grow)), at_least[0])
-        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * grow)), at_least[1])
+        list_grow = grow if grow_list else 1.0
+        near_grow = grow if grow_near else 1.0
+        m = max(fresh.capacity, int(math.ceil(old.capacity * list_grow)), at_least[0])
+        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * list_grow)), at_least[1])
         pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
-        near = 0 if not old.near_capacity else max(int(math.ceil(old.near_capacity * grow)),
+        near = 0 if not old.near_capacity else max(int(math.ceil(old.near_capacity * near_grow)),
                                                     int(math.ceil(int(sim.near_pairs) * 1.25)) + 16, at_least[2])
         nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
                             did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
@@ -132,7 +136,8 @@ class Simulation:
             if status == STATUS_OK:
                 return out
             if status == STATUS_NEIGHBOR_OVERFLOW:
-                sim = self.reallocate(sim)
+                list_full = bool(out.neighbors.did_overflow)
+                sim = self.reallocate(sim, grow_list=list_full, grow_near=not list_full)
                 continue
             raise SimulationFailure(STATUS_TEXT[status], int(out.failed_step), int(out.failed_particle), sim)
         raise RuntimeError("neighbour list kept overflowing after 20 reallocations")

@@ -31,11 +31,20 @@ def member_name(assign):
     return "__".join(f"{k.split('.', 1)[1]}={v}" for k, v in assign)
 
 
-def expand(case_path, vary, overrides=()):
-    """[(assignments [(key, value)], validated case)] for the product of the varied values."""
+def expand(case_path, vary=(), overrides=(), zip_lists=None):
+    """[(assignments [(key, value)], validated case)] for the product of the varied values
+    (element by element with zip_lists). vary and zip_lists default to the case's [sweep] table."""
+    base = load_case(case_path, overrides)
+    vary = list(vary) or base["sweep"]["vary"]
+    if not vary:
+        raise ConfigError(f"{case_path}: nothing to sweep: give --vary section.key=v1,v2,... or [sweep] vary")
+    zip_lists = base["sweep"]["zip"] if zip_lists is None else zip_lists
     axes = [parse_vary(v) for v in vary]
+    if zip_lists and len({len(vals) for _, vals in axes}) > 1:
+        raise ConfigError(f"[sweep] zip = true needs lists of one length, got {[len(v) for _, v in axes]} values")
+    combos = zip(*[vals for _, vals in axes]) if zip_lists else itertools.product(*[vals for _, vals in axes])
     out = []
-    for combo in itertools.product(*[vals for _, vals in axes]):
+    for combo in combos:
         assign = list(zip([name for name, _ in axes], combo))
         sets = list(overrides) + [f"{k}={_toml(v)}" for k, v in assign]
         case = load_case(case_path, sets)
@@ -49,11 +58,11 @@ def _toml(v):
     return _toml_value(v)
 
 
-def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True):
+def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True, zip_lists=None):
     """Run the sweep into out_dir/<member>/; return the list of member records."""
     from jaxdem.ensemble import batch_key, run_ensemble
     from jaxdem.runner import run_case
-    members = expand(case_path, vary, overrides)
+    members = expand(case_path, vary, overrides, zip_lists)
     os.makedirs(out_dir, exist_ok=True)
     groups = {}
     for m in members:
