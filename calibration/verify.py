@@ -4,7 +4,8 @@ The same case runs twice: JKR + vdW at its gamma, and JKR only at the
 equivalent gamma from the pair-potential calibration. Reported: the bed packing
 fractions (top and bottom 10 % excluded), the coordination-number histograms
 (touching bounding spheres), their differences and a verdict against a tolerance
-on the packing fraction.
+on the packing fraction. The default case is the mini version of the paper's §4.2.4
+highly cohesive pair: a stream of cubes with v_ad = v_vf = 0.5 m/s.
 """
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ from importlib import resources
 import numpy as np
 
 from calibration.equivalent import equivalent_surface_energy
-from jaxdem.analysis.coordination import coordination_histogram, coordination_numbers
-from jaxdem.config import load_case
+from jaxdem.analysis.coordination import coordination_histogram
+from jaxdem.analysis.run_report import snapshot_bed
+from jaxdem.config import load_case, particle_radii
 from jaxdem.io import load_run
 from jaxdem.runner import material_of, run_case
 
@@ -25,9 +27,9 @@ def default_case_path():
 
 
 def bed_coordination(run_dir, case):
-    snap = load_run(run_dir).snapshot(-1)
-    z = coordination_numbers(snap["position"], snap["radius"], case["domain"]["lx"], case["domain"]["ly"],
-                             active=snap["active"])
+    """Coordination numbers (touching bounding spheres) of the bed particles and their histogram."""
+    bed = snapshot_bed(load_run(run_dir).snapshot(-1), case)
+    z = bed["coordination"][bed["mask"]]
     return z, coordination_histogram(z)
 
 
@@ -36,7 +38,8 @@ def verify_case(case_path=None, out_dir="verify_output", tolerance=0.05, overrid
     base = load_case(case_path or default_case_path(), list(overrides))
     gamma = base["material"]["surface_energy"]
     mat = material_of(base)
-    g_eq = float(equivalent_surface_energy(gamma, mat, base["particles"]["radius"], "jkr+vdw", "jkr"))
+    r = particle_radii(base)[0]  # volume-equivalent radius (paper §2.2)
+    g_eq = float(equivalent_surface_energy(gamma, mat, r, "jkr+vdw", "jkr"))
     results = {}
     for label, model, g in (("jkr+vdw", "jkr+vdw", gamma), ("jkr", "jkr", g_eq)):
         case = load_case(case_path or default_case_path(), list(overrides) + [

@@ -158,10 +158,12 @@ def derived_quantities(case) -> dict:
     n_chunks, chunk = steps_of(case)
     n = p["count"]
     sim = simulation_of(case)
-    # rough capacity: neighbours within the list radius at a dense packing of 0.6
-    m_slots = int(math.ceil(0.5 * 0.6 * ((sim.cutoff + sim.skin) / r) ** 3 * 1.25)) + 1
-    mem = n * (12 * 8 * 3 + m_slots * (4 + 3 * 8) * 3) + n * 27 * 4 * 8 * 3
-    rate = 2.0e5  # particle-steps/s measured on 2 CPU cores (benchmarks/RESULTS.md)
+    # pair list: half the neighbours within the list reach at a packing of 0.6 (4 + 4 bytes of indices,
+    # 3 + 7 doubles of tangential history and midway warm start per slot) + ~40 doubles per particle
+    slots = 0.5 * 0.6 * ((sim.cutoff + sim.skin) / r) ** 3 * case["neighbors"]["capacity_factor"]
+    mem = n * (slots * (8 + 10 * 8) + 40 * 8)
+    # particle-steps/s measured on 2 CPU cores (benchmarks/RESULTS.md; mini cube pours in docs/results.md)
+    rate = 2.0e5 if p["shape"] == "sphere" else 1.5e4
     return {
         "particle mass [kg]": mass,
         "volume-equivalent radius [m]": r,
@@ -183,7 +185,25 @@ def derived_quantities(case) -> dict:
         "neighbour list reach [m]": sim.cutoff + sim.skin,
         "estimated memory [MB]": mem / 1e6,
         "estimated run time on 2 CPU cores [s]": n * n_chunks * chunk / rate,
+        **insertion_quantities(case),
     }
+
+
+def insertion_quantities(case) -> dict:
+    """At-once: the initial packing fraction; stream: factory, batches and feed time."""
+    ins, d, n = case["insertion"], case["domain"], case["particles"]["count"]
+    v = particle_volume_of(case)
+    if ins["kind"] == "at_once":
+        top = d["lz"] if ins["z_max"] < 0 else ins["z_max"]
+        return {"initial packing fraction (insertion region)": n * v / (d["lx"] * d["ly"] * (top - ins["z_min"]))}
+    lo, hi = factory_of(case)
+    interval, k = stream_interval_of(case)
+    per_batch = ins["mass_flow_rate"] * interval / particle_mass_of(case)
+    return {"factory z range [m]": f"{lo:.6g} .. {hi:.6g}",
+            "batch interval [s] (chunks)": f"{interval:.6g} ({k})",
+            "particles per batch": per_batch,
+            "factory packing fraction of a batch": per_batch * v / (d["lx"] * d["ly"] * (hi - lo)),
+            "feed time for all particles [s]": n * particle_mass_of(case) / ins["mass_flow_rate"]}
 
 
 def run_case(case, out_dir, resume=False, progress=None, make_figures=True):

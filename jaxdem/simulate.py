@@ -61,7 +61,7 @@ class Simulation:
         self._build = jax.jit(self.neighbor_fns.build, static_argnums=(2, 3))
         self._forces = jax.jit(lambda p, pi, pj, t, wt, mid, prm: compute_forces(
             self.domain, self.model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), midway=mid,
-            superquadric=self.superquadric, reach=reach))  # all listed pairs: measures the near count
+            superquadric=self.superquadric, reach=reach, staged=False))  # all listed pairs: measures the near count
         self.n_reallocations = 0
 
     # -- state -----------------------------------------------------------------

@@ -33,12 +33,14 @@ def member_name(assign):
 
 def expand(case_path, vary=(), overrides=(), zip_lists=None):
     """[(assignments [(key, value)], validated case)] for the product of the varied values
-    (element by element with zip_lists). vary and zip_lists default to the case's [sweep] table."""
+    (element by element with zip_lists). Without vary: the case's [sweep] vary and zip."""
     base = load_case(case_path, overrides)
-    vary = list(vary) or base["sweep"]["vary"]
+    if not vary:  # the case's own sweep, zipped as it says
+        vary = base["sweep"]["vary"]
+        zip_lists = base["sweep"]["zip"] if zip_lists is None else zip_lists
     if not vary:
         raise ConfigError(f"{case_path}: nothing to sweep: give --vary section.key=v1,v2,... or [sweep] vary")
-    zip_lists = base["sweep"]["zip"] if zip_lists is None else zip_lists
+    zip_lists = bool(zip_lists)
     axes = [parse_vary(v) for v in vary]
     if zip_lists and len({len(vals) for _, vals in axes}) > 1:
         raise ConfigError(f"[sweep] zip = true needs lists of one length, got {[len(v) for _, v in axes]} values")

@@ -124,9 +124,9 @@ def test_cli_superquadric_uses_volume_equivalent_radius(capsys):
 
 def test_verify_runs_both_models_and_reports(tmp_path):
     from calibration.verify import verify_case
-    rep = verify_case(None, str(tmp_path), overrides=["particles.count=40", "run.duration=2e-5",
-                                                       "run.chunk_steps=100", "domain.lz=80e-6",
-                                                       "insertion.z_min=10e-6"])
+    rep = verify_case(None, str(tmp_path), overrides=['particles.shape="sphere"', "particles.radius=1.8228e-6",
+                                                       "particles.count=40", "run.duration=2.5e-4",
+                                                       "run.chunk_steps=500"])
     assert rep["gamma_jkr_equivalent"] == pytest.approx(0.0105, rel=0.01)
     assert set(rep["runs"]) == {"jkr+vdw", "jkr"}
     for r in rep["runs"].values():

@@ -36,6 +36,7 @@ MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on convergi
 TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
 ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
+FIRST_STAGE_ITERATIONS = 3  # iterations for every pair; the pairs still unconverged go on compacted
 SURFACE_ITERATIONS = 3
 FAR = -1.0
 MIDWAY_STATE = 7  # per-pair warm start: midway point in A's body frame (3), lambda, d (3)
@@ -104,6 +105,51 @@ def _surface_parameter(x, n, centre, R, shape, t0):
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
 
 
+def _residual(x, lam, R_A, R_B, sA, sB, dB):
+    """Midway-point equations: g_A + lambda g_B = 0, h_A = h_B; and the scaled residual norm."""
+    zero = jnp.zeros_like(dB)
+    gA, gB = _g(x, zero, R_A, sA), _g(x, dB, R_B, sB)
+    r1 = gA + lam[..., None] * gB
+    r2 = _h(x, zero, R_A, sA) - _h(x, dB, R_B, sB)
+    scale = jnp.linalg.norm(gA, axis=-1)
+    return r1, r2, gA, gB, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
+
+
+def _newton(x, lam, iters, geometry, active, cap, n_iterations):
+    """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
+    midway-point equations, with a step limit; returns (x, lambda, iterations)."""
+    R_A, R_B, sA, sB, dB = geometry
+    zero = jnp.zeros_like(dB)
+
+    def cond(c):
+        _, _, it, done, _ = c
+        return (it < n_iterations) & jnp.any(~done)
+
+    def body(c):
+        x, lam, it, done, iters = c
+        r1, r2, gA, gB, err = _residual(x, lam, *geometry)
+        now = done | (err < TOLERANCE) | ~active | (iters >= cap)
+        HA, HB = _H(x, zero, R_A, sA), _H(x, dB, R_B, sB)
+        top = jnp.concatenate([HA + lam[..., None, None] * HB, gB[..., :, None]], -1)
+        bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
+        J = jnp.concatenate([top, bottom], -2)
+        rhs = -jnp.concatenate([r1, r2[..., None]], -1)
+        step = jnp.linalg.solve(J + 1e-14 * jnp.eye(4), rhs[..., None])[..., 0]
+        dx, dl = step[..., :3], step[..., 3]
+        size = jnp.linalg.norm(dx, axis=-1)
+        scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
+        ok = jnp.all(jnp.isfinite(step), -1) & ~now
+        x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
+        lam_new = lam + scale * dl
+        lam_new = jnp.where(lam_new > 0, lam_new, 0.5 * lam)
+        lam_new = jnp.where(ok, lam_new, lam)
+        return x_new, lam_new, it + 1, now, iters + (~now).astype(jnp.int32)
+
+    init = (x, lam, jnp.asarray(0), ~active | (iters >= cap), iters)
+    x, lam, _, _, iters = jax.lax.while_loop(cond, body, init)
+    return x, lam, iters
+
+
 def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
     """Pairs whose bounding spheres and oriented bounding boxes (widened by reach) overlap."""
     near = jnp.linalg.norm(d, axis=-1) < bound_A + bound_B + reach
@@ -112,7 +158,8 @@ def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
-                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, screened=False, batch_axis=None):
+                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, screened=False, batch_axis=None,
+                      staged=False):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
@@ -124,6 +171,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     the next call's warm start and uses the support fallback meanwhile. screened: the
     caller already applied ``broad_phase`` (folded into mask), so it is not repeated.
     batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
+    staged: run FIRST_STAGE_ITERATIONS on all pairs, then go on only with the unconverged
+    ones compacted into a buffer of a quarter of the pairs (those beyond it keep their
+    progress for the next call); for the time step, where nearly all pairs are warm.
     Returns (ContactGeometry, new warm (P, 7), converged (P,), iterations (P,)).
     """
     R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
@@ -151,43 +201,29 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     gA0, gB0 = _g(x0, zero, R_A, sA), _g(x0, dB, R_B, sB)
     lam_cold = jnp.linalg.norm(gA0, axis=-1) / jnp.maximum(jnp.linalg.norm(gB0, axis=-1), 1e-300)
     lam0 = jnp.where(has_warm, warm[..., 3], lam_cold)
-
-    def residual(x, lam):
-        gA, gB = _g(x, zero, R_A, sA), _g(x, dB, R_B, sB)
-        r1 = gA + lam[..., None] * gB
-        r2 = _h(x, zero, R_A, sA) - _h(x, dB, R_B, sB)
-        scale = jnp.linalg.norm(gA, axis=-1)
-        return r1, r2, gA, gB, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
-
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
-
-    def cond(c):
-        x, lam, it, done, iters = c
-        return (it < max(max_iterations, max_iterations_warm)) & jnp.any(~done)
-
-    def body(c):
-        x, lam, it, done, iters = c
-        r1, r2, gA, gB, err = residual(x, lam)
-        now = done | (err < TOLERANCE) | ~near | (iters >= cap)
-        HA, HB = _H(x, zero, R_A, sA), _H(x, dB, R_B, sB)
-        top = jnp.concatenate([HA + lam[..., None, None] * HB, gB[..., :, None]], -1)
-        bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
-        J = jnp.concatenate([top, bottom], -2)
-        rhs = -jnp.concatenate([r1, r2[..., None]], -1)
-        step = jnp.linalg.solve(J + 1e-14 * jnp.eye(4), rhs[..., None])[..., 0]
-        dx, dl = step[..., :3], step[..., 3]
-        size = jnp.linalg.norm(dx, axis=-1)
-        scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
-        ok = jnp.all(jnp.isfinite(step), -1) & ~now
-        x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
-        lam_new = lam + scale * dl
-        lam_new = jnp.where(lam_new > 0, lam_new, 0.5 * lam)
-        lam_new = jnp.where(ok, lam_new, lam)
-        return x_new, lam_new, it + 1, now, iters + (~now).astype(jnp.int32)
-
-    init = (x0, lam0, jnp.asarray(0), ~near, jnp.zeros(dist.shape, jnp.int32))
-    x, lam, _, _, iters = jax.lax.while_loop(cond, body, init)
-    *_, gA, gB, err = residual(x, lam)
+    n_max = max(max_iterations, max_iterations_warm)
+    geometry = (R_A, R_B, sA, sB, dB)
+    x, lam, iters = x0, lam0, jnp.zeros(dist.shape, jnp.int32)
+    if staged and d.ndim == 2 and d.shape[0] >= 64 and n_max > FIRST_STAGE_ITERATIONS:
+        # stage 1: every pair, a few iterations; stage 2: the pairs still unconverged, compacted
+        # (the few cold or hard pairs no longer make every pair iterate)
+        x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
+                                FIRST_STAGE_ITERATIONS)
+        *_, err = _residual(x, lam, *geometry)
+        left = near & (err >= TOLERANCE) & (iters < cap)
+        size = max(16, d.shape[0] // 4)
+        sel = jnp.nonzero(left, size=size, fill_value=d.shape[0])[0]
+        k = jnp.where(sel < d.shape[0], sel, 0)
+        sub = jax.tree.map(lambda a: a[k], geometry)
+        xs, ls, its = _newton(x[k], lam[k], iters[k], sub, left[k] & (sel < d.shape[0]), cap[k],
+                              n_max - FIRST_STAGE_ITERATIONS)
+        x = x.at[sel].set(xs, mode="drop")
+        lam = lam.at[sel].set(ls, mode="drop")
+        iters = iters.at[sel].set(its, mode="drop")
+    else:
+        x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max)
+    *_, gA, gB, err = _residual(x, lam, *geometry)
     converged = (err < ACCEPT) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
 
     n = gA / jnp.maximum(jnp.linalg.norm(gA, axis=-1), 1e-300)[..., None]
