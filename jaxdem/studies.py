@@ -54,12 +54,17 @@ def run_study(study, out_dir, tiny=False, vary=()):
     return records
 
 
-def study_records(study, tiny=False, out_dir=None):
-    """What a notebook draws: a tiny re-run, else the saved mini results, else a full mini run."""
+def study_records(study, tiny=False, out_dir=None, run_missing=False):
+    """What a notebook draws: a tiny re-run, else the saved mini results, else (run_missing)
+    a full mini run; [] when the study has not been run and run_missing is False."""
     if tiny:
         import tempfile
         return run_study(study, out_dir or tempfile.mkdtemp(prefix=f"tiny_{study}_"), tiny=True)
     saved = load_study(study)
     if saved is not None:
         return saved
-    return run_study(study, out_dir or os.path.join(project_root(), "runs", f"mini_{study}"))
+    if run_missing:
+        return run_study(study, out_dir or os.path.join(project_root(), "runs", f"mini_{study}"))
+    print(f"{study}: no saved results yet; run `cases/mini/run_all.sh {study}` (or study_records(..., "
+          "run_missing=True)) to make them")
+    return []

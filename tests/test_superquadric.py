@@ -198,3 +198,31 @@ def test_cube_balanced_on_an_edge_topples_onto_a_face():
     # decays slowly because the rounded face rolls (no rolling resistance, as in the paper)
     assert _upright(s.particles.orientation[0]) > math.cos(math.radians(15))
     assert float(s.particles.position[0, 2]) < 1.15 * A
+
+
+def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
+    """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted)
+    gives the geometry of the one-stage solve when most pairs are warm and a few are cold."""
+    rng = np.random.default_rng(7)
+    p = 4000
+    qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
+    n = rng.normal(size=(p, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = jnp.asarray(n * rng.uniform(3.2e-6, 4.4e-6, p)[:, None])
+    sh = jnp.tile(CUBE, (p, 1))
+    rb = jnp.full(p, bounding_radius(*CUBE))
+    args = (sh, rb)
+    _, warm, conv, _ = superquadric_pair(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, 7)), max_iterations=40)
+    assert float(jnp.mean(conv)) > 0.99
+    warm = warm.at[::20, 3].set(0.0)  # every 20th pair cold again
+    moved = d * (1 + 2e-3)
+    ref, _, conv_ref, it_ref = superquadric_pair(moved, qa, sh, rb, qb, *args, 1e-6, warm, max_iterations=12,
+                                                 max_iterations_warm=6)
+    got, _, conv_got, it_got = superquadric_pair(moved, qa, sh, rb, qb, *args, 1e-6, warm, max_iterations=12,
+                                                 max_iterations_warm=6, staged=True)
+    np.testing.assert_array_equal(np.asarray(conv_got), np.asarray(conv_ref))
+    assert float(jnp.mean(conv_ref)) > 0.99
+    ok = np.asarray(conv_ref)
+    np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(ref.overlap)[ok], rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(it_got), np.asarray(it_ref))
+    assert np.asarray(it_ref)[::20].mean() > 3  # the cold ones did need the second stage
