@@ -5,7 +5,8 @@
 every member's summary.json and analysis.json, figures) to
 ``docs/mini_results/<study>/``. The notebooks read those with ``load_study``;
 with ``tiny=True`` (the test suite) they re-run a study in seconds instead:
-spheres of the cube's volume-equivalent radius, 40 particles, 0.06 ms.
+spheres of the cube's volume-equivalent radius, 40 particles, 0.06 ms, two members
+that differ in v_vf only (one vmapped ensemble).
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ STUDIES = ("4_1_1_at_once_dense", "4_1_2_at_once_sparse", "4_2_1_stream_vs_at_on
            "4_2_3_domain_size", "4_2_4_force_model_equivalence")
 TINY_OVERRIDES = ('particles.shape="sphere"', "particles.count=40", "run.duration=6e-5", "run.chunk_steps=200",
                   "run.snapshots=2", "run.progress=false")
+TINY_VARY = "insertion.v_vf=0,0.5"  # what a tiny re-run varies (the figures' code paths, not the study's keys)
 
 
 def project_root():
@@ -46,8 +48,8 @@ def run_study(study, out_dir, tiny=False, vary=()):
     from jaxdem.analysis.run_report import analyze_run
     from jaxdem.sweep import run_sweep
     overrides = TINY_OVERRIDES if tiny else ()
-    if tiny and study == "4_2_3_domain_size":  # keep the zip but drop the count (tiny uses 40 everywhere)
-        vary = vary or ["domain.lx=18e-6,24e-6", "domain.ly=18e-6,24e-6", "insertion.mass_flow_rate=1.3e-8,2.3e-8"]
+    if tiny and not vary:  # two members that share shapes: one vmapped ensemble, one compile per study
+        vary = [TINY_VARY]
     records = run_sweep(case_path(study), list(vary), out_dir, overrides, progress=False, make_figures=not tiny)
     for r in records:
         r["analysis"] = analyze_run(r["dir"])
