@@ -19,6 +19,7 @@ from jaxdem.analysis.bed import bed_mask
 from jaxdem.analysis.clusters import cluster_size_distribution, cluster_sizes, connected_components
 from jaxdem.analysis.coordination import coordination_histogram, touching_pairs
 from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile
+from jaxdem.config import particle_radii
 
 COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
 
@@ -26,11 +27,6 @@ COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): 
 def _case_defaults(case):
     from jaxdem.config import validate
     return validate(case)
-
-
-def half_size(case):
-    p = case["particles"]
-    return p["radius"] if p["shape"] == "sphere" else max(p["a"], p["b"], p["c"])
 
 
 def falling_window(case, bed_top):
@@ -60,7 +56,7 @@ def snapshot_bed(snap, case):
     shape = np.asarray(snap["shape"])[act] if "shape" in snap else None
     q = np.asarray(snap["orientation"])[act]
     h = bed_height(x[in_bed], rb[in_bed])  # bounding-sphere tops: a conservative bed surface
-    slab = 4.0 * half_size(case)
+    slab = 4.0 * particle_radii(case)[2]  # 2 x 2a (paper §4.1.1)
     if np.any(in_bed):
         z, phi = packing_profile(x[in_bed], r[in_bed], d["lx"], d["ly"], slab, 0.0, max(h, slab),
                                  shape=None if shape is None else shape[in_bed], orientation=q[in_bed])
