@@ -143,6 +143,40 @@ def test_midway_point_solves_converge_for_random_pairs_near_contact():
     assert np.mean(np.asarray(iters2)[near] <= 3) > 0.9
 
 
+def test_fallback_of_an_unconverged_solve_stays_close_to_the_converged_overlap():
+    # a pair cut off by its iteration cap uses the fallback for that step; its overlap must stay
+    # near the true one (the centre-line support estimate was up to 100x too deep for cubes seen
+    # along a diagonal: a one-step force spike that pumped energy into cohesive clusters)
+    from jaxdem.contact.geometry_superquadric import _support_fallback
+    rng = np.random.default_rng(3)
+    p = 4000
+    qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
+    n = rng.normal(size=(p, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    sh = jnp.tile(CUBE, (p, 1))
+    Ra, Rb = quaternion_to_matrix(qa), quaternion_to_matrix(qb)
+    ext_a = jnp.sum(jnp.einsum("pij,pj->pi", Ra, support_point(jnp.einsum("pji,pj->pi", Ra, n), sh)) * n, 1)
+    ext_b = -jnp.sum(jnp.einsum("pij,pj->pi", Rb, support_point(jnp.einsum("pji,pj->pi", Rb, -n), sh)) * n, 1)
+    d = jnp.asarray(n) * (ext_a + ext_b - rng.uniform(0.0, 0.1 * A, p))[:, None]
+    rb = jnp.full(p, RB)
+    capped = jax.jit(superquadric_pair, static_argnames="max_iterations")
+    g, _, conv, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)), max_iterations=60)
+    true = np.asarray(g.overlap)
+    touching = np.asarray(conv) & (true > 1e-9)
+    assert touching.sum() > 500
+    g6, _, conv6, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)), max_iterations=6)
+    cut = touching & ~np.asarray(conv6)
+    assert cut.sum() > 50  # enough pairs really take the fallback
+    est = np.asarray(g6.overlap)[cut]
+    assert np.all(est >= true[cut] * (1 - 1e-6))  # a projection overlap bounds the depth from above
+    rel = (est - true[cut]) / true[cut]  # measured: median 0.005, largest 0.11 (centre line: median ~1)
+    assert np.median(rel) < 0.02 and rel.max() < 0.25
+    # the fallback alone, from the cold start's normal (no iteration): still finite, an upper bound
+    s, u, x = _support_fallback(d, Ra, sh, Rb, sh, jnp.full((p, 3), jnp.nan))
+    assert bool(jnp.all(jnp.isfinite(s))) and bool(jnp.all(jnp.isfinite(u))) and bool(jnp.all(jnp.isfinite(x)))
+    assert np.all(np.asarray(s)[touching] >= true[touching] * (1 - 1e-6))
+
+
 def test_torque_free_asymmetric_body_conserves_energy_and_angular_momentum():
     q = np.array([[0.8, 0.2, -0.4, 0.4]])
     q /= np.linalg.norm(q)

@@ -16,9 +16,9 @@ t_A - t_B (> 0 in contact, < 0 apart, as needed for the van der Waals force),
 the contact point (or midway point when apart) is their mean.
 
 Tests before Newton: bounding spheres, then oriented bounding boxes (separating
-axes), both widened by the interaction range. A pair that fails to converge falls
-back to the support-function estimate along the centre line, which is finite
-for every input.
+axes), both widened by the interaction range. A pair that fails to converge within its cap falls
+back to the least projection overlap over a few candidate normals (its current
+iterate's normal, the centre line, the body axes), which is finite for every input.
 """
 from __future__ import annotations
 
@@ -84,15 +84,43 @@ def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
     return ~sep
 
 
-def _support_fallback(d, R_A, shape_A, R_B, shape_B):
-    """Overlap of the two support extents along the centre line (finite for every input)."""
+def _projected_overlap(u, d, R_A, shape_A, R_B, shape_B):
+    """Overlap of the two bodies' projections on the unit lab direction u (A towards B) [m]:
+    s(u) = e_A(u) + e_B(-u) - d.u with the support extents e; also the support points of A
+    and of B (relative to A's centre). For convex bodies s(u) >= the penetration depth."""
+    p_A = _mv(R_A, support_point(_mtv(R_A, u), shape_A))
+    p_B = d + _mv(R_B, support_point(_mtv(R_B, -u), shape_B))
+    return jnp.sum((p_A - p_B) * u, -1), p_A, p_B
+
+
+def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
+    """Overlap, normal and contact point of a pair whose midway solve did not converge
+    (finite for every input).
+
+    The least projection overlap s(u) (``_projected_overlap``) over a few candidate normals:
+    the unconverged iterate's normal n_guess, the centre line and the three body axes of
+    each particle, each turned towards B. s(u) bounds the penetration depth from above and
+    is exact along the true contact normal, so the least candidate is a close estimate for a
+    face contact (a body axis) and near convergence (n_guess); the centre line alone can be
+    several times the true overlap (a cube seen along a diagonal). The contact point is the
+    midpoint of the two support points.
+    """
     dist = jnp.linalg.norm(d, axis=-1)
-    n = d / jnp.maximum(dist, 1e-300)[..., None]
-    ext_A = jnp.sum(_mv(R_A, support_point(_mtv(R_A, n), shape_A)) * n, -1)
-    ext_B = jnp.sum(_mv(R_B, support_point(_mtv(R_B, -n), shape_B)) * (-n), -1)
-    overlap = ext_A + ext_B - dist
-    x_mid = (ext_A - 0.5 * overlap)[..., None] * n
-    return overlap, n, x_mid
+    centre_line = d / jnp.maximum(dist, 1e-300)[..., None]
+    good_guess = jnp.all(jnp.isfinite(n_guess), -1) & (jnp.linalg.norm(n_guess, axis=-1) > 0.5)
+    candidates = [jnp.where(good_guess[..., None], n_guess, centre_line), centre_line]
+    candidates += [R[..., :, k] for R in (R_A, R_B) for k in range(3)]
+    best = None
+    for u in candidates:
+        u = u * jnp.where(jnp.sum(u * d, -1) < 0, -1.0, 1.0)[..., None]
+        s, p_A, p_B = _projected_overlap(u, d, R_A, shape_A, R_B, shape_B)
+        if best is None:
+            best = (s, u, 0.5 * (p_A + p_B))
+        else:
+            take = s < best[0]
+            best = (jnp.where(take, s, best[0]), jnp.where(take[..., None], u, best[1]),
+                    jnp.where(take[..., None], 0.5 * (p_A + p_B), best[2]))
+    return best
 
 
 def _surface_parameter(x, n, centre, R, shape, t0):
@@ -236,7 +264,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     good = converged & jnp.isfinite(overlap) & jnp.all(jnp.isfinite(contact_point), -1)
 
     fb_overlap, fb_n, fb_x = jax.lax.cond(  # rare: only pay for the fallback when a pair needs it
-        any_over(jnp.any(~good & near), batch_axis), lambda: _support_fallback(d, R_A, shape_A, R_B, shape_B),
+        any_over(jnp.any(~good & near), batch_axis), lambda: _support_fallback(d, R_A, shape_A, R_B, shape_B, n),
         lambda: (overlap, n, contact_point))
     overlap = jnp.where(good, overlap, fb_overlap)
     n = jnp.where(good[..., None], n, fb_n)
