@@ -5,7 +5,8 @@ the cubes' volume-equivalent radius), JKR + vdW, gamma = 0.004 J/m^2, the same c
 (random, bounding spheres not overlapping, volume fraction 0.15), random orientations,
 random velocities sigma 0.3 m/s, fully periodic box, dt = 0.2 Rayleigh time, neighbour
 rebuilds included, compile excluded, median of repeats. Reports particle-steps/s, the
-cube/sphere cost ratio and the mean midway-point Newton iterations per pair per step.
+cube/sphere cost ratio (cubes on the n1 = n2 = 8 integer-power path that runs use, and on
+the any-n path) and the mean midway-point Newton iterations per pair per step.
 
     python benchmarks/bench_cubes.py [--sizes 4000 32000] [--steps 100] [--repeats 3]
 """
@@ -40,7 +41,7 @@ DT = 0.2 * rayleigh_time(R_EQ, MAT.density, MAT.youngs_modulus, MAT.poisson_rati
 PHI = 0.15
 
 
-def run(n, cubes, steps, repeats, seed=0):
+def run(n, cubes, steps, repeats, seed=0, shape_exponent=None):
     L = (n * 4 / 3 * np.pi * R_EQ**3 / PHI) ** (1 / 3)
     dom = Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
     rng = np.random.default_rng(seed)
@@ -53,7 +54,7 @@ def run(n, cubes, steps, repeats, seed=0):
     else:
         ps = make_spheres(pos, R_EQ, MAT.density, velocity=vel)
     sim = Simulation(dom, ForceModel("jkr+vdw"), R_B if cubes else R_EQ, MAT.d_max, skin=0.4 * R_EQ,
-                     superquadric=cubes)
+                     superquadric=cubes, shape_exponent=shape_exponent if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
     s = sim.initial_state(ps, params)
     s = jax.block_until_ready(sim.advance(s, params, steps))
@@ -75,14 +76,17 @@ def main():
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
           f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
-    print("| N | spheres [p-steps/s] | cubes [p-steps/s] | cube / sphere cost | Newton iterations per pair per step "
-          "(last step) | contacts/particle (cubes) | fallbacks |")
-    print("|---|---|---|---|---|---|---|")
+    print("| N | spheres [p-steps/s] | cubes, n = 8 path [p-steps/s] | cube / sphere cost | cubes, any-n path "
+          "[p-steps/s] | its cost ratio | Newton iterations per pair per step (last step) | contacts/particle "
+          "(cubes) | fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         steps = args.steps if n <= 8000 else max(10, args.steps // 4)
         sph, _, _, _ = run(n, False, steps, args.repeats)
-        cub, iters, z, fails = run(n, True, steps, args.repeats)
-        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {iters:.2f} | {z:.2f} | {fails} |", flush=True)
+        cub, iters, z, fails = run(n, True, steps, args.repeats, shape_exponent=8)
+        gen, _, _, _ = run(n, True, steps, args.repeats)
+        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {gen:.3g} | {sph / gen:.2f} | {iters:.2f} | {z:.2f} "
+              f"| {fails} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -80,7 +80,8 @@ def run_ensemble(cases, out_dirs, progress=False):
     sim_obj = simulation_of(cases[0])
     reach = interaction_range(sim_obj.model, sim_obj.d_max)
     step = make_step(sim_obj.domain, sim_obj.model, sim_obj.neighbor_fns, sim_obj.max_overlap_fraction,
-                     superquadric=sim_obj.superquadric, reach=reach, batch_axis=AXIS)
+                     superquadric=sim_obj.superquadric, reach=reach, batch_axis=AXIS,
+                     shape_exponent=sim_obj.shape_exponent)
     n_chunks, chunk = steps_of(cases[0])
     chunk_fn = jax.jit(jax.vmap(lambda s, p: run_chunk(step, s, p, chunk), axis_name=AXIS))
     params = [params_of(c) for c in cases]

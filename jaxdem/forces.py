@@ -90,7 +90,7 @@ def _select(mask, a: ContactGeometry, b: ContactGeometry) -> ContactGeometry:
 
 def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j, tangential, wall_tangential,
                    params: Params, dt, midway=None, superquadric=False, reach=0.0,
-                   near_capacity=0, batch_axis=None, staged=True) -> ForceResult:
+                   near_capacity=0, batch_axis=None, staged=True, shape_exponent=None) -> ForceResult:
     """Forces [N] and torques [N m] on all particles; updated tangential histories.
 
     pair_i, pair_j: the half pair list (padded with N). ``dt`` advances the
@@ -102,6 +102,8 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     too small; the host then grows it). batch_axis: vmap axis name of an ensemble.
     staged: the two-stage midway solve (``superquadric_pair``); False gives every pair its
     full iteration cap (used for the forces at t = 0, when no pair is warm yet).
+    shape_exponent (static): n when every superquadric has n1 = n2 = n, an even integer
+    (integer-power fast path of the midway solve); None for any shapes.
     """
     p = particles
     n = p.position.shape[0]
@@ -133,7 +135,7 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
         gq, mid_k, conv_k, iters = superquadric_pair(
             d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
             p.bounding_radius[jk], reach, midway[k], mask=ok & near[k], max_iterations=NEWTON_COLD_PER_STEP,
-            screened=True, batch_axis=batch_axis, staged=staged)
+            screened=True, batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
         put = lambda full, part: full.at[sel].set(part, mode="drop")  # noqa: E731
         gq = ContactGeometry(overlap=put(jnp.full((npair,), FAR), gq.overlap),
                              normal=put(jnp.zeros((npair, 3)), gq.normal),

@@ -42,7 +42,16 @@ def simulation_of(case) -> Simulation:
                       max_radius=r_bound, d_max=case["material"]["d_max"], skin=case["neighbors"]["skin"] * r,
                       max_overlap_fraction=case["run"]["max_overlap_fraction"],
                       capacity_factor=case["neighbors"]["capacity_factor"],
-                      superquadric=case["particles"]["shape"] == "superquadric")
+                      superquadric=case["particles"]["shape"] == "superquadric",
+                      shape_exponent=shape_exponent_of(case))
+
+
+def shape_exponent_of(case):
+    """n when the case's superquadric has n1 = n2 = n, an even integer (the fast path), else None."""
+    p = case["particles"]
+    if p["shape"] != "superquadric" or p["n1"] != p["n2"] or p["n1"] != int(p["n1"]) or int(p["n1"]) % 2:
+        return None
+    return int(p["n1"])
 
 
 def params_of(case):

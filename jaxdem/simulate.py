@@ -14,6 +14,7 @@ import math
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxdem._pytree import replace
 from jaxdem.contact.force_model import ForceModel, interaction_range
@@ -49,19 +50,23 @@ class Simulation:
     max_overlap_fraction: float = 0.5
     capacity_factor: float = 1.25
     superquadric: bool = False
+    shape_exponent: int | None = None
 
     def __post_init__(self):
-        """max_radius: the largest bounding radius [m]; superquadric: any non-sphere particles."""
+        """max_radius: the largest bounding radius [m]; superquadric: any non-sphere particles;
+        shape_exponent: n when every superquadric has n1 = n2 = n, an even integer (integer-power
+        fast path of the midway solve, about 2x faster; checked by ``initial_state``)."""
         reach = interaction_range(self.model, self.d_max)
         self.cutoff = 2.0 * self.max_radius + reach
         self.neighbor_fns = neighbor_list(self.domain, self.cutoff, self.skin)
         self.step_fn = make_step(self.domain, self.model, self.neighbor_fns, self.max_overlap_fraction,
-                                 superquadric=self.superquadric, reach=reach)
+                                 superquadric=self.superquadric, reach=reach,
+                                 shape_exponent=self.shape_exponent)
         self._chunk = jax.jit(lambda s, prm, n: run_chunk(self.step_fn, s, prm, n), static_argnums=2)
         self._build = jax.jit(self.neighbor_fns.build, static_argnums=(2, 3))
         self._forces = jax.jit(lambda p, pi, pj, t, wt, mid, prm: compute_forces(
             self.domain, self.model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), midway=mid,
-            superquadric=self.superquadric, reach=reach, staged=False))  # all listed pairs: measures the near count
+            superquadric=self.superquadric, reach=reach, staged=False, shape_exponent=self.shape_exponent))  # all listed pairs: measures the near count
         self.n_reallocations = 0
 
     # -- state -----------------------------------------------------------------
@@ -73,6 +78,7 @@ class Simulation:
         fixed capacities instead of measured ones (too small ones overflow and are
         grown by ``advance``).
         """
+        self.check_shapes(particles)
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
         n = particles.position.shape[0]
@@ -91,6 +97,19 @@ class Simulation:
             q = q if near_capacity is None else max(q, int(near_capacity))
             sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
         return sim
+
+    def check_shapes(self, particles):
+        """ValueError unless the particles fit the compiled shape settings (superquadric, shape_exponent)."""
+        shape_id = np.asarray(particles.shape_id)
+        if shape_id.any() and not self.superquadric:
+            raise ValueError("Simulation(superquadric=False) got superquadric particles; set superquadric=True")
+        if self.shape_exponent is not None and shape_id.any():
+            n12 = np.asarray(particles.shape)[shape_id != 0, 3:]
+            bad = np.nonzero(np.any(n12 != self.shape_exponent, axis=1))[0]
+            if bad.size:
+                raise ValueError(f"Simulation(shape_exponent={self.shape_exponent}) needs n1 = n2 = "
+                                 f"{self.shape_exponent} for every superquadric; one has (n1, n2) = "
+                                 f"{tuple(float(v) for v in n12[bad[0]])}: use shape_exponent=None for mixed shapes")
 
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
         """Recompute forces and torques at the current state without advancing the springs."""

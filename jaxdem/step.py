@@ -46,12 +46,13 @@ class SimState:
 
 
 def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0,
-              batch_axis=None):
+              batch_axis=None, shape_exponent=None):
     """Return ``step(sim, params) -> sim`` for a domain, force model and neighbour functions.
 
     superquadric (static): midway-point contact geometry and rigid-body rotation with a
     general inertia tensor (body-frame splitting); otherwise the sphere fast path.
     batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.ensemble``).
+    shape_exponent (static): every superquadric has n1 = n2 = this even integer (fast path).
     """
 
     def advance(sim: SimState, params: Params) -> SimState:
@@ -72,7 +73,8 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
         moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
         fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
                             midway=mid, superquadric=superquadric, reach=reach,
-                            near_capacity=nbrs.near_capacity, batch_axis=batch_axis)
+                            near_capacity=nbrs.near_capacity, batch_axis=batch_axis,
+                            shape_exponent=shape_exponent)
         v = half_kick(v, fr.force, p.mass, dt, p.active)
         if superquadric:
             w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)

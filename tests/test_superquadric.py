@@ -13,6 +13,7 @@ from jaxdem.contact.geometry_superquadric import quaternion_to_matrix, superquad
 from jaxdem.domain import Domain
 from jaxdem.forces import compute_forces, make_params
 from jaxdem.materials import Material
+from jaxdem.simulate import Simulation
 from jaxdem.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume, support_point,
                                         volume_equivalent_radius)
 from jaxdem.state import make_spheres, make_superquadrics, random_orientations
@@ -260,3 +261,39 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
     np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(ref.overlap)[ok], rtol=0, atol=1e-15)
     np.testing.assert_array_equal(np.asarray(it_got), np.asarray(it_ref))
     assert np.asarray(it_ref)[::20].mean() > 3  # the cold ones did need the second stage
+
+
+def test_integer_power_path_equals_the_general_path():
+    """shape_exponent = 8 (n1 = n2 = 8 with integer powers) gives the general path's geometry,
+    iterations and flags; a simulation refuses particles whose exponents differ from it."""
+    rng = np.random.default_rng(11)
+    p = 3000
+    qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
+    n = rng.normal(size=(p, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = jnp.asarray(n * rng.uniform(3.0e-6, 4.6e-6, p)[:, None])
+    sh = jnp.tile(CUBE, (p, 1))
+    rb = jnp.full(p, RB)
+    out = {}
+    for e in (None, 8):
+        g, warm, conv, it = jax.jit(superquadric_pair, static_argnames="exponent")(
+            d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)), exponent=e)
+        out[e] = (g, warm, conv, it)
+    (g0, w0, c0, i0), (g1, w1, c1, i1) = out[None], out[8]
+    assert float(jnp.mean(c0)) > 0.99
+    np.testing.assert_array_equal(np.asarray(c1), np.asarray(c0))
+    np.testing.assert_array_equal(np.asarray(i1), np.asarray(i0))
+    np.testing.assert_allclose(np.asarray(g1.overlap), np.asarray(g0.overlap), rtol=0, atol=1e-16)
+    np.testing.assert_allclose(np.asarray(g1.normal), np.asarray(g0.normal), rtol=0, atol=1e-9)
+    # the simulation checks that its particles fit the fast path
+    dom = Domain(lx=40e-6, ly=40e-6, z_bottom=0.0, z_top=40e-6)
+    ps = make_superquadrics(np.array([[10e-6, 10e-6, 10e-6], [30e-6, 30e-6, 30e-6]]),
+                            np.array([[A, A, A, 8.0, 8.0], [A, A, A, 4.0, 8.0]]), 2730.0)
+    sim = Simulation(dom, ForceModel("hertz"), max_radius=RB, d_max=1e-6, skin=0.5e-6, superquadric=True,
+                     shape_exponent=8)
+    with pytest.raises(ValueError, match=r"shape_exponent=8.*\(n1, n2\) = \(4.0, 8.0\)"):
+        sim.initial_state(ps, make_params(Material(), dt=1e-9))
+    from jaxdem.runner import shape_exponent_of
+    assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 8.0}}) == 8
+    assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 3.0, "n2": 3.0}}) is None
+    assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 4.0}}) is None

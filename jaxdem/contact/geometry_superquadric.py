@@ -50,16 +50,16 @@ def _mtv(R, v):
     return jnp.einsum("...ji,...j->...i", R, v)
 
 
-def _h(x, centre, R, shape):
-    return inside_outside(_mtv(R, x - centre), shape)
+def _h(x, centre, R, shape, exponent=None):
+    return inside_outside(_mtv(R, x - centre), shape, exponent)
 
 
-def _g(x, centre, R, shape):
-    return _mv(R, inside_outside_gradient(_mtv(R, x - centre), shape))
+def _g(x, centre, R, shape, exponent=None):
+    return _mv(R, inside_outside_gradient(_mtv(R, x - centre), shape, exponent))
 
 
-def _H(x, centre, R, shape):
-    Hb = inside_outside_hessian(_mtv(R, x - centre), shape)
+def _H(x, centre, R, shape, exponent=None):
+    Hb = inside_outside_hessian(_mtv(R, x - centre), shape, exponent)
     return jnp.einsum("...ij,...jk,...lk->...il", R, Hb, R)
 
 
@@ -123,27 +123,27 @@ def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
     return best
 
 
-def _surface_parameter(x, n, centre, R, shape, t0):
+def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
     """t with h(x + t n) = 1 by 1-D Newton from t0."""
     def body(_, t):
         p = x + t[..., None] * n
-        slope = jnp.sum(_g(p, centre, R, shape) * n, -1)
+        slope = jnp.sum(_g(p, centre, R, shape, exponent) * n, -1)
         slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
-        return t - (_h(p, centre, R, shape) - 1.0) / slope
+        return t - (_h(p, centre, R, shape, exponent) - 1.0) / slope
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
 
 
-def _residual(x, lam, R_A, R_B, sA, sB, dB):
+def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
     """Midway-point equations: g_A + lambda g_B = 0, h_A = h_B; and the scaled residual norm."""
     zero = jnp.zeros_like(dB)
-    gA, gB = _g(x, zero, R_A, sA), _g(x, dB, R_B, sB)
+    gA, gB = _g(x, zero, R_A, sA, exponent), _g(x, dB, R_B, sB, exponent)
     r1 = gA + lam[..., None] * gB
-    r2 = _h(x, zero, R_A, sA) - _h(x, dB, R_B, sB)
+    r2 = _h(x, zero, R_A, sA, exponent) - _h(x, dB, R_B, sB, exponent)
     scale = jnp.linalg.norm(gA, axis=-1)
     return r1, r2, gA, gB, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
 
 
-def _newton(x, lam, iters, geometry, active, cap, n_iterations):
+def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
     """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
     midway-point equations, with a step limit; returns (x, lambda, iterations)."""
     R_A, R_B, sA, sB, dB = geometry
@@ -155,9 +155,9 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations):
 
     def body(c):
         x, lam, it, done, iters = c
-        r1, r2, gA, gB, err = _residual(x, lam, *geometry)
+        r1, r2, gA, gB, err = _residual(x, lam, *geometry, exponent)
         now = done | (err < TOLERANCE) | ~active | (iters >= cap)
-        HA, HB = _H(x, zero, R_A, sA), _H(x, dB, R_B, sB)
+        HA, HB = _H(x, zero, R_A, sA, exponent), _H(x, dB, R_B, sB, exponent)
         top = jnp.concatenate([HA + lam[..., None, None] * HB, gB[..., :, None]], -1)
         bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
         J = jnp.concatenate([top, bottom], -2)
@@ -187,7 +187,7 @@ def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
                       max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, screened=False, batch_axis=None,
-                      staged=False):
+                      staged=False, exponent=None):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
@@ -202,6 +202,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     staged: run FIRST_STAGE_ITERATIONS on all pairs, then go on only with the unconverged
     ones compacted into a buffer of a quarter of the pairs (those beyond it keep their
     progress for the next call); for the time step, where nearly all pairs are warm.
+    exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
+    integer-power fast path of the shape function, shapes/superquadric.py).
     Returns (ContactGeometry, new warm (P, 7), converged (P,), iterations (P,)).
     """
     R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
@@ -226,7 +228,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
     x_prev = (_mv(R_A, warm[..., :3]) + 0.5 * (d - warm[..., 4:7])) / L[..., None]
     x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
-    gA0, gB0 = _g(x0, zero, R_A, sA), _g(x0, dB, R_B, sB)
+    gA0, gB0 = _g(x0, zero, R_A, sA, exponent), _g(x0, dB, R_B, sB, exponent)
     lam_cold = jnp.linalg.norm(gA0, axis=-1) / jnp.maximum(jnp.linalg.norm(gB0, axis=-1), 1e-300)
     lam0 = jnp.where(has_warm, warm[..., 3], lam_cold)
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
@@ -237,28 +239,28 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         # stage 1: every pair, a few iterations; stage 2: the pairs still unconverged, compacted
         # (the few cold or hard pairs no longer make every pair iterate)
         x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
-                                FIRST_STAGE_ITERATIONS)
-        *_, err = _residual(x, lam, *geometry)
+                                FIRST_STAGE_ITERATIONS, exponent)
+        *_, err = _residual(x, lam, *geometry, exponent)
         left = near & (err >= TOLERANCE) & (iters < cap)
         size = max(16, d.shape[0] // 4)
         sel = jnp.nonzero(left, size=size, fill_value=d.shape[0])[0]
         k = jnp.where(sel < d.shape[0], sel, 0)
         sub = jax.tree.map(lambda a: a[k], geometry)
         xs, ls, its = _newton(x[k], lam[k], iters[k], sub, left[k] & (sel < d.shape[0]), cap[k],
-                              n_max - FIRST_STAGE_ITERATIONS)
+                              n_max - FIRST_STAGE_ITERATIONS, exponent)
         x = x.at[sel].set(xs, mode="drop")
         lam = lam.at[sel].set(ls, mode="drop")
         iters = iters.at[sel].set(its, mode="drop")
     else:
-        x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max)
-    *_, gA, gB, err = _residual(x, lam, *geometry)
+        x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
+    *_, gA, gB, err = _residual(x, lam, *geometry, exponent)
     converged = (err < ACCEPT) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
 
     n = gA / jnp.maximum(jnp.linalg.norm(gA, axis=-1), 1e-300)[..., None]
-    t0A = (1.0 - _h(x, zero, R_A, sA)) / jnp.sum(gA * n, -1)
-    t0B = (1.0 - _h(x, dB, R_B, sB)) / jnp.minimum(jnp.sum(gB * n, -1), -1e-12)
-    tA = _surface_parameter(x, n, zero, R_A, sA, t0A)
-    tB = _surface_parameter(x, n, dB, R_B, sB, t0B)
+    t0A = (1.0 - _h(x, zero, R_A, sA, exponent)) / jnp.sum(gA * n, -1)
+    t0B = (1.0 - _h(x, dB, R_B, sB, exponent)) / jnp.minimum(jnp.sum(gB * n, -1), -1e-12)
+    tA = _surface_parameter(x, n, zero, R_A, sA, t0A, exponent)
+    tB = _surface_parameter(x, n, dB, R_B, sB, t0B, exponent)
     overlap = (tA - tB) * L
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
     good = converged & jnp.isfinite(overlap) & jnp.all(jnp.isfinite(contact_point), -1)

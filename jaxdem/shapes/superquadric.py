@@ -71,18 +71,47 @@ def _powers(X, shape):
     return (a, b, c, n1, n2), (xa, yb, zc), (qx, qy, qz), (qx * px * px, qy * py * py, qz * pz * pz)
 
 
-def inside_outside(X, shape):
-    """h(X) = (f(X) + 1)^(1/n1) [-] for body-frame points X (..., 3); shape = (a, b, c, n1, n2)."""
+def _powers_even(X, shape, n):
+    """The powers of ``_powers`` for n1 = n2 = n, an even integer (static): multiplications only."""
+    a, b, c = shape[..., 0], shape[..., 1], shape[..., 2]
+    xa, yb, zc = X[..., 0] / a, X[..., 1] / b, X[..., 2] / c
+    qx, qy, qz = xa ** (n - 2), yb ** (n - 2), zc ** (n - 2)  # integer powers (= |x/a|^(n-2), n even)
+    return (a, b, c), (xa, yb, zc), (qx, qy, qz), (qx * xa * xa, qy * yb * yb, qz * zc * zc)
+
+
+def _check_exponent(n):
+    if not (isinstance(n, int) and n >= 2 and n % 2 == 0):
+        raise ValueError(f"exponent = {n!r} is not allowed: the fast path needs n1 = n2 = an even integer >= 2 "
+                         "(or exponent=None for any n1, n2 >= 2)")
+
+
+def inside_outside(X, shape, exponent=None):
+    """h(X) = (f(X) + 1)^(1/n1) [-] for body-frame points X (..., 3); shape = (a, b, c, n1, n2).
+
+    exponent (static): n when every shape here has n1 = n2 = n, an even integer; then
+    h = (x^n + y^n + z^n)^(1/n) (scaled coordinates) with integer powers, one pow instead of
+    about ten logs and exps. The caller guarantees that shape's n1, n2 equal it.
+    """
+    if exponent is not None:
+        _check_exponent(exponent)
+        _, _, _, (ex, ey, ez) = _powers_even(X, shape, exponent)
+        return jnp.maximum(ex + ey + ez, 1e-300) ** (1.0 / exponent)
     (a, b, c, n1, n2), _, _, (ex, ey, ez) = _powers(X, shape)
     u = ex + ey
     w = jnp.exp((n1 / n2) * jnp.log(u)) + ez
     return jnp.exp(jnp.log(w) / n1)
 
 
-def inside_outside_gradient(X, shape):
+def inside_outside_gradient(X, shape, exponent=None):
     """dh/dX (..., 3) in closed form: with u = |x/a|^n2 + |y/b|^n2, w = u^(n1/n2) + |z/c|^n1,
     dh/dx = w^(1/n1 - 1) u^(n1/n2 - 1) sgn(x)|x/a|^(n2-1) / a (same for y with b) and
-    dh/dz = w^(1/n1 - 1) sgn(z)|z/c|^(n1-1) / c."""
+    dh/dz = w^(1/n1 - 1) sgn(z)|z/c|^(n1-1) / c. exponent: as in ``inside_outside``
+    (then u^(n1/n2 - 1) = 1 and w^(1/n - 1) is the only pow)."""
+    if exponent is not None:
+        _check_exponent(exponent)
+        (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, exponent)
+        s = jnp.maximum(ex + ey + ez, 1e-300) ** (1.0 / exponent - 1.0)
+        return jnp.stack([s * xa * qx / a, s * yb * qy / b, s * zc * qz / c], axis=-1)
     (a, b, c, n1, n2), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers(X, shape)
     log_u = jnp.log(ex + ey)
     w = jnp.exp((n1 / n2) * log_u) + ez
@@ -95,10 +124,10 @@ def inside_outside_gradient(X, shape):
     return jnp.stack([gx, gy, gz], axis=-1)
 
 
-def inside_outside_hessian(X, shape):
+def inside_outside_hessian(X, shape, exponent=None):
     """d^2h/dX^2 (..., 3, 3): forward-mode derivative of the closed-form gradient
     (three tangent evaluations, fused by XLA; as fast here as writing it out)."""
-    g = lambda x, s: inside_outside_gradient(x, s)  # noqa: E731
+    g = lambda x, s: inside_outside_gradient(x, s, exponent)  # noqa: E731
     flat = X.reshape(-1, 3)
     sh = jnp.broadcast_to(shape, X.shape[:-1] + (5,)).reshape(-1, 5)
     H = jax.vmap(jax.jacfwd(g))(flat, sh)
