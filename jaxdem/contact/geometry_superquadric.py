@@ -28,7 +28,7 @@ import jax.numpy as jnp
 from jaxdem._batch import any_over
 from jaxdem.contact.geometry_sphere import ContactGeometry
 from jaxdem.integrate import quaternion_to_matrix
-from jaxdem.shapes.superquadric import (inside_outside, inside_outside_gradient, inside_outside_hessian,
+from jaxdem.shapes.superquadric import (inside_outside, inside_outside_derivatives, inside_outside_gradient,
                                         support_point)
 
 MAX_ITERATIONS = 30  # for a pair without a warm start
@@ -56,11 +56,6 @@ def _h(x, centre, R, shape, exponent=None):
 
 def _g(x, centre, R, shape, exponent=None):
     return _mv(R, inside_outside_gradient(_mtv(R, x - centre), shape, exponent))
-
-
-def _H(x, centre, R, shape, exponent=None):
-    Hb = inside_outside_hessian(_mtv(R, x - centre), shape, exponent)
-    return jnp.einsum("...ij,...jk,...lk->...il", R, Hb, R)
 
 
 def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
@@ -133,14 +128,26 @@ def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
 
 
+def _derivatives(x, centre, R, shape, exponent=None):
+    """(h, grad h, Hessian of h) at lab points x, the last two in the lab frame."""
+    h, g, H = inside_outside_derivatives(_mtv(R, x - centre), shape, exponent)
+    return h, _mv(R, g), jnp.einsum("...ij,...jk,...lk->...il", R, H, R)
+
+
+def _equations(hA, gA, hB, gB, lam):
+    """Midway-point equations r1 = g_A + lambda g_B, r2 = h_A - h_B and the scaled residual norm."""
+    r1 = gA + lam[..., None] * gB
+    r2 = hA - hB
+    scale = jnp.linalg.norm(gA, axis=-1)
+    return r1, r2, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
+
+
 def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
     """Midway-point equations: g_A + lambda g_B = 0, h_A = h_B; and the scaled residual norm."""
     zero = jnp.zeros_like(dB)
     gA, gB = _g(x, zero, R_A, sA, exponent), _g(x, dB, R_B, sB, exponent)
-    r1 = gA + lam[..., None] * gB
-    r2 = _h(x, zero, R_A, sA, exponent) - _h(x, dB, R_B, sB, exponent)
-    scale = jnp.linalg.norm(gA, axis=-1)
-    return r1, r2, gA, gB, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
+    r1, r2, err = _equations(_h(x, zero, R_A, sA, exponent), gA, _h(x, dB, R_B, sB, exponent), gB, lam)
+    return r1, r2, gA, gB, err
 
 
 def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
@@ -155,9 +162,10 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
 
     def body(c):
         x, lam, it, done, iters = c
-        r1, r2, gA, gB, err = _residual(x, lam, *geometry, exponent)
+        hA, gA, HA = _derivatives(x, zero, R_A, sA, exponent)
+        hB, gB, HB = _derivatives(x, dB, R_B, sB, exponent)
+        r1, r2, err = _equations(hA, gA, hB, gB, lam)
         now = done | (err < TOLERANCE) | ~active | (iters >= cap)
-        HA, HB = _H(x, zero, R_A, sA, exponent), _H(x, dB, R_B, sB, exponent)
         top = jnp.concatenate([HA + lam[..., None, None] * HB, gB[..., :, None]], -1)
         bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
         J = jnp.concatenate([top, bottom], -2)

@@ -134,6 +134,31 @@ def inside_outside_hessian(X, shape, exponent=None):
     return H.reshape(X.shape + (3,))
 
 
+def inside_outside_derivatives(X, shape, exponent=None):
+    """(h, dh/dX, d^2h/dX^2) at body-frame points X, sharing one evaluation of the powers.
+
+    For exponent = n (n1 = n2 = n even, static), with xi = X / (a, b, c), w = sum xi^n,
+    u = xi^(n-1) / (a, b, c):  h = w^(1/n),  g = w^(1/n - 1) u,
+    H = (n - 1) [diag(w^(1/n - 1) xi^(n-2) / (a, b, c)^2) - w^(1/n - 2) u u^T]  (closed form).
+    Otherwise the three separate functions (the Hessian by forward-mode autodiff).
+    """
+    if exponent is None:
+        return (inside_outside(X, shape), inside_outside_gradient(X, shape),
+                inside_outside_hessian(X, shape))
+    _check_exponent(exponent)
+    n = exponent
+    (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, n)
+    w = jnp.maximum(ex + ey + ez, 1e-300)
+    s = w ** (1.0 / n - 1.0)  # w^(1/n - 1)
+    h = s * w
+    axes = jnp.stack([a, b, c], -1)
+    u = jnp.stack([xa * qx, yb * qy, zc * qz], -1) / axes
+    g = s[..., None] * u
+    diag = s[..., None] * jnp.stack([qx, qy, qz], -1) / axes**2
+    H = (n - 1.0) * (diag[..., :, None] * jnp.eye(3) - (s / w)[..., None, None] * u[..., :, None] * u[..., None, :])
+    return h, g, H
+
+
 def support_point(d, shape):
     """Body-frame surface point farthest along the unit body-frame direction d (closed form).
 
