@@ -297,3 +297,25 @@ def test_integer_power_path_equals_the_general_path():
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 8.0}}) == 8
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 3.0, "n2": 3.0}}) is None
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 4.0}}) is None
+
+
+def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
+    """The compacted branch (few pairs) and the everywhere branch give the direct fallback."""
+    from jaxdem.contact.geometry_superquadric import _fallback_where_needed, _support_fallback
+    rng = np.random.default_rng(4)
+    p = 640
+    qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
+    Ra, Rb = quaternion_to_matrix(qa), quaternion_to_matrix(qb)
+    n = rng.normal(size=(p, 3))
+    d = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True) * rng.uniform(3e-6, 4e-6, p)[:, None])
+    sh = jnp.tile(CUBE, (p, 1))
+    mid = (jnp.asarray(rng.normal(size=p)), jnp.asarray(rng.normal(size=(p, 3))), jnp.asarray(rng.normal(size=(p, 3))))
+    direct = _support_fallback(d, Ra, sh, Rb, sh, mid[1])
+    for k in (0, 7, 20, 200):  # none, compacted (<= p/32 = 20), everywhere
+        need = jnp.zeros(p, bool).at[rng.choice(p, k, replace=False)].set(True)
+        got = jax.jit(_fallback_where_needed)(need, d, Ra, sh, Rb, sh, mid)
+        for g, f, m in zip(got, direct, mid):
+            w = need.reshape(need.shape + (1,) * (g.ndim - 1))
+            np.testing.assert_allclose(np.asarray(jnp.where(w, g, 0.0)), np.asarray(jnp.where(w, f, 0.0)),
+                                       rtol=1e-12, atol=1e-20)
+            np.testing.assert_array_equal(np.asarray(jnp.where(w, 0.0, g)), np.asarray(jnp.where(w, 0.0, m)))

@@ -150,6 +150,30 @@ def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
     return r1, r2, gA, gB, err
 
 
+def _solve_small(J, b):
+    """x with J x = b for a batch of small systems (..., m, m), (..., m): Gaussian elimination
+    with partial pivoting, unrolled (XLA's batched LU on the CPU costs ~10x more for m = 4)."""
+    m = J.shape[-1]
+    A = jnp.concatenate([J, b[..., None]], -1)
+    rows = jnp.arange(m)
+    for k in range(m):
+        p = k + jnp.argmax(jnp.abs(A[..., k:, k]), axis=-1)  # pivot row
+        perm = jnp.where(rows == k, p[..., None], jnp.where(rows == p[..., None], k, rows))
+        A = jnp.take_along_axis(A, perm[..., :, None], axis=-2)
+        pivot = A[..., k, k]
+        pivot = jnp.where(jnp.abs(pivot) > 1e-300, pivot, 1e-300)
+        factor = jnp.where(rows > k, A[..., :, k] / pivot[..., None], 0.0)
+        A = A - factor[..., :, None] * A[..., k, None, :]
+    x = [None] * m
+    for k in reversed(range(m)):
+        acc = A[..., k, m]
+        for c in range(k + 1, m):
+            acc = acc - A[..., k, c] * x[c]
+        pivot = A[..., k, k]
+        x[k] = acc / jnp.where(jnp.abs(pivot) > 1e-300, pivot, 1e-300)
+    return jnp.stack(x, -1)
+
+
 def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
     """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
     midway-point equations, with a step limit; returns (x, lambda, iterations)."""
@@ -170,7 +194,7 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
         bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
         J = jnp.concatenate([top, bottom], -2)
         rhs = -jnp.concatenate([r1, r2[..., None]], -1)
-        step = jnp.linalg.solve(J + 1e-14 * jnp.eye(4), rhs[..., None])[..., 0]
+        step = _solve_small(J + 1e-14 * jnp.eye(4), rhs)
         dx, dl = step[..., :3], step[..., 3]
         size = jnp.linalg.norm(dx, axis=-1)
         scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
@@ -184,6 +208,34 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
     init = (x, lam, jnp.asarray(0), ~active | (iters >= cap), iters)
     x, lam, _, _, iters = jax.lax.while_loop(cond, body, init)
     return x, lam, iters
+
+
+def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
+    """(overlap, normal, contact point) of ``_support_fallback`` where ``need``, else the midway values.
+
+    Rare: nothing is computed when no pair needs it; a few pairs (up to 1/32 of them) are
+    compacted first, since the fallback costs about as much as the midway solve of all pairs.
+    In an ensemble the branch follows the member with the most such pairs.
+    """
+    def everywhere():
+        fb = _support_fallback(d, R_A, shape_A, R_B, shape_B, midway_geometry[1])
+        return tuple(jnp.where(need.reshape(need.shape + (1,) * (f.ndim - need.ndim)), f, m)
+                     for f, m in zip(fb, midway_geometry))
+
+    if d.ndim != 2 or d.shape[0] < 64:
+        return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: midway_geometry)
+    p = d.shape[0]
+    size = max(16, p // 32)
+
+    def compacted():
+        sel = jnp.nonzero(need, size=size, fill_value=p)[0]
+        k = jnp.where(sel < p, sel, 0)
+        part = _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
+        return tuple(full.at[sel].set(v, mode="drop") for full, v in zip(midway_geometry, part))
+
+    count = any_over(jnp.sum(need), batch_axis)
+    branch = jnp.where(count == 0, 0, jnp.where(count <= size, 1, 2))
+    return jax.lax.switch(branch, [lambda: midway_geometry, compacted, everywhere])
 
 
 def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
@@ -273,9 +325,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
     good = converged & jnp.isfinite(overlap) & jnp.all(jnp.isfinite(contact_point), -1)
 
-    fb_overlap, fb_n, fb_x = jax.lax.cond(  # rare: only pay for the fallback when a pair needs it
-        any_over(jnp.any(~good & near), batch_axis), lambda: _support_fallback(d, R_A, shape_A, R_B, shape_B, n),
-        lambda: (overlap, n, contact_point))
+    fb_overlap, fb_n, fb_x = _fallback_where_needed(~good & near, d, R_A, shape_A, R_B, shape_B,
+                                                     (overlap, n, contact_point), batch_axis)
     overlap = jnp.where(good, overlap, fb_overlap)
     n = jnp.where(good[..., None], n, fb_n)
     contact_point = jnp.where(good[..., None], contact_point, fb_x)
