@@ -29,7 +29,7 @@ from jaxdem._batch import any_over
 from jaxdem.contact.geometry_sphere import ContactGeometry
 from jaxdem.integrate import quaternion_to_matrix
 from jaxdem.shapes.superquadric import (inside_outside, inside_outside_derivatives, inside_outside_gradient,
-                                        support_point)
+                                        inside_outside_value_and_gradient, support_point)
 
 MAX_ITERATIONS = 30  # for a pair without a warm start
 MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on converging next step
@@ -122,9 +122,10 @@ def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
     """t with h(x + t n) = 1 by 1-D Newton from t0."""
     def body(_, t):
         p = x + t[..., None] * n
-        slope = jnp.sum(_g(p, centre, R, shape, exponent) * n, -1)
+        h, g = inside_outside_value_and_gradient(_mtv(R, p - centre), shape, exponent)
+        slope = jnp.sum(_mv(R, g) * n, -1)
         slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
-        return t - (_h(p, centre, R, shape, exponent) - 1.0) / slope
+        return t - (h - 1.0) / slope
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
 
 
@@ -145,8 +146,10 @@ def _equations(hA, gA, hB, gB, lam):
 def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
     """Midway-point equations: g_A + lambda g_B = 0, h_A = h_B; and the scaled residual norm."""
     zero = jnp.zeros_like(dB)
-    gA, gB = _g(x, zero, R_A, sA, exponent), _g(x, dB, R_B, sB, exponent)
-    r1, r2, err = _equations(_h(x, zero, R_A, sA, exponent), gA, _h(x, dB, R_B, sB, exponent), gB, lam)
+    hA, gA = inside_outside_value_and_gradient(_mtv(R_A, x - zero), sA, exponent)
+    hB, gB = inside_outside_value_and_gradient(_mtv(R_B, x - dB), sB, exponent)
+    gA, gB = _mv(R_A, gA), _mv(R_B, gB)
+    r1, r2, err = _equations(hA, gA, hB, gB, lam)
     return r1, r2, gA, gB, err
 
 

@@ -134,6 +134,17 @@ def inside_outside_hessian(X, shape, exponent=None):
     return H.reshape(X.shape + (3,))
 
 
+def inside_outside_value_and_gradient(X, shape, exponent=None):
+    """(h, dh/dX) from one evaluation of the powers (see ``inside_outside_derivatives``)."""
+    if exponent is None:
+        return inside_outside(X, shape), inside_outside_gradient(X, shape)
+    _check_exponent(exponent)
+    (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, exponent)
+    w = jnp.maximum(ex + ey + ez, 1e-300)
+    s = w ** (1.0 / exponent - 1.0)
+    return s * w, jnp.stack([s * xa * qx / a, s * yb * qy / b, s * zc * qz / c], axis=-1)
+
+
 def inside_outside_derivatives(X, shape, exponent=None):
     """(h, dh/dX, d^2h/dX^2) at body-frame points X, sharing one evaluation of the powers.
 
