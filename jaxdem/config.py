@@ -97,7 +97,7 @@ SCHEMA = {
         "a": Key(float, 1.5e-6, "superquadric half-axis along body x (paper: 1.5e-6)", _positive, "m"),
         "b": Key(float, 1.5e-6, "superquadric half-axis along body y", _positive, "m"),
         "c": Key(float, 1.5e-6, "superquadric half-axis along body z", _positive, "m"),
-        "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4)", _in(2, 100, lo_open=False)),
+        "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4); n1 = n2 = an even integer runs the faster integer-power path", _in(2, 100, lo_open=False)),
         "n2": Key(float, 8.0, "superquadric blockiness n2 (x-y)", _in(2, 100, lo_open=False)),
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
