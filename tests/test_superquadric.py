@@ -122,9 +122,10 @@ def test_edge_and_corner_against_a_face():
         assert ext > least  # it really is an edge / a corner pointing at the face
 
 
-def test_midway_point_solves_converge_for_random_pairs_near_contact():
-    rng = np.random.default_rng(2)
-    p = 100_000
+def _pairs_near_contact(p, seed, lo, hi):
+    """p random cube pairs whose centre-line projection overlap is uniform in [lo, hi] [m]:
+    (qa, qb, shapes, R_A, R_B, d)."""
+    rng = np.random.default_rng(seed)
     qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
     n = rng.normal(size=(p, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -132,8 +133,12 @@ def test_midway_point_solves_converge_for_random_pairs_near_contact():
     Ra, Rb = quaternion_to_matrix(qa), quaternion_to_matrix(qb)
     ext_a = jnp.sum(jnp.einsum("pij,pj->pi", Ra, support_point(jnp.einsum("pji,pj->pi", Ra, n), sh)) * n, 1)
     ext_b = -jnp.sum(jnp.einsum("pij,pj->pi", Rb, support_point(jnp.einsum("pji,pj->pi", Rb, -n), sh)) * n, 1)
-    target = rng.uniform(-1e-6, 0.1 * A, p)  # centre-line overlap: 1 um apart to 10 % of a
-    d = jnp.asarray(n) * (ext_a + ext_b - target)[:, None]
+    d = jnp.asarray(n) * (ext_a + ext_b - rng.uniform(lo, hi, p))[:, None]
+    return qa, qb, sh, Ra, Rb, d
+
+
+def test_midway_point_solves_converge_for_random_pairs_near_contact():
+    qa, qb, _, _, _, d = _pairs_near_contact(100_000, 2, -1e-6, 0.1 * A)  # 1 um apart to 10 % of a
     g, warm, conv, iters = _cubes(d, qa, qb)
     assert float(jnp.mean(conv)) >= 0.999
     assert bool(jnp.all(jnp.isfinite(g.overlap))) and bool(jnp.all(jnp.isfinite(g.normal)))
@@ -149,16 +154,8 @@ def test_fallback_of_an_unconverged_solve_stays_close_to_the_converged_overlap()
     # near the true one (the centre-line support estimate was up to 100x too deep for cubes seen
     # along a diagonal: a one-step force spike that pumped energy into cohesive clusters)
     from jaxdem.contact.geometry_superquadric import _support_fallback
-    rng = np.random.default_rng(3)
     p = 4000
-    qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
-    n = rng.normal(size=(p, 3))
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    sh = jnp.tile(CUBE, (p, 1))
-    Ra, Rb = quaternion_to_matrix(qa), quaternion_to_matrix(qb)
-    ext_a = jnp.sum(jnp.einsum("pij,pj->pi", Ra, support_point(jnp.einsum("pji,pj->pi", Ra, n), sh)) * n, 1)
-    ext_b = -jnp.sum(jnp.einsum("pij,pj->pi", Rb, support_point(jnp.einsum("pji,pj->pi", Rb, -n), sh)) * n, 1)
-    d = jnp.asarray(n) * (ext_a + ext_b - rng.uniform(0.0, 0.1 * A, p))[:, None]
+    qa, qb, sh, Ra, Rb, d = _pairs_near_contact(p, 3, 0.0, 0.1 * A)
     rb = jnp.full(p, RB)
     capped = jax.jit(superquadric_pair, static_argnames="max_iterations")
     g, _, conv, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)), max_iterations=60)
