@@ -232,17 +232,21 @@ def test_cube_balanced_on_an_edge_topples_onto_a_face():
     assert float(s.particles.position[0, 2]) < 1.15 * A
 
 
-def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
-    """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted)
-    gives the geometry of the one-stage solve when most pairs are warm and a few are cold."""
-    rng = np.random.default_rng(7)
-    p = 4000
+def _pairs_at_distance(p, seed, lo, hi):
+    """p random cube pairs with centre distances uniform in [lo, hi] [m]: (qa, qb, d, shapes, bounds)."""
+    rng = np.random.default_rng(seed)
     qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
     n = rng.normal(size=(p, 3))
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    d = jnp.asarray(n * rng.uniform(3.2e-6, 4.4e-6, p)[:, None])
-    sh = jnp.tile(CUBE, (p, 1))
-    rb = jnp.full(p, bounding_radius(*CUBE))
+    d = jnp.asarray(n * rng.uniform(lo, hi, p)[:, None])
+    return qa, qb, d, jnp.tile(CUBE, (p, 1)), jnp.full(p, RB)
+
+
+def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
+    """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted)
+    gives the geometry of the one-stage solve when most pairs are warm and a few are cold."""
+    p = 4000
+    qa, qb, d, sh, rb = _pairs_at_distance(p, 7, 3.2e-6, 4.4e-6)
     args = (sh, rb)
     _, warm, conv, _ = superquadric_pair(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, 7)), max_iterations=40)
     assert float(jnp.mean(conv)) > 0.99
@@ -263,14 +267,8 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
 def test_integer_power_path_equals_the_general_path():
     """shape_exponent = 8 (n1 = n2 = 8 with integer powers) gives the general path's geometry,
     iterations and flags; a simulation refuses particles whose exponents differ from it."""
-    rng = np.random.default_rng(11)
     p = 3000
-    qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
-    n = rng.normal(size=(p, 3))
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    d = jnp.asarray(n * rng.uniform(3.0e-6, 4.6e-6, p)[:, None])
-    sh = jnp.tile(CUBE, (p, 1))
-    rb = jnp.full(p, RB)
+    qa, qb, d, sh, rb = _pairs_at_distance(p, 11, 3.0e-6, 4.6e-6)
     out = {}
     for e in (None, 8):
         g, warm, conv, it = jax.jit(superquadric_pair, static_argnames="exponent")(
