@@ -28,8 +28,7 @@ import jax.numpy as jnp
 from jaxdem._batch import any_over
 from jaxdem.contact.geometry_sphere import ContactGeometry
 from jaxdem.integrate import quaternion_to_matrix
-from jaxdem.shapes.superquadric import (inside_outside, inside_outside_derivatives, inside_outside_gradient,
-                                        inside_outside_value_and_gradient, support_point)
+from jaxdem.shapes.superquadric import inside_outside_derivatives, inside_outside_value_and_gradient, support_point
 
 MAX_ITERATIONS = 30  # for a pair without a warm start
 MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on converging next step
@@ -50,12 +49,10 @@ def _mtv(R, v):
     return jnp.einsum("...ji,...j->...i", R, v)
 
 
-def _h(x, centre, R, shape, exponent=None):
-    return inside_outside(_mtv(R, x - centre), shape, exponent)
-
-
-def _g(x, centre, R, shape, exponent=None):
-    return _mv(R, inside_outside_gradient(_mtv(R, x - centre), shape, exponent))
+def _hg(x, centre, R, shape, exponent=None):
+    """(h, grad h) at lab points x, the gradient in the lab frame (one evaluation of the powers)."""
+    h, g = inside_outside_value_and_gradient(_mtv(R, x - centre), shape, exponent)
+    return h, _mv(R, g)
 
 
 def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
@@ -121,9 +118,8 @@ def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
 def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
     """t with h(x + t n) = 1 by 1-D Newton from t0."""
     def body(_, t):
-        p = x + t[..., None] * n
-        h, g = inside_outside_value_and_gradient(_mtv(R, p - centre), shape, exponent)
-        slope = jnp.sum(_mv(R, g) * n, -1)
+        h, g = _hg(x + t[..., None] * n, centre, R, shape, exponent)
+        slope = jnp.sum(g * n, -1)
         slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
         return t - (h - 1.0) / slope
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
@@ -144,13 +140,10 @@ def _equations(hA, gA, hB, gB, lam):
 
 
 def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
-    """Midway-point equations: g_A + lambda g_B = 0, h_A = h_B; and the scaled residual norm."""
-    zero = jnp.zeros_like(dB)
-    hA, gA = inside_outside_value_and_gradient(_mtv(R_A, x - zero), sA, exponent)
-    hB, gB = inside_outside_value_and_gradient(_mtv(R_B, x - dB), sB, exponent)
-    gA, gB = _mv(R_A, gA), _mv(R_B, gB)
-    r1, r2, err = _equations(hA, gA, hB, gB, lam)
-    return r1, r2, gA, gB, err
+    """Midway-point equations g_A + lambda g_B = 0, h_A = h_B at x: (h_A, g_A, h_B, g_B, scaled residual norm)."""
+    hA, gA = _hg(x, jnp.zeros_like(dB), R_A, sA, exponent)
+    hB, gB = _hg(x, dB, R_B, sB, exponent)
+    return hA, gA, hB, gB, _equations(hA, gA, hB, gB, lam)[2]
 
 
 def _solve_small(J, b):
@@ -291,7 +284,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
     x_prev = (_mv(R_A, warm[..., :3]) + 0.5 * (d - warm[..., 4:7])) / L[..., None]
     x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
-    gA0, gB0 = _g(x0, zero, R_A, sA, exponent), _g(x0, dB, R_B, sB, exponent)
+    gA0, gB0 = _hg(x0, zero, R_A, sA, exponent)[1], _hg(x0, dB, R_B, sB, exponent)[1]
     lam_cold = jnp.linalg.norm(gA0, axis=-1) / jnp.maximum(jnp.linalg.norm(gB0, axis=-1), 1e-300)
     lam0 = jnp.where(has_warm, warm[..., 3], lam_cold)
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
@@ -316,12 +309,12 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         iters = iters.at[sel].set(its, mode="drop")
     else:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
-    *_, gA, gB, err = _residual(x, lam, *geometry, exponent)
+    hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
     converged = (err < ACCEPT) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
 
     n = gA / jnp.maximum(jnp.linalg.norm(gA, axis=-1), 1e-300)[..., None]
-    t0A = (1.0 - _h(x, zero, R_A, sA, exponent)) / jnp.sum(gA * n, -1)
-    t0B = (1.0 - _h(x, dB, R_B, sB, exponent)) / jnp.minimum(jnp.sum(gB * n, -1), -1e-12)
+    t0A = (1.0 - hA) / jnp.sum(gA * n, -1)
+    t0B = (1.0 - hB) / jnp.minimum(jnp.sum(gB * n, -1), -1e-12)
     tA = _surface_parameter(x, n, zero, R_A, sA, t0A, exponent)
     tB = _surface_parameter(x, n, dB, R_B, sB, t0B, exponent)
     overlap = (tA - tB) * L

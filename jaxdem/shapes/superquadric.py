@@ -79,10 +79,19 @@ def _powers_even(X, shape, n):
     return (a, b, c), (xa, yb, zc), (qx, qy, qz), (qx * xa * xa, qy * yb * yb, qz * zc * zc)
 
 
-def _check_exponent(n):
+def _even_terms(X, shape, n):
+    """h, dh/dX and the shared terms for n1 = n2 = n even (static): with xi = X / (a, b, c),
+    w = sum xi^n, s = w^(1/n - 1), u = xi^(n-1) / (a, b, c): h = s w, g = s u.
+    Returns (h, g, w, s, u, xi^(n-2), (a, b, c))."""
     if not (isinstance(n, int) and n >= 2 and n % 2 == 0):
         raise ValueError(f"exponent = {n!r} is not allowed: the fast path needs n1 = n2 = an even integer >= 2 "
                          "(or exponent=None for any n1, n2 >= 2)")
+    (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, n)
+    w = jnp.maximum(ex + ey + ez, 1e-300)
+    s = w ** (1.0 / n - 1.0)
+    axes = jnp.stack([a, b, c], -1)
+    u = jnp.stack([xa * qx, yb * qy, zc * qz], -1) / axes
+    return s * w, s[..., None] * u, w, s, u, jnp.stack([qx, qy, qz], -1), axes
 
 
 def inside_outside(X, shape, exponent=None):
@@ -93,9 +102,7 @@ def inside_outside(X, shape, exponent=None):
     about ten logs and exps. The caller guarantees that shape's n1, n2 equal it.
     """
     if exponent is not None:
-        _check_exponent(exponent)
-        _, _, _, (ex, ey, ez) = _powers_even(X, shape, exponent)
-        return jnp.maximum(ex + ey + ez, 1e-300) ** (1.0 / exponent)
+        return _even_terms(X, shape, exponent)[0]
     (a, b, c, n1, n2), _, _, (ex, ey, ez) = _powers(X, shape)
     u = ex + ey
     w = jnp.exp((n1 / n2) * jnp.log(u)) + ez
@@ -108,10 +115,7 @@ def inside_outside_gradient(X, shape, exponent=None):
     dh/dz = w^(1/n1 - 1) sgn(z)|z/c|^(n1-1) / c. exponent: as in ``inside_outside``
     (then u^(n1/n2 - 1) = 1 and w^(1/n - 1) is the only pow)."""
     if exponent is not None:
-        _check_exponent(exponent)
-        (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, exponent)
-        s = jnp.maximum(ex + ey + ez, 1e-300) ** (1.0 / exponent - 1.0)
-        return jnp.stack([s * xa * qx / a, s * yb * qy / b, s * zc * qz / c], axis=-1)
+        return _even_terms(X, shape, exponent)[1]
     (a, b, c, n1, n2), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers(X, shape)
     log_u = jnp.log(ex + ey)
     w = jnp.exp((n1 / n2) * log_u) + ez
@@ -138,11 +142,7 @@ def inside_outside_value_and_gradient(X, shape, exponent=None):
     """(h, dh/dX) from one evaluation of the powers (see ``inside_outside_derivatives``)."""
     if exponent is None:
         return inside_outside(X, shape), inside_outside_gradient(X, shape)
-    _check_exponent(exponent)
-    (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, exponent)
-    w = jnp.maximum(ex + ey + ez, 1e-300)
-    s = w ** (1.0 / exponent - 1.0)
-    return s * w, jnp.stack([s * xa * qx / a, s * yb * qy / b, s * zc * qz / c], axis=-1)
+    return _even_terms(X, shape, exponent)[:2]
 
 
 def inside_outside_derivatives(X, shape, exponent=None):
@@ -156,17 +156,9 @@ def inside_outside_derivatives(X, shape, exponent=None):
     if exponent is None:
         return (inside_outside(X, shape), inside_outside_gradient(X, shape),
                 inside_outside_hessian(X, shape))
-    _check_exponent(exponent)
-    n = exponent
-    (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, n)
-    w = jnp.maximum(ex + ey + ez, 1e-300)
-    s = w ** (1.0 / n - 1.0)  # w^(1/n - 1)
-    h = s * w
-    axes = jnp.stack([a, b, c], -1)
-    u = jnp.stack([xa * qx, yb * qy, zc * qz], -1) / axes
-    g = s[..., None] * u
-    diag = s[..., None] * jnp.stack([qx, qy, qz], -1) / axes**2
-    H = (n - 1.0) * (diag[..., :, None] * jnp.eye(3) - (s / w)[..., None, None] * u[..., :, None] * u[..., None, :])
+    h, g, w, s, u, q, axes = _even_terms(X, shape, exponent)
+    diag = s[..., None] * q / axes**2
+    H = (exponent - 1.0) * (diag[..., :, None] * jnp.eye(3) - (s / w)[..., None, None] * u[..., :, None] * u[..., None, :])
     return h, g, H
 
 
