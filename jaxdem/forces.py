@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.contact.force_model import ForceModel, PairProperties, pair_force
 from jaxdem.contact.geometry_sphere import ContactGeometry, sphere_plate, sphere_sphere
-from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, broad_phase, superquadric_pair, superquadric_plate
+from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair, superquadric_plate
 from jaxdem.domain import Domain
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
                               effective_youngs_modulus)
@@ -49,7 +49,7 @@ class ForceResult:
     newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
     newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
     newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
-    near_pairs: jnp.ndarray  # () superquadric pairs that passed the broad phase
+    near_pairs: jnp.ndarray  # () pairs in the superquadric force buffer (bounding spheres in range, not retired)
     near_overflow: jnp.ndarray  # () bool, more of them than near_capacity
 
 
@@ -88,22 +88,70 @@ def _select(mask, a: ContactGeometry, b: ContactGeometry) -> ContactGeometry:
                            arm_i=jnp.where(m, a.arm_i, b.arm_i), arm_j=jnp.where(m, a.arm_j, b.arm_j))
 
 
+def _superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
+                        shape_exponent):
+    """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
+
+    A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
+    spheres, its stored clearance (a lower bound of the gap, ``superquadric_pair``) less both
+    bodies' ``motion`` does not exceed ``reach`` (else it is retired: certainly out of range).
+    Returns (slot (Q,) indices into the list, ok (Q,) real entries, geometry over the buffer,
+    midway state of every listed pair, (iterations, fallbacks, solved, candidates, overflow)).
+    near_capacity = 0: the buffer is the whole list.
+    """
+    npair = i.shape[0]
+    both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
+    need = valid & ~both_spheres
+    clearance = midway[:, -1] - (0.0 if motion is None else motion[i] + motion[j])
+    within = valid & (jnp.linalg.norm(d, axis=-1) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+    retired = within & need & (clearance > reach)
+    candidate = within & ~retired
+    n_near = jnp.sum(candidate)
+    if near_capacity:
+        sel = jnp.nonzero(candidate, size=near_capacity, fill_value=npair)[0]
+        overflow = n_near > near_capacity
+    else:
+        sel = jnp.arange(npair)
+        overflow = jnp.asarray(False)
+    k = jnp.where(sel < npair, sel, 0)
+    ok = (sel < npair) & valid[k]
+    solve = ok & candidate[k] & need[k]
+    ik, jk = i[k], j[k]
+    gq, mid_k, conv_k, iters = superquadric_pair(
+        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
+        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
+        batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
+    geom = _select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
+    # retired pairs keep their warm start; the others out of the buffer restart cold
+    kept = jnp.concatenate([midway[:, :3], jnp.where(retired, midway[:, 3], 0.0)[:, None], midway[:, 4:-1],
+                            clearance[:, None]], -1)
+    mid_k = jnp.where(solve[:, None], mid_k, kept[k])
+    midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
+    stats = (jnp.sum(jnp.where(solve, iters, 0)), jnp.sum(solve & ~conv_k),
+             jnp.sum(solve & (gq.overlap > 0.5 * FAR)), n_near, overflow)
+    return k, ok, geom, midway, stats
+
+
 def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j, tangential, wall_tangential,
                    params: Params, dt, midway=None, superquadric=False, reach=0.0,
-                   near_capacity=0, batch_axis=None, staged=True, shape_exponent=None) -> ForceResult:
+                   near_capacity=0, batch_axis=None, staged=True, shape_exponent=None, motion=None) -> ForceResult:
     """Forces [N] and torques [N m] on all particles; updated tangential histories.
 
     pair_i, pair_j: the half pair list (padded with N). ``dt`` advances the
     tangential springs (pass 0 to evaluate without advancing them).
     superquadric (static): use the midway-point geometry for pairs that are not two
     spheres (``midway`` holds their warm starts); reach: range beyond contact [m].
-    near_capacity (static): when > 0, the pairs that pass the broad phase are compacted
-    into a buffer of this size before the midway-point solve (``near_overflow`` if it is
+    near_capacity (static): when > 0, the pairs within their bounding spheres' range and not
+    retired are compacted into a buffer of this size before the midway-point solve (``near_overflow`` if it is
     too small; the host then grows it). batch_axis: vmap axis name of an ensemble.
     staged: the two-stage midway solve (``superquadric_pair``); False gives every pair its
     full iteration cap (used for the forces at t = 0, when no pair is warm yet).
     shape_exponent (static): n when every superquadric has n1 = n2 = n, an even integer
     (integer-power fast path of the midway solve); None for any shapes.
+    motion: (N,) bound on how far any surface point of each particle moved since the last
+    evaluation [m] (``integrate.surface_motion_bound``; None: not moved). A superquadric pair
+    whose stored gap bound less the two motions still exceeds ``reach`` is retired: no solve
+    and no force this step (it is certainly out of range), its bound carried on.
     """
     p = particles
     n = p.position.shape[0]
@@ -111,54 +159,35 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     i = jnp.where(valid, pair_i, 0)
     j = jnp.where(valid, pair_j, 0)
     d = domain.displacement(p.position[i], p.position[j])
-    geom = sphere_sphere(d, p.radius[i], p.radius[j])
-    n_iter, n_fail, n_solved = jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)
-    n_near, near_overflow = jnp.asarray(0), jnp.asarray(False)
     if midway is None:
         midway = jnp.zeros(pair_i.shape + (MIDWAY_STATE,))
-    if superquadric:
-        both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
-        need = valid & ~both_spheres
-        near = need & broad_phase(d, p.orientation[i], p.shape[i], p.bounding_radius[i], p.orientation[j],
-                                  p.shape[j], p.bounding_radius[j], reach)
-        n_near = jnp.sum(near)
-        npair = pair_i.shape[0]
-        if near_capacity:
-            sel = jnp.nonzero(near, size=near_capacity, fill_value=npair)[0]
-            near_overflow = n_near > near_capacity
-        else:
-            sel = jnp.arange(npair)
-            near_overflow = jnp.asarray(False)
-        ok = sel < npair
-        k = jnp.where(ok, sel, 0)
-        ik, jk = i[k], j[k]
-        gq, mid_k, conv_k, iters = superquadric_pair(
-            d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
-            p.bounding_radius[jk], reach, midway[k], mask=ok & near[k], max_iterations=NEWTON_COLD_PER_STEP,
-            screened=True, batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
-        put = lambda full, part: full.at[sel].set(part, mode="drop")  # noqa: E731
-        gq = ContactGeometry(overlap=put(jnp.full((npair,), FAR), gq.overlap),
-                             normal=put(jnp.zeros((npair, 3)), gq.normal),
-                             arm_i=put(jnp.zeros((npair, 3)), gq.arm_i), arm_j=put(jnp.zeros((npair, 3)), gq.arm_j))
-        midway = put(jnp.zeros_like(midway), mid_k)
-        converged = put(jnp.ones((npair,), bool), conv_k)
-        geom = _select(both_spheres, geom, gq)
-        n_iter, n_fail = jnp.sum(jnp.where(ok, iters, 0)), jnp.sum(need & ~converged)
-        n_solved = jnp.sum(need & (gq.overlap > 0.5 * FAR))
-    vm = valid[:, None]
-    geom = type(geom)(overlap=jnp.where(valid, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
+    if superquadric:  # the force pass runs over the buffer of pairs that may interact
+        slot, ok, geom, midway, stats = _superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity,
+                                                            batch_axis, staged, shape_exponent)
+        n_iter, n_fail, n_solved, n_near, near_overflow = stats
+        i, j, spring = i[slot], j[slot], tangential[slot]
+    else:
+        ok, spring = valid, tangential
+        geom = sphere_sphere(d, p.radius[i], p.radius[j])
+        n_iter, n_fail, n_solved = jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)
+        n_near, near_overflow = jnp.asarray(0), jnp.asarray(False)
+    vm = ok[:, None]
+    geom = type(geom)(overlap=jnp.where(ok, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
                       arm_i=jnp.where(vm, geom.arm_i, 0.0), arm_j=jnp.where(vm, geom.arm_j, 0.0))
     v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
     v_j = _velocity_at(p.velocity[j], p.angular_velocity[j], geom.arm_j)
     props = _pair_properties(params.material, p.material_id[i], p.material_id[j], p.radius[i], p.radius[j],
                              p.mass[i], p.mass[j])
-    pf = pair_force(model, geom, v_j - v_i, props, tangential, dt)
-    f = jnp.where(valid[:, None], pf.force_i, 0.0)
+    pf = pair_force(model, geom, v_j - v_i, props, spring, dt)
+    f = jnp.where(vm, pf.force_i, 0.0)
     load_i = jnp.concatenate([f, jnp.cross(geom.arm_i, f)], axis=1)
     load_j = jnp.concatenate([-f, jnp.cross(geom.arm_j, -f)], axis=1)
     load = jax.ops.segment_sum(jnp.concatenate([load_i, load_j]), jnp.concatenate([i, j]), num_segments=n)
     force, torque = load[:, :3], load[:, 3:]
-    contact = pf.in_contact & valid
+    spring = jnp.where(vm, pf.history, 0.0)
+    if superquadric:  # slots outside the buffer are out of contact: no spring
+        spring = jnp.zeros_like(tangential).at[jnp.where(ok, slot, tangential.shape[0])].set(spring, mode="drop")
+    contact = pf.in_contact & ok
     ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(p.radius[i], p.radius[j]), 0.0)
     k = jnp.argmax(ratio_pair)
     max_ratio, culprit = ratio_pair[k], i[k]
@@ -187,7 +216,7 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
             max_ratio = jnp.maximum(max_ratio, ratio_w[kw])
         wall_tangential = jnp.stack(hist, axis=1)
     force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
-    return ForceResult(force=force, torque=torque, tangential=jnp.where(valid[:, None], pf.history, 0.0),
+    return ForceResult(force=force, torque=torque, tangential=spring,
                        wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
                        max_overlap_ratio=max_ratio, max_overlap_particle=culprit, midway=midway,
                        newton_iterations=n_iter, newton_failures=n_fail, newton_pairs=n_solved,

@@ -18,6 +18,26 @@ def quaternion_to_matrix(q):
         jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
+def body_to_lab(R, v):
+    """R v for rotation matrices R (..., 3, 3) and vectors v (..., 3), entry by entry (XLA's
+    batched 3 x 3 dot products on the CPU cost several times more than these fused products)."""
+    return jnp.stack([R[..., r, 0] * v[..., 0] + R[..., r, 1] * v[..., 1] + R[..., r, 2] * v[..., 2]
+                      for r in range(3)], -1)
+
+
+def lab_to_body(R, v):
+    """R^T v (see ``body_to_lab``)."""
+    return jnp.stack([R[..., 0, c] * v[..., 0] + R[..., 1, c] * v[..., 1] + R[..., 2, c] * v[..., 2]
+                      for c in range(3)], -1)
+
+
+def tensor_body_to_lab(R, H):
+    """R H R^T for rank-2 tensors H (..., 3, 3) given in the body frame."""
+    RH = [[sum(R[..., r, k] * H[..., k, c] for k in range(3)) for c in range(3)] for r in range(3)]
+    return jnp.stack([jnp.stack([sum(RH[r][k] * R[..., c, k] for k in range(3)) for c in range(3)], -1)
+                      for r in range(3)], -2)
+
+
 def quaternion_multiply(p, q):
     """Hamilton product p q of (w, x, y, z) quaternions."""
     pw, px, py, pz = jnp.moveaxis(p, -1, 0)
@@ -44,6 +64,20 @@ def rotate_orientation(q, omega_lab, dt):
     """q <- exp(dt omega/2) q, renormalised (omega in the lab frame)."""
     q = quaternion_multiply(rotation_quaternion(omega_lab * dt), q)
     return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def rotation_angle(q_from, q_to):
+    """Angle [rad] of the rotation taking unit quaternion q_from to q_to:
+    2 atan2(|vec(r)|, |w(r)|) for r = conj(q_from) q_to (accurate for small angles)."""
+    r = quaternion_multiply(q_from * jnp.array([1.0, -1.0, -1.0, -1.0]), q_to)
+    return 2.0 * jnp.arctan2(jnp.linalg.norm(r[..., 1:], axis=-1), jnp.abs(r[..., 0]))
+
+
+def surface_motion_bound(displacement, q_from, q_to, bounding_radius):
+    """Largest distance any surface point of a rigid body can have moved [m]: |displacement|
+    of the centre plus theta R_b for a rotation by theta (a point at distance <= R_b from the
+    centre moves 2 sin(theta/2) r <= theta R_b)."""
+    return jnp.linalg.norm(displacement, axis=-1) + rotation_angle(q_from, q_to) * bounding_radius
 
 
 def half_kick(velocity, force, mass, dt, active):
@@ -102,16 +136,15 @@ def rotation_step_rigid(q, omega_lab, torque_lab, inertia, dt, active, rotation_
     ``half_kick_rigid`` with the new torque).
     """
     R = rotation_matrix(q)
-    L_body = inertia * jnp.einsum("nji,nj->ni", R, omega_lab)
-    L_body = L_body + 0.5 * dt * jnp.einsum("nji,nj->ni", R, torque_lab)
+    L_body = inertia * lab_to_body(R, omega_lab) + 0.5 * dt * lab_to_body(R, torque_lab)
     q_new, L_body = free_rotation(q, L_body, inertia, dt)
-    omega_new = jnp.einsum("nij,nj->ni", rotation_matrix(q_new), L_body / inertia)
+    omega_new = body_to_lab(rotation_matrix(q_new), L_body / inertia)
     return jnp.where(active[:, None], q_new, q), jnp.where(active[:, None], omega_new, omega_lab)
 
 
 def half_kick_rigid(q, omega_lab, torque_lab, inertia, dt, active, rotation_matrix):
     """omega after L_body <- L_body + dt/2 R^T T (general inertia tensor, principal axes)."""
     R = rotation_matrix(q)
-    L_body = inertia * jnp.einsum("nji,nj->ni", R, omega_lab) + 0.5 * dt * jnp.einsum("nji,nj->ni", R, torque_lab)
-    omega_new = jnp.einsum("nij,nj->ni", R, L_body / inertia)
+    L_body = inertia * lab_to_body(R, omega_lab) + 0.5 * dt * lab_to_body(R, torque_lab)
+    omega_new = body_to_lab(R, L_body / inertia)
     return jnp.where(active[:, None], omega_new, omega_lab)

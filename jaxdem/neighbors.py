@@ -43,7 +43,7 @@ class NeighborList:
     n_builds: jax.Array  # () int, builds since allocation
     capacity: int
     cell_capacity: int
-    near_capacity: int = 0  # superquadric pairs passing the broad phase solved per step (0: all listed)
+    near_capacity: int = 0  # superquadric pairs in range and not retired solved per step (0: all listed)
 
 
 @dataclasses.dataclass(frozen=True)

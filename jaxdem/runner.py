@@ -168,9 +168,9 @@ def derived_quantities(case) -> dict:
     n = p["count"]
     sim = simulation_of(case)
     # pair list: half the neighbours within the list reach at a packing of 0.6 (4 + 4 bytes of indices,
-    # 3 + 7 doubles of tangential history and midway warm start per slot) + ~40 doubles per particle
+    # 3 + 8 doubles of tangential history and midway warm start per slot) + ~40 doubles per particle
     slots = 0.5 * 0.6 * ((sim.cutoff + sim.skin) / r) ** 3 * case["neighbors"]["capacity_factor"]
-    mem = n * (slots * (8 + 10 * 8) + 40 * 8)
+    mem = n * (slots * (8 + 11 * 8) + 40 * 8)
     # particle-steps/s measured on 2 CPU cores (benchmarks/RESULTS.md; mini cube pours in docs/results.md)
     rate = 2.0e5 if p["shape"] == "sphere" else 1.5e4
     return {

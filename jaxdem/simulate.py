@@ -74,7 +74,7 @@ class Simulation:
                       near_capacity=None) -> SimState:
         """Allocate the neighbour list and evaluate the forces at t = 0.
 
-        pair_capacity, cell_capacity, near_capacity (superquadric broad-phase buffer):
+        pair_capacity, cell_capacity, near_capacity (superquadric midway-solve buffer):
         fixed capacities instead of measured ones (too small ones overflow and are
         grown by ``advance``).
         """
@@ -92,7 +92,10 @@ class Simulation:
         while bool(sim.neighbors.did_overflow):  # forces must never see a truncated list
             sim = self.reallocate(sim, grow_near=False)
         sim = self.refresh_forces(sim, params)
-        if self.superquadric:  # size the broad-phase buffer from what the first evaluation found
+        if self.superquadric:
+            # the first evaluation solves every pair in range and leaves each its gap bound; a second
+            # one counts the pairs not retired by it, which sizes the midway-solve buffer
+            sim = self.refresh_forces(sim, params)
             q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
             q = q if near_capacity is None else max(q, int(near_capacity))
             sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))

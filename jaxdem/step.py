@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from jaxdem._pytree import pytree_dataclass, replace
 from jaxdem.forces import Params, compute_forces
 from jaxdem.integrate import (drift, half_kick, half_kick_rigid, half_kick_rotation_isotropic, quaternion_to_matrix,
-                              rotate_orientation, rotation_step_rigid)
+                              rotate_orientation, rotation_step_rigid, surface_motion_bound)
 from jaxdem.neighbors import NeighborList, remap_pair_history
 
 STATUS_OK = 0
@@ -42,7 +42,7 @@ class SimState:
     newton_iterations: jnp.ndarray  # () midway-point iterations summed over pairs, last step
     newton_failures: jnp.ndarray  # () pairs whose midway solve fell back, last step
     newton_pairs: jnp.ndarray  # () pairs that went through the midway solve, last step
-    near_pairs: jnp.ndarray  # () superquadric pairs past the broad phase, last step
+    near_pairs: jnp.ndarray  # () superquadric pairs through the midway solve buffer (in range, not retired), last step
 
 
 def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0,
@@ -71,10 +71,13 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
                               remap_pair_history(sim.neighbors, nbrs, sim.midway)),
             lambda: (sim.tangential, sim.midway))
         moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
+        motion = None
+        if superquadric:  # how far each surface moved this step (lets far pairs skip the midway solve)
+            motion = jnp.where(p.active, surface_motion_bound(v * dt, p.orientation, q, p.bounding_radius), 0.0)
         fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
                             midway=mid, superquadric=superquadric, reach=reach,
                             near_capacity=nbrs.near_capacity, batch_axis=batch_axis,
-                            shape_exponent=shape_exponent)
+                            shape_exponent=shape_exponent, motion=motion)
         v = half_kick(v, fr.force, p.mass, dt, p.active)
         if superquadric:
             w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)

@@ -55,13 +55,17 @@ def jax_tree_close(a, b, rtol):
 
 
 def build_superquadrics(positions, shape, orientations=None, velocities=None, model="jkr+vdw", material=None,
-                        dt=2e-9, gravity=(0, 0, 0), box=(40e-6, 40e-6, 40e-6), periodic_z=False, skin=0.5e-6):
+                        dt=2e-9, gravity=(0, 0, 0), box=(40e-6, 40e-6, 40e-6), periodic_z=False, skin=0.5e-6,
+                        shape_exponent=None, angular_velocities=None, near_capacity=None):
     from jaxdem.state import make_superquadrics
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
     ps = make_superquadrics(np.asarray(positions, float), shape, material.density, velocity=velocities,
                             orientation=orientations)
+    if angular_velocities is not None:
+        from jaxdem._pytree import replace
+        ps = replace(ps, angular_velocity=jax.numpy.asarray(angular_velocities, float))
     sim = Simulation(dom, ForceModel(model), max_radius=float(np.max(ps.bounding_radius)), d_max=material.d_max,
-                     skin=skin, superquadric=True)
+                     skin=skin, superquadric=True, shape_exponent=shape_exponent)
     params = make_params(material, dt=dt, gravity=gravity)
-    return sim, params, sim.initial_state(ps, params)
+    return sim, params, sim.initial_state(ps, params, near_capacity=near_capacity)

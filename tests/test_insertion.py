@@ -5,7 +5,7 @@ import pytest
 
 import jaxdem  # noqa: F401
 from jaxdem.config import ConfigError
-from jaxdem.contact.geometry_superquadric import superquadric_pair
+from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair
 from jaxdem.domain import Domain
 from jaxdem.insertion import Body, InsertionError, StreamInsertion, initial_velocities, place_particles
 from jaxdem.shapes.superquadric import bounding_radius, superquadric_volume
@@ -44,7 +44,7 @@ def test_cubes_at_packing_fraction_0p2_do_not_overlap_by_true_shape_across_perio
     shape = jnp.broadcast_to(jnp.asarray(CUBE), (len(ii), 5))
     rb = jnp.full(len(ii), R_B)
     geom, _, conv, _ = superquadric_pair(jnp.asarray(d[close]), jnp.asarray(q[ii]), shape, rb, jnp.asarray(q[jj]),
-                                         shape, rb, 0.0, jnp.zeros((len(ii), 7)))
+                                         shape, rb, 0.0, jnp.zeros((len(ii), MIDWAY_STATE)))
     overlap = np.asarray(geom.overlap)
     assert np.all(np.asarray(conv))
     assert np.all(overlap < 0.0), overlap.max()

@@ -9,7 +9,7 @@ import pytest
 from helpers import build, build_superquadrics, kinetic_energy, run_until
 from jaxdem._pytree import replace
 from jaxdem.contact.force_model import ForceModel
-from jaxdem.contact.geometry_superquadric import quaternion_to_matrix, superquadric_pair
+from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, quaternion_to_matrix, superquadric_pair
 from jaxdem.domain import Domain
 from jaxdem.forces import compute_forces, make_params
 from jaxdem.materials import Material
@@ -32,7 +32,7 @@ def _cubes(d, qa=None, qb=None, shape=CUBE, warm=None):
     qb = ident if qb is None else jnp.atleast_2d(qb)
     sh = jnp.tile(shape, (p, 1))
     rb = jnp.full(p, float(bounding_radius(*shape)))
-    return pair(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)) if warm is None else warm)
+    return pair(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, MIDWAY_STATE)) if warm is None else warm)
 
 
 def _axis_angle(axis, angle):
@@ -158,11 +158,11 @@ def test_fallback_of_an_unconverged_solve_stays_close_to_the_converged_overlap()
     qa, qb, sh, Ra, Rb, d = _pairs_near_contact(p, 3, 0.0, 0.1 * A)
     rb = jnp.full(p, RB)
     capped = jax.jit(superquadric_pair, static_argnames="max_iterations")
-    g, _, conv, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)), max_iterations=60)
+    g, _, conv, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=60)
     true = np.asarray(g.overlap)
     touching = np.asarray(conv) & (true > 1e-9)
     assert touching.sum() > 500
-    g6, _, conv6, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)), max_iterations=6)
+    g6, _, conv6, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=6)
     cut = touching & ~np.asarray(conv6)
     assert cut.sum() > 50  # enough pairs really take the fallback
     est = np.asarray(g6.overlap)[cut]
@@ -243,25 +243,28 @@ def _pairs_at_distance(p, seed, lo, hi):
 
 
 def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
-    """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted)
-    gives the geometry of the one-stage solve when most pairs are warm and a few are cold."""
+    """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted
+    into a buffer of 1/16 or 1/4 of the pairs) gives the geometry of the one-stage solve when most
+    pairs are warm and some are cold."""
     p = 4000
     qa, qb, d, sh, rb = _pairs_at_distance(p, 7, 3.2e-6, 4.4e-6)
     args = (sh, rb)
-    _, warm, conv, _ = superquadric_pair(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, 7)), max_iterations=40)
+    solve = jax.jit(superquadric_pair, static_argnames=("max_iterations", "max_iterations_warm", "staged"))
+    _, warm, conv, _ = solve(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=40)
     assert float(jnp.mean(conv)) > 0.99
-    warm = warm.at[::20, 3].set(0.0)  # every 20th pair cold again
     moved = d * (1 + 2e-3)
-    ref, _, conv_ref, it_ref = superquadric_pair(moved, qa, sh, rb, qb, *args, 1e-6, warm, max_iterations=12,
-                                                 max_iterations_warm=6)
-    got, _, conv_got, it_got = superquadric_pair(moved, qa, sh, rb, qb, *args, 1e-6, warm, max_iterations=12,
-                                                 max_iterations_warm=6, staged=True)
-    np.testing.assert_array_equal(np.asarray(conv_got), np.asarray(conv_ref))
-    assert float(jnp.mean(conv_ref)) > 0.99
-    ok = np.asarray(conv_ref)
-    np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(ref.overlap)[ok], rtol=0, atol=1e-15)
-    np.testing.assert_array_equal(np.asarray(it_got), np.asarray(it_ref))
-    assert np.asarray(it_ref)[::20].mean() > 3  # the cold ones did need the second stage
+    for stride in (20, 6):  # 200 cold pairs: the 1/16 buffer of stage 2; 667: the 1/4 buffer
+        cold = warm.at[::stride, 3].set(0.0)
+        ref, _, conv_ref, it_ref = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=12,
+                                         max_iterations_warm=6)
+        got, _, conv_got, it_got = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=12,
+                                         max_iterations_warm=6, staged=True)
+        np.testing.assert_array_equal(np.asarray(conv_got), np.asarray(conv_ref))
+        assert float(jnp.mean(conv_ref)) > 0.99
+        ok = np.asarray(conv_ref)
+        np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(ref.overlap)[ok], rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(np.asarray(it_got), np.asarray(it_ref))
+        assert np.asarray(it_ref)[::stride].mean() > 3  # the cold ones did need the second stage
 
 
 def test_integer_power_path_equals_the_general_path():
@@ -272,7 +275,7 @@ def test_integer_power_path_equals_the_general_path():
     out = {}
     for e in (None, 8):
         g, warm, conv, it = jax.jit(superquadric_pair, static_argnames="exponent")(
-            d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, 7)), exponent=e)
+            d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, MIDWAY_STATE)), exponent=e)
         out[e] = (g, warm, conv, it)
     (g0, w0, c0, i0), (g1, w1, c1, i1) = out[None], out[8]
     assert float(jnp.mean(c0)) > 0.99

@@ -16,9 +16,13 @@ t_A - t_B (> 0 in contact, < 0 apart, as needed for the van der Waals force),
 the contact point (or midway point when apart) is their mean.
 
 Tests before Newton: bounding spheres, then oriented bounding boxes (separating
-axes), both widened by the interaction range. A pair that fails to converge within its cap falls
+axes), both against the interaction range. A pair that fails to converge within its cap falls
 back to the least projection overlap over a few candidate normals (its current
 iterate's normal, the centre line, the body axes), which is finite for every input.
+
+Each pair also leaves a clearance: a lower bound of its surface gap (bounding spheres, boxes,
+or the midway point's level t* > 1). The force pass lowers it by how far the two bodies'
+surfaces can have moved since, and skips the solve while it exceeds the range.
 """
 from __future__ import annotations
 
@@ -27,7 +31,7 @@ import jax.numpy as jnp
 
 from jaxdem._batch import any_over
 from jaxdem.contact.geometry_sphere import ContactGeometry
-from jaxdem.integrate import quaternion_to_matrix
+from jaxdem.integrate import body_to_lab, lab_to_body, quaternion_to_matrix, tensor_body_to_lab
 from jaxdem.shapes.superquadric import inside_outside_derivatives, inside_outside_value_and_gradient, support_point
 
 MAX_ITERATIONS = 30  # for a pair without a warm start
@@ -38,14 +42,21 @@ MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
 FIRST_STAGE_ITERATIONS = 3  # iterations for every pair; the pairs still unconverged go on compacted
 SURFACE_ITERATIONS = 3
 FAR = -1.0
-MIDWAY_STATE = 7  # per-pair warm start: midway point in A's body frame (3), lambda, d (3)
+MIDWAY_STATE = 8  # per pair: midway point in A's body frame (3), lambda, d (3), clearance (see superquadric_pair)
+CLEARANCE_SAFETY = 0.99  # a positive gap bound is stored times this (the midway point is an iterate)
 
 
-def _mv(R, v):
+_mv, _mtv = body_to_lab, lab_to_body  # entry by entry: fused elementwise work, no batched 3 x 3 dots
+
+
+# Around ``support_point`` (fractional powers, near-flat faces) the rotations stay dot products:
+# fused into one elementwise kernel with them, XLA CPU gave support points up to 0.4 % off the
+# surface for directions close to a face normal (eager evaluation and these agree to round-off).
+def _mv_dot(R, v):
     return jnp.einsum("...ij,...j->...i", R, v)
 
 
-def _mtv(R, v):
+def _mtv_dot(R, v):
     return jnp.einsum("...ji,...j->...i", R, v)
 
 
@@ -55,33 +66,70 @@ def _hg(x, centre, R, shape, exponent=None):
     return h, _mv(R, g)
 
 
+def obb_gap(d, R_A, half_A, R_B, half_B):
+    """Lower bound of the distance between two oriented boxes (centres 0 and d, rotations R_A,
+    R_B, half extents half_A, half_B) [same units as d]: the largest separation along the 15
+    axes of the separating-axis test (3 + 3 face normals, 9 edge cross products), <= 0 where
+    the boxes overlap. Along a unit axis u the separation is |d.u| - r_A(u) - r_B(u) with
+    r(u) = sum_k half_k |u . axis_k|; everything in A's frame with C = R_A^T R_B
+    (Gottschalk, Lin & Manocha 1996), scalar by scalar. A cross axis of nearly parallel
+    edges (|a_i x b_j| < 1e-6) is left out (the face axes cover that case)."""
+    C = [[sum(R_A[..., k, i] * R_B[..., k, j] for k in range(3)) for j in range(3)] for i in range(3)]
+    A = [[jnp.abs(c) for c in row] for row in C]
+    T = [sum(R_A[..., k, i] * d[..., k] for k in range(3)) for i in range(3)]
+    a = [half_A[..., i] for i in range(3)]
+    b = [half_B[..., j] for j in range(3)]
+    gap = None
+    for i in range(3):  # A's face normals
+        g = jnp.abs(T[i]) - a[i] - sum(b[j] * A[i][j] for j in range(3))
+        gap = g if gap is None else jnp.maximum(gap, g)
+    for j in range(3):  # B's face normals
+        g = jnp.abs(sum(T[i] * C[i][j] for i in range(3))) - sum(a[i] * A[i][j] for i in range(3)) - b[j]
+        gap = jnp.maximum(gap, g)
+    for i in range(3):  # edge cross products a_i x b_j
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            proj = T[i2] * C[i1][j] - T[i1] * C[i2][j]
+            r = a[i1] * A[i2][j] + a[i2] * A[i1][j] + b[j1] * A[i][j2] + b[j2] * A[i][j1]
+            norm = jnp.sqrt(jnp.maximum(1.0 - C[i][j] ** 2, 0.0))
+            ok = norm > 1e-6
+            gap = jnp.maximum(gap, jnp.where(ok, (jnp.abs(proj) - r) / jnp.where(ok, norm, 1.0), -jnp.inf))
+    return gap
+
+
 def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
-    """Separating-axis test of two oriented boxes (centres 0 and d); True where they overlap
-    (after widening both by margin/2)."""
-    margin = jnp.asarray(margin)[..., None]
-    half_A = half_A + 0.5 * margin
-    half_B = half_B + 0.5 * margin
-    axes = [R_A[..., :, k] for k in range(3)] + [R_B[..., :, k] for k in range(3)]
-    for ka in range(3):
-        for kb in range(3):
-            axes.append(jnp.cross(R_A[..., :, ka], R_B[..., :, kb]))
-    sep = jnp.zeros(d.shape[:-1], bool)
-    for ax in axes:
-        norm = jnp.linalg.norm(ax, axis=-1)
-        ok = norm > 1e-9
-        u = ax / jnp.where(ok, norm, 1.0)[..., None]
-        ra = jnp.sum(half_A * jnp.abs(jnp.einsum("...ij,...i->...j", R_A, u)), -1)
-        rb = jnp.sum(half_B * jnp.abs(jnp.einsum("...ij,...i->...j", R_B, u)), -1)
-        sep = sep | (ok & (jnp.abs(jnp.sum(d * u, -1)) > ra + rb))
-    return ~sep
+    """True where two oriented boxes (centres 0 and d) are not separated by more than margin
+    along any axis of the separating-axis test (``obb_gap`` <= margin)."""
+    return obb_gap(d, R_A, half_A, R_B, half_B) <= margin
+
+
+def _support_lower_bound(u, shape):
+    """Lower bound of the support extent e(u) = max over the body of X.u for a unit body-frame
+    direction u: the body holds its axis points (a, 0, 0), (0, b, 0), (0, 0, c) and the box of
+    corners (k a, k b, k c) on its surface, k = (2^(n1/n2) + 1)^(-1/n1) (n1, n2 >= 2: convex), so
+    e(u) >= max(a|u_x|, b|u_y|, c|u_z|, k (a|u_x| + b|u_y| + c|u_z|))."""
+    p = [shape[..., k] * jnp.abs(u[..., k]) for k in range(3)]
+    k = (2.0 ** (shape[..., 3] / shape[..., 4]) + 1.0) ** (-1.0 / shape[..., 3])
+    return jnp.maximum(jnp.maximum(jnp.maximum(p[0], p[1]), p[2]), k * (p[0] + p[1] + p[2]))
+
+
+def midway_gap_bound(t_star, n, R_A, shape_A, R_B, shape_B):
+    """Lower bound of the distance between two separated bodies from their midway point [units
+    of the shapes]: with h of degree one, {h_A <= t*} is body A scaled by t* about its centre,
+    and the plane through the midway point with normal n separates the two scaled bodies, so
+    the gap is at least (t* - 1) (e_A(n) + e_B(-n)) >= (t* - 1) (lower bounds of e). Valid where
+    the midway equations hold and t* > 1 (else returns -inf)."""
+    e = _support_lower_bound(_mtv(R_A, n), shape_A) + _support_lower_bound(_mtv(R_B, n), shape_B)
+    return jnp.where(t_star > 1.0, (t_star - 1.0) * e, -jnp.inf)
 
 
 def _projected_overlap(u, d, R_A, shape_A, R_B, shape_B):
     """Overlap of the two bodies' projections on the unit lab direction u (A towards B) [m]:
     s(u) = e_A(u) + e_B(-u) - d.u with the support extents e; also the support points of A
     and of B (relative to A's centre). For convex bodies s(u) >= the penetration depth."""
-    p_A = _mv(R_A, support_point(_mtv(R_A, u), shape_A))
-    p_B = d + _mv(R_B, support_point(_mtv(R_B, -u), shape_B))
+    p_A = _mv_dot(R_A, support_point(_mtv_dot(R_A, u), shape_A))
+    p_B = d + _mv_dot(R_B, support_point(_mtv_dot(R_B, -u), shape_B))
     return jnp.sum((p_A - p_B) * u, -1), p_A, p_B
 
 
@@ -128,7 +176,7 @@ def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
 def _derivatives(x, centre, R, shape, exponent=None):
     """(h, grad h, Hessian of h) at lab points x, the last two in the lab frame."""
     h, g, H = inside_outside_derivatives(_mtv(R, x - centre), shape, exponent)
-    return h, _mv(R, g), jnp.einsum("...ij,...jk,...lk->...il", R, H, R)
+    return h, _mv(R, g), tensor_body_to_lab(R, H)
 
 
 def _equations(hA, gA, hB, gB, lam):
@@ -147,25 +195,26 @@ def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
 
 
 def _solve_small(J, b):
-    """x with J x = b for a batch of small systems (..., m, m), (..., m): Gaussian elimination
-    with partial pivoting, unrolled (XLA's batched LU on the CPU costs ~10x more for m = 4)."""
-    m = J.shape[-1]
-    A = jnp.concatenate([J, b[..., None]], -1)
-    rows = jnp.arange(m)
+    """x with J x = b for a batch of small systems, given entry by entry: J[r][c] and b[r] are
+    (...,) arrays. Gaussian elimination with partial pivoting, unrolled (XLA fuses it into
+    elementwise work; its batched LU on the CPU, or row gathers, cost several times more)."""
+    m = len(b)
+    A = [list(J[r]) + [b[r]] for r in range(m)]
     for k in range(m):
-        p = k + jnp.argmax(jnp.abs(A[..., k:, k]), axis=-1)  # pivot row
-        perm = jnp.where(rows == k, p[..., None], jnp.where(rows == p[..., None], k, rows))
-        A = jnp.take_along_axis(A, perm[..., :, None], axis=-2)
-        pivot = A[..., k, k]
-        pivot = jnp.where(jnp.abs(pivot) > 1e-300, pivot, 1e-300)
-        factor = jnp.where(rows > k, A[..., :, k] / pivot[..., None], 0.0)
-        A = A - factor[..., :, None] * A[..., k, None, :]
+        for r in range(k + 1, m):  # bring the largest |A[r][k]| (r >= k) to row k
+            swap = jnp.abs(A[r][k]) > jnp.abs(A[k][k])
+            A[k], A[r] = ([jnp.where(swap, y, x) for x, y in zip(A[k], A[r])],
+                          [jnp.where(swap, x, y) for x, y in zip(A[k], A[r])])
+        pivot = jnp.where(jnp.abs(A[k][k]) > 1e-300, A[k][k], 1e-300)
+        for r in range(k + 1, m):
+            f = A[r][k] / pivot
+            A[r] = [A[r][c] - f * A[k][c] if c > k else A[r][c] for c in range(m + 1)]
     x = [None] * m
     for k in reversed(range(m)):
-        acc = A[..., k, m]
+        acc = A[k][m]
         for c in range(k + 1, m):
-            acc = acc - A[..., k, c] * x[c]
-        pivot = A[..., k, k]
+            acc = acc - A[k][c] * x[c]
+        pivot = A[k][k]
         x[k] = acc / jnp.where(jnp.abs(pivot) > 1e-300, pivot, 1e-300)
     return jnp.stack(x, -1)
 
@@ -186,11 +235,11 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
         hB, gB, HB = _derivatives(x, dB, R_B, sB, exponent)
         r1, r2, err = _equations(hA, gA, hB, gB, lam)
         now = done | (err < TOLERANCE) | ~active | (iters >= cap)
-        top = jnp.concatenate([HA + lam[..., None, None] * HB, gB[..., :, None]], -1)
-        bottom = jnp.concatenate([gA - gB, jnp.zeros_like(lam)[..., None]], -1)[..., None, :]
-        J = jnp.concatenate([top, bottom], -2)
-        rhs = -jnp.concatenate([r1, r2[..., None]], -1)
-        step = _solve_small(J + 1e-14 * jnp.eye(4), rhs)
+        # Jacobian in (x, lambda): [[H_A + lambda H_B, g_B], [g_A - g_B, 0]] (+1e-14 on the diagonal)
+        J = [[HA[..., r, c] + lam * HB[..., r, c] + (1e-14 if r == c else 0.0) for c in range(3)] + [gB[..., r]]
+             for r in range(3)]
+        J.append([gA[..., c] - gB[..., c] for c in range(3)] + [jnp.full_like(lam, 1e-14)])
+        step = _solve_small(J, [-r1[..., r] for r in range(3)] + [-r2])
         dx, dl = step[..., :3], step[..., 3]
         size = jnp.linalg.norm(dx, axis=-1)
         scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
@@ -234,43 +283,37 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
     return jax.lax.switch(branch, [lambda: midway_geometry, compacted, everywhere])
 
 
-def broad_phase(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach):
-    """Pairs whose bounding spheres and oriented bounding boxes (widened by reach) overlap."""
-    near = jnp.linalg.norm(d, axis=-1) < bound_A + bound_B + reach
-    return near & obb_overlap(d, quaternion_to_matrix(q_A), shape_A[..., :3], quaternion_to_matrix(q_B),
-                              shape_B[..., :3], reach)
-
-
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
-                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, screened=False, batch_axis=None,
+                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, batch_axis=None,
                       staged=False, exponent=None):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
     (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
-    contact [m] (D_max with vdW); warm: (P, 7) previous midway point relative to A in A's
-    body frame [m], lambda (<= 0: no warm start) and the d it was found for;
+    contact [m] (D_max with vdW); warm: (P, MIDWAY_STATE) previous midway point relative to A in
+    A's body frame [m], lambda (<= 0: no warm start), the d it was found for, and a clearance
+    (read by the caller, see ``compute_forces``);
     mask: pairs to consider (others FAR). max_iterations(_warm): Newton iterations allowed
     this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
-    the next call's warm start and uses the support fallback meanwhile. screened: the
-    caller already applied ``broad_phase`` (folded into mask), so it is not repeated.
+    the next call's warm start and uses the support fallback meanwhile.
     batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
     staged: run FIRST_STAGE_ITERATIONS on all pairs, then go on only with the unconverged
-    ones compacted into a buffer of a quarter of the pairs (those beyond it keep their
-    progress for the next call); for the time step, where nearly all pairs are warm.
+    ones compacted into a buffer of 1/16 of the pairs (1/4 when more are left; those beyond it
+    keep their progress for the next call); for the time step, where nearly all pairs are warm.
     exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
     integer-power fast path of the shape function, shapes/superquadric.py).
-    Returns (ContactGeometry, new warm (P, 7), converged (P,), iterations (P,)).
+    Returns (ContactGeometry, new warm (P, MIDWAY_STATE), converged (P,), iterations (P,)); the
+    new warm state's last column is a lower bound of the pair's surface gap [m] (the largest of
+    the bounding spheres' gap, the boxes' ``obb_gap`` and ``midway_gap_bound``, times
+    CLEARANCE_SAFETY when positive; <= 0 for pairs in contact or unresolved).
     """
     R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
     dist = jnp.linalg.norm(d, axis=-1)
-    if screened:
-        near = mask
-    else:
-        near = dist < bound_A + bound_B + reach
-        if mask is not None:
-            near = near & mask
-        near = near & obb_overlap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3], reach)
+    sphere_gap = dist - bound_A - bound_B  # the bounding spheres' gap: a lower bound of the bodies' gap
+    box_gap = obb_gap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3])
+    near = (sphere_gap < reach) & (box_gap <= reach)
+    if mask is not None:
+        near = near & mask
     L = 0.5 * (bound_A + bound_B)  # length scale
     sA = shape_A.at[..., :3].divide(L[..., None])
     sB = shape_B.at[..., :3].divide(L[..., None])
@@ -298,15 +341,24 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
                                 FIRST_STAGE_ITERATIONS, exponent)
         *_, err = _residual(x, lam, *geometry, exponent)
         left = near & (err >= TOLERANCE) & (iters < cap)
-        size = max(16, d.shape[0] // 4)
-        sel = jnp.nonzero(left, size=size, fill_value=d.shape[0])[0]
-        k = jnp.where(sel < d.shape[0], sel, 0)
-        sub = jax.tree.map(lambda a: a[k], geometry)
-        xs, ls, its = _newton(x[k], lam[k], iters[k], sub, left[k] & (sel < d.shape[0]), cap[k],
-                              n_max - FIRST_STAGE_ITERATIONS, exponent)
-        x = x.at[sel].set(xs, mode="drop")
-        lam = lam.at[sel].set(ls, mode="drop")
-        iters = iters.at[sel].set(its, mode="drop")
+        p = d.shape[0]
+
+        def go_on(size):
+            def stage2():
+                sel = jnp.nonzero(left, size=size, fill_value=p)[0]
+                k = jnp.where(sel < p, sel, 0)
+                sub = jax.tree.map(lambda a: a[k], geometry)
+                xs, ls, its = _newton(x[k], lam[k], iters[k], sub, left[k] & (sel < p), cap[k],
+                                      n_max - FIRST_STAGE_ITERATIONS, exponent)
+                return x.at[sel].set(xs, mode="drop"), lam.at[sel].set(ls, mode="drop"), iters.at[sel].set(its, mode="drop")
+            return stage2
+
+        # a buffer of 1/16 of the pairs in the usual step (a handful left), 1/4 after many new pairs;
+        # those beyond it keep their progress for the next call
+        small, large = max(16, p // 16), max(16, p // 4)
+        count = any_over(jnp.sum(left), batch_axis)
+        branch = jnp.where(count == 0, 0, jnp.where(count <= small, 1, 2))
+        x, lam, iters = jax.lax.switch(branch, [lambda: (x, lam, iters), go_on(small), go_on(large)])
     else:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
     hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
@@ -330,7 +382,11 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
     contact_point = jnp.where(near[..., None], contact_point, 0.0)
     keep = near & jnp.all(jnp.isfinite(x), -1) & (lam > 0) & (err < 1.0)  # worth continuing next step
-    new_warm = jnp.concatenate([_mtv(R_A, x * L[..., None]), jnp.where(keep, lam, 0.0)[..., None], d], -1)
+    mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
+    clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
+    clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
+    new_warm = jnp.concatenate([_mtv(R_A, x * L[..., None]), jnp.where(keep, lam, 0.0)[..., None], d,
+                                jax.lax.stop_gradient(clearance)[..., None]], -1)
     geom = ContactGeometry(overlap=overlap, normal=n, arm_i=contact_point, arm_j=contact_point - d)
     return geom, new_warm, good | ~near, iters
 
@@ -343,7 +399,7 @@ def superquadric_plate(position, q, shape, z_plate, facing_up):
     R = quaternion_to_matrix(q)
     nz = -1.0 if facing_up else 1.0
     n_lab = jnp.zeros(position.shape).at[..., 2].set(nz)
-    tip = _mv(R, support_point(_mtv(R, n_lab), shape))  # farthest surface point towards the plate
+    tip = _mv_dot(R, support_point(_mtv_dot(R, n_lab), shape))  # farthest surface point towards the plate
     z_tip = position[..., 2] + tip[..., 2]
     overlap = (z_plate - z_tip) if facing_up else (z_tip - z_plate)
     arm = tip - (0.5 * overlap)[..., None] * n_lab
