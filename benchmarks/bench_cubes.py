@@ -57,7 +57,9 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None):
                      superquadric=cubes, shape_exponent=shape_exponent if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
     s = sim.initial_state(ps, params)
-    s = jax.block_until_ready(sim.advance(s, params, steps))
+    for _ in range(2):  # compile, and let the buffers settle (a regrown buffer recompiles)
+        s = jax.block_until_ready(sim.advance(s, params, steps))
+    grown = sim.n_reallocations
     times, its, pairs = [], [], []
     for _ in range(repeats):
         t = time.perf_counter()
@@ -65,7 +67,8 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None):
         times.append(time.perf_counter() - t)
         its.append(int(s.newton_iterations))
         pairs.append(max(int(s.newton_pairs), 1))
-    return n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n, int(s.newton_failures)
+    return (n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n, int(s.newton_failures),
+            sim.n_reallocations - grown)
 
 
 def main():
@@ -78,15 +81,15 @@ def main():
           f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
     print("| N | spheres [p-steps/s] | cubes, n = 8 path [p-steps/s] | cube / sphere cost | cubes, any-n path "
           "[p-steps/s] | its cost ratio | Newton iterations per pair per step (last step) | contacts/particle "
-          "(cubes) | fallbacks |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "(cubes) | fallbacks | buffer regrowths while timed |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         steps = args.steps if n <= 8000 else max(10, args.steps // 4)
-        sph, _, _, _ = run(n, False, steps, args.repeats)
-        cub, iters, z, fails = run(n, True, steps, args.repeats, shape_exponent=8)
-        gen, _, _, _ = run(n, True, steps, args.repeats)
+        sph, _, _, _, g0 = run(n, False, steps, args.repeats)
+        cub, iters, z, fails, g1 = run(n, True, steps, args.repeats, shape_exponent=8)
+        gen, _, _, _, g2 = run(n, True, steps, args.repeats)
         print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {gen:.3g} | {sph / gen:.2f} | {iters:.2f} | {z:.2f} "
-              f"| {fails} |", flush=True)
+              f"| {fails} | {g0} / {g1} / {g2} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ class ForceResult:
     wall_contacts: jnp.ndarray  # ()
     max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
     max_overlap_particle: jnp.ndarray  # () a particle of that contact
-    midway: jnp.ndarray  # (P, 7) superquadric midway-point warm starts (see geometry_superquadric)
+    midway: jnp.ndarray  # (P, 8) superquadric midway-point warm starts and clearances (see geometry_superquadric)
     newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
     newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
     newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve

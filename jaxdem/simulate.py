@@ -125,10 +125,10 @@ class Simulation:
     def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
         """New neighbour list with larger capacities at the current positions; history carried over.
 
-        grow_list / grow_near: multiply the pair-list and cell capacities / the broad-phase
+        grow_list / grow_near: multiply the pair-list and cell capacities / the superquadric
         buffer by ``grow`` (grow what overflowed: every slot costs work on every step);
         each is also at least what the current positions need. at_least: (pair, cell,
-        broad-phase) capacities not to go below (an ensemble's members share one set).
+        force-buffer) capacities not to go below (an ensemble's members share one set).
         """
         old: NeighborList = sim.neighbors
         p = sim.particles

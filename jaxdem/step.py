@@ -30,7 +30,7 @@ class SimState:
     particles: object  # ParticleState
     neighbors: NeighborList
     tangential: jnp.ndarray  # (P, 3) tangential spring of each listed pair [m]
-    midway: jnp.ndarray  # (P, 7) superquadric midway-point warm start of each pair
+    midway: jnp.ndarray  # (P, 8) superquadric midway-point warm start and clearance of each pair
     wall_tangential: jnp.ndarray  # (N, 2, 3) springs against bottom, top plate [m]
     step: jnp.ndarray  # () int64, steps done
     contacts: jnp.ndarray  # () pair contacts at the last step
