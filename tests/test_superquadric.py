@@ -298,7 +298,7 @@ def test_integer_power_path_equals_the_general_path():
 
 
 def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
-    """The compacted branch (few pairs) and the everywhere branch give the direct fallback."""
+    """The compacted branches (few pairs) and the everywhere branch give the direct fallback."""
     from jaxdem.contact.geometry_superquadric import _fallback_where_needed, _support_fallback
     rng = np.random.default_rng(4)
     p = 640
@@ -309,7 +309,7 @@ def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
     sh = jnp.tile(CUBE, (p, 1))
     mid = (jnp.asarray(rng.normal(size=p)), jnp.asarray(rng.normal(size=(p, 3))), jnp.asarray(rng.normal(size=(p, 3))))
     direct = _support_fallback(d, Ra, sh, Rb, sh, mid[1])
-    for k in (0, 7, 20, 200):  # none, compacted (<= p/32 = 20), everywhere
+    for k in (0, 7, 20, 200):  # none, compacted into 16 slots, into p/32 = 20, everywhere
         need = jnp.zeros(p, bool).at[rng.choice(p, k, replace=False)].set(True)
         got = jax.jit(_fallback_where_needed)(need, d, Ra, sh, Rb, sh, mid)
         for g, f, m in zip(got, direct, mid):

@@ -258,8 +258,8 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
 def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
     """(overlap, normal, contact point) of ``_support_fallback`` where ``need``, else the midway values.
 
-    Rare: nothing is computed when no pair needs it; a few pairs (up to 1/32 of them) are
-    compacted first, since the fallback costs about as much as the midway solve of all pairs.
+    Rare: nothing is computed when no pair needs it; a few pairs (up to 16, else up to 1/32 of
+    them) are compacted first, since the fallback costs about as much as the midway solve of all pairs.
     In an ensemble the branch follows the member with the most such pairs.
     """
     def everywhere():
@@ -270,17 +270,19 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
     if d.ndim != 2 or d.shape[0] < 64:
         return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: midway_geometry)
     p = d.shape[0]
-    size = max(16, p // 32)
+    few, some = 16, max(16, p // 32)
 
-    def compacted():
-        sel = jnp.nonzero(need, size=size, fill_value=p)[0]
-        k = jnp.where(sel < p, sel, 0)
-        part = _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
-        return tuple(full.at[sel].set(v, mode="drop") for full, v in zip(midway_geometry, part))
+    def compacted(size):
+        def run():
+            sel = jnp.nonzero(need, size=size, fill_value=p)[0]
+            k = jnp.where(sel < p, sel, 0)
+            part = _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
+            return tuple(full.at[sel].set(v, mode="drop") for full, v in zip(midway_geometry, part))
+        return run
 
     count = any_over(jnp.sum(need), batch_axis)
-    branch = jnp.where(count == 0, 0, jnp.where(count <= size, 1, 2))
-    return jax.lax.switch(branch, [lambda: midway_geometry, compacted, everywhere])
+    branch = jnp.where(count == 0, 0, jnp.where(count <= few, 1, jnp.where(count <= some, 2, 3)))
+    return jax.lax.switch(branch, [lambda: midway_geometry, compacted(few), compacted(some), everywhere])
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
