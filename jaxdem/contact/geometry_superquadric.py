@@ -255,6 +255,30 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
     return x, lam, iters
 
 
+def _on_flagged(flag, sizes, compute, full, batch_axis=None, everywhere=None):
+    """``full`` (a tuple of (P, ...) arrays) with ``compute(k, real)`` put in at the flagged entries.
+
+    The flagged entries are compacted into the smallest buffer of ``sizes`` (increasing) that
+    holds them (k: their indices, padded with 0; real: the buffer slots that hold one); nothing is
+    computed when none is flagged. When more are flagged than the largest buffer holds:
+    ``everywhere()`` if given, else the largest buffer (the entries beyond it keep ``full``).
+    In an ensemble the branch follows the member with the most flagged entries.
+    """
+    p = flag.shape[0]
+
+    def compacted(size):
+        def run():
+            sel = jnp.nonzero(flag, size=size, fill_value=p)[0]
+            part = compute(jnp.where(sel < p, sel, 0), sel < p)
+            return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(full, part))
+        return run
+
+    branches = [lambda: full] + [compacted(size) for size in sizes] + ([everywhere] if everywhere else [])
+    count = any_over(jnp.sum(flag), batch_axis)
+    branch = (count > 0).astype(jnp.int32) + sum((count > size).astype(jnp.int32) for size in sizes)
+    return jax.lax.switch(jnp.minimum(branch, len(branches) - 1), branches)
+
+
 def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
     """(overlap, normal, contact point) of ``_support_fallback`` where ``need``, else the midway values.
 
@@ -269,20 +293,11 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
 
     if d.ndim != 2 or d.shape[0] < 64:
         return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: midway_geometry)
-    p = d.shape[0]
-    few, some = 16, max(16, p // 32)
 
-    def compacted(size):
-        def run():
-            sel = jnp.nonzero(need, size=size, fill_value=p)[0]
-            k = jnp.where(sel < p, sel, 0)
-            part = _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
-            return tuple(full.at[sel].set(v, mode="drop") for full, v in zip(midway_geometry, part))
-        return run
+    def compute(k, _):
+        return _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
 
-    count = any_over(jnp.sum(need), batch_axis)
-    branch = jnp.where(count == 0, 0, jnp.where(count <= few, 1, jnp.where(count <= some, 2, 3)))
-    return jax.lax.switch(branch, [lambda: midway_geometry, compacted(few), compacted(some), everywhere])
+    return _on_flagged(need, (16, max(16, d.shape[0] // 32)), compute, midway_geometry, batch_axis, everywhere)
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
@@ -345,22 +360,14 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         left = near & (err >= TOLERANCE) & (iters < cap)
         p = d.shape[0]
 
-        def go_on(size):
-            def stage2():
-                sel = jnp.nonzero(left, size=size, fill_value=p)[0]
-                k = jnp.where(sel < p, sel, 0)
-                sub = jax.tree.map(lambda a: a[k], geometry)
-                xs, ls, its = _newton(x[k], lam[k], iters[k], sub, left[k] & (sel < p), cap[k],
-                                      n_max - FIRST_STAGE_ITERATIONS, exponent)
-                return x.at[sel].set(xs, mode="drop"), lam.at[sel].set(ls, mode="drop"), iters.at[sel].set(its, mode="drop")
-            return stage2
+        def go_on(k, real):
+            sub = jax.tree.map(lambda a: a[k], geometry)
+            return _newton(x[k], lam[k], iters[k], sub, left[k] & real, cap[k], n_max - FIRST_STAGE_ITERATIONS,
+                           exponent)
 
         # a buffer of 1/16 of the pairs in the usual step (a handful left), 1/4 after many new pairs;
         # those beyond it keep their progress for the next call
-        small, large = max(16, p // 16), max(16, p // 4)
-        count = any_over(jnp.sum(left), batch_axis)
-        branch = jnp.where(count == 0, 0, jnp.where(count <= small, 1, 2))
-        x, lam, iters = jax.lax.switch(branch, [lambda: (x, lam, iters), go_on(small), go_on(large)])
+        x, lam, iters = _on_flagged(left, (max(16, p // 16), max(16, p // 4)), go_on, (x, lam, iters), batch_axis)
     else:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
     hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
