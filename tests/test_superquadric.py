@@ -244,7 +244,7 @@ def _pairs_at_distance(p, seed, lo, hi):
 
 def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
     """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted
-    into a buffer of 1/16 or 1/4 of the pairs) gives the geometry of the one-stage solve when most
+    into a buffer of 1/32, 1/16 or 1/4 of the pairs) gives the geometry of the one-stage solve when most
     pairs are warm and some are cold."""
     p = 4000
     qa, qb, d, sh, rb = _pairs_at_distance(p, 7, 3.2e-6, 4.4e-6)
@@ -253,7 +253,7 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
     _, warm, conv, _ = solve(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=40)
     assert float(jnp.mean(conv)) > 0.99
     moved = d * (1 + 2e-3)
-    for stride in (20, 6):  # 200 cold pairs: the 1/16 buffer of stage 2; 667: the 1/4 buffer
+    for stride in (50, 20, 6):  # 80 cold pairs: the 1/32 buffer of stage 2; 200: the 1/16 one; 667: the 1/4 one
         cold = warm.at[::stride, 3].set(0.0)
         ref, _, conv_ref, it_ref = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=12,
                                          max_iterations_warm=6)

@@ -173,10 +173,16 @@ def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
 
 
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the entries of a symmetric 3 x 3 matrix
+
+
 def _derivatives(x, centre, R, shape, exponent=None):
-    """(h, grad h, Hessian of h) at lab points x, the last two in the lab frame."""
+    """(h, grad h, Hessian of h) at lab points x, the last two in the lab frame; the (symmetric)
+    Hessian as a dict {(r, c): (...,) array} of its entries with r <= c. (R H R^T is formed whole:
+    written as the six entries, XLA CPU fused it with the step's solve into slower code.)"""
     h, g, H = inside_outside_derivatives(_mtv(R, x - centre), shape, exponent)
-    return h, _mv(R, g), tensor_body_to_lab(R, H)
+    H = tensor_body_to_lab(R, H)
+    return h, _mv(R, g), {(r, c): H[..., r, c] for r, c in _UPPER}
 
 
 def _equations(hA, gA, hB, gB, lam):
@@ -194,34 +200,50 @@ def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
     return hA, gA, hB, gB, _equations(hA, gA, hB, gB, lam)[2]
 
 
-def _solve_small(J, b):
-    """x with J x = b for a batch of small systems, given entry by entry: J[r][c] and b[r] are
-    (...,) arrays. Gaussian elimination with partial pivoting, unrolled (XLA fuses it into
-    elementwise work; its batched LU on the CPU, or row gathers, cost several times more)."""
-    m = len(b)
-    A = [list(J[r]) + [b[r]] for r in range(m)]
-    for k in range(m):
-        for r in range(k + 1, m):  # bring the largest |A[r][k]| (r >= k) to row k
-            swap = jnp.abs(A[r][k]) > jnp.abs(A[k][k])
-            A[k], A[r] = ([jnp.where(swap, y, x) for x, y in zip(A[k], A[r])],
-                          [jnp.where(swap, x, y) for x, y in zip(A[k], A[r])])
-        pivot = jnp.where(jnp.abs(A[k][k]) > 1e-300, A[k][k], 1e-300)
-        for r in range(k + 1, m):
-            f = A[r][k] / pivot
-            A[r] = [A[r][c] - f * A[k][c] if c > k else A[r][c] for c in range(m + 1)]
-    x = [None] * m
-    for k in reversed(range(m)):
-        acc = A[k][m]
-        for c in range(k + 1, m):
-            acc = acc - A[k][c] * x[c]
-        pivot = A[k][k]
-        x[k] = acc / jnp.where(jnp.abs(pivot) > 1e-300, pivot, 1e-300)
-    return jnp.stack(x, -1)
+def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
+    """(dx, dlambda) of one Newton step on the midway equations: the bordered system
+
+        [H + eps I   g_B] [dx]        [r1]
+        [c^T         eps] [dlambda] = -[r2],    H = H_A + lambda H_B (symmetric), c = g_A - g_B,
+
+    for a batch, entry by entry (H a dict of upper entries, vectors (..., 3)). H alone is singular
+    when the midway point lies on the centre line (h has degree one: H_A X_A = 0), so the second row
+    times mu c (mu = 1 / |c|^2) is added to the first: H' = H + eps I + mu c c^T is then invertible
+    (c . X_A ~ h_A > 0) and H' dx = -(r1 + mu r2 c) - dlambda (g_B + mu eps c). Solved with the
+    adjugate of H' (cofactors, no pivoting), then dlambda from the second row. Same solution as the
+    4 x 4 system; several times cheaper than eliminating it with pivoting."""
+    cc = jnp.sum(c * c, -1)
+    mu = 1.0 / jnp.maximum(cc, 1e-300)
+    Hp = {(r, k): H[r, k] + mu * c[..., r] * c[..., k] + (eps if r == k else 0.0) for r, k in _UPPER}
+    a, b, e, d, f, q = (Hp[rk] for rk in _UPPER)  # [[a, b, e], [b, d, f], [e, f, q]]
+    adj = {(0, 0): d * q - f * f, (0, 1): e * f - b * q, (0, 2): b * f - e * d,
+           (1, 1): a * q - e * e, (1, 2): b * e - a * f, (2, 2): a * d - b * b}
+    det = a * adj[0, 0] + b * adj[0, 1] + e * adj[0, 2]
+
+    def adj_times(v):
+        return [sum(adj[min(r, k), max(r, k)] * v[..., k] for k in range(3)) for r in range(3)]
+
+    U = adj_times(r1 + (mu * r2)[..., None] * c)  # det H'^-1 (r1 + mu r2 c)
+    W = adj_times(g_B + (mu * eps)[..., None] * c)  # det H'^-1 (g_B + mu eps c)
+    cU = sum(c[..., r] * U[r] for r in range(3))
+    cW = sum(c[..., r] * W[r] for r in range(3))
+    # second row: c . dx + eps dlambda = -r2 with dx = -(U + dlambda W) / det
+    den = eps * det - cW
+    dl = (cU - r2 * det) / jnp.where(jnp.abs(den) > 1e-300, den, 1e-300)
+    det = jnp.where(jnp.abs(det) > 1e-300, det, 1e-300)
+    dx = jnp.stack([-(U[r] + dl * W[r]) / det for r in range(3)], -1)
+    return dx, dl
+
+
+def _lambda_start(gA, gB):
+    """lambda = |g_A| / |g_B|: the multiplier that balances the two gradients' lengths (a cold start)."""
+    return jnp.linalg.norm(gA, axis=-1) / jnp.maximum(jnp.linalg.norm(gB, axis=-1), 1e-300)
 
 
 def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
     """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
-    midway-point equations, with a step limit; returns (x, lambda, iterations)."""
+    midway-point equations, with a step limit; returns (x, lambda, iterations). A pair with
+    lambda <= 0 (no warm start) starts from ``_lambda_start`` at x."""
     R_A, R_B, sA, sB, dB = geometry
     zero = jnp.zeros_like(dB)
 
@@ -233,17 +255,14 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
         x, lam, it, done, iters = c
         hA, gA, HA = _derivatives(x, zero, R_A, sA, exponent)
         hB, gB, HB = _derivatives(x, dB, R_B, sB, exponent)
+        lam = jnp.where(lam > 0, lam, _lambda_start(gA, gB))
         r1, r2, err = _equations(hA, gA, hB, gB, lam)
         now = done | (err < TOLERANCE) | ~active | (iters >= cap)
         # Jacobian in (x, lambda): [[H_A + lambda H_B, g_B], [g_A - g_B, 0]] (+1e-14 on the diagonal)
-        J = [[HA[..., r, c] + lam * HB[..., r, c] + (1e-14 if r == c else 0.0) for c in range(3)] + [gB[..., r]]
-             for r in range(3)]
-        J.append([gA[..., c] - gB[..., c] for c in range(3)] + [jnp.full_like(lam, 1e-14)])
-        step = _solve_small(J, [-r1[..., r] for r in range(3)] + [-r2])
-        dx, dl = step[..., :3], step[..., 3]
+        dx, dl = _newton_step({rc: HA[rc] + lam * HB[rc] for rc in _UPPER}, gB, gA - gB, r1, r2)
         size = jnp.linalg.norm(dx, axis=-1)
         scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
-        ok = jnp.all(jnp.isfinite(step), -1) & ~now
+        ok = jnp.all(jnp.isfinite(dx), -1) & jnp.isfinite(dl) & ~now
         x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
         lam_new = lam + scale * dl
         lam_new = jnp.where(lam_new > 0, lam_new, 0.5 * lam)
@@ -315,8 +334,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     the next call's warm start and uses the support fallback meanwhile.
     batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
     staged: run FIRST_STAGE_ITERATIONS on all pairs, then go on only with the unconverged
-    ones compacted into a buffer of 1/16 of the pairs (1/4 when more are left; those beyond it
-    keep their progress for the next call); for the time step, where nearly all pairs are warm.
+    ones compacted into a buffer of 1/32 of the pairs (1/16 or 1/4 when more are left; those
+    beyond it keep their progress for the next call); for the time step, where nearly all pairs are warm.
     exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
     integer-power fast path of the shape function, shapes/superquadric.py).
     Returns (ContactGeometry, new warm (P, MIDWAY_STATE), converged (P,), iterations (P,)); the
@@ -344,9 +363,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
     x_prev = (_mv(R_A, warm[..., :3]) + 0.5 * (d - warm[..., 4:7])) / L[..., None]
     x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
-    gA0, gB0 = _hg(x0, zero, R_A, sA, exponent)[1], _hg(x0, dB, R_B, sB, exponent)[1]
-    lam_cold = jnp.linalg.norm(gA0, axis=-1) / jnp.maximum(jnp.linalg.norm(gB0, axis=-1), 1e-300)
-    lam0 = jnp.where(has_warm, warm[..., 3], lam_cold)
+    lam0 = jnp.where(has_warm, warm[..., 3], 0.0)  # cold: set in the first Newton iteration
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
     n_max = max(max_iterations, max_iterations_warm)
     geometry = (R_A, R_B, sA, sB, dB)
@@ -356,21 +373,23 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         # (the few cold or hard pairs no longer make every pair iterate)
         x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
                                 FIRST_STAGE_ITERATIONS, exponent)
-        *_, err = _residual(x, lam, *geometry, exponent)
-        left = near & (err >= TOLERANCE) & (iters < cap)
+        solution = (x, lam, iters) + _residual(x, lam, *geometry, exponent)
+        left = near & (solution[-1] >= TOLERANCE) & (iters < cap)
         p = d.shape[0]
 
         def go_on(k, real):
             sub = jax.tree.map(lambda a: a[k], geometry)
-            return _newton(x[k], lam[k], iters[k], sub, left[k] & real, cap[k], n_max - FIRST_STAGE_ITERATIONS,
-                           exponent)
+            xk, lk, ik = _newton(x[k], lam[k], iters[k], sub, left[k] & real, cap[k], n_max - FIRST_STAGE_ITERATIONS,
+                                 exponent)
+            return (xk, lk, ik) + _residual(xk, lk, *sub, exponent)
 
-        # a buffer of 1/16 of the pairs in the usual step (a handful left), 1/4 after many new pairs;
-        # those beyond it keep their progress for the next call
-        x, lam, iters = _on_flagged(left, (max(16, p // 16), max(16, p // 4)), go_on, (x, lam, iters), batch_axis)
+        # a buffer of 1/32 of the pairs in the usual step (a handful left; 1/16 or 1/4 after many
+        # new pairs); those beyond it keep their progress for the next call
+        sizes = tuple(max(16, p // m) for m in (32, 16, 4))
+        x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, sizes, go_on, solution, batch_axis)
     else:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
-    hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
+        hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
     converged = (err < ACCEPT) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
 
     n = gA / jnp.maximum(jnp.linalg.norm(gA, axis=-1), 1e-300)[..., None]
