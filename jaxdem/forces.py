@@ -19,6 +19,7 @@ from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair
 from jaxdem.domain import Domain
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
                               effective_youngs_modulus)
+from jaxdem.small_vectors import norm
 
 FAR = -1.0  # overlap [m] given to empty neighbour slots: far outside every range
 NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
@@ -103,7 +104,7 @@ def _superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity,
     both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
     need = valid & ~both_spheres
     clearance = midway[:, -1] - (0.0 if motion is None else motion[i] + motion[j])
-    within = valid & (jnp.linalg.norm(d, axis=-1) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
     retired = within & need & (clearance > reach)
     candidate = within & ~retired
     n_near = jnp.sum(candidate)

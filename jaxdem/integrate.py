@@ -8,6 +8,8 @@ For spheres I is isotropic and omega, T are in the lab frame.
 """
 import jax.numpy as jnp
 
+from jaxdem.small_vectors import dot, norm
+
 
 def quaternion_to_matrix(q):
     """Rotation matrix (..., 3, 3) of unit quaternions (w, x, y, z), body -> lab."""
@@ -51,7 +53,7 @@ def quaternion_multiply(p, q):
 
 def rotation_quaternion(rotation_vector):
     """exp of a rotation vector theta (axis * angle) [rad] as a unit quaternion."""
-    angle2 = jnp.sum(rotation_vector**2, axis=-1, keepdims=True)
+    angle2 = dot(rotation_vector, rotation_vector)[..., None]
     small = angle2 < 1e-24
     angle = jnp.sqrt(jnp.where(small, 1.0, angle2))
     half = 0.5 * angle
@@ -63,21 +65,21 @@ def rotation_quaternion(rotation_vector):
 def rotate_orientation(q, omega_lab, dt):
     """q <- exp(dt omega/2) q, renormalised (omega in the lab frame)."""
     q = quaternion_multiply(rotation_quaternion(omega_lab * dt), q)
-    return q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    return q / norm(q)[..., None]
 
 
 def rotation_angle(q_from, q_to):
     """Angle [rad] of the rotation taking unit quaternion q_from to q_to:
     2 atan2(|vec(r)|, |w(r)|) for r = conj(q_from) q_to (accurate for small angles)."""
     r = quaternion_multiply(q_from * jnp.array([1.0, -1.0, -1.0, -1.0]), q_to)
-    return 2.0 * jnp.arctan2(jnp.linalg.norm(r[..., 1:], axis=-1), jnp.abs(r[..., 0]))
+    return 2.0 * jnp.arctan2(norm(r[..., 1:]), jnp.abs(r[..., 0]))
 
 
 def surface_motion_bound(displacement, q_from, q_to, bounding_radius):
     """Largest distance any surface point of a rigid body can have moved [m]: |displacement|
     of the centre plus theta R_b for a rotation by theta (a point at distance <= R_b from the
     centre moves 2 sin(theta/2) r <= theta R_b)."""
-    return jnp.linalg.norm(displacement, axis=-1) + rotation_angle(q_from, q_to) * bounding_radius
+    return norm(displacement) + rotation_angle(q_from, q_to) * bounding_radius
 
 
 def half_kick(velocity, force, mass, dt, active):
@@ -126,7 +128,7 @@ def free_rotation(q, L_body, inertia, dt):
         angle = h * dt * L_body[..., k] / inertia[..., k]
         L_body = _rotate_about_axis(L_body, k, angle)
         q = quaternion_multiply(q, _axis_quaternion(k, angle))
-    return q / jnp.linalg.norm(q, axis=-1, keepdims=True), L_body
+    return q / norm(q)[..., None], L_body
 
 
 def rotation_step_rigid(q, omega_lab, torque_lab, inertia, dt, active, rotation_matrix):

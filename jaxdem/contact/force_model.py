@@ -31,6 +31,7 @@ from jaxdem.contact.normal.hertz import normal_force_hertz
 from jaxdem.contact.normal.jkr import contact_radius_jkr, normal_force_jkr_from_radius
 from jaxdem.contact.tangential.spring_history import tangential_force
 from jaxdem.materials import pull_off_force
+from jaxdem.small_vectors import dot
 
 FORCE_MODELS = ("hertz", "jkr", "jkr+vdw")
 DAMPING_STIFFNESS = ("overlap", "contact_radius")
@@ -115,7 +116,7 @@ def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairPrope
     a_overlap = safe_sqrt(props.r_eff * delta)
     a_damp = a if (model.damping_stiffness == "contact_radius" and model.adhesion) else a_overlap
     eta_n = damping_coefficient(props.restitution, normal_stiffness(a_damp, props.E_eff), props.m_eff)
-    v_n = jnp.sum(v_rel * n, axis=-1)
+    v_n = dot(v_rel, n)
     f_n = jnp.where(in_contact, f_el - eta_n * v_n, 0.0)
     if model.van_der_waals and attraction:
         f_n = f_n - force_vdw(delta, props.r_eff, props.gamma, props.d_min, props.d_max)

@@ -8,6 +8,7 @@ x_i + (r_i - delta/2) n. The lever arms run from each centre to that point.
 import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
+from jaxdem.small_vectors import dot
 
 
 @pytree_dataclass
@@ -20,7 +21,7 @@ class ContactGeometry:
 
 def sphere_sphere(displacement, r_i, r_j):
     """Geometry from d = x_j - x_i (minimum image) and the radii."""
-    dist2 = jnp.sum(displacement**2, axis=-1)
+    dist2 = dot(displacement, displacement)
     ok = dist2 > 0
     dist = jnp.where(ok, jnp.sqrt(jnp.where(ok, dist2, 1.0)), 0.0)
     normal = jnp.where(ok[..., None], displacement / jnp.where(ok, dist, 1.0)[..., None], 0.0)

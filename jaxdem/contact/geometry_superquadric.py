@@ -33,6 +33,7 @@ from jaxdem._batch import any_over
 from jaxdem.contact.geometry_sphere import ContactGeometry
 from jaxdem.integrate import body_to_lab, lab_to_body, quaternion_to_matrix, tensor_body_to_lab
 from jaxdem.shapes.superquadric import inside_outside_derivatives, inside_outside_value_and_gradient, support_point
+from jaxdem.small_vectors import all_finite, dot, norm
 
 MAX_ITERATIONS = 30  # for a pair without a warm start
 MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on converging next step
@@ -130,7 +131,7 @@ def _projected_overlap(u, d, R_A, shape_A, R_B, shape_B):
     and of B (relative to A's centre). For convex bodies s(u) >= the penetration depth."""
     p_A = _mv_dot(R_A, support_point(_mtv_dot(R_A, u), shape_A))
     p_B = d + _mv_dot(R_B, support_point(_mtv_dot(R_B, -u), shape_B))
-    return jnp.sum((p_A - p_B) * u, -1), p_A, p_B
+    return dot(p_A - p_B, u), p_A, p_B
 
 
 def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
@@ -145,14 +146,14 @@ def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
     several times the true overlap (a cube seen along a diagonal). The contact point is the
     midpoint of the two support points.
     """
-    dist = jnp.linalg.norm(d, axis=-1)
+    dist = norm(d)
     centre_line = d / jnp.maximum(dist, 1e-300)[..., None]
-    good_guess = jnp.all(jnp.isfinite(n_guess), -1) & (jnp.linalg.norm(n_guess, axis=-1) > 0.5)
+    good_guess = all_finite(n_guess) & (norm(n_guess) > 0.5)
     candidates = [jnp.where(good_guess[..., None], n_guess, centre_line), centre_line]
     candidates += [R[..., :, k] for R in (R_A, R_B) for k in range(3)]
     best = None
     for u in candidates:
-        u = u * jnp.where(jnp.sum(u * d, -1) < 0, -1.0, 1.0)[..., None]
+        u = u * jnp.where(dot(u, d) < 0, -1.0, 1.0)[..., None]
         s, p_A, p_B = _projected_overlap(u, d, R_A, shape_A, R_B, shape_B)
         if best is None:
             best = (s, u, 0.5 * (p_A + p_B))
@@ -167,7 +168,7 @@ def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
     """t with h(x + t n) = 1 by 1-D Newton from t0."""
     def body(_, t):
         h, g = _hg(x + t[..., None] * n, centre, R, shape, exponent)
-        slope = jnp.sum(g * n, -1)
+        slope = dot(g, n)
         slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
         return t - (h - 1.0) / slope
     return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
@@ -189,8 +190,7 @@ def _equations(hA, gA, hB, gB, lam):
     """Midway-point equations r1 = g_A + lambda g_B, r2 = h_A - h_B and the scaled residual norm."""
     r1 = gA + lam[..., None] * gB
     r2 = hA - hB
-    scale = jnp.linalg.norm(gA, axis=-1)
-    return r1, r2, jnp.sqrt(jnp.sum(r1**2, -1) / jnp.maximum(scale**2, 1e-300) + r2**2)
+    return r1, r2, jnp.sqrt(dot(r1, r1) / jnp.maximum(dot(gA, gA), 1e-300) + r2**2)
 
 
 def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
@@ -212,7 +212,7 @@ def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
     (c . X_A ~ h_A > 0) and H' dx = -(r1 + mu r2 c) - dlambda (g_B + mu eps c). Solved with the
     adjugate of H' (cofactors, no pivoting), then dlambda from the second row. Same solution as the
     4 x 4 system; several times cheaper than eliminating it with pivoting."""
-    cc = jnp.sum(c * c, -1)
+    cc = dot(c, c)
     mu = 1.0 / jnp.maximum(cc, 1e-300)
     Hp = {(r, k): H[r, k] + mu * c[..., r] * c[..., k] + (eps if r == k else 0.0) for r, k in _UPPER}
     a, b, e, d, f, q = (Hp[rk] for rk in _UPPER)  # [[a, b, e], [b, d, f], [e, f, q]]
@@ -237,7 +237,7 @@ def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
 
 def _lambda_start(gA, gB):
     """lambda = |g_A| / |g_B|: the multiplier that balances the two gradients' lengths (a cold start)."""
-    return jnp.linalg.norm(gA, axis=-1) / jnp.maximum(jnp.linalg.norm(gB, axis=-1), 1e-300)
+    return norm(gA) / jnp.maximum(norm(gB), 1e-300)
 
 
 def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
@@ -260,9 +260,9 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
         now = done | (err < TOLERANCE) | ~active | (iters >= cap)
         # Jacobian in (x, lambda): [[H_A + lambda H_B, g_B], [g_A - g_B, 0]] (+1e-14 on the diagonal)
         dx, dl = _newton_step({rc: HA[rc] + lam * HB[rc] for rc in _UPPER}, gB, gA - gB, r1, r2)
-        size = jnp.linalg.norm(dx, axis=-1)
+        size = norm(dx)
         scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
-        ok = jnp.all(jnp.isfinite(dx), -1) & jnp.isfinite(dl) & ~now
+        ok = all_finite(dx) & jnp.isfinite(dl) & ~now
         x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
         lam_new = lam + scale * dl
         lam_new = jnp.where(lam_new > 0, lam_new, 0.5 * lam)
@@ -344,7 +344,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     CLEARANCE_SAFETY when positive; <= 0 for pairs in contact or unresolved).
     """
     R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
-    dist = jnp.linalg.norm(d, axis=-1)
+    dist = norm(d)
     sphere_gap = dist - bound_A - bound_B  # the bounding spheres' gap: a lower bound of the bodies' gap
     box_gap = obb_gap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3])
     near = (sphere_gap < reach) & (box_gap <= reach)
@@ -390,16 +390,16 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     else:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
         hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
-    converged = (err < ACCEPT) & jnp.all(jnp.isfinite(x), -1) & (lam > 0)
+    converged = (err < ACCEPT) & all_finite(x) & (lam > 0)
 
-    n = gA / jnp.maximum(jnp.linalg.norm(gA, axis=-1), 1e-300)[..., None]
-    t0A = (1.0 - hA) / jnp.sum(gA * n, -1)
-    t0B = (1.0 - hB) / jnp.minimum(jnp.sum(gB * n, -1), -1e-12)
+    n = gA / jnp.maximum(norm(gA), 1e-300)[..., None]
+    t0A = (1.0 - hA) / dot(gA, n)
+    t0B = (1.0 - hB) / jnp.minimum(dot(gB, n), -1e-12)
     tA = _surface_parameter(x, n, zero, R_A, sA, t0A, exponent)
     tB = _surface_parameter(x, n, dB, R_B, sB, t0B, exponent)
     overlap = (tA - tB) * L
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
-    good = converged & jnp.isfinite(overlap) & jnp.all(jnp.isfinite(contact_point), -1)
+    good = converged & jnp.isfinite(overlap) & all_finite(contact_point)
 
     fb_overlap, fb_n, fb_x = _fallback_where_needed(~good & near, d, R_A, shape_A, R_B, shape_B,
                                                      (overlap, n, contact_point), batch_axis)
@@ -409,7 +409,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     overlap = jnp.where(near, overlap, FAR)
     n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
     contact_point = jnp.where(near[..., None], contact_point, 0.0)
-    keep = near & jnp.all(jnp.isfinite(x), -1) & (lam > 0) & (err < 1.0)  # worth continuing next step
+    keep = near & all_finite(x) & (lam > 0) & (err < 1.0)  # worth continuing next step
     mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
     clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
