@@ -80,7 +80,7 @@ def main():
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
           f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
     print("| N | spheres [p-steps/s] | cubes, n = 8 path [p-steps/s] | cube / sphere cost | cubes, any-n path "
-          "[p-steps/s] | its cost ratio | Newton iterations per pair per step (last step) | contacts/particle "
+          "[p-steps/s] | any-n cube / sphere cost | Newton iterations per pair per step (last step) | contacts/particle "
           "(cubes) | fallbacks | buffer regrowths while timed |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
