@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# test processes (pytest-xdist): JAX compiles on one core, so two processes use a 2-core machine better
+TEST_WORKERS ?= 2
 
 .PHONY: demo test bench clean
 
@@ -17,7 +19,7 @@ demo: $(STAMP)
 	$(BIN)/jaxdem-calibrate equivalent --gamma 0.0004 0.004
 
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS)
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q lammps mpich
