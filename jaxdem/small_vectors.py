@@ -4,7 +4,9 @@ written component by component.
 On the CPU, XLA lowers a reduction over a last axis of length 3 (``jnp.sum(a * b, -1)``,
 ``jnp.linalg.norm``) to a separate library kernel that costs about as much as a whole shape
 function evaluation per pair (measured 0.13 ms per reduction over 6620 pairs); written out,
-the sum fuses with its neighbours into elementwise work. Same values and gradients.
+the sum fuses with its neighbours into elementwise work. The same values to round-off, the same
+gradients. Not everywhere faster: in tangential/spring_history.py and neighbors.py the written-out
+form made the sphere step slower (measured), so those keep ``jnp.sum``.
 """
 import jax.numpy as jnp
 

@@ -373,8 +373,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         # (the few cold or hard pairs no longer make every pair iterate)
         x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
                                 FIRST_STAGE_ITERATIONS, exponent)
-        solution = (x, lam, iters) + _residual(x, lam, *geometry, exponent)
-        left = near & (solution[-1] >= TOLERANCE) & (iters < cap)
+        residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
+        left = near & (residual[-1] >= TOLERANCE) & (iters < cap)
         p = d.shape[0]
 
         def go_on(k, real):
@@ -386,7 +386,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         # a buffer of 1/32 of the pairs in the usual step (a handful left; 1/16 or 1/4 after many
         # new pairs); those beyond it keep their progress for the next call
         sizes = tuple(max(16, p // m) for m in (32, 16, 4))
-        x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, sizes, go_on, solution, batch_axis)
+        x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, sizes, go_on, (x, lam, iters) + residual, batch_axis)
     else:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
         hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)

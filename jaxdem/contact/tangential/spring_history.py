@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 
 def _norm(v):
+    # jnp.sum, not small_vectors.dot: written out, this file made the sphere step 17 % slower (XLA CPU)
     sq = jnp.sum(v * v, axis=-1, keepdims=True)
     return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
 
