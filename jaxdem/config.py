@@ -29,6 +29,7 @@ class Key:
     doc: str
     check: object = None  # callable(value) -> error text or None
     unit: str = ""
+    allow_inf: bool = False  # a float key may be +-inf only where this says so (none does today)
 
 
 def _positive(v):
@@ -51,20 +52,28 @@ def _one_of(options):
 
 
 def _vec3(v):
-    return None if (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) for x in v)) \
-        else "must be a list of 3 numbers"
+    ok = isinstance(v, list) and len(v) == 3 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+    return None if ok else "must be a list of 3 finite numbers"
 
 
 def _strings(v):
     return None if all(isinstance(x, str) for x in v) else "must be a list of strings"
 
 
-def _dt(v):
-    if v == "auto":
-        return None
-    if isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0:
-        return None
-    return 'must be "auto" or a number > 0'
+def _word_or_number(word, positive=True):
+    """A check for keys whose default is a word (\"auto\", \"top\") and otherwise a number > 0 (or >= 0)."""
+    bound = "> 0" if positive else ">= 0"
+
+    def check(v):
+        if isinstance(v, str):
+            return None if v == word else f'must be "{word}" or a number {bound}'
+        ok = v > 0 if positive else v >= 0
+        return None if ok else f'must be "{word}" or a number {bound} (negative numbers are not a default marker)'
+    return check
+
+
+_dt = _word_or_number("auto")
 
 
 SCHEMA = {
@@ -76,7 +85,7 @@ SCHEMA = {
         "chunk_steps": Key(int, 1000, "steps per jitted lax.scan chunk", _positive),
         "snapshots": Key(int, 10, "number of state snapshots written over the run", _non_negative),
         "checkpoint_every": Key(int, 20, "chunks between checkpoints", _positive),
-        "seed": Key(int, 0, "random seed of the insertion"),
+        "seed": Key(int, 0, "random seed of the insertion", _non_negative),
         "max_overlap_fraction": Key(float, 0.5, "stop when an overlap exceeds this fraction of the radius",
                                     _in(0, 1)),
         "progress": Key(bool, True, "show a progress bar"),
@@ -116,13 +125,14 @@ SCHEMA = {
         "kind": Key(str, "at_once", "insertion method: all particles at t = 0 in [z_min, z_max], or a stream "
                     "from a factory region", _one_of(("at_once", "stream"))),
         "z_min": Key(float, 0.0, "bottom of the at-once insertion region", _non_negative, "m"),
-        "z_max": Key(float, -1.0, "top of the at-once insertion region (-1: the top plate)", None, "m"),
+        "z_max": Key((str, float), "top", 'top of the at-once insertion region ("top": the top plate)',
+                     _word_or_number("top"), "m"),
         "v_ad": Key(float, 0.0, "average downward velocity (paper Eq. 15)", _non_negative, "m/s"),
         "v_vf": Key(float, 0.0, "vertical velocity fluctuation (paper Eq. 15)", _non_negative, "m/s"),
-        "factory_center": Key(float, -1.0, "stream: centre height of the factory region (-1: its top touches "
-                              "the top plate)", None, "m"),
-        "factory_height": Key(float, -1.0, "stream: height of the factory region (full cross-section; "
-                              "-1: 267 x 2a as in the paper, capped at lz)", None, "m"),
+        "factory_center": Key((str, float), "top", 'stream: centre height of the factory region ("top": its top '
+                              "touches the top plate)", _word_or_number("top"), "m"),
+        "factory_height": Key((str, float), "auto", "stream: height of the factory region (full cross-section; "
+                              '"auto": 267 x 2a as in the paper, capped at lz)', _word_or_number("auto"), "m"),
         "mass_flow_rate": Key(float, 0.0, "stream: mass inserted per second", _non_negative, "kg/s"),
         "interval": Key((str, float), "auto", 'stream: time between batches, rounded to whole chunks; "auto" = '
                         "time to fall the factory height from v_ad", _dt, "s"),
@@ -131,10 +141,10 @@ SCHEMA = {
         "bed_contact_tolerance": Key(float, 0.05, "bounding spheres closer than (1 + tol) x (r_i + r_j) are in "
                                      "touch (bed = particles linked to the bottom plate through touches)",
                                      _in(0, 1, lo_open=False)),
-        "falling_z_min": Key(float, -1.0, "bottom of the falling-particle window (-1: 1/3 of the way from "
-                             "the bed top to the factory; paper: 1 mm)", None, "m"),
-        "falling_z_max": Key(float, -1.0, "top of the falling-particle window (-1: 2/3 of the way; paper: 2 mm)",
-                             None, "m"),
+        "falling_z_min": Key((str, float), "auto", 'bottom of the falling-particle window ("auto": 1/3 of the way '
+                             "from the bed top to the factory; paper: 1 mm)", _word_or_number("auto", False), "m"),
+        "falling_z_max": Key((str, float), "auto", 'top of the falling-particle window ("auto": 2/3 of the way; '
+                             "paper: 2 mm)", _word_or_number("auto", False), "m"),
     },
     "sweep": {
         "vary": Key(list, [], 'what `jaxdem sweep CASE` varies when no --vary is given: "section.key=v1,v2,..." '
@@ -194,6 +204,9 @@ def validate(raw: dict) -> dict:
                 raise ConfigError(f"[{section}] {k} = {v!r} has the wrong type: must be {_type_name(spec.kind)}")
             if isinstance(v, int) and not isinstance(v, bool) and spec.kind is float:
                 v = float(v)
+            if isinstance(v, float) and not math.isfinite(v) and not (spec.allow_inf and not math.isnan(v)):
+                raise ConfigError(f"[{section}] {k} = {v!r} is not allowed: must be a finite number"
+                                  + (f" [{spec.unit}]" if spec.unit else ""))
             if spec.check is not None:
                 msg = spec.check(v)
                 if msg:
@@ -201,8 +214,32 @@ def validate(raw: dict) -> dict:
                                       + (f" [{spec.unit}]" if spec.unit else ""))
             out[k] = v
         case[section] = out
+    _check_shape_keys(case, raw.get("particles", {}))
     _cross_checks(case)
     return case
+
+
+SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2")}  # keys only one shape reads
+
+
+def _check_shape_keys(case, given):
+    """A particle key of another shape is an error, not silently ignored; the validated case keeps
+    only its own shape's keys."""
+    shape = case["particles"]["shape"]
+    for other, keys in SHAPE_KEYS.items():
+        if other == shape:
+            continue
+        for k in keys:
+            if k in given:
+                raise ConfigError(f"[particles] {k} = {given[k]!r} does not apply to shape = {shape!r}: remove it "
+                                  f"({shape} particles read {', '.join(SHAPE_KEYS[shape])}; {k} is a {other} key)")
+            del case["particles"][k]
+
+
+def insertion_top_of(case):
+    """Top of the at-once insertion region [m]: the given z_max, or the top plate ("top")."""
+    z_max = case["insertion"]["z_max"]
+    return case["domain"]["lz"] if z_max == "top" else z_max
 
 
 def particle_radii(case):
@@ -232,7 +269,7 @@ def _cross_checks(case):
     if d["lz"] < 2 * r:
         raise ConfigError(f"[domain] lz = {d['lz']!r} is not allowed: the box is smaller than a particle "
                           f"(diameter {2 * r!r} m)")
-    z_max = d["lz"] if ins["z_max"] < 0 else ins["z_max"]
+    z_max = insertion_top_of(case)
     if not (0 <= ins["z_min"] < z_max <= d["lz"]):
         raise ConfigError(f"[insertion] z_min = {ins['z_min']!r}, z_max = {ins['z_max']!r} is not allowed: "
                           f"need 0 <= z_min < z_max <= lz = {d['lz']!r}")
@@ -252,8 +289,8 @@ def factory_of(case):
     """(z_low, z_high) of the stream factory region [m], defaults resolved (paper: 267 x 2a, top at the lid)."""
     d, ins = case["domain"], case["insertion"]
     half = particle_radii(case)[2]
-    h = ins["factory_height"] if ins["factory_height"] > 0 else min(267 * 2 * half, d["lz"])
-    zc = ins["factory_center"] if ins["factory_center"] > 0 else d["lz"] - 0.5 * h
+    h = min(267 * 2 * half, d["lz"]) if ins["factory_height"] == "auto" else ins["factory_height"]
+    zc = d["lz"] - 0.5 * h if ins["factory_center"] == "top" else ins["factory_center"]
     return zc - 0.5 * h, zc + 0.5 * h
 
 
@@ -330,9 +367,14 @@ def load_case(path_or_text, overrides=(), is_text=False) -> dict:
     else:
         try:
             with open(path_or_text, "rb") as fh:
-                text = fh.read().decode()
+                data = fh.read()
         except OSError as exc:
             raise ConfigError(f"cannot read case file {path_or_text!r}: {exc.strerror}") from None
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"case file {path_or_text!r} is not a TOML text file: byte {data[exc.start]:#04x} at "
+                              f"offset {exc.start} is not UTF-8") from None
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -365,6 +407,8 @@ def _toml_value(v):
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, float):
+        if math.isnan(v):
+            raise ValueError("a NaN cannot be written as a case value (validated cases hold none)")
         return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
     return repr(v)
 
@@ -377,3 +421,43 @@ def reference_markdown() -> str:
             default = "required" if spec.default is REQUIRED else _toml_value(spec.default)
             rows.append(f"| [{section}] | {k} | {default} | {spec.unit} | {spec.doc} |")
     return "\n".join(rows)
+
+
+LEGACY_MARKERS = {("insertion", "z_max"): "top", ("insertion", "factory_center"): "top",
+                  ("insertion", "factory_height"): "auto", ("analysis", "falling_z_min"): "auto",
+                  ("analysis", "falling_z_max"): "auto"}  # runs written before 0.2 stored -1 for these defaults
+
+
+def stored_case(toml_text: str, source="stored case") -> dict:
+    """The validated case stored in a run.h5 or checkpoint (TOML written by ``to_toml``).
+
+    Runs written by earlier versions stored -1 for the defaults that are words now
+    (z_max = "top", ...): those are read as the words. ``ConfigError`` names ``source``."""
+    try:
+        raw = tomllib.loads(toml_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: the stored case is not valid TOML: {exc}") from None
+    for (section, key), word in LEGACY_MARKERS.items():
+        v = raw.get(section, {}).get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and v < 0:
+            raw[section][key] = word
+    particles = raw.get("particles", {})
+    for other, keys in SHAPE_KEYS.items():  # earlier versions stored every particle key
+        if other != particles.get("shape", "sphere"):
+            for k in keys:
+                particles.pop(k, None)
+    try:
+        return validate(raw)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def case_differences(old: dict, new: dict):
+    """[(section, key, old value, new value)] for every key whose value differs."""
+    out = []
+    for section in sorted(set(old) | set(new)):
+        a, b = old.get(section, {}), new.get(section, {})
+        for k in sorted(set(a) | set(b)):
+            if a.get(k, "<unset>") != b.get(k, "<unset>"):
+                out.append((section, k, a.get(k, "<unset>"), b.get(k, "<unset>")))
+    return out

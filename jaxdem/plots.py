@@ -73,10 +73,10 @@ def plot_snapshot_slice(snap, case, coordination, ax=None, thickness=None):
 
 def run_figures(run_dir) -> list:
     """Analyse the run (analysis.json), write its figures and run.xdmf; return the figure paths."""
-    from jaxdem.analysis.run_report import _case_defaults, analyze_run, snapshot_bed
+    from jaxdem.analysis.run_report import analyze_run, snapshot_bed
     from jaxdem.io import load_run, write_xdmf
     run = load_run(run_dir)
-    case = _case_defaults(run.case)
+    case = run.case
     a = analyze_run(run_dir)
     write_xdmf(run_dir)
     name = case["run"]["name"]

@@ -14,8 +14,8 @@ import jax
 import numpy as np
 
 import jaxdem
-from jaxdem.config import (factory_of, particle_mass_of, particle_radii, particle_volume_of, stream_interval_of,
-                           time_step_of, to_toml)
+from jaxdem.config import (factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
+                           stream_interval_of, time_step_of, to_toml)
 from jaxdem.contact.force_model import ForceModel
 from jaxdem.domain import Domain
 from jaxdem.forces import make_params
@@ -94,8 +94,7 @@ def initial_particles(case):
         lo, hi = factory_of(case)
         pos = np.column_stack([np.full(n, 0.5 * dom.lx), np.full(n, 0.5 * dom.ly), np.full(n, 0.5 * (lo + hi))])
         return _make_particles(case, pos, active=np.zeros(n, bool))
-    z_max = dom.z_top if ins["z_max"] < 0 else ins["z_max"]
-    pos, q = place_particles(dom, n, body_of(case), ins["z_min"], z_max, rng)
+    pos, q = place_particles(dom, n, body_of(case), ins["z_min"], insertion_top_of(case), rng)
     vel = initial_velocities(n, ins["v_ad"], ins["v_vf"], rng)
     return _make_particles(case, pos, vel, q)
 
@@ -203,7 +202,7 @@ def insertion_quantities(case) -> dict:
     ins, d, n = case["insertion"], case["domain"], case["particles"]["count"]
     v = particle_volume_of(case)
     if ins["kind"] == "at_once":
-        top = d["lz"] if ins["z_max"] < 0 else ins["z_max"]
+        top = insertion_top_of(case)
         return {"initial packing fraction (insertion region)": n * v / (d["lx"] * d["ly"] * (top - ins["z_min"]))}
     lo, hi = factory_of(case)
     interval, k = stream_interval_of(case)

@@ -24,11 +24,6 @@ from jaxdem.config import particle_radii
 COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
 
 
-def _case_defaults(case):
-    from jaxdem.config import validate
-    return validate(case)
-
-
 def falling_window(case, bed_top):
     """(z_low, z_high) [m] of the falling-particle window: given, or the middle third between the
     bed top and the bottom of the insertion region."""
@@ -37,9 +32,10 @@ def falling_window(case, bed_top):
         from jaxdem.config import factory_of
         source = factory_of(case)[0]
     else:
-        source = d["lz"] if ins["z_max"] < 0 else ins["z_max"]
-    lo = an["falling_z_min"] if an["falling_z_min"] >= 0 else bed_top + (source - bed_top) / 3.0
-    hi = an["falling_z_max"] if an["falling_z_max"] >= 0 else bed_top + 2.0 * (source - bed_top) / 3.0
+        from jaxdem.config import insertion_top_of
+        source = insertion_top_of(case)
+    lo = bed_top + (source - bed_top) / 3.0 if an["falling_z_min"] == "auto" else an["falling_z_min"]
+    hi = bed_top + 2.0 * (source - bed_top) / 3.0 if an["falling_z_max"] == "auto" else an["falling_z_max"]
     return lo, hi
 
 
@@ -88,7 +84,7 @@ def analyze_run(run_dir, write=True) -> dict:
     """Analyse a run directory; returns (and writes ``analysis.json``) the bed and falling statistics."""
     from jaxdem.io import load_run
     run = load_run(run_dir)
-    case = _case_defaults(run.case)
+    case = run.case
     last = run.snapshot(-1)
     bed = snapshot_bed(last, case)
     times, heights, averages = [], [], []
