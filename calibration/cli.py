@@ -52,11 +52,13 @@ def _material_and_radius(args):
 
 
 def cmd_equivalent(args):
-    from calibration.equivalent import equivalence_table
+    from calibration.equivalent import equivalence_table, overlap_warnings
     mat, r = _material_and_radius(args)
     rows = equivalence_table(args.gamma, mat, r, args.source, args.target)
+    for w in overlap_warnings(rows, r):
+        print(w, file=sys.stderr)
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(rows, indent=2, allow_nan=False))  # standard JSON: an undefined ratio is null
         return 0
     print(f"Equivalent surface energy: {args.source} -> {args.target}  (E = {mat.youngs_modulus:g} Pa, "
           f"nu = {mat.poisson_ratio:g}, r = {r:g} m, D_min = {mat.d_min:g} m, D_max = {mat.d_max:g} m)")
@@ -64,9 +66,12 @@ def cmd_equivalent(args):
             f"{'well depth [J]':>16} {'delta_eq src [m]':>17} {'delta_eq eqv [m]':>17}")
     print(head)
     for row in rows:
-        print(f"{row['gamma_source']:>24.6g} {row['gamma_equivalent']:>20.6g} {row['ratio']:>8.4f} "
+        ratio = "-" if row["ratio"] is None else f"{row['ratio']:.4f}"
+        print(f"{row['gamma_source']:>24.6g} {row['gamma_equivalent']:>20.6g} {ratio:>8} "
               f"{row['well_depth_source_J']:>16.5g} {row['equilibrium_overlap_source_m']:>17.5g} "
               f"{row['equilibrium_overlap_equivalent_m']:>17.5g}")
+    for note in dict.fromkeys(row["note"] for row in rows if row["note"]):
+        print(f"-: {note}")
     return 0
 
 
@@ -166,7 +171,7 @@ def cmd_sweep(args):
 
 def cmd_verify(args):
     from calibration.verify import verify_case
-    report = verify_case(args.case, args.out, tolerance=args.tolerance, overrides=args.set)
+    report = verify_case(args.case, args.out, tolerance=args.tolerance, overrides=args.set, force=args.force)
     print(json.dumps(report, indent=2))
     return 0 if report["verdict"] == "equivalent" else 1
 
@@ -205,6 +210,7 @@ def main(argv=None):
     v.add_argument("--out", default="verify_output")
     v.add_argument("--tolerance", type=float, default=0.05, help="allowed |difference| of bed packing fraction")
     v.add_argument("--set", action="append", default=[])
+    v.add_argument("--force", action="store_true", help="replace the runs of an earlier verify in --out")
     args = ap.parse_args(argv)
     from calibration.equivalent import CalibrationError
     from jaxdem.config import ConfigError

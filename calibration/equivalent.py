@@ -79,6 +79,25 @@ def equivalent_surface_energy(gamma, material: Material | None = None, radius=1.
     return out
 
 
+GAMMA_ZERO_NOTE = ("gamma = 0: no adhesion and no potential well in either model, so the equivalent surface "
+                   "energy is 0 (cohesionless maps to cohesionless) and the ratio is undefined")
+SMALL_OVERLAP_LIMIT = 0.1  # equilibrium overlap / radius beyond which the small-overlap theory is stretched
+
+
+def overlap_warnings(rows, radius, limit=SMALL_OVERLAP_LIMIT):
+    """Warnings for rows whose equilibrium overlap exceeds ``limit`` x the particle radius: JKR and
+    Hertz assume delta << r (contact radius small against r), which does not hold there."""
+    out = []
+    for row in rows:
+        for side, gamma_key in (("source", "gamma_source"), ("equivalent", "gamma_equivalent")):
+            d = row[f"equilibrium_overlap_{side}_m"]
+            if d > limit * radius:
+                out.append(f"warning: gamma = {row[gamma_key]:g} J/m^2 ({side}): the equilibrium overlap {d:.3g} m is "
+                           f"{d / radius:.2f} of the radius r = {radius:g} m (> {limit:g} r); the small-overlap contact "
+                           "theory (JKR, Hertz) does not hold there, so neither does this equivalence")
+    return out
+
+
 def equivalence_table(gammas, material: Material | None = None, radius=1.82e-6, source="jkr+vdw", target="jkr"):
     """Rows like the paper's Table 3, with well depths and equilibrium overlaps."""
     material = material or Material()
@@ -91,7 +110,8 @@ def equivalence_table(gammas, material: Material | None = None, radius=1.82e-6, 
         pos = gs > 0
         rows.append({
             "gamma_source": float(gs), "gamma_equivalent": float(gt),
-            "ratio": float(gt / gs) if pos else float("nan"),
+            "ratio": float(gt / gs) if pos else None,
+            "note": None if pos else GAMMA_ZERO_NOTE,
             "well_depth_source_J": float(well_depth(source, s_src)) if pos else 0.0,
             "well_depth_equivalent_J": float(well_depth(target, s_tgt)) if pos else 0.0,
             "equilibrium_overlap_source_m": float(equilibrium_overlap(source, s_src)) if pos else 0.0,

@@ -33,8 +33,10 @@ def bed_coordination(run_dir, case):
     return z, coordination_histogram(z)
 
 
-def verify_case(case_path=None, out_dir="verify_output", tolerance=0.05, overrides=(), progress=False):
-    """Run both models and compare; returns the report dict (also written as report.json)."""
+def verify_case(case_path=None, out_dir="verify_output", tolerance=0.05, overrides=(), progress=False, force=False):
+    """Run both models and compare; returns the report dict (also written as report.json).
+
+    Runs already in out_dir are refused unless ``force`` (they are replaced)."""
     base = load_case(case_path or default_case_path(), list(overrides))
     gamma = base["material"]["surface_energy"]
     mat = material_of(base)
@@ -45,7 +47,7 @@ def verify_case(case_path=None, out_dir="verify_output", tolerance=0.05, overrid
         case = load_case(case_path or default_case_path(), list(overrides) + [
             f"force_model.model=\"{model}\"", f"material.surface_energy={g!r}", f"run.progress={str(progress).lower()}"])
         d = os.path.join(out_dir, label.replace("+", "_"))
-        summary = run_case(case, d, make_figures=False)
+        summary = run_case(case, d, make_figures=False, force=force)
         z, hist = bed_coordination(d, case)
         results[label] = {"surface_energy": g, "bed_packing_fraction": summary["bed_packing_fraction"],
                           "mean_coordination": float(np.mean(z)) if len(z) else 0.0,

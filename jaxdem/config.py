@@ -461,3 +461,22 @@ def case_differences(old: dict, new: dict):
             if a.get(k, "<unset>") != b.get(k, "<unset>"):
                 out.append((section, k, a.get(k, "<unset>"), b.get(k, "<unset>")))
     return out
+
+
+def check_resume(stored: dict, case: dict, source: str):
+    """ConfigError unless ``case`` continues ``stored`` (the case in a checkpoint): the same case,
+    except that ``[run] duration`` may be longer (continuing a run is the one change allowed)."""
+    bad = []
+    for section, key, was, now in case_differences(stored, case):
+        if (section, key) == ("run", "duration") and now >= was:
+            continue
+        note = " (a resume may only make it longer)" if (section, key) == ("run", "duration") else ""
+        bad.append(f"[{section}] {key} = {_shown(was)} there, {_shown(now)} now{note}")
+    if bad:
+        raise ConfigError(f"--resume: the case differs from the one in {source}: " + "; ".join(bad)
+                          + ". A resumed run must be the same case; only a longer [run] duration may change, to "
+                          "continue it. Start a new run with --force or another --out instead")
+
+
+def _shown(v):
+    return v if isinstance(v, str) and v == "<unset>" else _toml_value(v)

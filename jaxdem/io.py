@@ -92,10 +92,11 @@ class RunWriter:
                "n_builds": int(sim.neighbors.n_builds)}
         with h5py.File(self.path, "a") as f:
             ts = f["timeseries"]
-            keep = ts["step"][:] < row["step"]  # on resume, drop rows past the checkpoint
+            rows = min(ts[name].shape[0] for name in TIMESERIES)  # equal unless a write was cut short
+            keep = ts["step"][:rows] < row["step"]  # on resume, drop rows past the checkpoint
             for name in TIMESERIES:
                 d = ts[name]
-                old = d[:][keep]
+                old = d[:rows][keep]
                 d.resize((len(old) + 1,))
                 d[: len(old)] = old
                 d[len(old)] = row[name]

@@ -45,24 +45,99 @@ def plot_swept(values, fractions, name, ax=None, label=None):
     return ax
 
 
-def plot_snapshot_slice(snap, case, coordination, ax=None, thickness=None):
-    """Particles with centres in a y slab through the middle, drawn as circles of their
-    volume-equivalent radius in the x-z plane, coloured by coordination number."""
+def _rotation_matrices(q):
+    """(N, 3, 3) body -> lab rotations of unit quaternions (w, x, y, z)."""
+    q = np.asarray(q, float) / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+
+
+def _inside(X, shape):
+    """Superquadric inside-outside function f(X) + 1 (paper Eq. 4; <= 1 inside) at body-frame points
+    X (..., 3) of particles with shape rows (a, b, c, n1, n2) broadcast against X[..., 0]."""
+    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
+    xy = np.abs(X[..., 0] / a) ** n2 + np.abs(X[..., 1] / b) ** n2
+    return xy ** (n1 / n2) + np.abs(X[..., 2] / c) ** n1
+
+
+def particle_sections(position, orientation, shape, y0, n_angles=72, grid=24, iterations=40):
+    """True cross-sections of particles with the plane y = y0, as closed polygons in (x, z) [m].
+
+    Each particle (centre, quaternion body -> lab, shape a, b, c, n1, n2; spheres are
+    (r, r, r, 2, 2)) that the plane cuts gives one convex polygon: an interior point is
+    the mean of the inside points of a grid over the bounding square (the section is
+    convex, so the mean lies inside), then the boundary f = 1 is found by bisection
+    along ``n_angles`` rays from it. Returns (indices of the particles cut, list of
+    (n_angles, 2) arrays); sections thinner than the grid spacing are left out."""
+    x = np.asarray(position, float)
+    shape = np.asarray(shape, float)
+    a, b, c, n1, n2 = shape.T
+    t = (2.0 ** (n1 / n2) + 1.0) ** (-1.0 / n1)
+    r_b = np.where((a == b) & (b == c), np.sqrt(3.0) * t * a, np.sqrt(a**2 + b**2 + c**2))
+    cut = np.nonzero(np.abs(x[:, 1] - y0) < r_b)[0]
+    if not len(cut):
+        return cut, []
+    R = _rotation_matrices(np.asarray(orientation)[cut])
+    xc, sh, rb = x[cut], shape[cut], r_b[cut]
+
+    def f(px, pz):  # (P, ...) plane points relative to the centres -> inside function
+        d = np.stack([px, np.broadcast_to((y0 - xc[:, 1]).reshape((-1,) + (1,) * (px.ndim - 1)), px.shape), pz], -1)
+        body = np.einsum("pji,p...j->p...i", R, d)  # R^T d
+        return _inside(body, sh.reshape((-1,) + (1,) * (px.ndim - 1) + (5,)))
+
+    u = np.linspace(-1.0, 1.0, grid)
+    gx = rb[:, None, None] * u[None, :, None] * np.ones((1, 1, grid))
+    gz = rb[:, None, None] * u[None, None, :] * np.ones((1, grid, 1))
+    inside = f(gx, gz) <= 1.0
+    count = inside.sum(axis=(1, 2))
+    keep = count > 0
+    cx = np.where(keep, (gx * inside).sum(axis=(1, 2)) / np.maximum(count, 1), 0.0)
+    cz = np.where(keep, (gz * inside).sum(axis=(1, 2)) / np.maximum(count, 1), 0.0)
+    ang = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)
+    dx, dz = np.cos(ang)[None, :], np.sin(ang)[None, :]
+    lo = np.zeros((len(cut), n_angles))
+    hi = np.broadcast_to(2.0 * rb[:, None], lo.shape).copy()
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        out = f(cx[:, None] + mid * dx, cz[:, None] + mid * dz) > 1.0
+        hi = np.where(out, mid, hi)
+        lo = np.where(out, lo, mid)
+    s = 0.5 * (lo + hi)
+    polys = [np.column_stack([xc[k, 0] + cx[k] + s[k] * dx[0], xc[k, 2] + cz[k] + s[k] * dz[0]])
+             for k in range(len(cut)) if keep[k]]
+    return cut[keep], polys
+
+
+def plot_snapshot_slice(snap, case, coordination, ax=None):
+    """The particles' true cross-sections with the plane y = ly / 2 in the x-z plane (rounded
+    squares for the paper's cubes, Figs 8, 11, 13, 15), coloured by coordination number;
+    particles that straddle the periodic x boundary are drawn on both sides."""
     from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Polygon
     ax = ax or plt.gca()
     act = np.asarray(snap["active"], bool)
-    x, r = np.asarray(snap["position"])[act], np.asarray(snap["radius"])[act]
-    ly = case["domain"]["ly"]
-    thickness = thickness or 4 * float(np.max(r)) if len(r) else 1.0
-    sel = np.abs(x[:, 1] - 0.5 * ly) <= 0.5 * thickness
-    patches = [Circle((xi[0] * 1e6, xi[2] * 1e6), ri * 1e6) for xi, ri in zip(x[sel], r[sel])]
+    x = np.asarray(snap["position"])[act]
+    n = len(x)
+    shape = np.asarray(snap["shape"])[act] if "shape" in snap else \
+        np.column_stack([np.repeat(np.asarray(snap["radius"])[act][:, None], 3, 1), np.full((n, 2), 2.0)])
+    q = np.asarray(snap["orientation"])[act] if "orientation" in snap else np.tile([1.0, 0, 0, 0], (n, 1))
+    lx, ly = case["domain"]["lx"], case["domain"]["ly"]
+    idx, polys = particle_sections(x, q, shape, 0.5 * ly)
+    patches, colours = [], []
+    for k, poly in zip(idx, polys):
+        for shift in (-lx, 0.0, lx):
+            p = poly + np.array([shift, 0.0])
+            if p[:, 0].max() > 0 and p[:, 0].min() < lx:
+                patches.append(Polygon(p * 1e6, closed=True))
+                colours.append(float(np.asarray(coordination)[k]))
     pc = PatchCollection(patches, cmap="jet", edgecolor="none")
-    pc.set_array(np.asarray(coordination)[sel].astype(float))
+    pc.set_array(np.asarray(colours))
     pc.set_clim(0, 12)
     ax.add_collection(pc)
-    ax.set_xlim(0, case["domain"]["lx"] * 1e6)
-    top = float(np.max(x[:, 2] + r)) * 1e6 if len(x) else case["domain"]["lz"] * 1e6
+    ax.set_xlim(0, lx * 1e6)
+    top = max(float(p[:, 1].max()) for p in polys) * 1e6 if polys else case["domain"]["lz"] * 1e6
     ax.set_ylim(0, top)
     ax.set_aspect("equal")
     ax.set_xlabel("x [um]")

@@ -43,6 +43,30 @@ def load_study(study, root=None):
     return records
 
 
+def tiny_case_path(study):
+    """A temporary copy of the study's case without its superquadric keys (a, b, c, n1, n2), which
+    do not apply to the spheres of a tiny re-run; the remaining changes are ``TINY_OVERRIDES``."""
+    import tempfile
+    import tomllib
+
+    from jaxdem.config import SHAPE_KEYS
+    text = open(case_path(study)).read()
+    raw = tomllib.loads(text)
+    drop = set(SHAPE_KEYS["superquadric"]) & set(raw.get("particles", {}))
+    lines, section = [], None
+    for line in text.splitlines():
+        head = line.strip()
+        if head.startswith("["):
+            section = head.strip("[]").strip()
+        elif section == "particles" and head.split("=", 1)[0].strip() in drop:
+            continue
+        lines.append(line)
+    fd, path = tempfile.mkstemp(prefix=f"tiny_{study}_", suffix=".toml")
+    with os.fdopen(fd, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return path
+
+
 def run_study(study, out_dir, tiny=False, vary=()):
     """Run a study's sweep into out_dir (tiny: the seconds-long stand-in); records as ``load_study``."""
     from jaxdem.analysis.run_report import analyze_run
@@ -50,7 +74,12 @@ def run_study(study, out_dir, tiny=False, vary=()):
     overrides = TINY_OVERRIDES if tiny else ()
     if tiny and not vary:  # two members that share shapes: one vmapped ensemble, one compile per study
         vary = [TINY_VARY]
-    records = run_sweep(case_path(study), list(vary), out_dir, overrides, progress=False, make_figures=not tiny)
+    path = tiny_case_path(study) if tiny else case_path(study)
+    try:
+        records = run_sweep(path, list(vary), out_dir, overrides, progress=False, make_figures=not tiny)
+    finally:
+        if tiny:
+            os.remove(path)
     for r in records:
         r["analysis"] = analyze_run(r["dir"])
     return records

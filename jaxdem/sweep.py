@@ -22,6 +22,9 @@ def parse_vary(text):
         raise ConfigError(f"--vary {text!r} is not allowed: use section.key=v1,v2,... e.g. insertion.v_vf=0,0.25,0.5")
     name, values = text.split("=", 1)
     vals = [parse_override(f"{name}={v}")[2] for v in values.split(",") if v.strip()]
+    for v in vals:
+        if isinstance(v, float) and v != v:
+            raise ConfigError(f"--vary {name.strip()} = nan is not allowed: must be a finite number")
     if not vals:
         raise ConfigError(f"--vary {text!r}: no values given")
     return name.strip(), vals
@@ -60,12 +63,17 @@ def _toml(v):
     return _toml_value(v)
 
 
-def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True, zip_lists=None):
-    """Run the sweep into out_dir/<member>/; return the list of member records."""
+def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True, zip_lists=None,
+              force=False):
+    """Run the sweep into out_dir/<member>/; return the list of member records.
+
+    A directory that already holds a sweep or member runs is refused unless ``force``
+    (the old sweep's and members' files are removed first; ``run_dir.prepare_sweep_dir``)."""
     from jaxdem.ensemble import batch_key, run_ensemble
+    from jaxdem.run_dir import prepare_sweep_dir
     from jaxdem.runner import run_case
     members = expand(case_path, vary, overrides, zip_lists)
-    os.makedirs(out_dir, exist_ok=True)
+    prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force)
     groups = {}
     for m in members:
         groups.setdefault(batch_key(m[1]) if batch else id(m), []).append(m)

@@ -123,8 +123,11 @@ def test_cli_superquadric_uses_volume_equivalent_radius(capsys):
 
 
 def test_verify_runs_both_models_and_reports(tmp_path):
-    from calibration.verify import verify_case
-    rep = verify_case(None, str(tmp_path), overrides=['particles.shape="sphere"', "particles.radius=1.8228e-6",
+    from calibration.verify import default_case_path, verify_case
+    spheres = tmp_path / "spheres.toml"  # the default cube case with its superquadric keys taken out
+    spheres.write_text("\n".join(line for line in open(default_case_path()).read().splitlines()
+                                 if line.split("=")[0].strip() not in ("a", "b", "c", "n1", "n2")))
+    rep = verify_case(str(spheres), str(tmp_path / "out"), overrides=['particles.shape="sphere"', "particles.radius=1.8228e-6",
                                                        "particles.count=40", "run.duration=2.5e-4",
                                                        "run.chunk_steps=500"])
     assert rep["gamma_jkr_equivalent"] == pytest.approx(0.0105, rel=0.01)
@@ -132,4 +135,4 @@ def test_verify_runs_both_models_and_reports(tmp_path):
     for r in rep["runs"].values():
         assert sum(r["coordination_histogram"]) == pytest.approx(1.0)
     assert rep["verdict"] in ("equivalent", "not equivalent")
-    assert (tmp_path / "report.json").exists()
+    assert (tmp_path / "out" / "report.json").exists()
