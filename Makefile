@@ -19,7 +19,7 @@ demo: $(STAMP)
 	$(BIN)/jaxdem-calibrate equivalent --gamma 0.0004 0.004
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q lammps mpich

@@ -69,6 +69,9 @@ def assert_clean_error(rc, err, code, words):
         assert w in line, (w, line)
 
 
+on_base_run = pytest.mark.xdist_group("base_run")  # one worker makes the run for the tests that copy it
+
+
 @pytest.fixture(scope="module")
 def base_run(tmp_path_factory):
     """A finished small run made by `jaxdem run` (figures included): (case path, run dir)."""
@@ -164,6 +167,7 @@ def test_word_defaults_resolve_as_before(tmp_path):
 
 
 # -- run directories -------------------------------------------------------------------------------------
+@on_base_run
 def test_existing_run_is_refused_and_left_unchanged(base_run, tmp_path, capsys):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -186,6 +190,7 @@ def test_out_that_is_a_file_or_cannot_be_made(tmp_path, capsys):
     assert f.read_text() == "keep me"
 
 
+@on_base_run
 def test_force_clears_the_old_run_and_only_its_files(base_run, tmp_path, capsys):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -219,6 +224,7 @@ def test_clear_sweep_removes_member_runs_only(tmp_path):
     assert "run.h5" in RUN_FILES
 
 
+@on_base_run
 def test_demo_replaces_only_its_own_runs(base_run, tmp_path):
     from jaxdem.cli import _demo_out_ok
     d = copy_run(base_run, tmp_path)
@@ -232,6 +238,7 @@ def test_demo_replaces_only_its_own_runs(base_run, tmp_path):
 
 
 # -- resume ----------------------------------------------------------------------------------------------
+@on_base_run
 @pytest.mark.parametrize("sets, words", [
     (["material.surface_energy=0.001"], ["[material] surface_energy = 0.004 there, 0.001 now", "longer"]),
     (["run.duration=1e-5"], ["[run] duration = 2e-05 there, 1e-05 now", "only make it longer"]),
@@ -250,6 +257,7 @@ def test_resume_with_another_case_is_refused(base_run, tmp_path, capsys, sets, w
     assert state_of(d) == before
 
 
+@on_base_run
 def test_resume_to_a_longer_duration_stores_one_case_everywhere(base_run, tmp_path, capsys):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -265,6 +273,7 @@ def test_resume_to_a_longer_duration_stores_one_case_everywhere(base_run, tmp_pa
     assert np.all(np.diff(steps) > 0)  # one row per chunk, none repeated
 
 
+@on_base_run
 @pytest.mark.parametrize("target", ["checkpoint.h5", "run.h5"])
 @pytest.mark.parametrize("damage", ["truncated", "foreign"])
 def test_damaged_run_files_are_clean_errors(base_run, tmp_path, capsys, target, damage):
