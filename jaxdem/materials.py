@@ -1,6 +1,6 @@
 """Material properties and the reduced (effective) pair quantities.
 
-Conventions (DESIGN.md, reproduce the paper's Table 3):
+Conventions (docs/physics.md; they reproduce the paper's Table 3):
 
 * R* = r_i r_j / (r_i + r_j); against a plate R* = r_i (plate radius -> inf).
 * E* = 1 / ((1 - nu_i^2)/E_i + (1 - nu_j^2)/E_j)                      [Pa]

@@ -91,7 +91,9 @@ def test_cluster_labels_equal_scipy_connected_components(seed):
     sizes = cluster_sizes(labels)
     assert sizes.sum() == n and np.all(np.diff(sizes) <= 0)
     s, frac = cluster_size_distribution(sizes)
-    assert frac.sum() == pytest.approx(1.0)
+    size_of_each = np.bincount(labels)[labels]  # the size of every particle's cluster, counted directly
+    for size, f in zip(s, frac):
+        assert f == pytest.approx(np.mean(size_of_each == size), abs=1e-12)
 
 
 def test_a_chain_on_the_plate_is_bed_a_floating_cluster_is_not():

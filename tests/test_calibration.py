@@ -97,7 +97,7 @@ def test_cli_equivalent_json(capsys):
     assert calibrate(["equivalent", "--gamma", "0.0004", "0.004", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     keys = {"gamma_source", "gamma_equivalent", "ratio", "well_depth_source_J", "well_depth_equivalent_J",
-            "equilibrium_overlap_source_m", "equilibrium_overlap_equivalent_m"}
+            "equilibrium_overlap_source_m", "equilibrium_overlap_equivalent_m", "note"}
     assert all(set(r) == keys for r in rows)
     assert rows[0]["gamma_equivalent"] == pytest.approx(0.00105, rel=0.01)
     assert rows[1]["ratio"] == pytest.approx(2.62, abs=0.01)
@@ -133,6 +133,9 @@ def test_verify_runs_both_models_and_reports(tmp_path):
     assert rep["gamma_jkr_equivalent"] == pytest.approx(0.0105, rel=0.01)
     assert set(rep["runs"]) == {"jkr+vdw", "jkr"}
     for r in rep["runs"].values():
-        assert sum(r["coordination_histogram"]) == pytest.approx(1.0)
-    assert rep["verdict"] in ("equivalent", "not equivalent")
+        hist = np.asarray(r["coordination_histogram"])
+        assert np.dot(np.arange(len(hist)), hist) == pytest.approx(r["mean_coordination"], rel=1e-12)
+    diff = rep["runs"]["jkr"]["bed_packing_fraction"] - rep["runs"]["jkr+vdw"]["bed_packing_fraction"]
+    assert rep["packing_fraction_difference"] == diff
+    assert rep["verdict"] == ("equivalent" if abs(diff) <= rep["tolerance"] else "not equivalent")
     assert (tmp_path / "out" / "report.json").exists()

@@ -1,4 +1,4 @@
-"""The force laws against their analytic forms (paper Eqs. 6-9, DESIGN.md)."""
+"""The force laws against their analytic forms (paper Eqs. 6-9, docs/physics.md)."""
 import math
 
 import jax

@@ -92,3 +92,25 @@ def test_remap_keeps_history_of_surviving_pairs():
     np.testing.assert_array_equal(out[2], hist[2])  # (1, 3) survived
     np.testing.assert_array_equal(out[3], 0)
     np.testing.assert_array_equal(out[4], 0)  # padding
+
+
+@pytest.mark.parametrize("box", [(20e-6, 20e-6, 20e-6), (11e-6, 13e-6, 25e-6)])
+def test_list_equals_jax_md_partition(box):
+    """The same pairs as jax-md's cell list (its OrderedSparse format: each pair once) in a fully
+    periodic box, for a cut-off and a skin like a cube run's (2 r_b + D_max, 0.4 r)."""
+    partition = pytest.importorskip("jax_md.partition")
+    space = pytest.importorskip("jax_md.space")
+    rng = np.random.default_rng(7)
+    dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=True)
+    n = 200
+    pos = rng.uniform([0, 0, 0], box, (n, 3))
+    cutoff, skin = 2 * 2.26e-6 + 1e-6, 0.4 * R
+    ours = _list_pairs(neighbor_list(dom, cutoff=cutoff, skin=skin).allocate(pos, np.ones(n, bool)))
+    displacement, _ = space.periodic(np.asarray(box))
+    fn = partition.neighbor_list(displacement, np.asarray(box), cutoff, dr_threshold=skin,
+                                 format=partition.NeighborListFormat.OrderedSparse, capacity_multiplier=2.0)
+    md = fn.allocate(pos)
+    assert not bool(md.did_buffer_overflow)
+    i, j = np.asarray(md.idx)
+    theirs = {(min(a, b), max(a, b)) for a, b in zip(i.tolist(), j.tolist()) if a < n and b < n}
+    assert len(ours) > 200 and ours == theirs

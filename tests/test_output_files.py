@@ -89,11 +89,14 @@ def _pvbatch():
 
 
 @pytestmark_cube
+X_FAILURES = ("Xvfb failed to start", "bad X server connection", "CreateAWindow")  # the X server, not our code
+
+
 def _run_pvbatch(pv, args):
-    """pvbatch ARGS; started again once if the X server of xvfb-run did not come up (a busy machine)."""
-    for _ in range(2):
+    """pvbatch ARGS; started again (up to twice) if it could not open its window on the X server."""
+    for _ in range(3):
         out = subprocess.run(pv + args, capture_output=True, text=True, timeout=300)
-        if out.returncode == 0 or "Xvfb failed to start" not in out.stderr:
+        if out.returncode == 0 or not any(m in out.stderr for m in X_FAILURES):
             return out
     return out
 

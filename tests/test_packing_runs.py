@@ -80,7 +80,8 @@ def test_analysis_of_a_saved_run_and_its_files(stream_run, capsys):
     assert a["bed_particles"] + a["falling_particles"] == a["particles_active"] == 120
     assert a["bed_particles"] > 40 and a["falling_particles"] > 10 and 0.05 < a["bed_packing_fraction"] < 0.64
     assert a["bed_height_m"] == pytest.approx(summary["bed_height_m"])
-    assert sum(a["bed_coordination_histogram"]) == pytest.approx(1.0)
+    hist = np.asarray(a["bed_coordination_histogram"])  # 0..12: its mean is the bed's mean coordination
+    assert np.dot(np.arange(len(hist)), hist) == pytest.approx(a["bed_mean_coordination"], rel=1e-12)
     lx, ly, slab = case["domain"]["lx"], case["domain"]["ly"], 4 * case["particles"]["radius"]
     v_bed = a["bed_particles"] * 4 / 3 * np.pi * case["particles"]["radius"] ** 3
     assert np.sum(a["profile_phi"]) * lx * ly * slab == pytest.approx(v_bed, rel=1e-9)  # all bed volume, once

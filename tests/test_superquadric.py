@@ -41,7 +41,7 @@ def _axis_angle(axis, angle):
 
 
 def test_paper_cube_volume_radius_and_inertia():
-    # the paper's values to the digits it gives (1.82 um, DESIGN.md: 2.26 um)
+    # the paper's values to the digits it gives (1.82 um; docs/physics.md: 2.26 um)
     assert float(volume_equivalent_radius(*CUBE)) == pytest.approx(1.82e-6, abs=0.005e-6)
     assert RB == pytest.approx(2.26e-6, abs=0.005e-6)
     # n = 2 is the ellipsoid: V = 4/3 pi abc, I_xx = m (b^2 + c^2) / 5
