@@ -50,6 +50,8 @@ def _parser():
     w.add_argument("--out", required=True, help="sweep directory: one run directory per member, sweep.json/png")
     w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     w.add_argument("--no-batch", action="store_true", help="run members one by one instead of as vmapped ensembles")
+    w.add_argument("--resume", action="store_true", help="continue a sweep in OUT: finished batches are kept, "
+                   "started ones continue from their checkpoints (a longer run.duration is allowed)")
     w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
     sub.add_parser("keys", help="print the case-file reference")
     return ap
@@ -96,7 +98,7 @@ def _command(args):
     if args.cmd == "sweep":
         from jaxdem.sweep import run_sweep
         recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
-                         zip_lists=args.zip, force=args.force)
+                         zip_lists=args.zip, force=args.force, resume=args.resume)
         for r in recs:
             s_ = r["summary"]
             print(f"{r['member']:<40} bed phi {s_['bed_packing_fraction']:.4f}  coordination "
@@ -132,10 +134,13 @@ def _command(args):
 
 
 def _resume_hint(args):
-    if args.cmd == "run":
+    if args.cmd in ("run", "sweep"):
         import shlex
-        sets = "".join(f" --set {shlex.quote(s)}" for s in args.set)
-        return f"continue with: jaxdem run {shlex.quote(args.case)} --out {shlex.quote(args.out)}{sets} --resume"
+        extra = "".join(f" --set {shlex.quote(s)}" for s in args.set)
+        if args.cmd == "sweep":
+            extra += "".join(f" --vary {shlex.quote(v)}" for v in args.vary) + (" --zip" if args.zip else "")
+            extra += " --no-batch" if args.no_batch else ""
+        return f"continue with: jaxdem {args.cmd} {shlex.quote(args.case)} --out {shlex.quote(args.out)}{extra} --resume"
     return "the demo starts afresh when run again"
 
 
@@ -146,7 +151,7 @@ def main(argv=None):
     from jaxdem.insertion import InsertionError
     from jaxdem.io import RunFileError
     from jaxdem.run_dir import RunDirectoryError
-    from jaxdem.runner import RunInterrupted
+    from jaxdem.driver import RunInterrupted
     from jaxdem.simulate import SimulationFailure
     try:
         return _command(args)

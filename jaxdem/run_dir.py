@@ -74,11 +74,10 @@ def clear_sweep(path):
     clear_run(path)
 
 
-def _refusal(path, found, what="a run", resumable=True):
-    cont = "continue it with --resume, " if resumable else ""
+def _refusal(path, found, what="a run"):
     return RunDirectoryError(
-        f"--out {path!r} already holds {what} ({', '.join(found)}): {cont}replace it with --force (removes the old "
-        f"{'run' if resumable else 'sweep'}'s files first), or choose another --out")
+        f"--out {path!r} already holds {what} ({', '.join(found)}): continue it with --resume, replace it with "
+        f"--force (removes the old files first), or choose another --out")
 
 
 def prepare_run_dir(path, resume=False, force=False):
@@ -98,15 +97,21 @@ def prepare_run_dir(path, resume=False, force=False):
         clear_sweep(path) if "sweep.json" in found else clear_run(path)
 
 
-def prepare_sweep_dir(path, member_dirs, force=False):
+def prepare_sweep_dir(path, member_dirs, force=False, resume=False):
     """Make ``path`` ready for a sweep whose members write ``member_dirs``: refuse if it or a member
-    directory holds a run, unless ``force`` (then the old sweep's and members' files are removed)."""
+    directory holds a run, unless ``resume`` (the sweep continues: ``sweep.run_sweep``) or
+    ``force`` (then the old sweep's and members' files are removed)."""
+    if resume and force:
+        raise RunDirectoryError("--resume and --force contradict each other: continue the sweep, or replace it")
     _make(path)
     found = holds_run(path)
     busy = [d for d in member_dirs if holds_run(d)]
-    if (found or busy) and not force:
+    if resume:
+        if not found and not busy:
+            raise RunDirectoryError(f"--resume: {path!r} holds no sweep to continue")
+    elif (found or busy) and not force:
         what = found + [os.path.relpath(d, path) + "/" for d in busy]
-        raise _refusal(path, what, "a sweep" if "sweep.json" in found else "runs", resumable=False)
+        raise _refusal(path, what, "a sweep" if "sweep.json" in found else "runs")
     if force:
         clear_sweep(path)
         for d in member_dirs:

@@ -7,28 +7,21 @@ summary.json and figures.
 from __future__ import annotations
 
 import math
-import os
-import signal
-import sys
-import threading
-import time
 
-import jax
 import numpy as np
 
 import jaxdem
 from jaxdem.config import (factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
-                           stream_interval_of, time_step_of, to_toml)
+                           stream_interval_of, time_step_of)
 from jaxdem.contact.force_model import ForceModel
 from jaxdem.domain import Domain
 from jaxdem.forces import make_params
-from jaxdem.insertion import Body, InsertionError, StreamInsertion, initial_velocities, place_particles
-from jaxdem.io import RunWriter, kinetic_energy, read_checkpoint, write_checkpoint, write_summary
+from jaxdem.insertion import Body, StreamInsertion, initial_velocities, place_particles
+from jaxdem.io import kinetic_energy, write_summary
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
                               hertz_contact_time, pull_off_force, rayleigh_time, sphere_mass)
-from jaxdem.simulate import Simulation, SimulationFailure
+from jaxdem.simulate import Simulation
 from jaxdem.state import make_spheres, make_superquadrics
-from jaxdem.step import SimState
 
 
 def material_of(case) -> Material:
@@ -218,40 +211,6 @@ def insertion_quantities(case) -> dict:
             "feed time for all particles [s]": n * particle_mass_of(case) / ins["mass_flow_rate"]}
 
 
-class RunInterrupted(RuntimeError):
-    """Ctrl-C during a run: the state after the last completed chunk is in ``checkpoint`` (step ``step``)."""
-
-    def __init__(self, checkpoint, step, time_s):
-        self.checkpoint, self.step, self.time_s = checkpoint, step, time_s
-        super().__init__(f"interrupted: the state after step {step} (t = {time_s:.6g} s) is in {checkpoint}")
-
-
-class _StopOnInterrupt:
-    """While a run is in its loop, the first SIGINT asks it to stop after the current chunk (a
-    clean checkpoint); a second one raises KeyboardInterrupt at once. Only in the main thread."""
-
-    def __init__(self):
-        self.requested = False
-        self._old = None
-
-    def _handler(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        print("\ninterrupt: stopping after the current chunk (Ctrl-C again to stop at once)", file=sys.stderr,
-              flush=True)
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
-        return self
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-        return False
-
-
 def run_case(case, out_dir, resume=False, progress=None, make_figures=True, force=False):
     """Run a validated case into ``out_dir``; return the summary dict.
 
@@ -259,96 +218,13 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True, forc
     unless ``force`` (its run files are removed first). resume=True continues from
     ``out_dir/checkpoint.h5`` bit for bit; the case must be the stored one, except
     for a longer ``[run] duration`` (``config.check_resume``). Ctrl-C writes a
-    checkpoint after the last completed chunk and raises ``RunInterrupted``.
+    checkpoint after the last completed chunk and raises ``driver.RunInterrupted``.
+    The run itself is ``driver.run_batch`` with one member; then the figures.
     """
-    from jaxdem.config import check_resume, stored_case
-    from jaxdem.io import RunFileError
+    from jaxdem.driver import run_batch
     from jaxdem.run_dir import prepare_run_dir
     prepare_run_dir(out_dir, resume=resume, force=force)
-    case_toml = to_toml(case)
-    ckpt = os.path.join(out_dir, "checkpoint.h5")
-    if resume:
-        state, attrs = read_checkpoint(ckpt)
-        check_resume(stored_case(str(attrs["case"]), source=ckpt), case, ckpt)
-        if not isinstance(state, SimState):
-            raise RunFileError(f"{ckpt} holds no run state")
-    sim_obj = simulation_of(case)
-    params = params_of(case)
-    dt = float(params.dt)
-    n_chunks, chunk = steps_of(case)
-    if not resume:
-        state = initial_state_of(case, sim_obj, params)
-    stream = stream_of(case)
-    batch_chunks = stream_interval_of(case)[1] if stream is not None else 0
-    writer = RunWriter(out_dir, case_toml, dt, append=resume, resume_step=int(state.step) if resume else None)
-    done = int(state.step) // chunk
-    snap_every = max(1, n_chunks // case["run"]["snapshots"]) if case["run"]["snapshots"] else None
-    if not resume:
-        writer.record(state, dt)
-        if snap_every:
-            writer.snapshot(state, dt)
-    show = case["run"]["progress"] if progress is None else progress
-    bar = None
-    if show:
-        from tqdm import tqdm
-        bar = tqdm(total=n_chunks * chunk, initial=done * chunk, unit="step", dynamic_ncols=True, mininterval=1.0)
-    t0 = time.perf_counter()
-    steps_run = 0
-    last_saved = int(state.step) if resume else -1
-    completed = state
-
-    def save(s):
-        write_checkpoint(ckpt, s, case_toml)
-        return int(s.step)
-
-    try:
-        with _StopOnInterrupt() as stop:
-            for k in range(done, n_chunks):
-                completed = state  # a chunk boundary: what a Ctrl-C saves (before this chunk's insertion)
-                if stream is not None and k % batch_chunks == 0:
-                    try:
-                        state = insert_batch(state, stream, k * chunk * dt, case, sim_obj, params)
-                    except InsertionError as exc:
-                        path = write_checkpoint(os.path.join(out_dir, "checkpoint_failure.h5"), state, case_toml,
-                                                {"reason": str(exc), "failed_step": int(state.step)})
-                        raise InsertionError(f"{exc}; state before the batch written to {path}") from None
-                try:
-                    new = sim_obj.advance(state, params, chunk)
-                except SimulationFailure as fail:
-                    path = write_checkpoint(os.path.join(out_dir, "checkpoint_failure.h5"), fail.state, case_toml,
-                                            {"failed_step": fail.step, "failed_particle": fail.particle,
-                                             "reason": fail.reason})
-                    raise SimulationFailure(fail.reason, fail.step, fail.particle, fail.state, path) from None
-                state = completed = new
-                steps_run += chunk
-                row = writer.record(state, dt)
-                if snap_every and ((k + 1) % snap_every == 0 or k + 1 == n_chunks):
-                    writer.snapshot(state, dt)
-                if (k + 1) % case["run"]["checkpoint_every"] == 0 or k + 1 == n_chunks:
-                    last_saved = save(state)
-                if bar is not None:
-                    wall = time.perf_counter() - t0
-                    bar.update(chunk)
-                    bar.set_postfix(t=f"{row['time']:.3e}s", N=row["n_active"], contacts=row["contacts"],
-                                    rate=f"{row['n_active'] * steps_run / max(wall, 1e-9):.3g}p-st/s")
-                if stop.requested and k + 1 < n_chunks:
-                    raise KeyboardInterrupt
-    except KeyboardInterrupt:
-        if bar is not None:
-            bar.close()
-            bar = None
-        if last_saved != int(completed.step):
-            save(completed)
-        raise RunInterrupted(ckpt, int(completed.step), int(completed.step) * dt) from None
-    finally:
-        if bar is not None:
-            bar.close()
-    if resume and steps_run == 0:
-        save(state)  # nothing left to run: the checkpoint still gets the (longer-duration) case
-    jax.block_until_ready(state)
-    wall = time.perf_counter() - t0
-    summary = summarize(case, state, dt, wall, steps_run, sim_obj)
-    write_summary(out_dir, summary)
+    summary = run_batch([case], [out_dir], resume=resume, progress=progress)[0]
     if make_figures and case["run"]["snapshots"]:  # figures and run.xdmf are drawn from the snapshots
         from jaxdem.plots import run_figures
         summary["figures"] = run_figures(out_dir)

@@ -63,35 +63,67 @@ def _toml(v):
     return _toml_value(v)
 
 
+def _group_state(cases, dirs):
+    """'done' (every member finished its duration: summary.json and a checkpoint at the last step),
+    'started' (every member has a checkpoint: resume them), or 'new'."""
+    from jaxdem.io import RunFileError, read_checkpoint
+    from jaxdem.runner import steps_of
+    ckpts = [os.path.join(d, "checkpoint.h5") for d in dirs]
+    if not all(os.path.isfile(c) for c in ckpts):
+        return "new"
+    n_chunks, chunk = steps_of(cases[0])
+    try:
+        steps = [int(read_checkpoint(c)[0].step) for c in ckpts]
+    except RunFileError:
+        return "started"  # the resume names the damaged file
+    finished = all(s >= n_chunks * chunk for s in steps) and all(
+        os.path.isfile(os.path.join(d, "summary.json")) for d in dirs)
+    return "done" if finished else "started"
+
+
 def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True, zip_lists=None,
-              force=False):
+              force=False, resume=False):
     """Run the sweep into out_dir/<member>/; return the list of member records.
 
-    A directory that already holds a sweep or member runs is refused unless ``force``
-    (the old sweep's and members' files are removed first; ``run_dir.prepare_sweep_dir``)."""
-    from jaxdem.ensemble import batch_key, run_ensemble
-    from jaxdem.run_dir import prepare_sweep_dir
-    from jaxdem.runner import run_case
+    Members that share shapes run as one batch (``driver.run_batch``, vmapped). A
+    directory that already holds a sweep or member runs is refused unless ``force``
+    (the old sweep's and members' files are removed first) or ``resume``: then
+    finished batches are kept, started ones continue from their members'
+    checkpoints bit for bit (a longer ``[run] duration`` is allowed), and batches
+    never started run afresh. ``sweep.json`` is rewritten after every batch, so an
+    interrupted sweep keeps the records of the batches it finished."""
+    from jaxdem.driver import run_batch
+    from jaxdem.ensemble import batch_key
+    from jaxdem.run_dir import clear_run, prepare_sweep_dir
     members = expand(case_path, vary, overrides, zip_lists)
-    prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force)
+    prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force,
+                      resume=resume)
     groups = {}
     for m in members:
         groups.setdefault(batch_key(m[1]) if batch else id(m), []).append(m)
     records = []
     for group in groups.values():
         dirs = [os.path.join(out_dir, member_name(a)) for a, _ in group]
-        if len(group) > 1:
-            summaries = run_ensemble([c for _, c in group], dirs, progress=progress)
+        cases = [c for _, c in group]
+        state = _group_state(cases, dirs) if resume else "new"
+        if state == "done":
+            summaries = [json.load(open(os.path.join(d, "summary.json"))) for d in dirs]
         else:
-            summaries = [run_case(group[0][1], dirs[0], progress=progress, make_figures=False)]
+            if state == "new":
+                for d in dirs:
+                    clear_run(d)
+            summaries = run_batch(cases, dirs, resume=state == "started", progress=progress)
         for (assign, _), d, s in zip(group, dirs, summaries):
-            if make_figures:
+            drawn = os.path.isfile(os.path.join(d, "profile.png"))
+            if make_figures and cases[0]["run"]["snapshots"] and (state != "done" or not drawn):
                 from jaxdem.plots import run_figures
+                from jaxdem.io import write_summary
                 s["figures"] = run_figures(d)
+                write_summary(d, s)
             records.append({"member": member_name(assign), "dir": d, "values": dict(assign),
-                             "ensemble_size": len(group), "summary": s})
-    with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
-        json.dump(records, fh, indent=1)
+                            "ensemble_size": len(group), "summary": s})
+        with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
+            json.dump(records, fh, indent=1)
     if make_figures:
         sweep_figure(records, out_dir)
     return records

@@ -88,7 +88,6 @@ def _pvbatch():
     return [xvfb, "-a", "-s", "-screen 0 1280x1280x24", pv]
 
 
-@pytestmark_cube
 X_FAILURES = ("Xvfb failed to start", "bad X server connection", "CreateAWindow")  # the X server, not our code
 
 
@@ -101,6 +100,7 @@ def _run_pvbatch(pv, args):
     return out
 
 
+@pytestmark_cube
 def test_paraview_default_reader_and_glyphs(cube_run):
     pv = _pvbatch()
     out = _run_pvbatch(pv, [os.path.join(HERE, "paraview_check.py"), str(cube_run)])

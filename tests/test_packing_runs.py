@@ -120,3 +120,33 @@ def test_a_sweep_runs_as_a_vmapped_ensemble_equal_to_solo_runs(stream_run, tmp_p
     assert act.sum() > 30
     np.testing.assert_allclose(np.asarray(pb.position)[act], np.asarray(pa.position)[act], rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.asarray(pb.velocity)[act], np.asarray(pa.velocity)[act], rtol=1e-8, atol=1e-12)
+
+
+
+def test_a_sweep_resumes_bit_for_bit(tmp_path, capsys):
+    """One host loop for run, sweep and resume: a sweep stopped half-way (a shorter duration) and
+    continued with --resume equals the sweep run in one go, member by member, bit for bit; resuming
+    a finished sweep keeps it as it is."""
+    path = tmp_path / "c.toml"
+    path.write_text(STREAM.replace("duration = 3.6e-4", "duration = 9.3e-5"))
+    vary = ["--vary", "material.surface_energy=0.004,0.0004"]
+    assert main(["sweep", str(path), *vary, "--out", str(tmp_path / "whole"), "--set", "run.snapshots=0"]) == 0
+    split = ["sweep", str(path), *vary, "--out", str(tmp_path / "split"), "--set", "run.snapshots=0"]
+    assert main(split + ["--set", "run.duration=4.65e-5"]) == 0
+    half = json.load(open(tmp_path / "split" / "sweep.json"))
+    assert main(split) == 2  # refused without --resume
+    assert "--resume" in capsys.readouterr().err
+    assert main(split + ["--resume"]) == 0
+    whole = json.load(open(tmp_path / "whole" / "sweep.json"))
+    done = json.load(open(tmp_path / "split" / "sweep.json"))
+    assert [r["member"] for r in whole] == [r["member"] for r in done] and len(whole) == 2
+    for w, s, h in zip(whole, done, half):
+        a, _ = read_checkpoint(os.path.join(w["dir"], "checkpoint.h5"))
+        b, attrs = read_checkpoint(os.path.join(s["dir"], "checkpoint.h5"))
+        assert int(a.step) == int(b.step) == w["summary"]["steps"] == s["summary"]["steps"] > h["summary"]["steps"]
+        assert "duration = 9.3e-05" in attrs["case"]
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    before = {r["dir"]: os.path.getmtime(os.path.join(r["dir"], "checkpoint.h5")) for r in done}
+    assert main(split + ["--resume"]) == 0
+    assert before == {r["dir"]: os.path.getmtime(os.path.join(r["dir"], "checkpoint.h5")) for r in done}
