@@ -6,7 +6,11 @@ STAMP := $(VENV)/.installed
 # test processes (pytest-xdist): JAX compiles on one core, so two processes use a 2-core machine better
 TEST_WORKERS ?= 2
 
-.PHONY: demo test bench clean
+# the fast tier: closed-form laws, neighbour search, case validation and errors, analysis, calibration (no runs)
+FAST_TESTS := tests/test_contact_laws.py tests/test_neighbors.py tests/test_analysis.py tests/test_calibration.py \
+	tests/test_case_and_cli.py tests/test_data_safety.py tests/test_output_files.py
+
+.PHONY: demo test test-fast bench clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +24,9 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow" $(FAST_TESTS)
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q lammps mpich

@@ -122,6 +122,7 @@ def test_cli_superquadric_uses_volume_equivalent_radius(capsys):
     assert cube["gamma_equivalent"] == pytest.approx(sphere["gamma_equivalent"], rel=1e-4)
 
 
+@pytest.mark.slow
 def test_verify_runs_both_models_and_reports(tmp_path):
     from calibration.verify import default_case_path, verify_case
     spheres = tmp_path / "spheres.toml"  # the default cube case with its superquadric keys taken out

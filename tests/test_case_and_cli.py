@@ -75,6 +75,7 @@ def test_cli_info_and_errors(tmp_path, capsys):
     assert "poisson_ratio = 0.7" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_run_writes_outputs_and_restart_is_bit_identical(tmp_path):
     c = case()
     full = run_case(c, str(tmp_path / "full"), make_figures=False)
@@ -93,6 +94,7 @@ def test_run_writes_outputs_and_restart_is_bit_identical(tmp_path):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 def test_blow_up_stops_with_step_particle_and_checkpoint(tmp_path, capsys):
     path = tmp_path / "c.toml"
     # far too soft for the impact speed: the overlap exceeds 5 % of the radius
@@ -109,6 +111,7 @@ def test_blow_up_stops_with_step_particle_and_checkpoint(tmp_path, capsys):
     assert np.all(np.isfinite(np.asarray(state.particles.position)))
 
 
+@pytest.mark.slow
 def test_superquadric_case_runs_a_cube_pour(tmp_path):
     c = case("particles.shape=\"superquadric\"", "particles.count=20", "run.duration=9.3e-6",
              "insertion.z_min=5e-6")

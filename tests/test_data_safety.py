@@ -168,6 +168,7 @@ def test_word_defaults_resolve_as_before(tmp_path):
 
 # -- run directories -------------------------------------------------------------------------------------
 @on_base_run
+@pytest.mark.slow
 def test_existing_run_is_refused_and_left_unchanged(base_run, tmp_path, capsys):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -191,6 +192,7 @@ def test_out_that_is_a_file_or_cannot_be_made(tmp_path, capsys):
 
 
 @on_base_run
+@pytest.mark.slow
 def test_force_clears_the_old_run_and_only_its_files(base_run, tmp_path, capsys):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -225,6 +227,7 @@ def test_clear_sweep_removes_member_runs_only(tmp_path):
 
 
 @on_base_run
+@pytest.mark.slow
 def test_demo_replaces_only_its_own_runs(base_run, tmp_path):
     from jaxdem.cli import _demo_out_ok
     d = copy_run(base_run, tmp_path)
@@ -244,6 +247,7 @@ def test_demo_replaces_only_its_own_runs(base_run, tmp_path):
     (["run.duration=1e-5"], ["[run] duration = 2e-05 there, 1e-05 now", "only make it longer"]),
     (["particles.count=31", "run.duration=4e-5"], ["[particles] count = 30 there, 31 now"]),
 ])
+@pytest.mark.slow
 def test_resume_with_another_case_is_refused(base_run, tmp_path, capsys, sets, words):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -258,6 +262,7 @@ def test_resume_with_another_case_is_refused(base_run, tmp_path, capsys, sets, w
 
 
 @on_base_run
+@pytest.mark.slow
 def test_resume_to_a_longer_duration_stores_one_case_everywhere(base_run, tmp_path, capsys):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -276,6 +281,7 @@ def test_resume_to_a_longer_duration_stores_one_case_everywhere(base_run, tmp_pa
 @on_base_run
 @pytest.mark.parametrize("target", ["checkpoint.h5", "run.h5"])
 @pytest.mark.parametrize("damage", ["truncated", "foreign"])
+@pytest.mark.slow
 def test_damaged_run_files_are_clean_errors(base_run, tmp_path, capsys, target, damage):
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
@@ -309,6 +315,7 @@ def _jaxdem(*args, **kw):
                             stderr=subprocess.PIPE, text=True, env=env, **kw)
 
 
+@pytest.mark.slow
 def test_ctrl_c_writes_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
     from jaxdem.config import load_case
     from jaxdem.runner import run_case

@@ -50,6 +50,7 @@ def cube_run(tmp_path_factory):
 
 
 @pytestmark_cube
+@pytest.mark.slow
 def test_meshio_reads_every_snapshot(cube_run):
     meshio = pytest.importorskip("meshio")
     with h5py.File(cube_run / "run.h5") as f:
@@ -69,6 +70,7 @@ def test_meshio_reads_every_snapshot(cube_run):
 
 
 @pytestmark_cube
+@pytest.mark.slow
 def test_xdmf_precision_follows_the_dtype(cube_run):
     text = (cube_run / "run.xdmf").read_text()
     assert 'NumberType="UInt" Precision="1" Format="HDF">run.h5:/snapshots/000000000000/active' in text
@@ -101,6 +103,7 @@ def _run_pvbatch(pv, args):
 
 
 @pytestmark_cube
+@pytest.mark.slow
 def test_paraview_default_reader_and_glyphs(cube_run):
     pv = _pvbatch()
     out = _run_pvbatch(pv, [os.path.join(HERE, "paraview_check.py"), str(cube_run)])
