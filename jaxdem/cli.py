@@ -101,8 +101,9 @@ def _command(args):
                          zip_lists=args.zip, force=args.force, resume=args.resume)
         for r in recs:
             s_ = r["summary"]
-            print(f"{r['member']:<40} bed phi {s_['bed_packing_fraction']:.4f}  coordination "
-                  f"{s_['bed_mean_coordination']:.3f}  (ensemble of {r['ensemble_size']})")
+            print(f"{r['member']:<40} bed phi {s_.get('bed_packing_fraction_robust', float('nan')):.4f} robust, "
+                  f"{s_['bed_packing_fraction']:.4f} paper's  coordination {s_['bed_mean_coordination']:.3f}  "
+                  f"(batch of {r['ensemble_size']})")
         print(f"written: {os.path.join(args.out, 'sweep.json')}")
         return 0
     if args.cmd == "info":
@@ -127,8 +128,8 @@ def _command(args):
     print(f"results: {os.path.join(out, 'run.h5')}  summary: {os.path.join(out, 'summary.json')}")
     for f in summary.get("figures", []):
         print(f"figure:  {f}")
-    keys = ("particles", "time_s", "bed_height_m", "bed_packing_fraction", "contacts_per_particle",
-            "particle_steps_per_s", "wall_time_s")
+    keys = ("particles", "time_s", "bed_height_robust_m", "bed_packing_fraction_robust", "bed_height_m",
+            "bed_packing_fraction", "contacts_per_particle", "particle_steps_per_s", "wall_time_s")
     print(json.dumps({k: summary[k] for k in keys}, indent=2))
     return 0
 

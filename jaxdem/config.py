@@ -150,6 +150,9 @@ SCHEMA = {
         "vary": Key(list, [], 'what `jaxdem sweep CASE` varies when no --vary is given: "section.key=v1,v2,..." '
                     "strings", _strings),
         "zip": Key(bool, False, "pair the varied lists element by element instead of taking their product"),
+        "seeds": Key(int, 1, "run every member with this many insertion seeds (run.seed, run.seed + 1, ...; "
+                     "one vmapped batch where shapes agree); sweep_stats.json: mean, std, standard error",
+                     _positive),
     },
     "neighbors": {
         "skin": Key(float, 0.4, "Verlet skin as a fraction of the radius", _positive),

@@ -46,12 +46,10 @@ def plot_swept(values, fractions, name, ax=None, label=None):
 
 
 def _rotation_matrices(q):
-    """(N, 3, 3) body -> lab rotations of unit quaternions (w, x, y, z)."""
-    q = np.asarray(q, float) / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], 1)
+    """(N, 3, 3) body -> lab rotations of quaternions (w, x, y, z), normalised first."""
+    from jaxdem.integrate import quaternion_to_matrix
+    q = np.asarray(q, float)
+    return np.asarray(quaternion_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True)))
 
 
 def _inside(X, shape):
@@ -165,7 +163,8 @@ def run_figures(run_dir) -> list:
 
     fig, ax = plt.subplots(figsize=(4, 5))
     plot_packing_profile(a, ax)
-    ax.set_title(f"{name}: bed phi = {a['bed_packing_fraction']:.3f}", fontsize=9)
+    ax.set_title(f"{name}: bed phi = {a['bed_packing_fraction_robust']:.3f} (robust), "
+                 f"{a['bed_packing_fraction']:.3f} (paper's)", fontsize=8)
     save(fig, "profile.png")
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -176,7 +175,11 @@ def run_figures(run_dir) -> list:
     save(fig, "coordination.png")
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.plot(np.asarray(a["bed_height_time_s"]) * 1e3, np.asarray(a["bed_height_series_m"]) * 1e3, marker=".")
+    t_ms = np.asarray(a["bed_height_time_s"]) * 1e3
+    ax.plot(t_ms, np.asarray(a["bed_height_series_m"]) * 1e3, marker=".", label="highest bed particle (paper)")
+    ax.plot(t_ms, np.asarray(a["bed_height_robust_series_m"], float) * 1e3, marker=".",
+            label="robust (solid volume / core packing)")
+    ax.legend(fontsize=8)
     ax.set_xlabel("time [ms]")
     ax.set_ylabel("bed height [mm]")
     save(fig, "bed_height.png")

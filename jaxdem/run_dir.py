@@ -2,7 +2,7 @@
 
 A run directory holds one run: ``run.h5``, ``run.xdmf``, ``checkpoint.h5``,
 ``summary.json``, ``analysis.json`` and the figures (``RUN_FILES``); a sweep
-directory holds ``sweep.json``, ``sweep.png`` and one run directory per member.
+directory holds ``sweep.json``, ``sweep_stats.json``, ``sweep.png`` and one run directory per member.
 ``prepare_run_dir`` is called before anything is written: a directory that
 already holds a run is refused unless the command resumes it or was told to
 replace it (``--force``), in which case the old run's files, and only those,
@@ -18,7 +18,7 @@ RUN_FILES = ("run.h5", "run.xdmf", "checkpoint.h5", "checkpoint.h5.tmp", "checkp
              "checkpoint_failure.h5.tmp", "summary.json", "analysis.json", "profile.png", "coordination.png",
              "bed_height.png", "snapshot.png", "clusters.png", "timeseries.png", "paraview.png")
 RUN_MARKERS = ("run.h5", "checkpoint.h5")  # a directory with one of these holds a run
-SWEEP_FILES = ("sweep.json", "sweep.png")
+SWEEP_FILES = ("sweep.json", "sweep_stats.json", "sweep.png")
 
 
 class RunDirectoryError(ValueError):

@@ -247,7 +247,8 @@ def summarize(case, state, dt, wall, steps_run, sim_obj) -> dict:
         "kinetic_energy_J": kinetic_energy(p), "contacts": int(state.contacts),
         "contacts_per_particle": 2 * int(state.contacts) / max(n, 1),
         "max_overlap_ratio": float(state.max_overlap_ratio), "bed_height_m": bed["height"],
-        "bed_packing_fraction": bed["average"],
+        "bed_packing_fraction": bed["average"], "bed_height_robust_m": bed["robust_height"],
+        "bed_packing_fraction_robust": bed["robust_average"],
         "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
         else float("nan"),
         "neighbour_builds": int(state.neighbors.n_builds),

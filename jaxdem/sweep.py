@@ -13,6 +13,8 @@ import itertools
 import json
 import os
 
+import numpy as np
+
 from jaxdem.config import ConfigError, load_case, parse_override
 
 
@@ -34,23 +36,37 @@ def member_name(assign):
     return "__".join(f"{k.split('.', 1)[1]}={v}" for k, v in assign)
 
 
+SEED = "run.seed"
+
+
 def expand(case_path, vary=(), overrides=(), zip_lists=None):
     """[(assignments [(key, value)], validated case)] for the product of the varied values
-    (element by element with zip_lists). Without vary: the case's [sweep] vary and zip."""
+    (element by element with zip_lists). Without vary: the case's [sweep] vary and zip.
+    ``[sweep] seeds = N`` > 1 runs every combination with run.seed = s, s + 1, ..., s + N - 1
+    (s the case's seed): a product axis, also when the others are zipped."""
     base = load_case(case_path, overrides)
     if not vary:  # the case's own sweep, zipped as it says
         vary = base["sweep"]["vary"]
         zip_lists = base["sweep"]["zip"] if zip_lists is None else zip_lists
-    if not vary:
-        raise ConfigError(f"{case_path}: nothing to sweep: give --vary section.key=v1,v2,... or [sweep] vary")
+    seeds = base["sweep"]["seeds"]
+    if not vary and seeds == 1:
+        raise ConfigError(f"{case_path}: nothing to sweep: give --vary section.key=v1,v2,..., [sweep] vary or "
+                          "[sweep] seeds")
     zip_lists = bool(zip_lists)
     axes = [parse_vary(v) for v in vary]
+    if seeds > 1 and any(name == SEED for name, _ in axes):
+        raise ConfigError(f"[sweep] seeds = {seeds} is not allowed together with a varied {SEED}: use one of them")
     if zip_lists and len({len(vals) for _, vals in axes}) > 1:
         raise ConfigError(f"[sweep] zip = true needs lists of one length, got {[len(v) for _, v in axes]} values")
-    combos = zip(*[vals for _, vals in axes]) if zip_lists else itertools.product(*[vals for _, vals in axes])
+    combos = list(zip(*[vals for _, vals in axes]) if zip_lists else itertools.product(*[vals for _, vals in axes]))
+    names = [name for name, _ in axes]
+    if seeds > 1:
+        first = base["run"]["seed"]
+        combos = [combo + (s,) for combo in combos for s in range(first, first + seeds)]
+        names.append(SEED)
     out = []
     for combo in combos:
-        assign = list(zip([name for name, _ in axes], combo))
+        assign = list(zip(names, combo))
         sets = list(overrides) + [f"{k}={_toml(v)}" for k, v in assign]
         case = load_case(case_path, sets)
         case["run"]["name"] = f"{case['run']['name']}__{member_name(assign)}"
@@ -124,31 +140,84 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
                             "ensemble_size": len(group), "summary": s})
         with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
             json.dump(records, fh, indent=1)
+    write_seed_statistics(records, out_dir)
     if make_figures:
         sweep_figure(records, out_dir)
     return records
 
 
+SEED_STATISTICS = ("bed_packing_fraction_robust", "bed_height_robust_m", "bed_packing_fraction", "bed_height_m",
+                   "bed_mean_coordination", "contacts_per_particle", "bed_particles", "kinetic_energy_J")
+
+
+def seed_statistics(records):
+    """Members grouped by every varied value but run.seed: [{values, seeds, n, mean, std, sem}] with,
+    per statistic of ``SEED_STATISTICS``, the mean over seeds, the sample standard deviation
+    (n - 1) and the standard error std / sqrt(n) (None where n = 1 or a value is missing)."""
+    groups = {}
+    for r in records:
+        key = tuple((k, v) for k, v in r["values"].items() if k != SEED)
+        groups.setdefault(key, []).append(r)
+    out = []
+    for key, rs in groups.items():
+        row = {"values": dict(key), "seeds": [r["values"].get(SEED) for r in rs], "n": len(rs), "mean": {},
+               "std": {}, "sem": {}}
+        for stat in SEED_STATISTICS:
+            v = np.array([r["summary"].get(stat, np.nan) for r in rs], float)
+            ok = np.all(np.isfinite(v))
+            row["mean"][stat] = float(np.mean(v)) if ok else None
+            sd = float(np.std(v, ddof=1)) if ok and len(v) > 1 else None
+            row["std"][stat] = sd
+            row["sem"][stat] = sd / float(np.sqrt(len(v))) if sd is not None else None
+        out.append(row)
+    return out
+
+
+def write_seed_statistics(records, out_dir):
+    """sweep_stats.json: ``seed_statistics`` of the records (standard JSON: missing values are null)."""
+    path = os.path.join(out_dir, "sweep_stats.json")
+    with open(path, "w") as fh:
+        json.dump(seed_statistics(records), fh, indent=1, allow_nan=False)
+    return path
+
+
 def sweep_figure(records, out_dir):
-    """sweep.png: bed packing fraction against the first varied key (one line per other combination)."""
+    """sweep.png: bed packing fraction against the first varied key other than the seed, one line
+    per combination of the others: the robust measure (mean over seeds with its standard error as
+    error bars when there are several) and the paper's measure dashed."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from jaxdem.plots import plot_swept
-    first = list(records[0]["values"])[0]
+    keys = [k for k in records[0]["values"] if k != SEED]
+    rows = seed_statistics(records) if keys else [
+        {"values": r["values"], "n": 1, "mean": {s: r["summary"].get(s, float("nan")) for s in SEED_STATISTICS},
+         "sem": {s: None for s in SEED_STATISTICS}} for r in records]
+    first = keys[0] if keys else SEED
     lines = {}
-    for r in records:
-        rest = tuple((k, v) for k, v in r["values"].items() if k != first)
-        lines.setdefault(rest, []).append((r["values"][first], r["summary"]["bed_packing_fraction"]))
+    for row in rows:
+        rest = tuple((k, v) for k, v in row["values"].items() if k != first)
+        m, e = row["mean"], row["sem"]
+        lines.setdefault(rest, []).append((row["values"][first], _num(m["bed_packing_fraction_robust"]),
+                                           _num(e["bed_packing_fraction_robust"], 0.0),
+                                           _num(m["bed_packing_fraction"])))
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for rest, pts in lines.items():
-        pts.sort()
-        plot_swept([p[0] for p in pts], [p[1] for p in pts], first, ax,
-                   label=", ".join(f"{k.split('.', 1)[1]}={v}" for k, v in rest) or None)
-    if any(rest for rest in lines):
-        ax.legend(fontsize=8)
+        pts.sort(key=lambda p: (isinstance(p[0], str), p[0]))
+        x = [p[0] for p in pts]
+        label = ", ".join(f"{k.split('.', 1)[1]}={v}" for k, v in rest) or "robust"
+        bars = ax.errorbar(x, [p[1] for p in pts], yerr=[p[2] for p in pts], marker="o", capsize=3, label=label)
+        ax.plot(x, [p[3] for p in pts], "--", color=bars[0].get_color(), lw=0.8)
+    ax.plot([], [], "k--", lw=0.8, label="paper's measure")
+    n = max(row["n"] for row in rows)
+    ax.set_xlabel(first)
+    ax.set_ylabel("bed packing fraction [-]" + (f" (mean of {n} seeds, +- s.e.)" if n > 1 else ""))
+    ax.legend(fontsize=7)
     fig.tight_layout()
     path = os.path.join(out_dir, "sweep.png")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _num(v, missing=float("nan")):
+    return missing if v is None else v

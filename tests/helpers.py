@@ -11,6 +11,27 @@ from jaxdem.simulate import Simulation
 from jaxdem.state import make_spheres
 
 R = 1.82e-6  # the paper cube's volume-equivalent radius [m]
+
+SMALL_CASE = """
+[run]
+name = "small"
+duration = 2.0e-5
+chunk_steps = 100
+snapshots = 2
+checkpoint_every = 2
+progress = false
+[material]
+surface_energy = 0.004
+[particles]
+count = 30
+[domain]
+lx = 24e-6
+ly = 24e-6
+lz = 60e-6
+[insertion]
+v_ad = 0.5
+v_vf = 0.5
+"""  # 30 spheres poured in a small periodic box: five chunks, seconds to run
 RHO = 2730.0
 
 

@@ -104,3 +104,57 @@ def test_a_chain_on_the_plate_is_bed_a_floating_cluster_is_not():
     x = np.vstack([chain, cluster, lone])
     mask = bed_mask(x, np.full(len(x), r), 20e-6, 20e-6, 0.0, tolerance=0.05)
     np.testing.assert_array_equal(mask, [True] * 5 + [False, False, False])
+
+
+@pytest.mark.parametrize("shape", ["sphere", "cube"])
+def test_robust_bed_of_a_uniform_lattice_is_its_height_and_packing(shape):
+    """Particles on a simple cubic lattice, L layers standing on z = 0: a uniform bed of height
+    L x spacing and packing V_particle / spacing^3."""
+    from jaxdem.analysis.packing_profile import robust_bed
+    from jaxdem.shapes.superquadric import superquadric_volume
+    a, n_xy, layers = 1.5e-6, 5, 20
+    d = 2 * a  # touching neighbours
+    g = np.arange(n_xy) * d + a
+    X, Y, Z = np.meshgrid(g, g, np.arange(layers) * d + a, indexing="ij")
+    pos = np.column_stack([X.ravel(), Y.ravel(), Z.ravel()])
+    n = len(pos)
+    if shape == "sphere":
+        kw, v = {}, 4 / 3 * np.pi * a**3
+    else:
+        kw = {"shape": np.tile([a, a, a, 8.0, 8.0], (n, 1)), "orientation": np.tile([1.0, 0, 0, 0], (n, 1))}
+        v = float(superquadric_volume(a, a, a, 8.0, 8.0))
+    h, phi = robust_bed(pos, np.full(n, a), n_xy * d, n_xy * d, **kw)
+    assert h == pytest.approx(layers * d, rel=0.01)
+    assert phi == pytest.approx(v / d**3, rel=0.01)
+
+
+def _deposit(pos, xy, r, box):
+    """Ballistic deposition: a sphere dropped at xy sticks where it first touches the floor or
+    another sphere (periodic in x and y): the loose bed of particles that stick on contact."""
+    z = r
+    if len(pos):
+        d = pos[:, :2] - xy
+        d -= box * np.round(d / box)
+        h2 = np.sum(d * d, axis=1)
+        near = h2 < 4 * r * r
+        if near.any():
+            z = max(z, float(np.max(pos[near, 2] + np.sqrt(4 * r * r - h2[near]))))
+    return np.vstack([pos, [[xy[0], xy[1], z]]])
+
+
+def test_one_particle_on_a_deposited_bed_moves_the_robust_measure_by_under_2_percent():
+    from jaxdem.analysis.packing_profile import bed_height, robust_bed
+    rng = np.random.default_rng(1)
+    r, box, n = 1.82e-6, 24e-6, 150
+    pos = np.zeros((0, 3))
+    for _ in range(n):
+        pos = _deposit(pos, rng.uniform(0, box, 2), r, box)
+    h, phi = robust_bed(pos, r, box, box)
+    assert 0.1 < phi < 0.3 and bed_height(pos, r) > h  # loose, and the highest top sticks out
+    top = pos[np.argmax(pos[:, 2])]
+    for k in range(10):  # one more particle, first right on the highest one, then anywhere
+        more = _deposit(pos, top[:2] if k == 0 else rng.uniform(0, box, 2), r, box)
+        h2, phi2 = robust_bed(more, r, box, box)
+        assert abs(h2 / h - 1) < 0.02 and abs(phi2 / phi - 1) < 0.02
+        if k == 0:
+            assert bed_height(more, r) - bed_height(pos, r) == pytest.approx(2 * r)  # the paper's: a diameter

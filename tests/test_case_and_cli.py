@@ -11,26 +11,7 @@ from jaxdem.config import ConfigError, load_case
 from jaxdem.io import load_run, read_checkpoint
 from jaxdem.runner import run_case
 
-SMALL = """
-[run]
-name = "small"
-duration = 2.0e-5
-chunk_steps = 100
-snapshots = 2
-checkpoint_every = 2
-progress = false
-[material]
-surface_energy = 0.004
-[particles]
-count = 30
-[domain]
-lx = 24e-6
-ly = 24e-6
-lz = 60e-6
-[insertion]
-v_ad = 0.5
-v_vf = 0.5
-"""
+from helpers import SMALL_CASE as SMALL
 
 
 def case(*overrides):
@@ -130,3 +111,26 @@ def test_superquadric_keys_are_validated():
         case("particles.shape=\"superquadric\"", "particles.n1=1.5")
     with pytest.raises(ConfigError, match=r"shape = 'cube'"):
         case("particles.shape=\"cube\"")
+
+
+def test_seeds_sweep_members_batch_together_and_aggregate(tmp_path):
+    from jaxdem.ensemble import batch_key
+    from jaxdem.sweep import expand, seed_statistics
+    path = tmp_path / "c.toml"
+    path.write_text(SMALL + '[sweep]\nvary = ["material.friction=0.3,0.5"]\nseeds = 3\n')
+    members = expand(str(path), overrides=["run.seed=4"])
+    assert [dict(a)["run.seed"] for a, _ in members] == [4, 5, 6, 4, 5, 6]
+    assert [c["run"]["seed"] for _, c in members] == [4, 5, 6, 4, 5, 6]
+    assert len({batch_key(c) for _, c in members}) == 1  # seeds and materials share one vmapped batch
+    with pytest.raises(ConfigError, match="seeds = 3 is not allowed together with a varied run.seed"):
+        expand(str(path), ["run.seed=1,2"])
+    phi = [0.30, 0.33, 0.36, 0.20, 0.25, 0.21]
+    records = [{"values": dict(a), "summary": {"bed_packing_fraction_robust": p}} for (a, _), p in zip(members, phi)]
+    rows = seed_statistics(records)
+    assert [r["values"] for r in rows] == [{"material.friction": 0.3}, {"material.friction": 0.5}]
+    assert rows[0]["n"] == 3 and rows[0]["seeds"] == [4, 5, 6]
+    assert rows[0]["mean"]["bed_packing_fraction_robust"] == pytest.approx(0.33)
+    assert rows[0]["std"]["bed_packing_fraction_robust"] == pytest.approx(0.03)  # sample std (n - 1)
+    assert rows[0]["sem"]["bed_packing_fraction_robust"] == pytest.approx(0.03 / np.sqrt(3))
+    assert rows[1]["mean"]["bed_packing_fraction_robust"] == pytest.approx(0.22)
+    assert rows[0]["mean"]["bed_height_m"] is None  # not in these summaries: null, not NaN

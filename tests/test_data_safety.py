@@ -18,26 +18,8 @@ from jaxdem.cli import main
 from jaxdem.io import read_checkpoint
 from jaxdem.run_dir import RUN_FILES, RunDirectoryError, clear_sweep, prepare_run_dir
 
-SMALL = """
-[run]
-name = "small"
-duration = 2.0e-5
-chunk_steps = 100
-snapshots = 2
-checkpoint_every = 2
-progress = false
-[material]
-surface_energy = 0.004
-[particles]
-count = 30
-[domain]
-lx = 24e-6
-ly = 24e-6
-lz = 60e-6
-[insertion]
-v_ad = 0.5
-v_vf = 0.5
-"""
+from helpers import SMALL_CASE as SMALL
+
 SWEEP = SMALL + '[sweep]\nvary = ["material.friction=0.3,0.5"]\n'
 
 
@@ -245,7 +227,7 @@ def test_demo_replaces_only_its_own_runs(base_run, tmp_path):
 @pytest.mark.parametrize("sets, words", [
     (["material.surface_energy=0.001"], ["[material] surface_energy = 0.004 there, 0.001 now", "longer"]),
     (["run.duration=1e-5"], ["[run] duration = 2e-05 there, 1e-05 now", "only make it longer"]),
-    (["particles.count=31", "run.duration=4e-5"], ["[particles] count = 30 there, 31 now"]),
+    (["particles.count=31", "run.duration=4e-5"], ["[particles] count = 30 there, 31 now"]),  # longer: not named
 ])
 @pytest.mark.slow
 def test_resume_with_another_case_is_refused(base_run, tmp_path, capsys, sets, words):
@@ -257,7 +239,8 @@ def test_resume_with_another_case_is_refused(base_run, tmp_path, capsys, sets, w
         args += ["--set", s]
     rc, _, err = cli(capsys, *args)
     assert_clean_error(rc, err, 2, words)
-    assert "duration" not in err.split("there")[0] or sets[0].startswith("run.duration")
+    if "run.duration=4e-5" in sets:
+        assert "[run] duration" not in err  # a longer duration is the change a resume may make
     assert state_of(d) == before
 
 

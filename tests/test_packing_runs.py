@@ -150,3 +150,26 @@ def test_a_sweep_resumes_bit_for_bit(tmp_path, capsys):
     before = {r["dir"]: os.path.getmtime(os.path.join(r["dir"], "checkpoint.h5")) for r in done}
     assert main(split + ["--resume"]) == 0
     assert before == {r["dir"]: os.path.getmtime(os.path.join(r["dir"], "checkpoint.h5")) for r in done}
+
+
+def test_one_particle_on_top_barely_moves_the_robust_bed_measure(stream_run):
+    """A particle laid on the highest bed particle of a settled pour (a small bed: ~50 particles)
+    changes the robust bed height and packing fraction by about its share of the bed's volume
+    (< 3 / N_bed), the paper's highest-particle height by a diameter and its average by more."""
+    from jaxdem.analysis.run_report import snapshot_bed
+    case, out, _ = stream_run
+    snap = load_run(out).snapshot(-1)
+    before = snapshot_bed(snap, case)
+    x = before["position"][before["mask"]]
+    top = x[np.argmax(x[:, 2])]
+    r = float(snap["radius"][0])
+    extra = {k: np.concatenate([v, v[:1]]) for k, v in snap.items() if isinstance(v, np.ndarray) and v.ndim}
+    extra["position"][-1] = top + np.array([0.0, 0.0, 2 * r * 1.001])
+    extra["active"][-1] = True
+    after = snapshot_bed(extra, case)
+    n_bed = int(before["mask"].sum())
+    assert after["mask"].sum() == n_bed + 1  # it touches the bed, so it is bed
+    assert abs(after["robust_height"] / before["robust_height"] - 1) < 3 / n_bed
+    assert abs(after["robust_average"] / before["robust_average"] - 1) < 3 / n_bed
+    assert after["height"] - before["height"] == pytest.approx(2 * r * 1.001, rel=1e-6)
+    assert after["height"] / before["height"] - 1 > 3 / n_bed

@@ -131,3 +131,45 @@ def bed_average(centres, fraction, height, exclude=0.1):
     centres, fraction = np.asarray(centres), np.asarray(fraction)
     keep = (centres >= exclude * height) & (centres <= (1 - exclude) * height)
     return float(np.mean(fraction[keep])) if np.any(keep) else float("nan")
+
+
+ROBUST_QUANTILES = (0.1, 0.9)  # the core of a bed: between the heights holding 10 % and 90 % of its solid
+
+
+def volume_quantile_heights(position, radius, quantiles, shape=None, orientation=None, z_bottom=0.0):
+    """(heights z_q [m] below which the fraction q of the particles' solid volume lies, that volume [m^3]).
+
+    The solid volume is split into thin slabs (a tenth of the particle size, or just
+    over the superquadric quadrature cell) and its cumulative sum interpolated."""
+    position = np.asarray(position, float)
+    radius = np.broadcast_to(np.asarray(radius, float), (len(position),))
+    size = 2.0 * float(np.max(radius))
+    res = 0.1 * size
+    if shape is not None:
+        shape = np.asarray(shape, float)
+        sphere = np.all(shape[:, 3:] == 2.0, axis=1)
+        size = 2.0 * float(np.max(np.where(sphere, radius, np.max(shape[:, :3], axis=1) * np.sqrt(3.0))))
+        cell = np.where(sphere, 0.0, np.max(shape[:, :3], axis=1) * 2.0 / QUADRATURE_POINTS * np.sqrt(3.0))
+        res = max(0.05 * size, 1.05 * float(np.max(cell)))
+    edges = _slab_edges(z_bottom, float(np.max(position[:, 2])) + size, res)
+    cum = np.concatenate([[0.0], np.cumsum(volume_per_slab(position, radius, edges, shape, orientation))])
+    return np.interp(np.asarray(quantiles, float) * cum[-1], cum, edges), float(cum[-1])
+
+
+def robust_bed(position, radius, lx, ly, shape=None, orientation=None, z_bottom=0.0, quantiles=ROBUST_QUANTILES):
+    """(bed height H_r [m], bed packing fraction phi_r [-]) that one particle cannot move much.
+
+    phi_r is the mean solid fraction of the bed's core, between the heights z_lo and
+    z_hi that hold 10 % and 90 % of the bed's solid volume V; H_r = V / (lx ly phi_r) =
+    (z_hi - z_lo) / 0.8 is the height of a uniform bed of that packing holding all of
+    V. A particle of volume v added on top moves H_r by about v / V relative and phi_r
+    by less; the paper's measure (the highest particle's top, slabs in 10-90 % of it)
+    moves by up to a particle diameter. A uniform bed from z_bottom to z_bottom + H
+    gives H_r = H and its packing fraction. (nan, nan) for an empty bed."""
+    if len(position) == 0:
+        return float("nan"), float("nan")
+    (lo, hi), total = volume_quantile_heights(position, radius, quantiles, shape, orientation, z_bottom)
+    share = quantiles[1] - quantiles[0]
+    if not hi > lo:
+        return float("nan"), float("nan")
+    return float((hi - lo) / share), float(share * total / (lx * ly * (hi - lo)))

@@ -2,7 +2,9 @@
 
 For the last snapshot: the bed (``bed.bed_mask``), its packing-fraction profile
 over slabs of 2 x (2a) (paper §4.1.1), bed height and bed average with the top
-and bottom 10 % excluded (§4.2.2), and the coordination histogram of the bed
+and bottom 10 % excluded (§4.2.2), the robust bed height and packing fraction
+that one particle on top cannot move (``packing_profile.robust_bed``: the core
+between 10 % and 90 % of the bed's solid volume), and the coordination histogram of the bed
 particles (Figs 17a, 21). Over all snapshots: the bed height against time
 (Fig. 15), and the coordination numbers and cluster sizes of falling
 particles (not in the bed) whose centre is in the falling window (Fig. 17a:
@@ -18,7 +20,7 @@ import numpy as np
 from jaxdem.analysis.bed import bed_mask
 from jaxdem.analysis.clusters import cluster_size_distribution, cluster_sizes, connected_components
 from jaxdem.analysis.coordination import coordination_histogram, touching_pairs
-from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile
+from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile, robust_bed
 from jaxdem.config import particle_radii
 
 COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
@@ -59,8 +61,11 @@ def snapshot_bed(snap, case):
     else:
         z, phi = np.zeros(0), np.zeros(0)
     coord = np.bincount(touching_pairs(x, rb, d["lx"], d["ly"], COORDINATION_TOLERANCE).ravel(), minlength=len(x))
+    h_r, phi_r = robust_bed(x[in_bed], r[in_bed], d["lx"], d["ly"], None if shape is None else shape[in_bed],
+                            q[in_bed]) if np.any(in_bed) else (float("nan"), float("nan"))
     return {"mask": in_bed, "height": h, "z": z, "phi": phi, "average": bed_average(z, phi, h) if len(z) else
-            float("nan"), "coordination": coord, "position": x, "bounding_radius": rb}
+            float("nan"), "robust_height": h_r, "robust_average": phi_r, "coordination": coord, "position": x,
+            "bounding_radius": rb}
 
 
 def falling_statistics(case, bed, window):
@@ -87,12 +92,13 @@ def analyze_run(run_dir, write=True) -> dict:
     case = run.case
     last = run.snapshot(-1)
     bed = snapshot_bed(last, case)
-    times, heights, averages = [], [], []
+    times, heights, averages, robust_heights, robust_averages = [], [], [], [], []
     fall_z, fall_sizes = [], []
     for k in range(len(run.snapshot_names)):
         snap = last if k == len(run.snapshot_names) - 1 else run.snapshot(k)
         b = bed if snap is last else snapshot_bed(snap, case)
         times.append(snap["time"]); heights.append(b["height"]); averages.append(b["average"])
+        robust_heights.append(b["robust_height"]); robust_averages.append(b["robust_average"])
         window = falling_window(case, b["height"])
         z, _, ws = falling_statistics(case, b, window)
         fall_z.append(z); fall_sizes.append(ws)
@@ -103,6 +109,7 @@ def analyze_run(run_dir, write=True) -> dict:
         "time_s": float(last["time"]), "particles_active": int(np.sum(last["active"])),
         "bed_particles": int(bed["mask"].sum()), "falling_particles": int((~bed["mask"]).sum()),
         "bed_height_m": bed["height"], "bed_packing_fraction": bed["average"],
+        "bed_height_robust_m": bed["robust_height"], "bed_packing_fraction_robust": bed["robust_average"],
         "profile_z_m": bed["z"].tolist(), "profile_phi": bed["phi"].tolist(),
         "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
         else float("nan"),
@@ -113,6 +120,7 @@ def analyze_run(run_dir, write=True) -> dict:
         "falling_coordination_histogram": coordination_histogram(fall_z).tolist(),
         "falling_cluster_size": s.tolist(), "falling_cluster_fraction": frac.tolist(),
         "bed_height_time_s": times, "bed_height_series_m": heights, "bed_packing_series": averages,
+        "bed_height_robust_series_m": robust_heights, "bed_packing_robust_series": robust_averages,
     }
     if write:
         with open(os.path.join(run_dir, "analysis.json"), "w") as fh:
