@@ -171,8 +171,14 @@ def cmd_sweep(args):
 
 def cmd_verify(args):
     from calibration.verify import verify_case
-    report = verify_case(args.case, args.out, tolerance=args.tolerance, overrides=args.set, force=args.force)
-    print(json.dumps(report, indent=2))
+    report = verify_case(args.case, args.out, seeds=args.seeds, sigmas=args.sigmas, overrides=args.set,
+                         force=args.force)
+    print(json.dumps(report, indent=2, allow_nan=False))
+    a, b = report["runs"]["jkr+vdw"], report["runs"]["jkr"]
+    se = report["combined_standard_error"]
+    print(f"bed packing fraction over {report['seeds']} seeds: JKR + vdW {a['bed_packing_fraction_mean']:.4f}, "
+          f"JKR {b['bed_packing_fraction_mean']:.4f}; difference {report['packing_fraction_difference']:+.4f}, "
+          f"combined standard error {'-' if se is None else f'{se:.4f}'} -> {report['verdict']}", file=sys.stderr)
     return 0 if report["verdict"] == "equivalent" else 1
 
 
@@ -208,7 +214,9 @@ def main(argv=None):
     v = sub.add_parser("verify", help="run a packing case with both models at equivalent energies and compare")
     v.add_argument("case", nargs="?", default=None, help="case file (default: the embedded laptop-scale case)")
     v.add_argument("--out", default="verify_output")
-    v.add_argument("--tolerance", type=float, default=0.05, help="allowed |difference| of bed packing fraction")
+    v.add_argument("--seeds", type=int, default=3, help="insertion seeds per model (one vmapped batch each)")
+    v.add_argument("--sigmas", type=float, default=2.0,
+                   help="equivalent when |difference of the means| <= sigmas x combined standard error")
     v.add_argument("--set", action="append", default=[])
     v.add_argument("--force", action="store_true", help="replace the runs of an earlier verify in --out")
     args = ap.parse_args(argv)

@@ -1,10 +1,12 @@
 """Check an equivalent surface energy by real packing runs (paper §4.2.4).
 
-The same case runs twice: JKR + vdW at its gamma, and JKR only at the
-equivalent gamma from the pair-potential calibration. Reported: the bed packing
-fractions (top and bottom 10 % excluded), the coordination-number histograms
-(touching bounding spheres), their differences and a verdict against a tolerance
-on the packing fraction. The default case is the mini version of the paper's §4.2.4
+The same case runs with JKR + vdW at its gamma and with JKR only at the
+equivalent gamma from the pair-potential calibration, each over several
+insertion seeds (a pour is chaotic: one run per model says little). Reported:
+per model the mean and standard error over seeds of the robust bed packing
+fraction, the coordination-number histograms (touching bounding spheres), their
+differences, and a verdict from the difference of the means against the
+combined standard error. The default case is the mini version of the paper's §4.2.4
 highly cohesive pair: a stream of cubes with v_ad = v_vf = 0.5 m/s.
 """
 from __future__ import annotations
@@ -19,7 +21,7 @@ from jaxdem.analysis.coordination import coordination_histogram
 from jaxdem.analysis.run_report import snapshot_bed
 from jaxdem.config import load_case, particle_radii
 from jaxdem.io import load_run
-from jaxdem.runner import material_of, run_case
+from jaxdem.runner import material_of
 
 
 def default_case_path():
@@ -33,35 +35,79 @@ def bed_coordination(run_dir, case):
     return z, coordination_histogram(z)
 
 
-def verify_case(case_path=None, out_dir="verify_output", tolerance=0.05, overrides=(), progress=False, force=False):
-    """Run both models and compare; returns the report dict (also written as report.json).
+def _mean_sem(values):
+    v = np.asarray(values, float)
+    return float(np.mean(v)), (float(np.std(v, ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan"))
 
+
+def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, overrides=(), progress=False,
+                force=False):
+    """Run both models over ``seeds`` insertion seeds and compare; returns the report (also report.json).
+
+    Each model's seeds run as one vmapped batch (``driver.run_batch``) into
+    out_dir/<model>/seed=<k>/. Statistic: the robust bed packing fraction
+    (``packing_profile.robust_bed``). Verdict: "equivalent" when the difference of the two
+    means is within ``sigmas`` combined standard errors sqrt(se_a^2 + se_b^2), else "not
+    equivalent"; with one seed there is no standard error and the verdict is "undecided".
     Runs already in out_dir are refused unless ``force`` (they are replaced)."""
+    from jaxdem.driver import run_batch
+    from jaxdem.run_dir import prepare_run_dir
+    if not (isinstance(seeds, int) and seeds >= 1):
+        raise ValueError(f"seeds = {seeds!r} is not allowed: must be an integer >= 1")
     base = load_case(case_path or default_case_path(), list(overrides))
     gamma = base["material"]["surface_energy"]
     mat = material_of(base)
     r = particle_radii(base)[0]  # volume-equivalent radius (paper §2.2)
     g_eq = float(equivalent_surface_energy(gamma, mat, r, "jkr+vdw", "jkr"))
+    first = base["run"]["seed"]
     results = {}
     for label, model, g in (("jkr+vdw", "jkr+vdw", gamma), ("jkr", "jkr", g_eq)):
-        case = load_case(case_path or default_case_path(), list(overrides) + [
-            f"force_model.model=\"{model}\"", f"material.surface_energy={g!r}", f"run.progress={str(progress).lower()}"])
-        d = os.path.join(out_dir, label.replace("+", "_"))
-        summary = run_case(case, d, make_figures=False, force=force)
-        z, hist = bed_coordination(d, case)
-        results[label] = {"surface_energy": g, "bed_packing_fraction": summary["bed_packing_fraction"],
-                          "mean_coordination": float(np.mean(z)) if len(z) else 0.0,
-                          "coordination_histogram": hist.tolist(), "run_dir": d}
+        cases, dirs = [], []
+        for k in range(first, first + seeds):
+            cases.append(load_case(case_path or default_case_path(), list(overrides) + [
+                f"force_model.model=\"{model}\"", f"material.surface_energy={g!r}", f"run.seed={k}",
+                f"run.progress={str(progress).lower()}"]))
+            dirs.append(os.path.join(out_dir, label.replace("+", "_"), f"seed={k}"))
+            prepare_run_dir(dirs[-1], force=force)
+        summaries = run_batch(cases, dirs, progress=progress)
+        per_seed, zs = [], []
+        for c, d, summ in zip(cases, dirs, summaries):
+            z, hist = bed_coordination(d, c)
+            zs.append(z)
+            per_seed.append({"seed": c["run"]["seed"], "run_dir": d,
+                             "bed_packing_fraction": summ["bed_packing_fraction_robust"],
+                             "bed_packing_fraction_paper": summ["bed_packing_fraction"],
+                             "mean_coordination": float(np.mean(z)) if len(z) else 0.0})
+        mean, sem = _mean_sem([p["bed_packing_fraction"] for p in per_seed])
+        z_all = np.concatenate(zs) if zs else np.zeros(0, int)
+        results[label] = {"surface_energy": g, "bed_packing_fraction_mean": mean, "bed_packing_fraction_sem": sem,
+                          "mean_coordination": float(np.mean(z_all)) if len(z_all) else 0.0,
+                          "coordination_histogram": coordination_histogram(z_all).tolist(), "seeds": per_seed}
     a, b = results["jkr+vdw"], results["jkr"]
-    diff = b["bed_packing_fraction"] - a["bed_packing_fraction"]
+    diff = b["bed_packing_fraction_mean"] - a["bed_packing_fraction_mean"]
+    se = float(np.hypot(a["bed_packing_fraction_sem"], b["bed_packing_fraction_sem"]))
+    verdict = "undecided" if not np.isfinite(se) else ("equivalent" if abs(diff) <= sigmas * se else "not equivalent")
     report = {"gamma_jkr_vdw": gamma, "gamma_jkr_equivalent": g_eq, "ratio": g_eq / gamma if gamma else None,
-              "runs": results, "packing_fraction_difference": diff,
+              "statistic": "robust bed packing fraction (docs/physics.md), mean over seeds",
+              "seeds": seeds, "runs": results, "packing_fraction_difference": diff,
+              "combined_standard_error": se if np.isfinite(se) else None, "sigmas": sigmas,
               "coordination_histogram_difference": (np.array(b["coordination_histogram"])
                                                     - np.array(a["coordination_histogram"])).tolist(),
-              "tolerance": tolerance,
-              "verdict": "equivalent" if abs(diff) <= tolerance else "not equivalent"}
+              "verdict": verdict}
+    report = _finite_or_none(report)
     os.makedirs(out_dir, exist_ok=True)
     import json
     with open(os.path.join(out_dir, "report.json"), "w") as fh:
-        json.dump(report, fh, indent=2)
+        json.dump(report, fh, indent=2, allow_nan=False)
     return report
+
+
+def _finite_or_none(v):
+    """The report with every NaN or infinite float replaced by None (standard JSON: null)."""
+    if isinstance(v, dict):
+        return {k: _finite_or_none(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_finite_or_none(x) for x in v]
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v

@@ -128,15 +128,21 @@ def test_verify_runs_both_models_and_reports(tmp_path):
     spheres = tmp_path / "spheres.toml"  # the default cube case with its superquadric keys taken out
     spheres.write_text("\n".join(line for line in open(default_case_path()).read().splitlines()
                                  if line.split("=")[0].strip() not in ("a", "b", "c", "n1", "n2")))
-    rep = verify_case(str(spheres), str(tmp_path / "out"), overrides=['particles.shape="sphere"', "particles.radius=1.8228e-6",
-                                                       "particles.count=40", "run.duration=2.5e-4",
-                                                       "run.chunk_steps=500"])
+    rep = verify_case(str(spheres), str(tmp_path / "out"), seeds=3, overrides=[
+        'particles.shape="sphere"', "particles.radius=1.8228e-6", "particles.count=40", "run.duration=2.5e-4",
+        "run.chunk_steps=500"])
     assert rep["gamma_jkr_equivalent"] == pytest.approx(0.0105, rel=0.01)
     assert set(rep["runs"]) == {"jkr+vdw", "jkr"}
     for r in rep["runs"].values():
+        phi = [s["bed_packing_fraction"] for s in r["seeds"]]
+        assert [s["seed"] for s in r["seeds"]] == [0, 1, 2] and len(set(phi)) == 3  # three different pours
+        assert r["bed_packing_fraction_mean"] == pytest.approx(np.mean(phi), rel=1e-12)
+        assert r["bed_packing_fraction_sem"] == pytest.approx(np.std(phi, ddof=1) / np.sqrt(3), rel=1e-9)
         hist = np.asarray(r["coordination_histogram"])
         assert np.dot(np.arange(len(hist)), hist) == pytest.approx(r["mean_coordination"], rel=1e-12)
-    diff = rep["runs"]["jkr"]["bed_packing_fraction"] - rep["runs"]["jkr+vdw"]["bed_packing_fraction"]
-    assert rep["packing_fraction_difference"] == diff
-    assert rep["verdict"] == ("equivalent" if abs(diff) <= rep["tolerance"] else "not equivalent")
+    a, b = rep["runs"]["jkr+vdw"], rep["runs"]["jkr"]
+    diff = b["bed_packing_fraction_mean"] - a["bed_packing_fraction_mean"]
+    se = np.hypot(a["bed_packing_fraction_sem"], b["bed_packing_fraction_sem"])
+    assert rep["packing_fraction_difference"] == diff and rep["combined_standard_error"] == pytest.approx(se)
+    assert rep["verdict"] == ("equivalent" if abs(diff) <= 2 * se else "not equivalent")
     assert (tmp_path / "out" / "report.json").exists()
