@@ -240,7 +240,7 @@ def test_resume_with_another_case_is_refused(base_run, tmp_path, capsys, sets, w
     rc, _, err = cli(capsys, *args)
     assert_clean_error(rc, err, 2, words)
     if "run.duration=4e-5" in sets:
-        assert "[run] duration" not in err  # a longer duration is the change a resume may make
+        assert "[run] duration =" not in err  # not listed: a longer duration is the change a resume may make
     assert state_of(d) == before
 
 
