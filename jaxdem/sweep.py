@@ -206,8 +206,8 @@ def sweep_figure(records, out_dir):
         x = [p[0] for p in pts]
         label = ", ".join(f"{k.split('.', 1)[1]}={v}" for k, v in rest) or "robust"
         bars = ax.errorbar(x, [p[1] for p in pts], yerr=[p[2] for p in pts], marker="o", capsize=3, label=label)
-        ax.plot(x, [p[3] for p in pts], "--", color=bars[0].get_color(), lw=0.8)
-    ax.plot([], [], "k--", lw=0.8, label="paper's measure")
+        ax.plot(x, [p[3] for p in pts], "--", marker="x", color=bars[0].get_color(), lw=0.8)
+    ax.plot([], [], "k--", marker="x", lw=0.8, label="paper's measure")
     n = max(row["n"] for row in rows)
     ax.set_xlabel(first)
     ax.set_ylabel("bed packing fraction [-]" + (f" (mean of {n} seeds, +- s.e.)" if n > 1 else ""))
