@@ -18,7 +18,7 @@ RUN_FILES = ("run.h5", "run.xdmf", "checkpoint.h5", "checkpoint.h5.tmp", "checkp
              "checkpoint_failure.h5.tmp", "summary.json", "analysis.json", "profile.png", "coordination.png",
              "bed_height.png", "snapshot.png", "clusters.png", "timeseries.png", "paraview.png")
 RUN_MARKERS = ("run.h5", "checkpoint.h5")  # a directory with one of these holds a run
-SWEEP_FILES = ("sweep.json", "sweep_stats.json", "sweep.png")
+SWEEP_FILES = ("sweep.json", "sweep_stats.json", "sweep.png", "sweep_profiles.png")
 
 
 class RunDirectoryError(ValueError):

@@ -143,7 +143,55 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
     write_seed_statistics(records, out_dir)
     if make_figures:
         sweep_figure(records, out_dir)
+        if any(SEED in r["values"] for r in records) and any(
+                os.path.isfile(os.path.join(r["dir"], "analysis.json")) for r in records):
+            seed_profiles_figure(records, out_dir)
     return records
+
+
+def seed_profiles(records):
+    """Per combination of the non-seed values: (slab centres [m], mean packing fraction per slab,
+    its standard error over the seeds, n) from the members' analysis.json; slabs a seed's bed does
+    not reach count as 0 there (no solid)."""
+    groups = {}
+    for r in records:
+        key = tuple((k, v) for k, v in r["values"].items() if k != SEED)
+        path = os.path.join(r["dir"], "analysis.json")
+        if os.path.isfile(path):
+            a = json.load(open(path))
+            groups.setdefault(key, []).append((np.asarray(a["profile_z_m"], float), np.asarray(a["profile_phi"], float)))
+    out = {}
+    for key, profiles in groups.items():
+        longest = max(profiles, key=lambda p: len(p[0]))[0]
+        phi = np.zeros((len(profiles), len(longest)))
+        for k, (_, f) in enumerate(profiles):
+            phi[k, :len(f)] = f
+        n = len(profiles)
+        sem = np.std(phi, axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(longest))
+        out[key] = (longest, phi.mean(axis=0), sem, n)
+    return out
+
+
+def seed_profiles_figure(records, out_dir):
+    """sweep_profiles.png: each combination's packing-fraction profile, mean over seeds with a band
+    of +- one standard error (paper Figs 7, 10, 12, 14, 18a, 19)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(4.5, 5))
+    for key, (z, mean, sem, n) in seed_profiles(records).items():
+        label = ", ".join(f"{k.split('.', 1)[1]}={v}" for k, v in key) or "all"
+        line, = ax.plot(mean, z * 1e3, label=f"{label} (n = {n})")
+        ax.fill_betweenx(z * 1e3, mean - sem, mean + sem, color=line.get_color(), alpha=0.25, lw=0)
+    ax.set_xlabel("packing fraction [-] (mean over seeds +- s.e.)")
+    ax.set_ylabel("height from the bottom [mm]")
+    ax.set_xlim(0, 1)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = os.path.join(out_dir, "sweep_profiles.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 SEED_STATISTICS = ("bed_packing_fraction_robust", "bed_height_robust_m", "bed_packing_fraction", "bed_height_m",

@@ -134,3 +134,18 @@ def test_seeds_sweep_members_batch_together_and_aggregate(tmp_path):
     assert rows[0]["sem"]["bed_packing_fraction_robust"] == pytest.approx(0.03 / np.sqrt(3))
     assert rows[1]["mean"]["bed_packing_fraction_robust"] == pytest.approx(0.22)
     assert rows[0]["mean"]["bed_height_m"] is None  # not in these summaries: null, not NaN
+
+
+def test_seed_profiles_are_means_with_standard_errors(tmp_path):
+    from jaxdem.sweep import seed_profiles, seed_profiles_figure
+    records = []
+    for seed, phi in ((0, [0.3, 0.2]), (1, [0.5, 0.4, 0.1]), (2, [0.4, 0.3])):
+        d = tmp_path / f"seed={seed}"
+        d.mkdir()
+        (d / "analysis.json").write_text(json.dumps({"profile_z_m": [3e-6, 9e-6, 15e-6][:len(phi)], "profile_phi": phi}))
+        records.append({"values": {"material.friction": 0.5, "run.seed": seed}, "dir": str(d)})
+    (z, mean, sem, n), = seed_profiles(records).values()
+    assert n == 3 and np.allclose(z, [3e-6, 9e-6, 15e-6])
+    np.testing.assert_allclose(mean, [0.4, 0.3, 0.1 / 3])  # a bed that does not reach a slab adds 0 there
+    np.testing.assert_allclose(sem, [0.1 / np.sqrt(3), 0.1 / np.sqrt(3), np.std([0, 0.1, 0], ddof=1) / np.sqrt(3)])
+    assert os.path.getsize(seed_profiles_figure(records, str(tmp_path))) > 1000
