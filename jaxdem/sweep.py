@@ -187,11 +187,7 @@ def seed_profiles_figure(records, out_dir):
     ax.set_ylabel("height from the bottom [mm]")
     ax.set_xlim(0, 1)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = os.path.join(out_dir, "sweep_profiles.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, os.path.join(out_dir, "sweep_profiles.png"))
 
 
 SEED_STATISTICS = ("bed_packing_fraction_robust", "bed_height_robust_m", "bed_packing_fraction", "bed_height_m",
@@ -260,8 +256,12 @@ def sweep_figure(records, out_dir):
     ax.set_xlabel(first)
     ax.set_ylabel("bed packing fraction [-]" + (f" (mean of {n} seeds, +- s.e.)" if n > 1 else ""))
     ax.legend(fontsize=7)
+    return _save(fig, os.path.join(out_dir, "sweep.png"))
+
+
+def _save(fig, path):
+    import matplotlib.pyplot as plt
     fig.tight_layout()
-    path = os.path.join(out_dir, "sweep.png")
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
