@@ -60,7 +60,7 @@ def _parser():
 def _demo_out_ok(out):
     """`jaxdem demo` may replace an earlier demo run in ``out``, never another run."""
     from jaxdem.config import ConfigError, stored_case
-    from jaxdem.io import RunFileError, read_checkpoint
+    from jaxdem.io import RunFileError, checkpoint_info
     from jaxdem.run_dir import RunDirectoryError, holds_run
     found = holds_run(out)
     if not found:
@@ -68,7 +68,7 @@ def _demo_out_ok(out):
     name = None
     try:
         if "checkpoint.h5" in found:
-            name = stored_case(str(read_checkpoint(os.path.join(out, "checkpoint.h5"))[1]["case"]))["run"]["name"]
+            name = stored_case(str(checkpoint_info(os.path.join(out, "checkpoint.h5"))[1]["case"]))["run"]["name"]
         elif "run.h5" in found:
             from jaxdem.io import load_run
             name = load_run(out).case["run"]["name"]

@@ -28,10 +28,3 @@ def batch_key(case) -> str:
     if ins["kind"] == "stream":
         fixed["interval"] = stream_interval_of(case)[0]
     return json.dumps(fixed, sort_keys=True, default=str)
-
-
-def run_ensemble(cases, out_dirs, progress=False):
-    """Run cases with equal ``batch_key`` as one vmapped ensemble (``driver.run_batch``); return their
-    summaries. Each member writes run.h5, checkpoint.h5 and summary.json to its out_dir."""
-    from jaxdem.driver import run_batch
-    return run_batch(cases, out_dirs, progress=progress)

@@ -155,17 +155,27 @@ def write_checkpoint(path, sim: SimState, case_toml="", extra=None):
     return path
 
 
-def read_checkpoint(path):
-    """(SimState, attrs dict) from a checkpoint file; ``RunFileError`` if it is not one."""
+def _open_checkpoint(path, read):
+    """read(file) on an open checkpoint; ``RunFileError`` if the file is missing or not one."""
     if not os.path.isfile(path):
         raise RunFileError(f"no checkpoint at {path}")
     try:
         with h5py.File(path, "r") as f:
             if f.get("state") is None or "case" not in f.attrs:
                 raise KeyError("no /state group or case attribute")
-            return _load_tree(f["state"]), dict(f.attrs)
+            return read(f)
     except (OSError, KeyError, ValueError, TypeError) as exc:
         raise _unreadable(path, exc, "jaxdem checkpoint") from None
+
+
+def read_checkpoint(path):
+    """(SimState, attrs dict) from a checkpoint file; ``RunFileError`` if it is not one."""
+    return _open_checkpoint(path, lambda f: (_load_tree(f["state"]), dict(f.attrs)))
+
+
+def checkpoint_info(path):
+    """(step, attrs dict) of a checkpoint without loading its state (the stored case is attrs["case"])."""
+    return _open_checkpoint(path, lambda f: (int(f["state"]["step"][()]), dict(f.attrs)))
 
 
 _XDMF_ATTRIBUTES = (("position", "Vector", 3), ("velocity", "Vector", 3), ("angular_velocity", "Vector", 3),

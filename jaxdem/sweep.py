@@ -82,14 +82,14 @@ def _toml(v):
 def _group_state(cases, dirs):
     """'done' (every member finished its duration: summary.json and a checkpoint at the last step),
     'started' (every member has a checkpoint: resume them), or 'new'."""
-    from jaxdem.io import RunFileError, read_checkpoint
+    from jaxdem.io import RunFileError, checkpoint_info
     from jaxdem.runner import steps_of
     ckpts = [os.path.join(d, "checkpoint.h5") for d in dirs]
     if not all(os.path.isfile(c) for c in ckpts):
         return "new"
     n_chunks, chunk = steps_of(cases[0])
     try:
-        steps = [int(read_checkpoint(c)[0].step) for c in ckpts]
+        steps = [checkpoint_info(c)[0] for c in ckpts]
     except RunFileError:
         return "started"  # the resume names the damaged file
     finished = all(s >= n_chunks * chunk for s in steps) and all(
