@@ -72,8 +72,8 @@ def particle_sections(position, orientation, shape, y0, n_angles=72, grid=24, it
     x = np.asarray(position, float)
     shape = np.asarray(shape, float)
     a, b, c, n1, n2 = shape.T
-    t = (2.0 ** (n1 / n2) + 1.0) ** (-1.0 / n1)
-    r_b = np.where((a == b) & (b == c), np.sqrt(3.0) * t * a, np.sqrt(a**2 + b**2 + c**2))
+    from jaxdem.shapes.superquadric import bounding_radius
+    r_b = np.asarray(bounding_radius(a, b, c, n1, n2))
     cut = np.nonzero(np.abs(x[:, 1] - y0) < r_b)[0]
     if not len(cut):
         return cut, []
