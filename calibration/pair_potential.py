@@ -3,11 +3,9 @@
 U(delta) = U_ER + U_SA (+ U_vdW), zero at infinite separation, with the
 repulsive force F_rep = dU/d delta (the paper's F_n = -F_rep = -dU/d delta).
 
-JKR part, exact in the contact radius a (delta > 0 only; the contact breaks at 0):
-    U_JKR = G(a) - G(a0),
-    G(a) = 8 E* a^5 / (15 R*^2) - (8/3) c E* a^(7/2) / R* + 2 pi gamma a^2,
-    c = sqrt(pi gamma / E*), a0 = (4 pi gamma R*^2 / E*)^(1/3) = a(delta = 0).
-(dG/da = F_JKR(a) d delta/da, so dU/d delta = F_JKR.) vdW part: jaxdem's energy_vdw.
+Each registered law carries its energy (jaxdem/contact/registry.py): the normal law's (JKR:
+U_JKR = G(a) - G(a0), exact in the contact radius, see normal/jkr.py) plus each non-bonded law's
+(vdW: nonbonded/vdw.py energy_vdw), so U and F_rep = dU/d delta are those of the running model.
 
 Equilibrium overlap, exact: with y = a^(3/2), F_JKR(a) = f_vdW (f_vdW = 0 for JKR
 only, 4 pi gamma R* with vdW) is the quadratic (4E*/3R*) y^2 - 4 c E* y - f_vdW = 0.
@@ -19,8 +17,7 @@ import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.contact.force_model import ForceModel, PairProperties, elastic_normal_force
-from jaxdem.contact.nonbonded.vdw import energy_vdw, force_vdw
-from jaxdem.contact.normal.jkr import adhesion_parameter, contact_radius_jkr, overlap_from_contact_radius_jkr
+from jaxdem.contact.normal.jkr import adhesion_parameter, overlap_from_contact_radius_jkr
 from jaxdem.materials import Material, effective_radius, effective_youngs_modulus
 
 MODELS = ("jkr", "jkr+vdw")
@@ -53,28 +50,13 @@ def _check_model(model):
         raise ValueError(f"model = {model!r} is not allowed: a pair potential with a well needs one of {MODELS}")
 
 
-def _G(a, s: PairSystem):
-    c = adhesion_parameter(s.gamma, s.E_eff)
-    R, E = s.r_eff, s.E_eff
-    return 8 * E * a**5 / (15 * R**2) - 8.0 / 3.0 * c * E * a**3.5 / R + 2 * jnp.pi * s.gamma * a**2
-
-
-def _a0(s: PairSystem):
-    return (4 * jnp.pi * s.gamma * s.r_eff**2 / s.E_eff) ** (1.0 / 3.0)
-
-
-def energy_jkr(overlap, s: PairSystem):
-    """U_ER + U_SA [J] of the paper's JKR (0 for delta <= 0), exact."""
-    a = contact_radius_jkr(overlap, s.r_eff, s.E_eff, s.gamma)
-    return jnp.where(overlap > 0, _G(a, s) - _G(_a0(s), s), 0.0)
-
-
 def potential_energy(model, overlap, s: PairSystem):
     """U(delta) [J] for model "jkr" or "jkr+vdw"; zero at infinite separation."""
     _check_model(model)
-    u = energy_jkr(overlap, s)
-    if model == "jkr+vdw":
-        u = u + energy_vdw(overlap, s.r_eff, s.gamma, s.d_min, s.d_max)
+    fm = ForceModel(model)
+    u = jnp.where(overlap > 0, fm.normal.energy(overlap, s), 0.0)
+    for law in fm.nonbonded:
+        u = u + law.energy(overlap, s)
     return u
 
 
@@ -83,9 +65,10 @@ def normal_force(model, overlap, s: PairSystem):
     _check_model(model)
     props = PairProperties(r_eff=s.r_eff, m_eff=1.0, E_eff=s.E_eff, G_eff=1.0, gamma=s.gamma, restitution=1.0,
                            friction=0.0, d_min=s.d_min, d_max=s.d_max)
-    f, _ = elastic_normal_force(ForceModel(model), overlap, props)
-    if model == "jkr+vdw":
-        f = f - force_vdw(overlap, s.r_eff, s.gamma, s.d_min, s.d_max)
+    fm = ForceModel(model)
+    f, _ = elastic_normal_force(fm, overlap, props)
+    for law in fm.nonbonded:
+        f = f - law.attraction(overlap, props)
     return f
 
 

@@ -12,7 +12,8 @@ import math
 import tomllib
 from dataclasses import dataclass
 
-from jaxdem.contact.force_model import DAMPING_STIFFNESS, FORCE_MODELS
+from jaxdem.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
+from jaxdem.contact.registry import model_names, split_model
 
 
 class ConfigError(ValueError):
@@ -76,6 +77,14 @@ def _word_or_number(word, positive=True):
 _dt = _word_or_number("auto")
 
 
+def _force_model_name(v):
+    try:
+        split_model(v)
+    except ValueError as e:
+        return str(e).split(": ", 1)[1]
+    return None
+
+
 SCHEMA = {
     "run": {
         "name": Key(str, "run", "label written to the outputs"),
@@ -117,7 +126,8 @@ SCHEMA = {
         "gravity": Key(list, [0.0, 0.0, -9.81], "gravitational acceleration", _vec3, "m/s^2"),
     },
     "force_model": {
-        "model": Key(str, "jkr+vdw", "force model", _one_of(FORCE_MODELS)),
+        "model": Key(str, "jkr+vdw", 'force model "<normal>[+<non-bonded>...]" of registered contact laws, '
+                     f"one of {model_names()}", _force_model_name),
         "damping_stiffness": Key(str, "overlap", "stiffness in the damping: sqrt(R* delta) or the JKR a",
                                  _one_of(DAMPING_STIFFNESS)),
     },
@@ -260,7 +270,7 @@ def _cross_checks(case):
     r = particle_radii(case)[1]  # the bounding radius sets the reach
     if m["d_max"] <= m["d_min"]:
         raise ConfigError(f"[material] d_max = {m['d_max']!r} is not allowed: must be > d_min = {m['d_min']!r}")
-    reach = 2 * r + (m["d_max"] if case["force_model"]["model"] == "jkr+vdw" else 0.0)
+    reach = 2 * r + interaction_range(ForceModel(case["force_model"]["model"]), m["d_max"])
     reach += case["neighbors"]["skin"] * r
     for k in ("lx", "ly"):
         if d[k] < 2 * r:

@@ -54,29 +54,22 @@ class ForceResult:
     near_overflow: jnp.ndarray  # () bool, more of them than near_capacity
 
 
-def _pair_properties(mat: Material, mi, mj, r_i, r_j, m_i, m_j):
-    g = lambda f: (getattr(mat, f)[mi], getattr(mat, f)[mj])  # noqa: E731
-    (E_i, E_j), (nu_i, nu_j) = g("youngs_modulus"), g("poisson_ratio")
-    (e_i, e_j), (mu_i, mu_j), (ga_i, ga_j) = g("restitution"), g("friction"), g("surface_energy")
-    (dn_i, dn_j), (dx_i, dx_j) = g("d_min"), g("d_max")
+def _pair_properties(a: Material, b: Material, r_i, r_j, m_i, m_j):
+    """Reduced properties of partners i and j with materials ``a`` and ``b`` (fields broadcast over pairs).
+
+    A plate is a partner like any other, with r_j = m_j = inf (then R* = r_i, m* = m_i).
+    """
     return PairProperties(
         r_eff=effective_radius(r_i, r_j), m_eff=effective_mass(m_i, m_j),
-        E_eff=effective_youngs_modulus(E_i, nu_i, E_j, nu_j),
-        G_eff=effective_shear_modulus(E_i, nu_i, E_j, nu_j),
-        gamma=jnp.sqrt(ga_i * ga_j), restitution=0.5 * (e_i + e_j), friction=0.5 * (mu_i + mu_j),
-        d_min=0.5 * (dn_i + dn_j), d_max=0.5 * (dx_i + dx_j))
+        E_eff=effective_youngs_modulus(a.youngs_modulus, a.poisson_ratio, b.youngs_modulus, b.poisson_ratio),
+        G_eff=effective_shear_modulus(a.youngs_modulus, a.poisson_ratio, b.youngs_modulus, b.poisson_ratio),
+        gamma=jnp.sqrt(a.surface_energy * b.surface_energy), restitution=0.5 * (a.restitution + b.restitution),
+        friction=0.5 * (a.friction + b.friction), d_min=0.5 * (a.d_min + b.d_min), d_max=0.5 * (a.d_max + b.d_max))
 
 
-def _wall_properties(mat: Material, wall: Material, mi, r_i, m_i):
-    E_i, nu_i = mat.youngs_modulus[mi], mat.poisson_ratio[mi]
-    return PairProperties(
-        r_eff=r_i, m_eff=m_i,
-        E_eff=effective_youngs_modulus(E_i, nu_i, wall.youngs_modulus, wall.poisson_ratio),
-        G_eff=effective_shear_modulus(E_i, nu_i, wall.youngs_modulus, wall.poisson_ratio),
-        gamma=jnp.sqrt(mat.surface_energy[mi] * wall.surface_energy),
-        restitution=0.5 * (mat.restitution[mi] + wall.restitution),
-        friction=0.5 * (mat.friction[mi] + wall.friction),
-        d_min=0.5 * (mat.d_min[mi] + wall.d_min), d_max=0.5 * (mat.d_max[mi] + wall.d_max))
+def _material_of(table: Material, material_id) -> Material:
+    """Each particle's (or pair end's) material from the table over material ids."""
+    return jax.tree.map(lambda x: x[material_id], table)
 
 
 def _velocity_at(v, omega, arm):
@@ -177,7 +170,8 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
                       arm_i=jnp.where(vm, geom.arm_i, 0.0), arm_j=jnp.where(vm, geom.arm_j, 0.0))
     v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
     v_j = _velocity_at(p.velocity[j], p.angular_velocity[j], geom.arm_j)
-    props = _pair_properties(params.material, p.material_id[i], p.material_id[j], p.radius[i], p.radius[j],
+    props = _pair_properties(_material_of(params.material, p.material_id[i]),
+                             _material_of(params.material, p.material_id[j]), p.radius[i], p.radius[j],
                              p.mass[i], p.mass[j])
     pf = pair_force(model, geom, v_j - v_i, props, spring, dt)
     f = jnp.where(vm, pf.force_i, 0.0)
@@ -196,7 +190,8 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     # plates: bottom (attracts) and top (contact only)
     n_wall = jnp.asarray(0)
     if not domain.periodic_z:
-        wprops = _wall_properties(params.material, params.wall, p.material_id, p.radius, p.mass)
+        wprops = _pair_properties(_material_of(params.material, p.material_id), params.wall, p.radius, jnp.inf,
+                                  p.mass, jnp.inf)
         hist = []
         for w, (z_plate, up, attract) in enumerate(((domain.z_bottom, True, True), (domain.z_top, False, False))):
             wg = sphere_plate(p.position[:, 2], p.radius, z_plate, up)

@@ -93,13 +93,3 @@ def rayleigh_time(radius, density, youngs_modulus, poisson_ratio):
 def hertz_contact_time(m_eff, r_eff, E_eff, impact_speed):
     """Duration of an elastic Hertz collision [s]: t_H = 2.87 (m*^2 / (R* E*^2 v))^(1/5)."""
     return 2.87 * (m_eff**2 / (r_eff * E_eff**2 * impact_speed)) ** 0.2
-
-
-def pull_off_force(gamma, r_eff):
-    """Classic JKR pull-off force F_c = 3 pi gamma R* [N] (Thornton 1991).
-
-    It enters the Coulomb limit of the tangential force (|F_JKR + 2 F_c|).
-    In the paper's simplified JKR the largest attraction actually reached is
-    (8/9) F_c, at delta = 0, where the contact breaks.
-    """
-    return 3.0 * jnp.pi * gamma * r_eff

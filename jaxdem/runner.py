@@ -14,12 +14,13 @@ import jaxdem
 from jaxdem.config import (factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
                            stream_interval_of, time_step_of)
 from jaxdem.contact.force_model import ForceModel
+from jaxdem.contact.normal.jkr import pull_off_force_jkr
 from jaxdem.domain import Domain
 from jaxdem.forces import make_params
 from jaxdem.insertion import Body, StreamInsertion, initial_velocities, place_particles
 from jaxdem.io import kinetic_energy, write_summary
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
-                              hertz_contact_time, pull_off_force, rayleigh_time, sphere_mass)
+                              hertz_contact_time, rayleigh_time, sphere_mass)
 from jaxdem.simulate import Simulation
 from jaxdem.state import make_spheres, make_superquadrics
 
@@ -176,8 +177,8 @@ def derived_quantities(case) -> dict:
         "R* particle-particle [m]": r_eff,
         "E* particle-particle [Pa]": E_eff,
         "m* particle-particle [kg]": float(effective_mass(mass, mass)),
-        "JKR pull-off force F_c = 3 pi gamma R* [N]": float(pull_off_force(m["surface_energy"], r_eff)),
-        "largest JKR attraction (8/9) F_c [N]": 8 / 9 * float(pull_off_force(m["surface_energy"], r_eff)),
+        "JKR pull-off force F_c = 3 pi gamma R* [N]": float(pull_off_force_jkr(m["surface_energy"], r_eff)),
+        "largest JKR attraction (8/9) F_c [N]": 8 / 9 * float(pull_off_force_jkr(m["surface_energy"], r_eff)),
         "vdW force at contact A_H R*/(6 D_min^2) [N]": 4 * math.pi * m["surface_energy"] * r_eff,
         "weight m g [N]": mass * float(np.linalg.norm(case["domain"]["gravity"])),
         "Rayleigh time [s]": rayleigh_time(r, m["density"], m["youngs_modulus"], m["poisson_ratio"]),

@@ -27,7 +27,8 @@ def case(*overrides):
     ("domain.lx=1e-6", ["[domain] lx", "1e-06", "smaller than a particle"]),
     ("domain.lx=8e-6", ["[domain] lx", "twice"]),
     ("run.dt=1e-6", ["[run] dt", "1e-06", "stability limit"]),
-    ("force_model.model=\"dmt\"", ["force_model", "dmt", "hertz"]),
+    ("force_model.model=\"mindlin\"", ["force_model", "mindlin", "hertz", "dmt", "vdw"]),
+    ("force_model.model=\"jkr+dmt\"", ["force_model", "jkr+dmt", "non-bonded", "vdw"]),
     ("particles.count=2.5", ["count", "2.5", "integer"]),
     ("insertion.z_min=1.0", ["[insertion]", "z_min"]),
 ])
@@ -149,3 +150,12 @@ def test_seed_profiles_are_means_with_standard_errors(tmp_path):
     np.testing.assert_allclose(mean, [0.4, 0.3, 0.1 / 3])  # a bed that does not reach a slab adds 0 there
     np.testing.assert_allclose(sem, [0.1 / np.sqrt(3), 0.1 / np.sqrt(3), np.std([0, 0.1, 0], ddof=1) / np.sqrt(3)])
     assert os.path.getsize(seed_profiles_figure(records, str(tmp_path))) > 1000
+
+
+def test_readme_case_reference_is_the_schema():
+    """The README's case-file table is `jaxdem keys` (config.SCHEMA), line for line."""
+    import os
+    from jaxdem.config import reference_markdown
+    readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md"), encoding="utf-8").read()
+    missing = [line for line in reference_markdown().splitlines() if line.strip() and line not in readme]
+    assert not missing, f"README.md lacks these lines of `jaxdem keys`: {missing}"

@@ -1,4 +1,7 @@
-"""Force models composed from the separate laws (as LAMMPS ``pair granular`` does).
+"""A force model: one normal law, the Tsuji damping, the tangential spring and any non-bonded laws.
+
+The laws are registered by name (registry.py; one file each under normal/ and nonbonded/) and a
+model is named by them, as LAMMPS ``pair granular`` composes its sub-models:
 
 ============  ==========  ==============  ==================  =================
 model         normal      damping         tangential          non-bonded
@@ -6,15 +9,18 @@ model         normal      damping         tangential          non-bonded
 ``hertz``     Hertz       Tsuji (e)       spring + history    --
 ``jkr``       JKR         Tsuji (e)       spring + history    --
 ``jkr+vdw``   JKR         Tsuji (e)       spring + history    van der Waals
+``dmt``       DMT         Tsuji (e)       spring + history    --
 ============  ==========  ==============  ==================  =================
 
-The scalar normal force (positive = repulsive) of a pair is
+(any normal law combines with any non-bonded ones: "hertz+vdw", "dmt+vdw"). The scalar normal
+force (positive = repulsive) of a pair is
 
-    F_n = F_el(delta) - eta_n (v_rel . n) - F_vdW(delta)
+    F_n = F_el(delta) - eta_n (v_rel . n) - sum F_nb(delta)
 
 with F_el, eta_n only while delta > 0 (the paper's contact breaks at delta = 0)
-and F_vdW for delta >= -D_max. The force on i is -F_n n + F_t, on j its
-negative. The Coulomb limit uses F_N = |F_el + 2 F_c|, F_c = 3 pi gamma R*.
+and each non-bonded F_nb within its reach (vdW: delta >= -D_max). The force on i is
+-F_n n + F_t, on j its negative. The Coulomb limit uses F_N = |F_el + 2 F_c| with the
+normal law's pull-off force F_c (3 pi gamma R* for JKR, 0 for Hertz).
 """
 from __future__ import annotations
 
@@ -22,18 +28,16 @@ import dataclasses
 
 import jax.numpy as jnp
 
+import jaxdem.contact.nonbonded  # noqa: F401  (registers the non-bonded laws)
+import jaxdem.contact.normal  # noqa: F401  (registers the normal laws)
 from jaxdem._pytree import pytree_dataclass
 from jaxdem.contact._safe import safe_sqrt
 from jaxdem.contact.damping.tsuji import damping_coefficient, normal_stiffness, tangential_stiffness
 from jaxdem.contact.geometry_sphere import ContactGeometry
-from jaxdem.contact.nonbonded.vdw import force_vdw
-from jaxdem.contact.normal.hertz import normal_force_hertz
-from jaxdem.contact.normal.jkr import contact_radius_jkr, normal_force_jkr_from_radius
+from jaxdem.contact.registry import NonBondedLaw, NormalLaw, split_model
 from jaxdem.contact.tangential.spring_history import tangential_force
-from jaxdem.materials import pull_off_force
 from jaxdem.small_vectors import dot
 
-FORCE_MODELS = ("hertz", "jkr", "jkr+vdw")
 DAMPING_STIFFNESS = ("overlap", "contact_radius")
 
 
@@ -41,28 +45,33 @@ DAMPING_STIFFNESS = ("overlap", "contact_radius")
 class ForceModel:
     """Static description of a force model (hashable: part of the jit cache key).
 
+    name: "<normal>[+<non-bonded>...]" of registered laws (registry.py), e.g. "jkr+vdw".
     damping_stiffness: "overlap" takes S_n = 2 E* sqrt(R* delta) as Tsuji's form
-    has it (default); "contact_radius" takes S_n = 2 E* a with the JKR contact
-    radius a, which stays finite at delta = 0 and damps far more.
+    has it (default); "contact_radius" takes S_n = 2 E* a with the law's contact
+    radius a (JKR: finite at delta = 0, damps far more; used only with adhesive laws).
     """
 
     name: str = "jkr+vdw"
     damping_stiffness: str = "overlap"
 
     def __post_init__(self):
-        if self.name not in FORCE_MODELS:
-            raise ValueError(f"force_model.model = {self.name!r} is not allowed; choose one of {FORCE_MODELS}")
+        split_model(self.name)  # ValueError naming what is allowed
         if self.damping_stiffness not in DAMPING_STIFFNESS:
             raise ValueError(f"force_model.damping_stiffness = {self.damping_stiffness!r} is not allowed; "
                              f"choose one of {DAMPING_STIFFNESS}")
 
     @property
-    def adhesion(self):
-        return self.name in ("jkr", "jkr+vdw")
+    def normal(self) -> NormalLaw:
+        return split_model(self.name)[0]
 
     @property
-    def van_der_waals(self):
-        return self.name == "jkr+vdw"
+    def nonbonded(self) -> tuple[NonBondedLaw, ...]:
+        return split_model(self.name)[1]
+
+    @property
+    def adhesion(self):
+        """True when the normal law is adhesive (JKR, DMT)."""
+        return self.normal.adhesive
 
 
 @pytree_dataclass
@@ -89,13 +98,8 @@ class PairForce:
 
 
 def elastic_normal_force(model: ForceModel, overlap, props: PairProperties):
-    """(F_el [N], contact radius a [m]) for delta > 0; F_el = 0 where delta <= 0."""
-    if model.adhesion:
-        a = contact_radius_jkr(overlap, props.r_eff, props.E_eff, props.gamma)
-        f = normal_force_jkr_from_radius(a, props.r_eff, props.E_eff, props.gamma)
-    else:
-        a = safe_sqrt(props.r_eff * overlap)
-        f = normal_force_hertz(overlap, props.r_eff, props.E_eff)
+    """(F_el [N], contact radius a [m]) of the model's normal law for delta > 0; F_el = 0 where delta <= 0."""
+    f, a = model.normal.elastic(overlap, props)
     return jnp.where(overlap > 0, f, 0.0), a
 
 
@@ -118,13 +122,14 @@ def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairPrope
     eta_n = damping_coefficient(props.restitution, normal_stiffness(a_damp, props.E_eff), props.m_eff)
     v_n = dot(v_rel, n)
     f_n = jnp.where(in_contact, f_el - eta_n * v_n, 0.0)
-    if model.van_der_waals and attraction:
-        f_n = f_n - force_vdw(delta, props.r_eff, props.gamma, props.d_min, props.d_max)
+    if attraction:
+        for law in model.nonbonded:
+            f_n = f_n - law.attraction(delta, props)
     # tangential
     v_t = v_rel - v_n[..., None] * n
     k_t = tangential_stiffness(a_overlap, props.G_eff)
     eta_t = damping_coefficient(props.restitution, k_t, props.m_eff)
-    f_c = pull_off_force(props.gamma, props.r_eff) if model.adhesion else 0.0
+    f_c = model.normal.pull_off(props)
     limit = props.friction * jnp.abs(f_el + 2.0 * f_c)
     f_t, history = tangential_force(history, v_t, n, k_t, eta_t, limit, in_contact, dt)
     force_i = -f_n[..., None] * n + f_t
@@ -132,5 +137,5 @@ def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairPrope
 
 
 def interaction_range(model: ForceModel, d_max):
-    """How far beyond touching two surfaces interact [m]: D_max with vdW, else 0."""
-    return float(d_max) if model.van_der_waals else 0.0
+    """How far beyond touching two surfaces interact [m]: the largest reach of the non-bonded laws, else 0."""
+    return max((float(law.reach(d_max)) for law in model.nonbonded), default=0.0)

@@ -1,5 +1,10 @@
-"""Non-bonded van der Waals attraction (Hamaker; paper Eqs. 8-9, after Parteli et al. 2014)."""
+"""Non-bonded van der Waals attraction (Hamaker; paper Eqs. 8-9, after Parteli et al. 2014).
+
+Registered as the non-bonded law "vdw"; it acts up to D_max beyond touching.
+"""
 import jax.numpy as jnp
+
+from jaxdem.contact.registry import NonBondedLaw, register
 
 
 def hamaker_constant(gamma, d_min):
@@ -33,3 +38,11 @@ def energy_vdw(overlap, r_eff, gamma, d_min, d_max):
     u_sep = -k * (1.0 / (d_min - jnp.minimum(d, 0.0)) - 1.0 / (d_min + d_max))
     u = u_sep - k / d_min**2 * jnp.maximum(d, 0.0)
     return jnp.where(overlap >= -d_max, u, 0.0)
+
+
+VDW = register(NonBondedLaw(
+    name="vdw",
+    attraction=lambda d, p: force_vdw(d, p.r_eff, p.gamma, p.d_min, p.d_max),
+    energy=lambda d, p: energy_vdw(d, p.r_eff, p.gamma, p.d_min, p.d_max),
+    reach=lambda d_max: float(d_max),
+    doc="van der Waals (paper Eqs. 8-9): A_H R* / (6 D^2), D >= D_min, up to D_max"))

@@ -20,10 +20,15 @@ With D = u^2 + uv + v^2 the larger (stable) root is
 x = (s + sqrt(4 sqrt(D) - s^2)) / 2, s = R* c / sqrt(D), and a = x^2.
 This is exact, branch-free for delta >= 0 and differentiable; at gamma = 0 it
 reduces to Hertz, a = sqrt(R* delta).
+
+Energy, exact in a (delta > 0): U_JKR = G(a) - G(a0) with
+G(a) = 8 E* a^5 / (15 R*^2) - (8/3) c E* a^(7/2) / R* + 2 pi gamma a^2
+(dG/da = F_JKR(a) d delta/da, so dU/d delta = F_JKR). Registered as the normal law "jkr".
 """
 import jax.numpy as jnp
 
 from jaxdem.contact._safe import safe_pow, safe_sqrt
+from jaxdem.contact.registry import NormalLaw, register
 
 
 def adhesion_parameter(gamma, E_eff):
@@ -65,3 +70,37 @@ def normal_force_jkr(overlap, r_eff, E_eff, gamma):
     """JKR normal force [N], positive = repulsive, zero where delta <= 0 (contact broken)."""
     a = contact_radius_jkr(overlap, r_eff, E_eff, gamma)
     return jnp.where(overlap > 0, normal_force_jkr_from_radius(a, r_eff, E_eff, gamma), 0.0)
+
+
+def pull_off_force_jkr(gamma, r_eff):
+    """Classic JKR pull-off force F_c = 3 pi gamma R* [N] (w = 2 gamma; Thornton 1991).
+
+    It enters the Coulomb limit of the tangential force (|F_JKR + 2 F_c|). With the contact
+    breaking at delta = 0 the largest attraction actually reached is (8/9) F_c.
+    """
+    return 3.0 * jnp.pi * gamma * r_eff
+
+
+def _G(a, r_eff, E_eff, gamma):
+    c = adhesion_parameter(gamma, E_eff)
+    return (8 * E_eff * a**5 / (15 * r_eff**2) - 8.0 / 3.0 * c * E_eff * a**3.5 / r_eff
+            + 2 * jnp.pi * gamma * a**2)
+
+
+def energy_jkr(overlap, r_eff, E_eff, gamma):
+    """U_ER + U_SA [J] of the paper's JKR, G(a) - G(a0) (0 for delta <= 0), exact."""
+    a = contact_radius_jkr(overlap, r_eff, E_eff, gamma)
+    a0 = (4 * jnp.pi * gamma * r_eff**2 / E_eff) ** (1.0 / 3.0)
+    return jnp.where(overlap > 0, _G(a, r_eff, E_eff, gamma) - _G(a0, r_eff, E_eff, gamma), 0.0)
+
+
+def _elastic(overlap, p):
+    a = contact_radius_jkr(overlap, p.r_eff, p.E_eff, p.gamma)
+    return normal_force_jkr_from_radius(a, p.r_eff, p.E_eff, p.gamma), a
+
+
+JKR = register(NormalLaw(
+    name="jkr", adhesive=True, elastic=_elastic,
+    pull_off=lambda p: pull_off_force_jkr(p.gamma, p.r_eff),
+    energy=lambda d, p: energy_jkr(d, p.r_eff, p.E_eff, p.gamma),
+    doc="JKR (paper Eq. 6): adhesive elastic contact, breaks at delta = 0"))

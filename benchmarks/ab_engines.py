@@ -1,0 +1,106 @@
+"""Interleaved A/B of two source trees' step in one process (not a timed test).
+
+Each tree's `jaxdem` is imported in turn into this process (the modules of the first are taken
+out of sys.modules before the second is imported; the compiled chunks of both stay alive), then
+the same work is timed A, B, A, B, ... so that drifts of a shared machine fall on both alike.
+
+Work: N_s JKR + vdW spheres at packing 0.3 and N_c paper cubes (n1 = n2 = 8 path) at 0.15 in
+fully periodic boxes with random velocities (as bench_spheres.py / bench_cubes.py), one chunk
+of `--steps` steps from the same start state each repeat, compile excluded. Prints per-chunk
+medians, the B/A ratio per pair (median, min, max) and whether the two trees' end states agree.
+
+    python benchmarks/ab_engines.py --a /path/to/old/checkout --b . [--spheres 4000] [--cubes 300]
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import time
+
+import numpy as np
+
+
+def _load(tree):
+    for k in [k for k in sys.modules if k == "jaxdem" or k.startswith("jaxdem.")]:
+        del sys.modules[k]
+    sys.path.insert(0, os.path.abspath(tree))
+    try:
+        mods = {m: importlib.import_module(f"jaxdem.{m}") for m in
+                ("contact.force_model", "domain", "forces", "insertion", "materials", "shapes.superquadric",
+                 "simulate", "state")}
+    finally:
+        sys.path.pop(0)
+    assert os.path.abspath(mods["domain"].__file__).startswith(os.path.abspath(tree)), mods["domain"].__file__
+    return mods
+
+
+def _workload(mods, n, cubes, steps, seed=0):
+    import jax
+    M = mods
+    mat = M["materials"].Material(surface_energy=0.004)
+    cube = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
+    r_eq = float(M["shapes.superquadric"].volume_equivalent_radius(*cube)) if cubes else 1.82e-6
+    r_b = float(M["shapes.superquadric"].bounding_radius(*cube)) if cubes else r_eq
+    phi = 0.15 if cubes else 0.3
+    dt = 0.2 * M["materials"].rayleigh_time(r_eq, mat.density, mat.youngs_modulus, mat.poisson_ratio)
+    L = (n * 4 / 3 * np.pi * r_eq**3 / phi) ** (1 / 3)
+    dom = M["domain"].Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
+    rng = np.random.default_rng(seed)
+    pos = M["insertion"].random_positions(dom, n, r_b, 0.0, L, rng)
+    vel = rng.normal(0.0, 0.3, (n, 3))
+    vel -= vel.mean(axis=0)
+    if cubes:
+        q = M["state"].random_orientations(n, rng)
+        ps = M["state"].make_superquadrics(pos, cube, mat.density, velocity=vel, orientation=q)
+    else:
+        ps = M["state"].make_spheres(pos, r_eq, mat.density, velocity=vel)
+    sim = M["simulate"].Simulation(dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
+                                   skin=(0.4 if cubes else 0.3) * r_eq, superquadric=cubes,
+                                   shape_exponent=8 if cubes else None)
+    params = M["forces"].make_params(mat, dt, gravity=(0, 0, 0))
+    s0 = sim.initial_state(ps, params)
+    s1 = jax.block_until_ready(sim.advance(s0, params, steps))  # compile; grow what overflows
+    s1 = jax.block_until_ready(sim.advance(s1, params, steps))
+    start = s1
+
+    def once():
+        t = time.perf_counter()
+        out = jax.block_until_ready(sim.advance(start, params, steps))
+        return time.perf_counter() - t, np.asarray(out.particles.position)
+    return once
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--a", required=True, help="source tree A (the baseline)")
+    ap.add_argument("--b", required=True, help="source tree B")
+    ap.add_argument("--spheres", type=int, default=4000)
+    ap.add_argument("--cubes", type=int, default=300)
+    ap.add_argument("--steps", type=int, default=100)
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args()
+    work = {}
+    for label, tree in (("A", args.a), ("B", args.b)):
+        mods = _load(tree)
+        work[label] = {"spheres": _workload(mods, args.spheres, False, args.steps),
+                       "cubes": _workload(mods, args.cubes, True, args.steps)}
+    print(f"A = {args.a}, B = {args.b}; {args.steps} steps a chunk, {args.repeats} interleaved repeats")
+    for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
+        ta, tb, ends = [], [], {}
+        for _ in range(args.repeats):
+            for label, times in (("A", ta), ("B", tb)):
+                t, x = work[label][kind]()
+                times.append(t)
+                ends[label] = x
+        ta, tb = np.asarray(ta), np.asarray(tb)
+        ratio = tb / ta
+        dx = float(np.max(np.abs(ends["A"] - ends["B"])))
+        print(f"{kind:8s} N = {n:6d}: A {np.median(ta) / args.steps * 1e3:.3f} ms/step, "
+              f"B {np.median(tb) / args.steps * 1e3:.3f} ms/step, B/A median {np.median(ratio):.3f} "
+              f"(min {ratio.min():.3f}, max {ratio.max():.3f}); end positions max |A - B| = {dx:.3g} m")
+
+
+if __name__ == "__main__":
+    main()
