@@ -15,7 +15,7 @@ ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "D_min": "d_min", "D_ma
 
 def _material(path):
     import jaxdem  # noqa: F401
-    from jaxdem.config import load_case
+    from jaxdem.config import validate
     from jaxdem.materials import Material
     if path is None:
         return Material(), 1.82e-6
@@ -26,17 +26,8 @@ def _material(path):
         raw = {"material": raw}
     minimal = {"run": {"duration": 1.0}, "particles": {"count": 1, "radius": raw.get("particles", {}).get(
         "radius", 1.82e-6)}, "domain": {"lx": 1.0, "ly": 1.0, "lz": 1.0}, "material": raw["material"]}
-    case = load_case(_dump(minimal), is_text=True)
+    case = validate(minimal)
     return Material(**case["material"]), case["particles"]["radius"]
-
-
-def _dump(d):
-    from jaxdem.config import _toml_value
-    out = []
-    for s, kv in d.items():
-        out.append(f"[{s}]")
-        out += [f"{k} = {_toml_value(v)}" for k, v in kv.items()]
-    return "\n".join(out)
 
 
 def _material_and_radius(args):

@@ -20,6 +20,7 @@ from calibration.equivalent import equivalent_surface_energy
 from jaxdem.analysis.coordination import coordination_histogram
 from jaxdem.analysis.run_report import snapshot_bed
 from jaxdem.config import load_case, particle_radii
+from jaxdem.spec import replace
 from jaxdem.io import load_run
 from jaxdem.runner import material_of
 
@@ -64,9 +65,8 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
     for label, model, g in (("jkr+vdw", "jkr+vdw", gamma), ("jkr", "jkr", g_eq)):
         cases, dirs = [], []
         for k in range(first, first + seeds):
-            cases.append(load_case(case_path or default_case_path(), list(overrides) + [
-                f"force_model.model=\"{model}\"", f"material.surface_energy={g!r}", f"run.seed={k}",
-                f"run.progress={str(progress).lower()}"]))
+            cases.append(replace(base, {"force_model.model": model, "material.surface_energy": g, "run.seed": k,
+                                        "run.progress": bool(progress)}))
             dirs.append(os.path.join(out_dir, label.replace("+", "_"), f"seed={k}"))
             prepare_run_dir(dirs[-1], force=force)
         summaries = run_batch(cases, dirs, progress=progress)

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 from jaxdem.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
 from jaxdem.contact.registry import model_names, split_model
+from jaxdem.materials import Material
+from jaxdem.spec import CaseSpec, Resolved, freeze
 
 
 class ConfigError(ValueError):
@@ -75,6 +77,7 @@ def _word_or_number(word, positive=True):
 
 
 _dt = _word_or_number("auto")
+_MATERIAL = Material()  # the material defaults are the Material dataclass's (the paper's Table 1)
 
 
 def _force_model_name(v):
@@ -100,14 +103,14 @@ SCHEMA = {
         "progress": Key(bool, True, "show a progress bar"),
     },
     "material": {
-        "density": Key(float, 2730.0, "particle density", _positive, "kg/m^3"),
-        "youngs_modulus": Key(float, 5e6, "Young's modulus E", _positive, "Pa"),
-        "poisson_ratio": Key(float, 0.3, "Poisson's ratio nu", _in(-1, 0.5, hi_open=True)),
-        "friction": Key(float, 0.5, "coefficient of sliding friction mu_s", _non_negative),
-        "restitution": Key(float, 0.3, "coefficient of restitution e", _in(0, 1)),
-        "surface_energy": Key(float, 0.0, "surface energy density gamma of one surface", _non_negative, "J/m^2"),
-        "d_min": Key(float, 1.65e-10, "van der Waals minimum distance D_min", _positive, "m"),
-        "d_max": Key(float, 1e-6, "van der Waals cut-off distance D_max", _positive, "m"),
+        "density": Key(float, _MATERIAL.density, "particle density", _positive, "kg/m^3"),
+        "youngs_modulus": Key(float, _MATERIAL.youngs_modulus, "Young's modulus E", _positive, "Pa"),
+        "poisson_ratio": Key(float, _MATERIAL.poisson_ratio, "Poisson's ratio nu", _in(-1, 0.5, hi_open=True)),
+        "friction": Key(float, _MATERIAL.friction, "coefficient of sliding friction mu_s", _non_negative),
+        "restitution": Key(float, _MATERIAL.restitution, "coefficient of restitution e", _in(0, 1)),
+        "surface_energy": Key(float, _MATERIAL.surface_energy, "surface energy density gamma of one surface", _non_negative, "J/m^2"),
+        "d_min": Key(float, _MATERIAL.d_min, "van der Waals minimum distance D_min", _positive, "m"),
+        "d_max": Key(float, _MATERIAL.d_max, "van der Waals cut-off distance D_max", _positive, "m"),
     },
     "particles": {
         "shape": Key(str, "sphere", "particle shape", _one_of(("sphere", "superquadric"))),
@@ -189,8 +192,8 @@ def _type_name(kind):
                         list: "a list"}[k] for k in kinds)
 
 
-def validate(raw: dict) -> dict:
-    """Check a parsed case against SCHEMA; return it with defaults filled in."""
+def validate(raw: dict) -> CaseSpec:
+    """Check a parsed case against SCHEMA; return it with defaults filled in, frozen, placeholders resolved."""
     if not isinstance(raw, dict):
         raise ConfigError("a case must be a TOML table")
     for section in raw:
@@ -229,7 +232,24 @@ def validate(raw: dict) -> dict:
         case[section] = out
     _check_shape_keys(case, raw.get("particles", {}))
     _cross_checks(case)
-    return case
+    return freeze(case, _resolve(case))
+
+
+def _resolve(case) -> Resolved:
+    """Every placeholder of a checked case, resolved: the one place where the words and defaults
+    ("auto", "top", the factory, the interval) become numbers."""
+    r_eq, r_b, half = _radii(case)
+    stream = case["insertion"]["kind"] == "stream"
+    interval = _stream_interval(case) if stream else (None, None)
+    volume = 4.0 / 3.0 * math.pi * r_eq**3
+    reach = interaction_range(ForceModel(case["force_model"]["model"]), case["material"]["d_max"])
+    dt = _time_step(case)
+    return Resolved(dt=dt, rayleigh_time=_rayleigh_time(case), radius=r_eq, bounding_radius=r_b,
+                    half_size=half, particle_volume=volume, particle_mass=case["material"]["density"] * volume,
+                    insertion_top=_insertion_top(case), factory=_factory(case) if stream else None,
+                    stream_interval=interval[0], stream_interval_chunks=interval[1],
+                    interaction_range=reach, list_reach=2 * r_b + reach + case["neighbors"]["skin"] * r_eq,
+                    chunks=max(1, math.ceil(case["run"]["duration"] / (dt * case["run"]["chunk_steps"]))))
 
 
 SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2")}  # keys only one shape reads
@@ -249,14 +269,56 @@ def _check_shape_keys(case, given):
             del case["particles"][k]
 
 
-def insertion_top_of(case):
+def insertion_top_of(spec):
     """Top of the at-once insertion region [m]: the given z_max, or the top plate ("top")."""
+    return spec.resolved.insertion_top
+
+
+def particle_radii(spec):
+    """(volume-equivalent radius, bounding radius, half size 'a' for the profile slabs) [m]."""
+    r = spec.resolved
+    return r.radius, r.bounding_radius, r.half_size
+
+
+def factory_of(spec):
+    """(z_low, z_high) of the stream factory region [m] (paper: 267 x 2a, top at the lid)."""
+    if spec.resolved.factory is None:
+        raise ValueError(f"insertion.kind = {spec['insertion']['kind']!r}: only a stream has a factory")
+    return spec.resolved.factory
+
+
+def particle_volume_of(spec):
+    return spec.resolved.particle_volume
+
+
+def particle_mass_of(spec):
+    return spec.resolved.particle_mass
+
+
+def stream_interval_of(spec):
+    """(time between batches [s], chunks between batches): the requested or automatic interval
+    rounded to a whole number (>= 1) of chunks, since batches are inserted between chunks."""
+    if spec.resolved.stream_interval is None:
+        raise ValueError(f"insertion.kind = {spec['insertion']['kind']!r}: only a stream has an interval")
+    return spec.resolved.stream_interval, spec.resolved.stream_interval_chunks
+
+
+def rayleigh_time_of(spec):
+    return spec.resolved.rayleigh_time
+
+
+def time_step_of(spec):
+    """The run's time step [s]: given, or dt_fraction x Rayleigh time."""
+    return spec.resolved.dt
+
+
+# -- the resolution, on the checked dict (before it is frozen) -------------------------------------
+def _insertion_top(case):
     z_max = case["insertion"]["z_max"]
     return case["domain"]["lz"] if z_max == "top" else z_max
 
 
-def particle_radii(case):
-    """(volume-equivalent radius, bounding radius, half size 'a' for the profile slabs) [m]."""
+def _radii(case):
     p = case["particles"]
     if p["shape"] == "sphere":
         return p["radius"], p["radius"], p["radius"]
@@ -267,7 +329,7 @@ def particle_radii(case):
 
 def _cross_checks(case):
     m, p, d, ins = case["material"], case["particles"], case["domain"], case["insertion"]
-    r = particle_radii(case)[1]  # the bounding radius sets the reach
+    r = _radii(case)[1]  # the bounding radius sets the reach
     if m["d_max"] <= m["d_min"]:
         raise ConfigError(f"[material] d_max = {m['d_max']!r} is not allowed: must be > d_min = {m['d_min']!r}")
     reach = 2 * r + interaction_range(ForceModel(case["force_model"]["model"]), m["d_max"])
@@ -282,14 +344,14 @@ def _cross_checks(case):
     if d["lz"] < 2 * r:
         raise ConfigError(f"[domain] lz = {d['lz']!r} is not allowed: the box is smaller than a particle "
                           f"(diameter {2 * r!r} m)")
-    z_max = insertion_top_of(case)
+    z_max = _insertion_top(case)
     if not (0 <= ins["z_min"] < z_max <= d["lz"]):
         raise ConfigError(f"[insertion] z_min = {ins['z_min']!r}, z_max = {ins['z_max']!r} is not allowed: "
                           f"need 0 <= z_min < z_max <= lz = {d['lz']!r}")
     if ins["kind"] == "stream":
         _check_stream(case)
     if case["run"]["dt"] != "auto":
-        t_r = rayleigh_time_of(case)
+        t_r = _rayleigh_time(case)
         if case["run"]["dt"] > 0.5 * t_r:
             raise ConfigError(f"[run] dt = {case['run']['dt']!r} is not allowed: above the stability limit "
                               f"0.5 x Rayleigh time = {0.5 * t_r:.4g} s")
@@ -298,32 +360,21 @@ def _cross_checks(case):
 FACTORY_PACKING_LIMIT = 0.2  # solid fraction of one batch in the factory above which placement is refused
 
 
-def factory_of(case):
-    """(z_low, z_high) of the stream factory region [m], defaults resolved (paper: 267 x 2a, top at the lid)."""
+def _factory(case):
     d, ins = case["domain"], case["insertion"]
-    half = particle_radii(case)[2]
+    half = _radii(case)[2]
     h = min(267 * 2 * half, d["lz"]) if ins["factory_height"] == "auto" else ins["factory_height"]
     zc = d["lz"] - 0.5 * h if ins["factory_center"] == "top" else ins["factory_center"]
     return zc - 0.5 * h, zc + 0.5 * h
 
 
-def particle_volume_of(case):
-    return 4.0 / 3.0 * math.pi * particle_radii(case)[0] ** 3
-
-
-def particle_mass_of(case):
-    return case["material"]["density"] * particle_volume_of(case)
-
-
-def stream_interval_of(case):
-    """(time between batches [s], chunks between batches): the requested or automatic interval
-    rounded to a whole number (>= 1) of chunks, since batches are inserted between chunks."""
+def _stream_interval(case):
     from jaxdem.insertion import default_interval
     ins = case["insertion"]
-    lo, hi = factory_of(case)
+    lo, hi = _factory(case)
     want = default_interval(hi - lo, ins["v_ad"], abs(case["domain"]["gravity"][2]) or 9.81) \
         if ins["interval"] == "auto" else float(ins["interval"])
-    chunk_time = case["run"]["chunk_steps"] * time_step_of(case)
+    chunk_time = case["run"]["chunk_steps"] * _time_step(case)
     k = max(1, round(want / chunk_time))
     return k * chunk_time, k
 
@@ -333,31 +384,31 @@ def _check_stream(case):
     if ins["mass_flow_rate"] <= 0:
         raise ConfigError(f"[insertion] mass_flow_rate = {ins['mass_flow_rate']!r} is not allowed: stream insertion "
                           "needs a mass flow rate > 0 [kg/s]")
-    lo, hi = factory_of(case)
-    r_b = particle_radii(case)[1]
+    lo, hi = _factory(case)
+    r_b = _radii(case)[1]
     if lo < 0 or hi > d["lz"] * (1 + 1e-12) or hi - lo < 2 * r_b:
         raise ConfigError(f"[insertion] factory_center = {ins['factory_center']!r}, factory_height = "
                           f"{ins['factory_height']!r} is not allowed: the factory z in [{lo:.4g}, {hi:.4g}] m must lie "
                           f"in [0, lz = {d['lz']!r}] and be at least one particle (2 r = {2 * r_b:.4g} m) high")
-    interval, _ = stream_interval_of(case)
-    per_batch = ins["mass_flow_rate"] * interval / particle_mass_of(case)
-    phi = per_batch * particle_volume_of(case) / (d["lx"] * d["ly"] * (hi - lo))
+    interval, _ = _stream_interval(case)
+    volume = 4.0 / 3.0 * math.pi * _radii(case)[0] ** 3
+    per_batch = ins["mass_flow_rate"] * interval / (case["material"]["density"] * volume)
+    phi = per_batch * volume / (d["lx"] * d["ly"] * (hi - lo))
     if phi > FACTORY_PACKING_LIMIT:
         raise ConfigError(f"[insertion] interval = {ins['interval']!r} is not allowed: a batch every {interval:.4g} s "
                           f"({per_batch:.0f} particles) fills the factory to {phi:.3f} > {FACTORY_PACKING_LIMIT}; "
                           "use a shorter interval (or fewer chunk_steps), a taller factory or a lower mass flow rate")
 
 
-def rayleigh_time_of(case):
+def _rayleigh_time(case):
     from jaxdem.materials import rayleigh_time
     m = case["material"]
-    return rayleigh_time(particle_radii(case)[0], m["density"], m["youngs_modulus"], m["poisson_ratio"])
+    return rayleigh_time(_radii(case)[0], m["density"], m["youngs_modulus"], m["poisson_ratio"])
 
 
-def time_step_of(case):
-    """The run's time step [s]: given, or dt_fraction x Rayleigh time."""
+def _time_step(case):
     dt = case["run"]["dt"]
-    return case["run"]["dt_fraction"] * rayleigh_time_of(case) if dt == "auto" else float(dt)
+    return case["run"]["dt_fraction"] * _rayleigh_time(case) if dt == "auto" else float(dt)
 
 
 def parse_override(text: str):
@@ -373,7 +424,7 @@ def parse_override(text: str):
     return section, key, v
 
 
-def load_case(path_or_text, overrides=(), is_text=False) -> dict:
+def load_case(path_or_text, overrides=(), is_text=False) -> CaseSpec:
     """Read, apply ``--set`` overrides and validate a case file."""
     if is_text:
         text = path_or_text
@@ -417,7 +468,7 @@ def _toml_value(v):
         return "true" if v else "false"
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list):
+    if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if isinstance(v, float):
         if math.isnan(v):

@@ -58,8 +58,7 @@ def params_of(case):
 
 def steps_of(case):
     """(number of chunks, steps per chunk): whole chunks covering the duration."""
-    dt, chunk = time_step_of(case), case["run"]["chunk_steps"]
-    return max(1, math.ceil(case["run"]["duration"] / (dt * chunk))), chunk
+    return case.resolved.chunks, case["run"]["chunk_steps"]
 
 
 def body_of(case) -> Body:
@@ -117,16 +116,14 @@ def pair_capacity_of(case):
     which is then grown (and the step recompiled) a few times; every slot costs work each step,
     so sizing for the densest bed would slow loose beds down."""
     r = particle_radii(case)[0]
-    sim = simulation_of(case)
-    per_particle = 0.5 * BED_FRACTION_FOR_CAPACITY * ((sim.cutoff + sim.skin) / r) ** 3
+    per_particle = 0.5 * BED_FRACTION_FOR_CAPACITY * (case.resolved.list_reach / r) ** 3
     return int(math.ceil(case["particles"]["count"] * per_particle * case["neighbors"]["capacity_factor"])) + 64
 
 
 def cell_capacity_of(case):
     """Particles per neighbour cell (edge = list reach) in a bed at a solid fraction of 0.8
     (cells are few and cheap, so they are sized for the densest bed)."""
-    sim = simulation_of(case)
-    return int(math.ceil(0.8 * (sim.cutoff + sim.skin) ** 3 / particle_volume_of(case)
+    return int(math.ceil(0.8 * case.resolved.list_reach ** 3 / particle_volume_of(case)
                          * case["neighbors"]["capacity_factor"])) + 2
 
 
@@ -163,10 +160,9 @@ def derived_quantities(case) -> dict:
     dt = time_step_of(case)
     n_chunks, chunk = steps_of(case)
     n = p["count"]
-    sim = simulation_of(case)
     # pair list: half the neighbours within the list reach at a packing of 0.6 (4 + 4 bytes of indices,
     # 3 + 8 doubles of tangential history and midway warm start per slot) + ~40 doubles per particle
-    slots = 0.5 * 0.6 * ((sim.cutoff + sim.skin) / r) ** 3 * case["neighbors"]["capacity_factor"]
+    slots = 0.5 * 0.6 * (case.resolved.list_reach / r) ** 3 * case["neighbors"]["capacity_factor"]
     mem = n * (slots * (8 + 11 * 8) + 40 * 8)
     # particle-steps/s measured on 2 CPU cores (benchmarks/RESULTS.md; mini cube pours in docs/results.md)
     rate = 2.0e5 if p["shape"] == "sphere" else 1.5e4
@@ -188,7 +184,7 @@ def derived_quantities(case) -> dict:
         "chunks x steps per chunk": f"{n_chunks} x {chunk}",
         "simulated time [s]": n_chunks * chunk * dt,
         "particles": n,
-        "neighbour list reach [m]": sim.cutoff + sim.skin,
+        "neighbour list reach [m]": case.resolved.list_reach,
         "estimated memory [MB]": mem / 1e6,
         "estimated run time on 2 CPU cores [s]": n * n_chunks * chunk / rate,
         **insertion_quantities(case),

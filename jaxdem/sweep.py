@@ -16,6 +16,7 @@ import os
 import numpy as np
 
 from jaxdem.config import ConfigError, load_case, parse_override
+from jaxdem.spec import replace
 
 
 def parse_vary(text):
@@ -67,16 +68,9 @@ def expand(case_path, vary=(), overrides=(), zip_lists=None):
     out = []
     for combo in combos:
         assign = list(zip(names, combo))
-        sets = list(overrides) + [f"{k}={_toml(v)}" for k, v in assign]
-        case = load_case(case_path, sets)
-        case["run"]["name"] = f"{case['run']['name']}__{member_name(assign)}"
-        out.append((assign, case))
+        member = replace(base, {**dict(assign), "run.name": f"{base['run']['name']}__{member_name(assign)}"})
+        out.append((assign, member))
     return out
-
-
-def _toml(v):
-    from jaxdem.config import _toml_value
-    return _toml_value(v)
 
 
 def _group_state(cases, dirs):
