@@ -29,7 +29,11 @@ def _load(tree):
     try:
         mods = {m: importlib.import_module(f"jaxdem.{m}") for m in
                 ("contact.force_model", "domain", "forces", "insertion", "materials", "shapes.superquadric",
-                 "simulate", "state")}
+                 "state")}
+        try:  # the engine's constructor: jaxdem.engine.make_engine, or Simulation in trees before it
+            mods["make_engine"] = importlib.import_module("jaxdem.engine").make_engine
+        except ModuleNotFoundError:
+            mods["make_engine"] = importlib.import_module("jaxdem.simulate").Simulation
     finally:
         sys.path.pop(0)
     assert os.path.abspath(mods["domain"].__file__).startswith(os.path.abspath(tree)), mods["domain"].__file__
@@ -56,7 +60,7 @@ def _workload(mods, n, cubes, steps, seed=0):
         ps = M["state"].make_superquadrics(pos, cube, mat.density, velocity=vel, orientation=q)
     else:
         ps = M["state"].make_spheres(pos, r_eq, mat.density, velocity=vel)
-    sim = M["simulate"].Simulation(dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
+    sim = M["make_engine"](dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
                                    skin=(0.4 if cubes else 0.3) * r_eq, superquadric=cubes,
                                    shape_exponent=8 if cubes else None)
     params = M["forces"].make_params(mat, dt, gravity=(0, 0, 0))

@@ -29,7 +29,7 @@ from jaxdem.forces import make_params  # noqa: E402
 from jaxdem.insertion import random_positions  # noqa: E402
 from jaxdem.materials import Material, rayleigh_time  # noqa: E402
 from jaxdem.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
-from jaxdem.simulate import Simulation  # noqa: E402
+from jaxdem.engine import advance, make_engine  # noqa: E402
 from jaxdem.state import make_spheres, make_superquadrics, random_orientations  # noqa: E402
 
 A = 1.5e-6
@@ -53,22 +53,24 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None):
         ps = make_superquadrics(pos, CUBE, MAT.density, velocity=vel, orientation=q)
     else:
         ps = make_spheres(pos, R_EQ, MAT.density, velocity=vel)
-    sim = Simulation(dom, ForceModel("jkr+vdw"), R_B if cubes else R_EQ, MAT.d_max, skin=0.4 * R_EQ,
+    sim = make_engine(dom, ForceModel("jkr+vdw"), R_B if cubes else R_EQ, MAT.d_max, skin=0.4 * R_EQ,
                      superquadric=cubes, shape_exponent=shape_exponent if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
     s = sim.initial_state(ps, params)
     for _ in range(2):  # compile, and let the buffers settle (a regrown buffer recompiles)
         s = jax.block_until_ready(sim.advance(s, params, steps))
-    grown = sim.n_reallocations
+    grown = 0
     times, its, pairs = [], [], []
     for _ in range(repeats):
         t = time.perf_counter()
-        s = jax.block_until_ready(sim.advance(s, params, steps))
+        (s,), k = advance(sim, [s], params, steps)
+        s = jax.block_until_ready(s)
+        grown += k
         times.append(time.perf_counter() - t)
         its.append(int(s.newton_iterations))
         pairs.append(max(int(s.newton_pairs), 1))
     return (n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n, int(s.newton_failures),
-            sim.n_reallocations - grown)
+            grown)
 
 
 def main():

@@ -33,7 +33,7 @@ from jaxdem.domain import Domain  # noqa: E402
 from jaxdem.forces import make_params  # noqa: E402
 from jaxdem.insertion import random_positions  # noqa: E402
 from jaxdem.materials import Material, rayleigh_time  # noqa: E402
-from jaxdem.simulate import Simulation  # noqa: E402
+from jaxdem.engine import make_engine  # noqa: E402
 from jaxdem.state import make_spheres  # noqa: E402
 
 R = 1.82e-6
@@ -51,7 +51,7 @@ def system(n, seed=0):
 
 
 def bench_jaxdem(dom, pos, vel, steps, repeats):
-    sim = Simulation(dom, ForceModel("jkr+vdw"), R, MAT.d_max, skin=0.4 * R)
+    sim = make_engine(dom, ForceModel("jkr+vdw"), R, MAT.d_max, skin=0.4 * R)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
     s = sim.initial_state(make_spheres(pos, R, MAT.density, velocity=vel), params)
     s = jax.block_until_ready(sim.advance(s, params, steps))  # compile + warm-up

@@ -153,7 +153,7 @@ def main(argv=None):
     from jaxdem.io import RunFileError
     from jaxdem.run_dir import RunDirectoryError
     from jaxdem.driver import RunInterrupted
-    from jaxdem.simulate import SimulationFailure
+    from jaxdem.engine import SimulationFailure
     try:
         return _command(args)
     except (ConfigError, RunDirectoryError, RunFileError, FileNotFoundError) as exc:

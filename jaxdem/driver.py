@@ -31,11 +31,8 @@ import numpy as np
 from jaxdem.config import check_resume, stored_case, stream_interval_of, to_toml
 from jaxdem.insertion import InsertionError
 from jaxdem.io import RunFileError, RunWriter, read_checkpoint, write_checkpoint, write_summary
-from jaxdem.simulate import SimulationFailure
-from jaxdem.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
-
-AXIS = "ensemble"
-MAX_REGROWTHS = 20  # capacity regrowths of one chunk before giving up
+from jaxdem.engine import SimulationFailure, advance, build, stack
+from jaxdem.step import SimState
 
 
 class RunInterrupted(RuntimeError):
@@ -72,71 +69,18 @@ class _StopOnInterrupt:
         return False
 
 
-def stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
-def unstack(tree, n):
-    return [jax.tree.map(lambda x, k=k: x[k], tree) for k in range(n)]
-
-
-def _capacities(s):
-    nb = s.neighbors
-    return nb.capacity, nb.cell_capacity, nb.near_capacity
-
-
-def _equalise(sim_obj, states):
-    """Give every member the largest member's neighbour capacities (a rebuild at the current state)."""
-    for _ in range(4):
-        caps = tuple(max(c) for c in zip(*(_capacities(s) for s in states)))
-        if all(_capacities(s) == caps for s in states):
-            return states
-        states = [s if _capacities(s) == caps else sim_obj.reallocate(s, grow=1.0, at_least=caps) for s in states]
-    raise RuntimeError("batch members did not settle on common neighbour capacities")
-
-
 class _Batch:
-    """The compiled chunk of B members: B = 1 runs the step as it is, B > 1 its vmap."""
+    """B members of one engine: their params (stacked when B > 1) and the regrowths so far."""
 
-    def __init__(self, sim_obj, params, chunk):
-        self.sim, self.b, self.chunk = sim_obj, len(params), chunk
-        if self.b == 1:
-            self.params = params[0]
-            self._fn = lambda s, p: sim_obj._chunk(s, p, chunk)
-        else:
-            self.params = stack(params)
-            from jaxdem.contact.force_model import interaction_range
-            step = make_step(sim_obj.domain, sim_obj.model, sim_obj.neighbor_fns, sim_obj.max_overlap_fraction,
-                             superquadric=sim_obj.superquadric, reach=interaction_range(sim_obj.model, sim_obj.d_max),
-                             batch_axis=AXIS, shape_exponent=sim_obj.shape_exponent)
-            self._fn = jax.jit(jax.vmap(lambda s, p: run_chunk(step, s, p, chunk), axis_name=AXIS))
-
-    def pack(self, states):
-        return states[0] if self.b == 1 else stack(_equalise(self.sim, states))
-
-    def unpack(self, batched):
-        return [batched] if self.b == 1 else unstack(batched, self.b)
+    def __init__(self, engine, params, chunk):
+        self.engine, self.chunk, self.regrowths = engine, chunk, 0
+        self.params = params[0] if engine.batch_size == 1 else stack(params)
 
     def advance(self, states):
-        """The member states one chunk later, regrowing capacities until no member overflows.
-        Raises ``SimulationFailure`` (with the failed member's index as ``member``)."""
-        for _ in range(MAX_REGROWTHS):
-            out = self._fn(self.pack(states), self.params)
-            status = np.atleast_1d(np.asarray(out.status))
-            if np.all(status == STATUS_OK):
-                return self.unpack(out)
-            raw = self.unpack(out)
-            bad = np.nonzero((status != STATUS_OK) & (status != STATUS_NEIGHBOR_OVERFLOW))[0]
-            if len(bad):
-                m = int(bad[0])
-                fail = SimulationFailure(STATUS_TEXT[int(status[m])], int(raw[m].failed_step),
-                                         int(raw[m].failed_particle), states[m])
-                fail.member = m
-                raise fail
-            full = np.atleast_1d(np.asarray(out.neighbors.did_overflow))
-            states = [self.sim.reallocate(s, grow_list=bool(f), grow_near=not f) if st == STATUS_NEIGHBOR_OVERFLOW
-                      else s for s, st, f in zip(states, status, full)]
-        raise RuntimeError(f"neighbour lists kept overflowing after {MAX_REGROWTHS} reallocations")
+        """The member states one chunk later (``engine.advance``: overflow regrown, chunk redone)."""
+        states, grown = advance(self.engine, states, self.params, self.chunk)
+        self.regrowths += grown
+        return states
 
 
 def _resumed_states(cases, out_dirs):
@@ -163,21 +107,20 @@ def run_batch(cases, out_dirs, resume=False, progress=None):
     resume=True continues every member from its ``checkpoint.h5`` bit for bit (the case may
     differ from the stored one only by a longer ``[run] duration``)."""
     from jaxdem.ensemble import batch_key
-    from jaxdem.runner import initial_state_of, insert_batch, params_of, simulation_of, steps_of, stream_of, \
-        summarize
+    from jaxdem.runner import initial_state_of, insert_batch, params_of, steps_of, stream_of, summarize
     if len({batch_key(c) for c in cases}) != 1:
         raise ValueError("run_batch: the cases differ in shapes or compiled settings (see ensemble.batch_key); "
                          "run them separately")
     b = len(cases)
     states = _resumed_states(cases, out_dirs) if resume else None
-    sim_obj = simulation_of(cases[0])
+    engine = build(cases[0], batch_size=len(cases))
     params = [params_of(c) for c in cases]
     dt = float(params[0].dt)
     n_chunks, chunk = steps_of(cases[0])
     run = cases[0]["run"]
     if states is None:
-        states = [initial_state_of(c, sim_obj, p) for c, p in zip(cases, params)]
-    batch = _Batch(sim_obj, params, chunk)
+        states = [initial_state_of(c, engine, p) for c, p in zip(cases, params)]
+    batch = _Batch(engine, params, chunk)
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
     writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None)
@@ -220,7 +163,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None):
                     inserted = []
                     for m, (s, st, c, p) in enumerate(zip(states, streams, cases, params)):
                         try:
-                            inserted.append(insert_batch(s, st, k * chunk * dt, c, sim_obj, p))
+                            inserted.append(insert_batch(s, st, k * chunk * dt, c))
                         except InsertionError as exc:
                             path = failure_file(m, s, {"reason": str(exc), "failed_step": int(s.step)})
                             raise InsertionError(f"{who(m)}{exc}; state before the batch written to {path}") from None
@@ -266,7 +209,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None):
     wall = time.perf_counter() - t0
     summaries = []
     for c, s, d in zip(cases, states, out_dirs):
-        summary = summarize(c, s, dt, wall, steps_run, sim_obj)
+        summary = summarize(c, s, dt, wall, steps_run, batch.regrowths)
         if b > 1:
             summary["ensemble_size"] = b
             summary["ensemble_particle_steps_per_s"] = b * summary["particle_steps_per_s"]

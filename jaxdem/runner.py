@@ -13,43 +13,18 @@ import numpy as np
 import jaxdem
 from jaxdem.config import (factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
                            stream_interval_of, time_step_of)
-from jaxdem.contact.force_model import ForceModel
 from jaxdem.contact.normal.jkr import pull_off_force_jkr
-from jaxdem.domain import Domain
 from jaxdem.forces import make_params
 from jaxdem.insertion import Body, StreamInsertion, initial_velocities, place_particles
 from jaxdem.io import kinetic_energy, write_summary
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
                               hertz_contact_time, rayleigh_time, sphere_mass)
-from jaxdem.simulate import Simulation
+from jaxdem.engine import domain_of, shape_exponent_of  # noqa: F401  (shape_exponent_of: the case's shape path)
 from jaxdem.state import make_spheres, make_superquadrics
 
 
 def material_of(case) -> Material:
     return Material(**case["material"])
-
-
-def domain_of(case) -> Domain:
-    d = case["domain"]
-    return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"])
-
-
-def simulation_of(case) -> Simulation:
-    r, r_bound, _ = particle_radii(case)
-    return Simulation(domain_of(case), ForceModel(case["force_model"]["model"], case["force_model"]["damping_stiffness"]),
-                      max_radius=r_bound, d_max=case["material"]["d_max"], skin=case["neighbors"]["skin"] * r,
-                      max_overlap_fraction=case["run"]["max_overlap_fraction"],
-                      capacity_factor=case["neighbors"]["capacity_factor"],
-                      superquadric=case["particles"]["shape"] == "superquadric",
-                      shape_exponent=shape_exponent_of(case))
-
-
-def shape_exponent_of(case):
-    """n when the case's superquadric has n1 = n2 = n, an even integer (the fast path), else None."""
-    p = case["particles"]
-    if p["shape"] != "superquadric" or p["n1"] != p["n2"] or p["n1"] != int(p["n1"]) or int(p["n1"]) % 2:
-        return None
-    return int(p["n1"])
 
 
 def params_of(case):
@@ -127,18 +102,18 @@ def cell_capacity_of(case):
                          * case["neighbors"]["capacity_factor"])) + 2
 
 
-def initial_state_of(case, sim_obj, params):
+def initial_state_of(case, engine, params):
     """SimState at t = 0; a stream run allocates its capacities once for the full bed."""
     particles = initial_particles(case)
     if case["insertion"]["kind"] != "stream":
-        return sim_obj.initial_state(particles, params)
+        return engine.initial_state(particles, params)
     n = case["particles"]["count"]
     near = None if case["particles"]["shape"] == "sphere" else 3 * n + 16
-    return sim_obj.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
+    return engine.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
                                  cell_capacity=cell_capacity_of(case), near_capacity=near)
 
 
-def insert_batch(state, stream, t, case, sim_obj, params):
+def insert_batch(state, stream, t, case):
     """Activate the stream's particles due at time t [s] (deterministic per batch and seed)."""
     k = int(round(t / stream.interval))
     rng = np.random.default_rng([case["run"]["seed"], 1, k])
@@ -229,7 +204,7 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True, forc
     return summary
 
 
-def summarize(case, state, dt, wall, steps_run, sim_obj) -> dict:
+def summarize(case, state, dt, wall, steps_run, regrowths=0) -> dict:
     """Summary of a finished run: counts, energies, the settled bed (``analysis.run_report``)."""
     from jaxdem.analysis.run_report import snapshot_bed
     p = state.particles
@@ -249,7 +224,7 @@ def summarize(case, state, dt, wall, steps_run, sim_obj) -> dict:
         "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
         else float("nan"),
         "neighbour_builds": int(state.neighbors.n_builds),
-        "neighbour_reallocations": sim_obj.n_reallocations, "wall_time_s": wall,
+        "neighbour_reallocations": regrowths, "wall_time_s": wall,
         "shape": case["particles"]["shape"], "insertion": case["insertion"]["kind"],
         "particle_steps_per_s": n * steps_run / max(wall, 1e-9),
     }

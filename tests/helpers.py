@@ -7,7 +7,7 @@ from jaxdem.contact.force_model import ForceModel
 from jaxdem.domain import Domain
 from jaxdem.forces import make_params
 from jaxdem.materials import Material
-from jaxdem.simulate import Simulation
+from jaxdem.engine import make_engine
 from jaxdem.state import make_spheres
 
 R = 1.82e-6  # the paper cube's volume-equivalent radius [m]
@@ -40,7 +40,7 @@ def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravit
           max_overlap_fraction=0.5, damping_stiffness="overlap", capacities=(None, None)):
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
-    sim = Simulation(dom, ForceModel(model, damping_stiffness), max_radius=float(np.max(radius)),
+    sim = make_engine(dom, ForceModel(model, damping_stiffness), max_radius=float(np.max(radius)),
                      d_max=material.d_max, skin=skin if skin is not None else 0.3 * float(np.max(radius)),
                      max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor)
     params = make_params(material, dt=dt, gravity=gravity)
@@ -86,7 +86,7 @@ def build_superquadrics(positions, shape, orientations=None, velocities=None, mo
     if angular_velocities is not None:
         from jaxdem._pytree import replace
         ps = replace(ps, angular_velocity=jax.numpy.asarray(angular_velocities, float))
-    sim = Simulation(dom, ForceModel(model), max_radius=float(np.max(ps.bounding_radius)), d_max=material.d_max,
+    sim = make_engine(dom, ForceModel(model), max_radius=float(np.max(ps.bounding_radius)), d_max=material.d_max,
                      skin=skin, superquadric=True, shape_exponent=shape_exponent)
     params = make_params(material, dt=dt, gravity=gravity)
     return sim, params, sim.initial_state(ps, params, near_capacity=near_capacity)

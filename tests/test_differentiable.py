@@ -20,7 +20,7 @@ def rebound():
         return replace(params, material=replace(params.material, **{field: jnp.reshape(value, (1,))}))
 
     def speed(field, value):
-        out = rollout(sim.step_fn, s, with_(field, value), 10, 200)
+        out = rollout(sim.step, s, with_(field, value), 10, 200)
         v = out.particles.velocity
         return v[1, 0] - v[0, 0]  # rebound speed [m/s]
 

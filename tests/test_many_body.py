@@ -36,14 +36,14 @@ def _final(capacity_factor=1.25, skin=0.3 * R, n_steps=1500, capacities=(None, N
     sim, params, s = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
                            box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=skin,
                            capacity_factor=capacity_factor, capacities=capacities)
-    return sim, run_until(sim, params, s, n_steps, chunk=500)
+    return s.neighbors.capacity, run_until(sim, params, s, n_steps, chunk=500)
 
 
 def test_overflow_recovery_matches_a_run_with_ample_capacity():
-    sim_small, small = _final(capacity_factor=1.0, capacities=(2, 2))
-    sim_big, big = _final(capacity_factor=4.0)
-    assert sim_small.n_reallocations >= 1, "the tight run should have overflowed"
-    assert sim_big.n_reallocations == 0
+    _, small = _final(capacity_factor=1.0, capacities=(2, 2))
+    big_capacity, big = _final(capacity_factor=4.0)
+    assert small.neighbors.capacity > 2, "the tight run (2 slots asked for) should have overflowed and grown"
+    assert big.neighbors.capacity == big_capacity, "the ample run should not have grown"
     np.testing.assert_allclose(np.asarray(small.particles.position), np.asarray(big.particles.position),
                                rtol=0, atol=1e-9 * R)
     np.testing.assert_allclose(np.asarray(small.particles.velocity), np.asarray(big.particles.velocity),
@@ -57,10 +57,11 @@ def test_overflow_mid_run_is_redone_from_the_chunk_start():
     exact = int(s.neighbors.n_pairs)  # no margin at all: the first new pair overflows
     sim_t, params, tight = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
                                  box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=0.3 * R, capacities=(exact, None))
-    assert sim_t.n_reallocations == 0
+    assert tight.neighbors.capacity == exact
+    ample_capacity = s.neighbors.capacity
     tight = run_until(sim_t, params, tight, 1500, chunk=500)
     ample = run_until(sim, params, s, 1500, chunk=500)
-    assert sim_t.n_reallocations >= 1 and sim.n_reallocations == 0
+    assert tight.neighbors.capacity > exact and ample.neighbors.capacity == ample_capacity  # only the tight one grew
     np.testing.assert_allclose(np.asarray(tight.particles.position), np.asarray(ample.particles.position),
                                rtol=0, atol=1e-9 * R)
 

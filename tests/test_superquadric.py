@@ -13,7 +13,7 @@ from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, quaternion_to_mat
 from jaxdem.domain import Domain
 from jaxdem.forces import compute_forces, make_params
 from jaxdem.materials import Material
-from jaxdem.simulate import Simulation
+from jaxdem.engine import make_engine
 from jaxdem.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume, support_point,
                                         volume_equivalent_radius)
 from jaxdem.state import make_spheres, make_superquadrics, random_orientations
@@ -287,7 +287,7 @@ def test_integer_power_path_equals_the_general_path():
     dom = Domain(lx=40e-6, ly=40e-6, z_bottom=0.0, z_top=40e-6)
     ps = make_superquadrics(np.array([[10e-6, 10e-6, 10e-6], [30e-6, 30e-6, 30e-6]]),
                             np.array([[A, A, A, 8.0, 8.0], [A, A, A, 4.0, 8.0]]), 2730.0)
-    sim = Simulation(dom, ForceModel("hertz"), max_radius=RB, d_max=1e-6, skin=0.5e-6, superquadric=True,
+    sim = make_engine(dom, ForceModel("hertz"), max_radius=RB, d_max=1e-6, skin=0.5e-6, superquadric=True,
                      shape_exponent=8)
     with pytest.raises(ValueError, match=r"shape_exponent=8.*\(n1, n2\) = \(4.0, 8.0\)"):
         sim.initial_state(ps, make_params(Material(), dt=1e-9))
