@@ -10,6 +10,7 @@ from jaxdem.cli import main
 from jaxdem.config import ConfigError, load_case
 from jaxdem.io import load_run, read_checkpoint
 from jaxdem.runner import run_case
+from jaxdem.spec import replace
 
 from helpers import SMALL_CASE as SMALL
 
@@ -66,7 +67,7 @@ def test_run_writes_outputs_and_restart_is_bit_identical(tmp_path):
     assert len(run.snapshot_names) >= 2 and "case" in h5py.File(run.path).attrs
     assert os.path.exists(tmp_path / "full" / "summary.json")
     # stop half-way (a shorter duration, same chunks), then resume with the full duration
-    half = dict(c, run=dict(c["run"], duration=c["run"]["duration"] / 2))
+    half = replace(c, {"run.duration": c["run"]["duration"] / 2})
     run_case(half, str(tmp_path / "split"), make_figures=False)
     resumed = run_case(c, str(tmp_path / "split"), resume=True, make_figures=False)
     assert resumed["steps"] == full["steps"]
