@@ -50,6 +50,9 @@ def _parser():
     w.add_argument("--out", required=True, help="sweep directory: one run directory per member, sweep.json/png")
     w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     w.add_argument("--no-batch", action="store_true", help="run members one by one instead of as vmapped ensembles")
+    w.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="spread each batch's members over N local devices (default: all; members padded to a "
+                        "multiple of N)")
     w.add_argument("--resume", action="store_true", help="continue a sweep in OUT: finished batches are kept, "
                    "started ones continue from their checkpoints (a longer run.duration is allowed)")
     w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
@@ -97,8 +100,9 @@ def _command(args):
         return 0
     if args.cmd == "sweep":
         from jaxdem.sweep import run_sweep
+        _check_devices(args.devices)
         recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
-                         zip_lists=args.zip, force=args.force, resume=args.resume)
+                         zip_lists=args.zip, force=args.force, resume=args.resume, devices=args.devices)
         for r in recs:
             s_ = r["summary"]
             print(f"{r['member']:<40} bed phi {s_.get('bed_packing_fraction_robust', float('nan')):.4f} robust, "
@@ -134,6 +138,18 @@ def _command(args):
     return 0
 
 
+def _check_devices(n):
+    """ConfigError unless --devices N names 1 to the number of local devices (checked before any work)."""
+    if n is None:
+        return
+    import jax
+    from jaxdem.config import ConfigError
+    local = jax.local_devices()
+    if not 1 <= n <= len(local):
+        raise ConfigError(f"--devices {n} is not allowed: this process has {len(local)} local device(s) "
+                          f"({local[0].platform}); give 1 to {len(local)}")
+
+
 def _resume_hint(args):
     if args.cmd in ("run", "sweep"):
         import shlex
@@ -141,6 +157,7 @@ def _resume_hint(args):
         if args.cmd == "sweep":
             extra += "".join(f" --vary {shlex.quote(v)}" for v in args.vary) + (" --zip" if args.zip else "")
             extra += " --no-batch" if args.no_batch else ""
+            extra += f" --devices {args.devices}" if args.devices else ""
         return f"continue with: jaxdem {args.cmd} {shlex.quote(args.case)} --out {shlex.quote(args.out)}{extra} --resume"
     return "the demo starts afresh when run again"
 

@@ -31,7 +31,7 @@ import numpy as np
 from jaxdem.config import check_resume, stored_case, stream_interval_of, to_toml
 from jaxdem.insertion import InsertionError
 from jaxdem.io import RunFileError, RunWriter, read_checkpoint, write_checkpoint, write_summary
-from jaxdem.engine import SimulationFailure, advance, build, stack
+from jaxdem.engine import SimulationFailure, advance, build, member_devices, stack
 from jaxdem.step import SimState
 
 
@@ -70,17 +70,26 @@ class _StopOnInterrupt:
 
 
 class _Batch:
-    """B members of one engine: their params (stacked when B > 1) and the regrowths so far."""
+    """B members of one engine: their params (stacked when B > 1) and the regrowths so far. When the
+    member axis is spread over d devices and d does not divide B, the batch is padded with copies of
+    its last member (computed and dropped)."""
 
-    def __init__(self, engine, params, chunk):
-        self.engine, self.chunk, self.regrowths = engine, chunk, 0
-        self.params = params[0] if engine.batch_size == 1 else stack(params)
+    def __init__(self, engine, params, chunk, members):
+        self.engine, self.chunk, self.regrowths, self.members = engine, chunk, 0, members
+        self.pad = engine.batch_size - members
+        params = list(params) + [params[-1]] * self.pad
+        self.params = params[0] if engine.batch_size == 1 else stack(params, engine.member_sharding)
 
     def advance(self, states):
         """The member states one chunk later (``engine.advance``: overflow regrown, chunk redone)."""
-        states, grown = advance(self.engine, states, self.params, self.chunk)
+        padded = list(states) + [states[-1]] * self.pad
+        try:
+            out, grown = advance(self.engine, padded, self.params, self.chunk)
+        except SimulationFailure as fail:
+            fail.member = min(fail.member, self.members - 1)  # a pad copy fails as its original does
+            raise
         self.regrowths += grown
-        return states
+        return out[:self.members]
 
 
 def _resumed_states(cases, out_dirs):
@@ -100,12 +109,14 @@ def _resumed_states(cases, out_dirs):
     return states
 
 
-def run_batch(cases, out_dirs, resume=False, progress=None):
+def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     """Run cases that share one compiled step (equal ``ensemble.batch_key``) together, each into
     its directory (prepared by the caller: ``run_dir``); return their summaries.
 
     resume=True continues every member from its ``checkpoint.h5`` bit for bit (the case may
-    differ from the stored one only by a longer ``[run] duration``)."""
+    differ from the stored one only by a longer ``[run] duration``). devices: how many local
+    devices the members are spread over (None: all; see ``engine.member_devices``); each member
+    gives the same result as on one device."""
     from jaxdem.ensemble import batch_key
     from jaxdem.runner import initial_state_of, insert_batch, params_of, steps_of, stream_of, summarize
     if len({batch_key(c) for c in cases}) != 1:
@@ -113,14 +124,16 @@ def run_batch(cases, out_dirs, resume=False, progress=None):
                          "run them separately")
     b = len(cases)
     states = _resumed_states(cases, out_dirs) if resume else None
-    engine = build(cases[0], batch_size=len(cases))
+    devs = member_devices(len(cases), devices) if len(cases) > 1 else None
+    padded = len(cases) if not devs or len(devs) == 1 else -(-len(cases) // len(devs)) * len(devs)
+    engine = build(cases[0], batch_size=padded, devices=devs)
     params = [params_of(c) for c in cases]
     dt = float(params[0].dt)
     n_chunks, chunk = steps_of(cases[0])
     run = cases[0]["run"]
     if states is None:
         states = [initial_state_of(c, engine, p) for c, p in zip(cases, params)]
-    batch = _Batch(engine, params, chunk)
+    batch = _Batch(engine, params, chunk, len(cases))
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
     writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None)
@@ -213,6 +226,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None):
         if b > 1:
             summary["ensemble_size"] = b
             summary["ensemble_particle_steps_per_s"] = b * summary["particle_steps_per_s"]
+            summary["devices"] = len(devs)
         write_summary(d, summary)
         summaries.append(summary)
     return summaries

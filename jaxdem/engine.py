@@ -75,6 +75,7 @@ class Engine:
     run_chunk: Callable  # jitted (state, params, n_steps [static]) -> state; vmapped when batch_size > 1
     _build: Callable
     _forces: Callable
+    member_sharding: object = None  # NamedSharding of the member axis over devices (None: one device)
 
     # -- state ---------------------------------------------------------------------------------
     def initial_state(self, particles, params: Params, pair_capacity=None, cell_capacity=None,
@@ -163,12 +164,30 @@ class Engine:
         return advance(self, [sim], params, n_steps)[0][0]
 
 
+def member_devices(batch_size: int, devices=None):
+    """The devices a batch of ``batch_size`` members is spread over: ``devices`` (an int: the first
+    that many local devices; None: all local devices), at most one device per member."""
+    local = jax.local_devices()
+    if devices is None:
+        chosen = local
+    elif isinstance(devices, int):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices = {devices} is not allowed: this process has {len(local)} local "
+                             f"device(s) ({local[0].platform}); give 1 to {len(local)}")
+        chosen = local[:devices]
+    else:
+        chosen = list(devices)
+    return chosen[:max(1, batch_size)]
+
+
 def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: float, skin: float,
                 max_overlap_fraction: float = 0.5, capacity_factor: float = 1.25, superquadric: bool = False,
-                shape_exponent: int | None = None, batch_size: int = 1) -> Engine:
+                shape_exponent: int | None = None, batch_size: int = 1, devices=None) -> Engine:
     """An Engine for these settings. max_radius: the largest bounding radius [m]; d_max: the
     van der Waals cut-off [m] (the reach of the force model's non-bonded laws); batch_size: members
-    advanced together (B > 1: the step vmapped over AXIS)."""
+    advanced together (B > 1: the step vmapped over AXIS). devices (B > 1): a list of devices to
+    spread the member axis over (a 1-D mesh, members split evenly; B must be a multiple of their
+    number); None or one device: all members on the default device."""
     reach = interaction_range(model, d_max)
     cutoff = 2.0 * max_radius + reach
     nfns = neighbor_list(domain, cutoff, skin)
@@ -183,11 +202,18 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
     forces = jax.jit(lambda p, pi, pj, t, wt, mid, prm: compute_forces(
         domain, model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), midway=mid, superquadric=superquadric,
         reach=reach, staged=False, shape_exponent=shape_exponent))  # all listed pairs: measures the near count
+    sharding = None
+    if batch_size > 1 and devices is not None and len(devices) > 1:
+        if batch_size % len(devices):
+            raise ValueError(f"batch_size = {batch_size} members do not split evenly over {len(devices)} devices "
+                             "(pad the batch: the driver does)")
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+        sharding = NamedSharding(Mesh(np.asarray(devices), ("members",)), PartitionSpec("members"))
     return Engine(domain=domain, model=model, max_radius=max_radius, d_max=d_max, skin=skin,
                   max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor,
                   superquadric=superquadric, shape_exponent=shape_exponent, batch_size=batch_size, reach=reach,
                   cutoff=cutoff, neighbor_fns=nfns, step=step, run_chunk=chunk,
-                  _build=jax.jit(nfns.build, static_argnums=(2, 3)), _forces=forces)
+                  _build=jax.jit(nfns.build, static_argnums=(2, 3)), _forces=forces, member_sharding=sharding)
 
 
 def shape_exponent_of(spec):
@@ -203,8 +229,9 @@ def domain_of(spec) -> Domain:
     return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"])
 
 
-def build(spec, batch_size: int = 1) -> Engine:
-    """The Engine of a validated case (``config.load_case``) for ``batch_size`` members."""
+def build(spec, batch_size: int = 1, devices=None) -> Engine:
+    """The Engine of a validated case (``config.load_case``) for ``batch_size`` members (spread over
+    ``devices``, a list, when B > 1; see ``make_engine``)."""
     fm = spec["force_model"]
     return make_engine(domain_of(spec), ForceModel(fm["model"], fm["damping_stiffness"]),
                        max_radius=spec.resolved.bounding_radius, d_max=spec["material"]["d_max"],
@@ -212,16 +239,23 @@ def build(spec, batch_size: int = 1) -> Engine:
                        max_overlap_fraction=spec["run"]["max_overlap_fraction"],
                        capacity_factor=spec["neighbors"]["capacity_factor"],
                        superquadric=spec["particles"]["shape"] == "superquadric",
-                       shape_exponent=shape_exponent_of(spec), batch_size=batch_size)
+                       shape_exponent=shape_exponent_of(spec), batch_size=batch_size, devices=devices)
 
 
 # -- the one regrowth loop ----------------------------------------------------------------------
-def stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+def stack(trees, sharding=None):
+    """Member pytrees stacked on a new leading axis; with ``sharding`` the axis is placed over its
+    devices (assembled on the host: the members may live on different devices)."""
+    if sharding is None:
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+    return jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees), sharding)
 
 
-def unstack(tree, n):
-    return [jax.tree.map(lambda x, k=k: x[k], tree) for k in range(n)]
+def unstack(tree, n, sharding=None):
+    if sharding is None:
+        return [jax.tree.map(lambda x, k=k: x[k], tree) for k in range(n)]
+    host = jax.tree.map(np.asarray, tree)  # members back on the default device, as single runs have them
+    return [jax.tree.map(lambda x, k=k: jnp.asarray(x[k]), host) for k in range(n)]
 
 
 def _capacities(s):
@@ -248,10 +282,10 @@ def advance(engine: Engine, states, params, n_steps: int):
         raise ValueError(f"advance: {len(states)} states for an engine built for {b} members")
     regrowths = 0
     for _ in range(MAX_REGROWTHS):
-        packed = states[0] if b == 1 else stack(equalise(engine, states))
+        packed = states[0] if b == 1 else stack(equalise(engine, states), engine.member_sharding)
         out = engine.run_chunk(packed, params, int(n_steps))
         status = np.atleast_1d(np.asarray(out.status))
-        raw = [out] if b == 1 else unstack(out, b)
+        raw = [out] if b == 1 else unstack(out, b, engine.member_sharding)
         if np.all(status == STATUS_OK):
             return raw, regrowths
         bad = np.nonzero((status != STATUS_OK) & (status != STATUS_NEIGHBOR_OVERFLOW))[0]

@@ -92,7 +92,7 @@ def _group_state(cases, dirs):
 
 
 def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True, zip_lists=None,
-              force=False, resume=False):
+              force=False, resume=False, devices=None):
     """Run the sweep into out_dir/<member>/; return the list of member records.
 
     Members that share shapes run as one batch (``driver.run_batch``, vmapped). A
@@ -101,7 +101,8 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
     finished batches are kept, started ones continue from their members'
     checkpoints bit for bit (a longer ``[run] duration`` is allowed), and batches
     never started run afresh. ``sweep.json`` is rewritten after every batch, so an
-    interrupted sweep keeps the records of the batches it finished."""
+    interrupted sweep keeps the records of the batches it finished. devices: local devices a
+    batch's members are spread over (None: all; ``driver.run_batch``)."""
     from jaxdem.driver import run_batch
     from jaxdem.ensemble import batch_key
     from jaxdem.run_dir import clear_run, prepare_sweep_dir
@@ -122,7 +123,7 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
             if state == "new":
                 for d in dirs:
                     clear_run(d)
-            summaries = run_batch(cases, dirs, resume=state == "started", progress=progress)
+            summaries = run_batch(cases, dirs, resume=state == "started", progress=progress, devices=devices)
         for (assign, _), d, s in zip(group, dirs, summaries):
             drawn = os.path.isfile(os.path.join(d, "profile.png"))
             if make_figures and cases[0]["run"]["snapshots"] and (state != "done" or not drawn):
