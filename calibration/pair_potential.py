@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from jaxdem._pytree import pytree_dataclass
-from jaxdem.contact.force_model import ForceModel, PairProperties, elastic_normal_force
+from jaxdem.contact.force_model import ForceModel, PairProperties, elastic_normal_force, nonbonded_attraction
 from jaxdem.contact.normal.jkr import adhesion_parameter, overlap_from_contact_radius_jkr
 from jaxdem.materials import Material, effective_radius, effective_youngs_modulus
 
@@ -54,7 +54,7 @@ def potential_energy(model, overlap, s: PairSystem):
     """U(delta) [J] for model "jkr" or "jkr+vdw"; zero at infinite separation."""
     _check_model(model)
     fm = ForceModel(model)
-    u = jnp.where(overlap > 0, fm.normal.energy(overlap, s), 0.0)
+    u = fm.normal.energy(overlap, s)  # 0 for delta <= 0 (the law's contract, registry.NormalLaw)
     for law in fm.nonbonded:
         u = u + law.energy(overlap, s)
     return u
@@ -67,9 +67,7 @@ def normal_force(model, overlap, s: PairSystem):
                            friction=0.0, d_min=s.d_min, d_max=s.d_max)
     fm = ForceModel(model)
     f, _ = elastic_normal_force(fm, overlap, props)
-    for law in fm.nonbonded:
-        f = f - law.attraction(overlap, props)
-    return f
+    return f - nonbonded_attraction(fm, overlap, props)
 
 
 def equilibrium_contact_radius(model, s: PairSystem):

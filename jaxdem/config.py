@@ -241,7 +241,7 @@ def _resolve(case) -> Resolved:
     r_eq, r_b, half = _radii(case)
     stream = case["insertion"]["kind"] == "stream"
     interval = _stream_interval(case) if stream else (None, None)
-    volume = 4.0 / 3.0 * math.pi * r_eq**3
+    volume = _particle_volume(case)
     reach = interaction_range(ForceModel(case["force_model"]["model"]), case["material"]["d_max"])
     dt = _time_step(case)
     return Resolved(dt=dt, rayleigh_time=_rayleigh_time(case), radius=r_eq, bounding_radius=r_b,
@@ -327,6 +327,10 @@ def _radii(case):
     return float(volume_equivalent_radius(*args)), float(bounding_radius(*args)), max(p["a"], p["b"], p["c"])
 
 
+def _particle_volume(case):
+    return 4.0 / 3.0 * math.pi * _radii(case)[0] ** 3
+
+
 def _cross_checks(case):
     m, p, d, ins = case["material"], case["particles"], case["domain"], case["insertion"]
     r = _radii(case)[1]  # the bounding radius sets the reach
@@ -391,7 +395,7 @@ def _check_stream(case):
                           f"{ins['factory_height']!r} is not allowed: the factory z in [{lo:.4g}, {hi:.4g}] m must lie "
                           f"in [0, lz = {d['lz']!r}] and be at least one particle (2 r = {2 * r_b:.4g} m) high")
     interval, _ = _stream_interval(case)
-    volume = 4.0 / 3.0 * math.pi * _radii(case)[0] ** 3
+    volume = _particle_volume(case)
     per_batch = ins["mass_flow_rate"] * interval / (case["material"]["density"] * volume)
     phi = per_batch * volume / (d["lx"] * d["ly"] * (hi - lo))
     if phi > FACTORY_PACKING_LIMIT:

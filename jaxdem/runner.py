@@ -19,7 +19,7 @@ from jaxdem.insertion import Body, StreamInsertion, initial_velocities, place_pa
 from jaxdem.io import kinetic_energy, write_summary
 from jaxdem.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
                               hertz_contact_time, rayleigh_time, sphere_mass)
-from jaxdem.engine import domain_of, shape_exponent_of  # noqa: F401  (shape_exponent_of: the case's shape path)
+from jaxdem.engine import domain_of
 from jaxdem.state import make_spheres, make_superquadrics
 
 

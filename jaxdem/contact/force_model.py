@@ -103,6 +103,11 @@ def elastic_normal_force(model: ForceModel, overlap, props: PairProperties):
     return jnp.where(overlap > 0, f, 0.0), a
 
 
+def nonbonded_attraction(model: ForceModel, overlap, props):
+    """Sum of the model's non-bonded attractions [N] (>= 0, pulling the surfaces together)."""
+    return sum((law.attraction(overlap, props) for law in model.nonbonded), jnp.zeros_like(overlap))
+
+
 def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairProperties,
                history, dt, attraction=True):
     """Force on i from j for pairs with geometry ``geom``.
@@ -123,8 +128,7 @@ def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairPrope
     v_n = dot(v_rel, n)
     f_n = jnp.where(in_contact, f_el - eta_n * v_n, 0.0)
     if attraction:
-        for law in model.nonbonded:
-            f_n = f_n - law.attraction(delta, props)
+        f_n = f_n - nonbonded_attraction(model, delta, props)
     # tangential
     v_t = v_rel - v_n[..., None] * n
     k_t = tangential_stiffness(a_overlap, props.G_eff)
