@@ -22,16 +22,25 @@ import time
 import numpy as np
 
 
+def _module(tree, name):
+    """jaxdem's module `name` in the tree's layout: jaxdem/device/ and jaxdem/host/ (this tree) or flat (before)."""
+    for side in ("device", "host"):
+        base = os.path.join(tree, "jaxdem", side, *name.split("."))
+        if os.path.exists(base + ".py") or os.path.isdir(base):
+            return importlib.import_module(f"jaxdem.{side}.{name}")
+    return importlib.import_module(f"jaxdem.{name}")
+
+
 def _load(tree):
     for k in [k for k in sys.modules if k == "jaxdem" or k.startswith("jaxdem.")]:
         del sys.modules[k]
     sys.path.insert(0, os.path.abspath(tree))
     try:
-        mods = {m: importlib.import_module(f"jaxdem.{m}") for m in
+        mods = {m: _module(tree, m) for m in
                 ("contact.force_model", "domain", "forces", "insertion", "materials", "shapes.superquadric",
                  "state")}
-        try:  # the engine's constructor: jaxdem.engine.make_engine, or Simulation in trees before it
-            mods["make_engine"] = importlib.import_module("jaxdem.engine").make_engine
+        try:  # the engine's constructor: make_engine, or Simulation in trees before it
+            mods["make_engine"] = _module(tree, "engine").make_engine
         except ModuleNotFoundError:
             mods["make_engine"] = importlib.import_module("jaxdem.simulate").Simulation
     finally:

@@ -23,14 +23,14 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import jaxdem  # noqa: E402,F401
-from jaxdem.contact.force_model import ForceModel  # noqa: E402
-from jaxdem.domain import Domain  # noqa: E402
-from jaxdem.forces import make_params  # noqa: E402
-from jaxdem.insertion import random_positions  # noqa: E402
-from jaxdem.materials import Material, rayleigh_time  # noqa: E402
-from jaxdem.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
-from jaxdem.engine import advance, make_engine  # noqa: E402
-from jaxdem.state import make_spheres, make_superquadrics, random_orientations  # noqa: E402
+from jaxdem.device.contact.force_model import ForceModel  # noqa: E402
+from jaxdem.device.domain import Domain  # noqa: E402
+from jaxdem.device.forces import make_params  # noqa: E402
+from jaxdem.host.insertion import random_positions  # noqa: E402
+from jaxdem.device.materials import Material, rayleigh_time  # noqa: E402
+from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
+from jaxdem.device.engine import advance, make_engine  # noqa: E402
+from jaxdem.device.state import make_spheres, make_superquadrics, random_orientations  # noqa: E402
 
 A = 1.5e-6
 CUBE = (A, A, A, 8.0, 8.0)

@@ -28,13 +28,13 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import jaxdem  # noqa: E402
-from jaxdem.contact.force_model import ForceModel  # noqa: E402
-from jaxdem.domain import Domain  # noqa: E402
-from jaxdem.forces import make_params  # noqa: E402
-from jaxdem.insertion import random_positions  # noqa: E402
-from jaxdem.materials import Material, rayleigh_time  # noqa: E402
-from jaxdem.engine import make_engine  # noqa: E402
-from jaxdem.state import make_spheres  # noqa: E402
+from jaxdem.device.contact.force_model import ForceModel  # noqa: E402
+from jaxdem.device.domain import Domain  # noqa: E402
+from jaxdem.device.forces import make_params  # noqa: E402
+from jaxdem.host.insertion import random_positions  # noqa: E402
+from jaxdem.device.materials import Material, rayleigh_time  # noqa: E402
+from jaxdem.device.engine import make_engine  # noqa: E402
+from jaxdem.device.state import make_spheres  # noqa: E402
 
 R = 1.82e-6
 MAT = Material(surface_energy=0.004)

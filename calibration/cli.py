@@ -15,8 +15,8 @@ ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "D_min": "d_min", "D_ma
 
 def _material(path):
     import jaxdem  # noqa: F401
-    from jaxdem.config import validate
-    from jaxdem.materials import Material
+    from jaxdem.host.config import validate
+    from jaxdem.device.materials import Material
     if path is None:
         return Material(), 1.82e-6
     text = open(path).read()
@@ -33,7 +33,7 @@ def _material(path):
 def _material_and_radius(args):
     mat, r = _material(args.material)
     if args.superquadric is not None:
-        from jaxdem.shapes.superquadric import volume_equivalent_radius
+        from jaxdem.device.shapes.superquadric import volume_equivalent_radius
         r = float(volume_equivalent_radius(*args.superquadric))
     elif args.radius is not None:
         r = args.radius
@@ -110,7 +110,7 @@ def ratio_and_sensitivity(param, values, gamma, material, radius, source="jkr+vd
     import jax.numpy as jnp
 
     from calibration.equivalent import equivalent_surface_energy
-    from jaxdem._pytree import replace
+    from jaxdem.device._pytree import replace
 
     def ratio(v):
         mat, r = material, radius
@@ -212,7 +212,7 @@ def main(argv=None):
     v.add_argument("--force", action="store_true", help="replace the runs of an earlier verify in --out")
     args = ap.parse_args(argv)
     from calibration.equivalent import CalibrationError
-    from jaxdem.config import ConfigError
+    from jaxdem.host.config import ConfigError
     try:
         return {"equivalent": cmd_equivalent, "curves": cmd_curves, "sweep": cmd_sweep, "verify": cmd_verify}[
             args.cmd](args)

@@ -14,8 +14,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from calibration.pair_potential import MODELS, equilibrium_overlap, pair_system, well_depth
-from jaxdem._pytree import replace
-from jaxdem.materials import Material
+from jaxdem.device._pytree import replace
+from jaxdem.device.materials import Material
 
 PAPER_RATIO = 2.6  # the paper's rounded factor, used only as Newton's first guess
 NEWTON_STEPS = 40

@@ -3,7 +3,7 @@
 U(delta) = U_ER + U_SA (+ U_vdW), zero at infinite separation, with the
 repulsive force F_rep = dU/d delta (the paper's F_n = -F_rep = -dU/d delta).
 
-Each registered law carries its energy (jaxdem/contact/registry.py): the normal law's (JKR:
+Each registered law carries its energy (jaxdem/device/contact/registry.py): the normal law's (JKR:
 U_JKR = G(a) - G(a0), exact in the contact radius, see normal/jkr.py) plus each non-bonded law's
 (vdW: nonbonded/vdw.py energy_vdw), so U and F_rep = dU/d delta are those of the running model.
 
@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxdem._pytree import pytree_dataclass
-from jaxdem.contact.force_model import ForceModel, PairProperties, elastic_normal_force, nonbonded_attraction
-from jaxdem.contact.normal.jkr import adhesion_parameter, overlap_from_contact_radius_jkr
-from jaxdem.materials import Material, effective_radius, effective_youngs_modulus
+from jaxdem.device._pytree import pytree_dataclass
+from jaxdem.device.contact.force_model import ForceModel, PairProperties, elastic_normal_force, nonbonded_attraction
+from jaxdem.device.contact.normal.jkr import adhesion_parameter, overlap_from_contact_radius_jkr
+from jaxdem.device.materials import Material, effective_radius, effective_youngs_modulus
 
 MODELS = ("jkr", "jkr+vdw")
 

@@ -19,10 +19,10 @@ import numpy as np
 from calibration.equivalent import equivalent_surface_energy
 from jaxdem.analysis.coordination import coordination_histogram
 from jaxdem.analysis.run_report import snapshot_bed
-from jaxdem.config import load_case, particle_radii
-from jaxdem.spec import replace
-from jaxdem.io import load_run
-from jaxdem.runner import material_of
+from jaxdem.host.config import load_case, particle_radii
+from jaxdem.host.spec import replace
+from jaxdem.host.io import load_run
+from jaxdem.host.runner import material_of
 
 
 def default_case_path():
@@ -51,8 +51,8 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
     means is within ``sigmas`` combined standard errors sqrt(se_a^2 + se_b^2), else "not
     equivalent"; with one seed there is no standard error and the verdict is "undecided".
     Runs already in out_dir are refused unless ``force`` (they are replaced)."""
-    from jaxdem.driver import run_batch
-    from jaxdem.run_dir import prepare_run_dir
+    from jaxdem.host.driver import run_batch
+    from jaxdem.host.run_dir import prepare_run_dir
     if not (isinstance(seeds, int) and seeds >= 1):
         raise ValueError(f"seeds = {seeds!r} is not allowed: must be an integer >= 1")
     base = load_case(case_path or default_case_path(), list(overrides))

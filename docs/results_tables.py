@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import sys
 
-from jaxdem.studies import STUDIES, load_study
+from jaxdem.host.studies import STUDIES, load_study
 
 HEADER = ("| member | bed φ | bed Z | falling Z (n) | bed / falling particles | bed height [µm] | profile φ from the floor "
           "| run time [s] | p-steps/s |\n|---|---|---|---|---|---|---|---|---|")

@@ -9,4 +9,4 @@ jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
 
-from jaxdem.materials import Material, PAPER_MATERIAL  # noqa: E402,F401
+from jaxdem.device.materials import Material, PAPER_MATERIAL  # noqa: E402,F401

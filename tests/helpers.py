@@ -3,12 +3,12 @@ import jax
 import numpy as np
 
 import jaxdem  # noqa: F401  (float64)
-from jaxdem.contact.force_model import ForceModel
-from jaxdem.domain import Domain
-from jaxdem.forces import make_params
-from jaxdem.materials import Material
-from jaxdem.engine import make_engine
-from jaxdem.state import make_spheres
+from jaxdem.device.contact.force_model import ForceModel
+from jaxdem.device.domain import Domain
+from jaxdem.device.forces import make_params
+from jaxdem.device.materials import Material
+from jaxdem.device.engine import make_engine
+from jaxdem.device.state import make_spheres
 
 R = 1.82e-6  # the paper cube's volume-equivalent radius [m]
 
@@ -49,7 +49,7 @@ def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravit
 
 
 def kinetic_energy(state):
-    from jaxdem.io import kinetic_energy as ke
+    from jaxdem.device.state import kinetic_energy as ke
     return ke(state.particles)
 
 
@@ -78,13 +78,13 @@ def jax_tree_close(a, b, rtol):
 def build_superquadrics(positions, shape, orientations=None, velocities=None, model="jkr+vdw", material=None,
                         dt=2e-9, gravity=(0, 0, 0), box=(40e-6, 40e-6, 40e-6), periodic_z=False, skin=0.5e-6,
                         shape_exponent=None, angular_velocities=None, near_capacity=None):
-    from jaxdem.state import make_superquadrics
+    from jaxdem.device.state import make_superquadrics
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
     ps = make_superquadrics(np.asarray(positions, float), shape, material.density, velocity=velocities,
                             orientation=orientations)
     if angular_velocities is not None:
-        from jaxdem._pytree import replace
+        from jaxdem.device._pytree import replace
         ps = replace(ps, angular_velocity=jax.numpy.asarray(angular_velocities, float))
     sim = make_engine(dom, ForceModel(model), max_radius=float(np.max(ps.bounding_radius)), d_max=material.d_max,
                      skin=skin, superquadric=True, shape_exponent=shape_exponent)

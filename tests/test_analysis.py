@@ -10,8 +10,8 @@ from scipy.special import gamma as G
 import jaxdem  # noqa: F401
 from jaxdem.analysis import (bed_mask, cluster_size_distribution, cluster_sizes, connected_components,
                              coordination_numbers, packing_profile)
-from jaxdem.shapes.superquadric import superquadric_volume
-from jaxdem.state import random_orientations
+from jaxdem.device.shapes.superquadric import superquadric_volume
+from jaxdem.device.state import random_orientations
 
 CUBE = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
 
@@ -111,7 +111,7 @@ def test_robust_bed_of_a_uniform_lattice_is_its_height_and_packing(shape):
     """Particles on a simple cubic lattice, L layers standing on z = 0: a uniform bed of height
     L x spacing and packing V_particle / spacing^3."""
     from jaxdem.analysis.packing_profile import robust_bed
-    from jaxdem.shapes.superquadric import superquadric_volume
+    from jaxdem.device.shapes.superquadric import superquadric_volume
     a, n_xy, layers = 1.5e-6, 5, 20
     d = 2 * a  # touching neighbours
     g = np.arange(n_xy) * d + a

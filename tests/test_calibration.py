@@ -10,8 +10,8 @@ from calibration.cli import main as calibrate
 from calibration.equivalent import CalibrationError, equivalent_surface_energy
 from calibration.pair_potential import (equilibrium_overlap, normal_force, pair_system, potential_energy,
                                         well_depth)
-from jaxdem._pytree import replace
-from jaxdem.materials import Material
+from jaxdem.device._pytree import replace
+from jaxdem.device.materials import Material
 
 MAT = Material()  # the paper's Table 1
 R = 1.82e-6

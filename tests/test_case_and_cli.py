@@ -6,11 +6,11 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxdem.cli import main
-from jaxdem.config import ConfigError, load_case
-from jaxdem.io import load_run, read_checkpoint
-from jaxdem.runner import run_case
-from jaxdem.spec import replace
+from jaxdem.host.cli import main
+from jaxdem.host.config import ConfigError, load_case
+from jaxdem.host.io import load_run, read_checkpoint
+from jaxdem.host.runner import run_case
+from jaxdem.host.spec import replace
 
 from helpers import SMALL_CASE as SMALL
 
@@ -116,8 +116,8 @@ def test_superquadric_keys_are_validated():
 
 
 def test_seeds_sweep_members_batch_together_and_aggregate(tmp_path):
-    from jaxdem.ensemble import batch_key
-    from jaxdem.sweep import expand, seed_statistics
+    from jaxdem.host.ensemble import batch_key
+    from jaxdem.host.sweep import expand, seed_statistics
     path = tmp_path / "c.toml"
     path.write_text(SMALL + '[sweep]\nvary = ["material.friction=0.3,0.5"]\nseeds = 3\n')
     members = expand(str(path), overrides=["run.seed=4"])
@@ -139,7 +139,7 @@ def test_seeds_sweep_members_batch_together_and_aggregate(tmp_path):
 
 
 def test_seed_profiles_are_means_with_standard_errors(tmp_path):
-    from jaxdem.sweep import seed_profiles, seed_profiles_figure
+    from jaxdem.host.sweep import seed_profiles, seed_profiles_figure
     records = []
     for seed, phi in ((0, [0.3, 0.2]), (1, [0.5, 0.4, 0.1]), (2, [0.4, 0.3])):
         d = tmp_path / f"seed={seed}"
@@ -156,7 +156,7 @@ def test_seed_profiles_are_means_with_standard_errors(tmp_path):
 def test_readme_case_reference_is_the_schema():
     """The README's case-file table is `jaxdem keys` (config.SCHEMA), line for line."""
     import os
-    from jaxdem.config import reference_markdown
+    from jaxdem.host.config import reference_markdown
     readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md"), encoding="utf-8").read()
     missing = [line for line in reference_markdown().splitlines() if line.strip() and line not in readme]
     assert not missing, f"README.md lacks these lines of `jaxdem keys`: {missing}"

@@ -6,7 +6,7 @@ import pytest
 from scipy.optimize import brentq
 
 from helpers import R, build, head_on_pair, kinetic_energy, run_until
-from jaxdem.materials import Material, effective_youngs_modulus, sphere_mass
+from jaxdem.device.materials import Material, effective_youngs_modulus, sphere_mass
 
 
 def _separated(state):

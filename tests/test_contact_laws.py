@@ -10,10 +10,10 @@ from hypothesis import strategies as st
 from scipy.optimize import brentq
 
 import jaxdem  # noqa: F401
-from jaxdem.contact.nonbonded.vdw import energy_vdw, force_vdw, hamaker_constant
-from jaxdem.contact.normal.hertz import normal_force_hertz
-from jaxdem.contact.normal.jkr import contact_radius_jkr, normal_force_jkr
-from jaxdem.materials import effective_youngs_modulus
+from jaxdem.device.contact.nonbonded.vdw import energy_vdw, force_vdw, hamaker_constant
+from jaxdem.device.contact.normal.hertz import normal_force_hertz
+from jaxdem.device.contact.normal.jkr import contact_radius_jkr, normal_force_jkr
+from jaxdem.device.materials import effective_youngs_modulus
 
 E_STAR = effective_youngs_modulus(5e6, 0.3, 5e6, 0.3)
 R_STAR = 0.91e-6

@@ -14,9 +14,9 @@ import jax
 import numpy as np
 import pytest
 
-from jaxdem.cli import main
-from jaxdem.io import read_checkpoint
-from jaxdem.run_dir import RUN_FILES, RunDirectoryError, clear_sweep, prepare_run_dir
+from jaxdem.host.cli import main
+from jaxdem.host.io import read_checkpoint
+from jaxdem.host.run_dir import RUN_FILES, RunDirectoryError, clear_sweep, prepare_run_dir
 
 from helpers import SMALL_CASE as SMALL
 
@@ -130,14 +130,14 @@ def test_binary_case_file_is_a_clean_error(tmp_path, capsys):
 
 
 def test_nan_is_never_written_back_as_another_value():
-    from jaxdem.config import _toml_value
+    from jaxdem.host.config import _toml_value
     with pytest.raises(ValueError, match="NaN"):
         _toml_value(float("nan"))
     assert _toml_value(float("inf")) == "inf" and _toml_value(-2.5) == "-2.5"
 
 
 def test_word_defaults_resolve_as_before(tmp_path):
-    from jaxdem.config import factory_of, insertion_top_of, load_case, stored_case, to_toml
+    from jaxdem.host.config import factory_of, insertion_top_of, load_case, stored_case, to_toml
     c = load_case(SMALL, is_text=True)
     assert c["insertion"]["z_max"] == "top" and insertion_top_of(c) == 60e-6
     s = load_case(SMALL + "kind = \"stream\"\nmass_flow_rate = 1e-10\n", is_text=True)
@@ -211,7 +211,7 @@ def test_clear_sweep_removes_member_runs_only(tmp_path):
 @on_base_run
 @pytest.mark.slow
 def test_demo_replaces_only_its_own_runs(base_run, tmp_path):
-    from jaxdem.cli import _demo_out_ok
+    from jaxdem.host.cli import _demo_out_ok
     d = copy_run(base_run, tmp_path)
     with pytest.raises(RunDirectoryError, match="not the demo's"):
         _demo_out_ok(str(d))
@@ -287,22 +287,22 @@ def test_damaged_run_files_are_clean_errors(base_run, tmp_path, capsys, target, 
 def test_debug_shows_the_traceback(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text(SMALL)
-    from jaxdem.config import ConfigError
+    from jaxdem.host.config import ConfigError
     with pytest.raises(ConfigError, match="youngs_modulus"):
         main(["--debug", "info", str(path), "--set", "material.youngs_modulus=inf"])
 
 
 def _jaxdem(*args, **kw):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.Popen([sys.executable, "-m", "jaxdem.cli", *map(str, args)], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "jaxdem.host.cli", *map(str, args)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, **kw)
 
 
 @pytest.mark.slow
 def test_ctrl_c_writes_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
-    from jaxdem.config import load_case
-    from jaxdem.runner import run_case
-    from jaxdem.runner import steps_of
+    from jaxdem.host.config import load_case
+    from jaxdem.host.runner import run_case
+    from jaxdem.host.runner import steps_of
     text = SMALL.replace("duration = 2.0e-5", "duration = 2.5e-4").replace("chunk_steps = 100", "chunk_steps = 20") \
         .replace("checkpoint_every = 2", "checkpoint_every = 5") + "[neighbors]\ncapacity_factor = 4.0\n"  # 1 regrowth
     path = tmp_path / "c.toml"

@@ -13,15 +13,15 @@ import textwrap
 import pytest
 
 from helpers import R, SMALL_CASE
-from jaxdem.cli import main
+from jaxdem.host.cli import main
 
 SCRIPT = textwrap.dedent('''
     import json, os, sys
     import jax, numpy as np
-    from jaxdem.config import load_case
-    from jaxdem.driver import run_batch
-    from jaxdem.io import read_checkpoint
-    from jaxdem.spec import replace
+    from jaxdem.host.config import load_case
+    from jaxdem.host.driver import run_batch
+    from jaxdem.host.io import read_checkpoint
+    from jaxdem.host.spec import replace
     case_text, out = sys.argv[1], sys.argv[2]
     base = load_case(case_text, is_text=True)
     cases = [replace(base, {"insertion.v_vf": v, "run.name": f"v{v}"}) for v in (0.0, 0.5, 1.0)]

@@ -4,9 +4,9 @@ import jax.numpy as jnp
 import pytest
 
 from helpers import head_on_pair
-from jaxdem._pytree import replace
-from jaxdem.materials import Material
-from jaxdem.step import rollout
+from jaxdem.device._pytree import replace
+from jaxdem.device.materials import Material
+from jaxdem.device.step import rollout
 
 BASE = {"surface_energy": 0.0005, "restitution": 0.5, "youngs_modulus": 5e6}
 

@@ -1,4 +1,4 @@
-"""The DMT normal law (jaxdem/contact/normal/dmt.py): one file registered by name, and its test.
+"""The DMT normal law (jaxdem/device/contact/normal/dmt.py): one file registered by name, and its test.
 
 Closed forms: F_DMT = F_Hertz - 4 pi gamma R*, dU/d delta = F, gamma = 0 is Hertz; in a run a sphere
 settles on a plate where F_Hertz(delta) = F_c + m g, and a case file with model = "dmt" runs.
@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from helpers import R, SMALL_CASE, build, run_until
-from jaxdem.config import load_case
-from jaxdem.contact.force_model import ForceModel, PairProperties, elastic_normal_force, pair_force
-from jaxdem.contact.geometry_sphere import ContactGeometry
-from jaxdem.contact.normal.dmt import equilibrium_overlap_dmt, normal_force_dmt, pull_off_force_dmt
-from jaxdem.contact.normal.hertz import normal_force_hertz
-from jaxdem.contact.registry import NORMAL_LAWS, model_names
-from jaxdem.io import load_run
-from jaxdem.materials import Material, effective_youngs_modulus, sphere_mass
+from jaxdem.host.config import load_case
+from jaxdem.device.contact.force_model import ForceModel, PairProperties, elastic_normal_force, pair_force
+from jaxdem.device.contact.geometry_sphere import ContactGeometry
+from jaxdem.device.contact.normal.dmt import equilibrium_overlap_dmt, normal_force_dmt, pull_off_force_dmt
+from jaxdem.device.contact.normal.hertz import normal_force_hertz
+from jaxdem.device.contact.registry import NORMAL_LAWS, model_names
+from jaxdem.host.io import load_run
+from jaxdem.device.materials import Material, effective_youngs_modulus, sphere_mass
 
 E_STAR = effective_youngs_modulus(5e6, 0.3, 5e6, 0.3)
 R_STAR = 0.91e-6
@@ -92,7 +92,7 @@ def test_sphere_settles_on_plate_where_dmt_and_weight_balance():
 
 @pytest.mark.slow
 def test_a_case_file_with_the_dmt_model_runs(tmp_path):
-    from jaxdem.runner import run_case
+    from jaxdem.host.runner import run_case
     case = load_case(SMALL_CASE + '[force_model]\nmodel = "dmt"\n', is_text=True)
     assert case["force_model"]["model"] == "dmt"
     run_case(case, str(tmp_path / "dmt"), make_figures=False)

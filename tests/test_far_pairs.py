@@ -6,16 +6,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from helpers import build_superquadrics
-from jaxdem.contact.force_model import interaction_range
-from jaxdem.contact.geometry_superquadric import (CLEARANCE_SAFETY, MIDWAY_STATE, obb_gap, quaternion_to_matrix,
+from jaxdem.device.contact.force_model import interaction_range
+from jaxdem.device.contact.geometry_superquadric import (CLEARANCE_SAFETY, MIDWAY_STATE, obb_gap, quaternion_to_matrix,
                                                   superquadric_pair)
-from jaxdem.domain import Domain
-from jaxdem.forces import compute_forces
-from jaxdem.insertion import random_positions
-from jaxdem.integrate import rotation_angle, surface_motion_bound
-from jaxdem.materials import Material, rayleigh_time
-from jaxdem.shapes.superquadric import bounding_radius, volume_equivalent_radius
-from jaxdem.state import random_orientations
+from jaxdem.device.domain import Domain
+from jaxdem.device.forces import compute_forces
+from jaxdem.host.insertion import random_positions
+from jaxdem.device.integrate import surface_motion_bound
+from jaxdem.device.quaternion import rotation_angle
+from jaxdem.device.materials import Material, rayleigh_time
+from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
+from jaxdem.device.state import random_orientations
 
 A = 1.5e-6
 CUBE = jnp.array([A, A, A, 8.0, 8.0])

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 import jaxdem  # noqa: F401
-from jaxdem.config import ConfigError
-from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair
-from jaxdem.domain import Domain
-from jaxdem.insertion import Body, InsertionError, StreamInsertion, initial_velocities, place_particles
-from jaxdem.shapes.superquadric import bounding_radius, superquadric_volume
-from jaxdem.state import make_spheres
+from jaxdem.host.config import ConfigError
+from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair
+from jaxdem.device.domain import Domain
+from jaxdem.host.insertion import Body, InsertionError, StreamInsertion, initial_velocities, place_particles
+from jaxdem.device.shapes.superquadric import bounding_radius, superquadric_volume
+from jaxdem.device.state import make_spheres
 
 CUBE = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
 R_B = float(bounding_radius(*CUBE))
@@ -103,7 +103,7 @@ def test_stream_batches_avoid_the_particles_already_in_the_factory_and_keep_the_
 
 
 def test_stream_case_checks():
-    from jaxdem.config import load_case
+    from jaxdem.host.config import load_case
     base = """
 [run]
 duration = 1e-4

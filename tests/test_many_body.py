@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from helpers import R, build, run_until
-from jaxdem.domain import Domain
-from jaxdem.insertion import random_positions
-from jaxdem.materials import Material
+from jaxdem.device.domain import Domain
+from jaxdem.host.insertion import random_positions
+from jaxdem.device.materials import Material
 
 BOX = 30e-6
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import jaxdem  # noqa: F401
-from jaxdem.domain import Domain
-from jaxdem.neighbors import neighbor_list, remap_pair_history
+from jaxdem.device.domain import Domain
+from jaxdem.device.neighbors import neighbor_list, remap_pair_history
 
 R = 1.82e-6
 
@@ -76,7 +76,7 @@ def test_memory_does_not_grow_with_empty_column_height():
 
 
 def test_remap_keeps_history_of_surviving_pairs():
-    from jaxdem.neighbors import NeighborList
+    from jaxdem.device.neighbors import NeighborList
 
     def nl(i, j):
         return NeighborList(i=np.array(i, np.int32), j=np.array(j, np.int32), n_pairs=len(i),

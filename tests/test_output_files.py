@@ -11,8 +11,8 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxdem.cli import main
-from jaxdem.plots import particle_sections
+from jaxdem.host.cli import main
+from jaxdem.analysis.plots import particle_sections
 
 CUBES = """
 [run]

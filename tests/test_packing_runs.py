@@ -8,10 +8,10 @@ import jax
 import numpy as np
 import pytest
 
-from jaxdem.cli import main
-from jaxdem.config import load_case, particle_mass_of, stream_interval_of
-from jaxdem.io import load_run, read_checkpoint
-from jaxdem.runner import run_case
+from jaxdem.host.cli import main
+from jaxdem.host.config import load_case, particle_mass_of, stream_interval_of
+from jaxdem.host.io import load_run, read_checkpoint
+from jaxdem.host.runner import run_case
 
 STREAM = """
 [run]

@@ -5,8 +5,8 @@ import os
 
 import pytest
 
-from jaxdem.config import ConfigError, load_case, particle_volume_of
-from jaxdem.sweep import expand
+from jaxdem.host.config import ConfigError, load_case, particle_volume_of
+from jaxdem.host.sweep import expand
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 STUDIES = ["4_1_1_at_once_dense", "4_1_2_at_once_sparse", "4_2_1_stream_vs_at_once", "4_2_2_velocity_fluctuation",

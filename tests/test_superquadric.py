@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 
 from helpers import build, build_superquadrics, kinetic_energy, run_until
-from jaxdem._pytree import replace
-from jaxdem.contact.force_model import ForceModel
-from jaxdem.contact.geometry_superquadric import MIDWAY_STATE, quaternion_to_matrix, superquadric_pair
-from jaxdem.domain import Domain
-from jaxdem.forces import compute_forces, make_params
-from jaxdem.materials import Material
-from jaxdem.engine import make_engine
-from jaxdem.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume, support_point,
+from jaxdem.device._pytree import replace
+from jaxdem.device.contact.force_model import ForceModel
+from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE, quaternion_to_matrix, superquadric_pair
+from jaxdem.device.domain import Domain
+from jaxdem.device.forces import compute_forces, make_params
+from jaxdem.device.materials import Material
+from jaxdem.device.engine import make_engine
+from jaxdem.device.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume, support_point,
                                         volume_equivalent_radius)
-from jaxdem.state import make_spheres, make_superquadrics, random_orientations
+from jaxdem.device.state import make_spheres, make_superquadrics, random_orientations
 
 A = 1.5e-6
 CUBE = jnp.array([A, A, A, 8.0, 8.0])
@@ -101,7 +101,7 @@ def test_swap_flips_normal_and_rotation_keeps_overlap():
     np.testing.assert_allclose(np.asarray(g_sw.normal)[ok], -np.asarray(g.normal)[ok], atol=1e-6)
     rot = _axis_angle([0.3, -0.2, 0.9], 1.1)
     Rm = quaternion_to_matrix(rot)
-    from jaxdem.integrate import quaternion_multiply
+    from jaxdem.device.quaternion import quaternion_multiply
     g_rot, _, c3, _ = _cubes(d @ Rm.T, quaternion_multiply(rot, qa), quaternion_multiply(rot, qb))
     np.testing.assert_allclose(np.asarray(g_rot.overlap)[ok], np.asarray(g.overlap)[ok], rtol=1e-7, atol=1e-14)
     np.testing.assert_allclose(np.asarray(g_rot.normal)[ok], np.asarray(g.normal @ Rm.T)[ok], atol=1e-6)
@@ -153,7 +153,7 @@ def test_fallback_of_an_unconverged_solve_stays_close_to_the_converged_overlap()
     # a pair cut off by its iteration cap uses the fallback for that step; its overlap must stay
     # near the true one (the centre-line support estimate was up to 100x too deep for cubes seen
     # along a diagonal: a one-step force spike that pumped energy into cohesive clusters)
-    from jaxdem.contact.geometry_superquadric import _support_fallback
+    from jaxdem.device.contact.geometry_superquadric import _support_fallback
     p = 4000
     qa, qb, sh, Ra, Rb, d = _pairs_near_contact(p, 3, 0.0, 0.1 * A)
     rb = jnp.full(p, RB)
@@ -291,7 +291,7 @@ def test_integer_power_path_equals_the_general_path():
                      shape_exponent=8)
     with pytest.raises(ValueError, match=r"shape_exponent=8.*\(n1, n2\) = \(4.0, 8.0\)"):
         sim.initial_state(ps, make_params(Material(), dt=1e-9))
-    from jaxdem.engine import shape_exponent_of
+    from jaxdem.device.engine import shape_exponent_of
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 8.0}}) == 8
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 3.0, "n2": 3.0}}) is None
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 4.0}}) is None
@@ -299,7 +299,7 @@ def test_integer_power_path_equals_the_general_path():
 
 def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
     """The compacted branches (few pairs) and the everywhere branch give the direct fallback."""
-    from jaxdem.contact.geometry_superquadric import _fallback_where_needed, _support_fallback
+    from jaxdem.device.contact.geometry_superquadric import _fallback_where_needed, _support_fallback
     rng = np.random.default_rng(4)
     p = 640
     qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))

@@ -21,7 +21,7 @@ from jaxdem.analysis.bed import bed_mask
 from jaxdem.analysis.clusters import cluster_size_distribution, cluster_sizes, connected_components
 from jaxdem.analysis.coordination import coordination_histogram, touching_pairs
 from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile, robust_bed
-from jaxdem.config import particle_radii
+from jaxdem.host.config import particle_radii
 
 COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
 
@@ -31,10 +31,10 @@ def falling_window(case, bed_top):
     bed top and the bottom of the insertion region."""
     an, ins, d = case["analysis"], case["insertion"], case["domain"]
     if ins["kind"] == "stream":
-        from jaxdem.config import factory_of
+        from jaxdem.host.config import factory_of
         source = factory_of(case)[0]
     else:
-        from jaxdem.config import insertion_top_of
+        from jaxdem.host.config import insertion_top_of
         source = insertion_top_of(case)
     lo = bed_top + (source - bed_top) / 3.0 if an["falling_z_min"] == "auto" else an["falling_z_min"]
     hi = bed_top + 2.0 * (source - bed_top) / 3.0 if an["falling_z_max"] == "auto" else an["falling_z_max"]
@@ -87,7 +87,7 @@ def falling_statistics(case, bed, window):
 
 def analyze_run(run_dir, write=True) -> dict:
     """Analyse a run directory; returns (and writes ``analysis.json``) the bed and falling statistics."""
-    from jaxdem.io import load_run
+    from jaxdem.host.io import load_run
     run = load_run(run_dir)
     case = run.case
     last = run.snapshot(-1)

@@ -1,0 +1,212 @@
+"""Figures of a run (matplotlib, Agg), of the kinds the paper shows.
+
+profile.png (Figs 7, 10, 12, 14, 18a, 19), coordination.png (Figs 17a, 21),
+bed_height.png (Fig. 15), snapshot.png (a slice coloured by coordination
+number, Figs 8, 11, 13, 15), clusters.png (Fig. 16 in numbers), timeseries.png;
+``plot_swept`` draws packing fraction against a swept parameter (Figs 17b, 18b).
+"""
+from __future__ import annotations
+
+import os
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def plot_packing_profile(analysis, ax=None, label=None):
+    """Packing fraction against height from the bottom [mm] (bed particles, slabs of 2 x 2a)."""
+    ax = ax or plt.gca()
+    ax.plot(analysis["profile_phi"], np.asarray(analysis["profile_z_m"]) * 1e3, label=label)
+    ax.set_xlabel("packing fraction [-]")
+    ax.set_ylabel("height from the bottom [mm]")
+    ax.set_xlim(0, 1)
+    return ax
+
+
+def plot_coordination(analysis, ax=None, which="bed", label=None):
+    """Frequency of coordination numbers (touching bounding spheres) of the bed or falling particles."""
+    ax = ax or plt.gca()
+    h = np.asarray(analysis[f"{which}_coordination_histogram"])
+    ax.plot(np.arange(len(h)), h, marker="o", label=label)
+    ax.set_xlabel("coordination number [-]")
+    ax.set_ylabel("frequency [-]")
+    return ax
+
+
+def plot_swept(values, fractions, name, ax=None, label=None):
+    """Bed packing fraction against a swept case parameter (paper Figs 17b, 18b)."""
+    ax = ax or plt.gca()
+    ax.plot(values, fractions, marker="o", label=label)
+    ax.set_xlabel(name)
+    ax.set_ylabel("bed packing fraction [-]")
+    return ax
+
+
+def _rotation_matrices(q):
+    """(N, 3, 3) body -> lab rotations of quaternions (w, x, y, z), normalised first."""
+    from jaxdem.device.quaternion import quaternion_to_matrix
+    q = np.asarray(q, float)
+    return np.asarray(quaternion_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True)))
+
+
+def _inside(X, shape):
+    """Superquadric inside-outside function f(X) + 1 (paper Eq. 4; <= 1 inside) at body-frame points
+    X (..., 3) of particles with shape rows (a, b, c, n1, n2) broadcast against X[..., 0]."""
+    a, b, c, n1, n2 = (shape[..., k] for k in range(5))
+    xy = np.abs(X[..., 0] / a) ** n2 + np.abs(X[..., 1] / b) ** n2
+    return xy ** (n1 / n2) + np.abs(X[..., 2] / c) ** n1
+
+
+def particle_sections(position, orientation, shape, y0, n_angles=72, grid=24, iterations=40):
+    """True cross-sections of particles with the plane y = y0, as closed polygons in (x, z) [m].
+
+    Each particle (centre, quaternion body -> lab, shape a, b, c, n1, n2; spheres are
+    (r, r, r, 2, 2)) that the plane cuts gives one convex polygon: an interior point is
+    the mean of the inside points of a grid over the bounding square (the section is
+    convex, so the mean lies inside), then the boundary f = 1 is found by bisection
+    along ``n_angles`` rays from it. Returns (indices of the particles cut, list of
+    (n_angles, 2) arrays); sections thinner than the grid spacing are left out."""
+    x = np.asarray(position, float)
+    shape = np.asarray(shape, float)
+    a, b, c, n1, n2 = shape.T
+    from jaxdem.device.shapes.superquadric import bounding_radius
+    r_b = np.asarray(bounding_radius(a, b, c, n1, n2))
+    cut = np.nonzero(np.abs(x[:, 1] - y0) < r_b)[0]
+    if not len(cut):
+        return cut, []
+    R = _rotation_matrices(np.asarray(orientation)[cut])
+    xc, sh, rb = x[cut], shape[cut], r_b[cut]
+
+    def f(px, pz):  # (P, ...) plane points relative to the centres -> inside function
+        d = np.stack([px, np.broadcast_to((y0 - xc[:, 1]).reshape((-1,) + (1,) * (px.ndim - 1)), px.shape), pz], -1)
+        body = np.einsum("pji,p...j->p...i", R, d)  # R^T d
+        return _inside(body, sh.reshape((-1,) + (1,) * (px.ndim - 1) + (5,)))
+
+    u = np.linspace(-1.0, 1.0, grid)
+    gx = rb[:, None, None] * u[None, :, None] * np.ones((1, 1, grid))
+    gz = rb[:, None, None] * u[None, None, :] * np.ones((1, grid, 1))
+    inside = f(gx, gz) <= 1.0
+    count = inside.sum(axis=(1, 2))
+    keep = count > 0
+    cx = np.where(keep, (gx * inside).sum(axis=(1, 2)) / np.maximum(count, 1), 0.0)
+    cz = np.where(keep, (gz * inside).sum(axis=(1, 2)) / np.maximum(count, 1), 0.0)
+    ang = np.linspace(0.0, 2 * np.pi, n_angles, endpoint=False)
+    dx, dz = np.cos(ang)[None, :], np.sin(ang)[None, :]
+    lo = np.zeros((len(cut), n_angles))
+    hi = np.broadcast_to(2.0 * rb[:, None], lo.shape).copy()
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        out = f(cx[:, None] + mid * dx, cz[:, None] + mid * dz) > 1.0
+        hi = np.where(out, mid, hi)
+        lo = np.where(out, lo, mid)
+    s = 0.5 * (lo + hi)
+    polys = [np.column_stack([xc[k, 0] + cx[k] + s[k] * dx[0], xc[k, 2] + cz[k] + s[k] * dz[0]])
+             for k in range(len(cut)) if keep[k]]
+    return cut[keep], polys
+
+
+def plot_snapshot_slice(snap, case, coordination, ax=None):
+    """The particles' true cross-sections with the plane y = ly / 2 in the x-z plane (rounded
+    squares for the paper's cubes, Figs 8, 11, 13, 15), coloured by coordination number;
+    particles that straddle the periodic x boundary are drawn on both sides."""
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Polygon
+    ax = ax or plt.gca()
+    act = np.asarray(snap["active"], bool)
+    x = np.asarray(snap["position"])[act]
+    n = len(x)
+    shape = np.asarray(snap["shape"])[act] if "shape" in snap else \
+        np.column_stack([np.repeat(np.asarray(snap["radius"])[act][:, None], 3, 1), np.full((n, 2), 2.0)])
+    q = np.asarray(snap["orientation"])[act] if "orientation" in snap else np.tile([1.0, 0, 0, 0], (n, 1))
+    lx, ly = case["domain"]["lx"], case["domain"]["ly"]
+    idx, polys = particle_sections(x, q, shape, 0.5 * ly)
+    patches, colours = [], []
+    for k, poly in zip(idx, polys):
+        for shift in (-lx, 0.0, lx):
+            p = poly + np.array([shift, 0.0])
+            if p[:, 0].max() > 0 and p[:, 0].min() < lx:
+                patches.append(Polygon(p * 1e6, closed=True))
+                colours.append(float(np.asarray(coordination)[k]))
+    pc = PatchCollection(patches, cmap="jet", edgecolor="none")
+    pc.set_array(np.asarray(colours))
+    pc.set_clim(0, 12)
+    ax.add_collection(pc)
+    ax.set_xlim(0, lx * 1e6)
+    top = max(float(p[:, 1].max()) for p in polys) * 1e6 if polys else case["domain"]["lz"] * 1e6
+    ax.set_ylim(0, top)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [um]")
+    ax.set_ylabel("z [um]")
+    plt.colorbar(pc, ax=ax, label="coordination number")
+    return ax
+
+
+def run_figures(run_dir) -> list:
+    """Analyse the run (analysis.json), write its figures and run.xdmf; return the figure paths."""
+    from jaxdem.analysis.run_report import analyze_run, snapshot_bed
+    from jaxdem.host.io import load_run, write_xdmf
+    run = load_run(run_dir)
+    case = run.case
+    a = analyze_run(run_dir)
+    write_xdmf(run_dir)
+    name = case["run"]["name"]
+    paths = []
+
+    def save(fig, fname):
+        fig.tight_layout()
+        paths.append(os.path.join(run_dir, fname))
+        fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(4, 5))
+    plot_packing_profile(a, ax)
+    ax.set_title(f"{name}: bed phi = {a['bed_packing_fraction_robust']:.3f} (robust), "
+                 f"{a['bed_packing_fraction']:.3f} (paper's)", fontsize=8)
+    save(fig, "profile.png")
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    plot_coordination(a, ax, "bed", label=f"bed ({a['bed_particles']})")
+    if a["falling_count"]:
+        plot_coordination(a, ax, "falling", label=f"falling, in window ({a['falling_count']})")
+    ax.legend()
+    save(fig, "coordination.png")
+
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    t_ms = np.asarray(a["bed_height_time_s"]) * 1e3
+    ax.plot(t_ms, np.asarray(a["bed_height_series_m"]) * 1e3, marker=".", label="highest bed particle (paper)")
+    ax.plot(t_ms, np.asarray(a["bed_height_robust_series_m"], float) * 1e3, marker=".",
+            label="robust (solid volume / core packing)")
+    ax.legend(fontsize=8)
+    ax.set_xlabel("time [ms]")
+    ax.set_ylabel("bed height [mm]")
+    save(fig, "bed_height.png")
+
+    snap = run.snapshot(-1)
+    bed = snapshot_bed(snap, case)
+    fig, ax = plt.subplots(figsize=(5, 6))
+    plot_snapshot_slice(snap, case, bed["coordination"], ax)
+    ax.set_title(f"t = {snap['time'] * 1e3:.3f} ms", fontsize=9)
+    save(fig, "snapshot.png")
+
+    if a["falling_cluster_size"]:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.bar(a["falling_cluster_size"], a["falling_cluster_fraction"])
+        ax.set_xlabel("cluster size (particles)")
+        ax.set_ylabel("fraction of falling particles")
+        save(fig, "clusters.png")
+
+    ts = run.timeseries
+    fig, axes = plt.subplots(3, 1, figsize=(6, 7), sharex=True)
+    t = ts["time"] * 1e3
+    axes[0].semilogy(t, np.maximum(ts["kinetic_energy"], 1e-300))
+    axes[0].set_ylabel("kinetic energy [J]")
+    axes[1].plot(t, 2 * ts["contacts"] / np.maximum(ts["n_active"], 1))
+    axes[1].set_ylabel("contacts per particle")
+    axes[2].plot(t, ts["n_active"])
+    axes[2].set_ylabel("particles inserted")
+    axes[2].set_xlabel("time [ms]")
+    save(fig, "timeseries.png")
+    return paths

@@ -1,0 +1,145 @@
+"""A force model: one normal law, the Tsuji damping, the tangential spring and any non-bonded laws.
+
+The laws are registered by name (registry.py; one file each under normal/ and nonbonded/) and a
+model is named by them, as LAMMPS ``pair granular`` composes its sub-models:
+
+============  ==========  ==============  ==================  =================
+model         normal      damping         tangential          non-bonded
+============  ==========  ==============  ==================  =================
+``hertz``     Hertz       Tsuji (e)       spring + history    --
+``jkr``       JKR         Tsuji (e)       spring + history    --
+``jkr+vdw``   JKR         Tsuji (e)       spring + history    van der Waals
+``dmt``       DMT         Tsuji (e)       spring + history    --
+============  ==========  ==============  ==================  =================
+
+(any normal law combines with any non-bonded ones: "hertz+vdw", "dmt+vdw"). The scalar normal
+force (positive = repulsive) of a pair is
+
+    F_n = F_el(delta) - eta_n (v_rel . n) - sum F_nb(delta)
+
+with F_el, eta_n only while delta > 0 (the paper's contact breaks at delta = 0)
+and each non-bonded F_nb within its reach (vdW: delta >= -D_max). The force on i is
+-F_n n + F_t, on j its negative. The Coulomb limit uses F_N = |F_el + 2 F_c| with the
+normal law's pull-off force F_c (3 pi gamma R* for JKR, 0 for Hertz).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+
+import jaxdem.device.contact.nonbonded  # noqa: F401  (registers the non-bonded laws)
+import jaxdem.device.contact.normal  # noqa: F401  (registers the normal laws)
+from jaxdem.device._pytree import pytree_dataclass
+from jaxdem.device.contact._safe import safe_sqrt
+from jaxdem.device.contact.damping.tsuji import damping_coefficient, normal_stiffness, tangential_stiffness
+from jaxdem.device.contact.geometry_sphere import ContactGeometry
+from jaxdem.device.contact.registry import NonBondedLaw, NormalLaw, split_model
+from jaxdem.device.contact.tangential.spring_history import tangential_force
+from jaxdem.device.small_vectors import dot
+
+DAMPING_STIFFNESS = ("overlap", "contact_radius")
+
+
+@dataclasses.dataclass(frozen=True)
+class ForceModel:
+    """Static description of a force model (hashable: part of the jit cache key).
+
+    name: "<normal>[+<non-bonded>...]" of registered laws (registry.py), e.g. "jkr+vdw".
+    damping_stiffness: "overlap" takes S_n = 2 E* sqrt(R* delta) as Tsuji's form
+    has it (default); "contact_radius" takes S_n = 2 E* a with the law's contact
+    radius a (JKR: finite at delta = 0, damps far more; used only with adhesive laws).
+    """
+
+    name: str = "jkr+vdw"
+    damping_stiffness: str = "overlap"
+
+    def __post_init__(self):
+        split_model(self.name)  # ValueError naming what is allowed
+        if self.damping_stiffness not in DAMPING_STIFFNESS:
+            raise ValueError(f"force_model.damping_stiffness = {self.damping_stiffness!r} is not allowed; "
+                             f"choose one of {DAMPING_STIFFNESS}")
+
+    @property
+    def normal(self) -> NormalLaw:
+        return split_model(self.name)[0]
+
+    @property
+    def nonbonded(self) -> tuple[NonBondedLaw, ...]:
+        return split_model(self.name)[1]
+
+    @property
+    def adhesion(self):
+        """True when the normal law is adhesive (JKR, DMT)."""
+        return self.normal.adhesive
+
+
+@pytree_dataclass
+class PairProperties:
+    """Reduced quantities of interacting pairs (arrays broadcast over pairs)."""
+
+    r_eff: jnp.ndarray
+    m_eff: jnp.ndarray
+    E_eff: jnp.ndarray
+    G_eff: jnp.ndarray
+    gamma: jnp.ndarray
+    restitution: jnp.ndarray
+    friction: jnp.ndarray
+    d_min: jnp.ndarray
+    d_max: jnp.ndarray
+
+
+@pytree_dataclass
+class PairForce:
+    force_i: jnp.ndarray  # (P, 3) [N] total force on i (on j: the negative)
+    history: jnp.ndarray  # (P, 3) [m] updated tangential spring
+    in_contact: jnp.ndarray  # (P,) bool, delta > 0
+    normal_force: jnp.ndarray  # (P,) [N] scalar F_n, positive = repulsive
+
+
+def elastic_normal_force(model: ForceModel, overlap, props: PairProperties):
+    """(F_el [N], contact radius a [m]) of the model's normal law for delta > 0; F_el = 0 where delta <= 0."""
+    f, a = model.normal.elastic(overlap, props)
+    return jnp.where(overlap > 0, f, 0.0), a
+
+
+def nonbonded_attraction(model: ForceModel, overlap, props):
+    """Sum of the model's non-bonded attractions [N] (>= 0, pulling the surfaces together)."""
+    return sum((law.attraction(overlap, props) for law in model.nonbonded), jnp.zeros_like(overlap))
+
+
+def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairProperties,
+               history, dt, attraction=True):
+    """Force on i from j for pairs with geometry ``geom``.
+
+    v_rel: velocity of j relative to i at the contact point [m/s], (P, 3).
+    history: tangential spring xi [m], (P, 3). ``attraction=False`` switches
+    adhesion and van der Waals off (the top plate).
+    """
+    delta = geom.overlap
+    n = geom.normal
+    in_contact = delta > 0
+    gamma = props.gamma if attraction else jnp.zeros_like(props.gamma)
+    props = dataclasses.replace(props, gamma=gamma)
+    f_el, a = elastic_normal_force(model, delta, props)
+    a_overlap = safe_sqrt(props.r_eff * delta)
+    a_damp = a if (model.damping_stiffness == "contact_radius" and model.adhesion) else a_overlap
+    eta_n = damping_coefficient(props.restitution, normal_stiffness(a_damp, props.E_eff), props.m_eff)
+    v_n = dot(v_rel, n)
+    f_n = jnp.where(in_contact, f_el - eta_n * v_n, 0.0)
+    if attraction:
+        f_n = f_n - nonbonded_attraction(model, delta, props)
+    # tangential
+    v_t = v_rel - v_n[..., None] * n
+    k_t = tangential_stiffness(a_overlap, props.G_eff)
+    eta_t = damping_coefficient(props.restitution, k_t, props.m_eff)
+    f_c = model.normal.pull_off(props)
+    limit = props.friction * jnp.abs(f_el + 2.0 * f_c)
+    f_t, history = tangential_force(history, v_t, n, k_t, eta_t, limit, in_contact, dt)
+    force_i = -f_n[..., None] * n + f_t
+    return PairForce(force_i=force_i, history=history, in_contact=in_contact, normal_force=f_n)
+
+
+def interaction_range(model: ForceModel, d_max):
+    """How far beyond touching two surfaces interact [m]: the largest reach of the non-bonded laws, else 0."""
+    return max((float(law.reach(d_max)) for law in model.nonbonded), default=0.0)

@@ -1,0 +1,434 @@
+"""Contact geometry of superquadrics: the midway-point method (Podlozhnyuk, Pirker & Kloss 2017).
+
+For a pair A, B (centres c_A, c_B = c_A + d, rotations R_A, R_B) we look for the
+midway point x where both inside-outside functions are equal and their gradients
+anti-parallel:
+
+    grad h_A(x) + lambda grad h_B(x) = 0,    h_A(x) - h_B(x) = 0,    lambda > 0,
+
+with h(X) = (f(X) + 1)^(1/n1) (see shapes/superquadric.py). Newton's method on
+these four equations (lengths scaled by the mean radius), warm-started from the
+pair's previous midway point, with a step limit and an iteration cap (a few
+iterations per step once warm: the solve goes on converging over the steps). The normal
+is n = grad h_A / |grad h_A| (from A towards B). The surface points of A and B on
+the line x + t n are found by 1-D Newton on h(x + t n) = 1; the overlap is
+t_A - t_B (> 0 in contact, < 0 apart, as needed for the van der Waals force),
+the contact point (or midway point when apart) is their mean.
+
+Tests before Newton: bounding spheres, then oriented bounding boxes (separating
+axes), both against the interaction range. A pair that fails to converge within its cap falls
+back to the least projection overlap over a few candidate normals (its current
+iterate's normal, the centre line, the body axes), which is finite for every input.
+
+Each pair also leaves a clearance: a lower bound of its surface gap (bounding spheres, boxes,
+or the midway point's level t* > 1). The force pass lowers it by how far the two bodies'
+surfaces can have moved since, and skips the solve while it exceeds the range.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem.device._batch import any_over
+from jaxdem.device.contact.geometry_sphere import ContactGeometry
+from jaxdem.device.quaternion import body_to_lab, lab_to_body, quaternion_to_matrix, tensor_body_to_lab
+from jaxdem.device.shapes.superquadric import inside_outside_derivatives, inside_outside_value_and_gradient, support_point
+from jaxdem.device.small_vectors import all_finite, dot, norm
+
+MAX_ITERATIONS = 30  # for a pair without a warm start
+MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on converging next step
+TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
+ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
+MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
+FIRST_STAGE_ITERATIONS = 3  # iterations for every pair; the pairs still unconverged go on compacted
+SURFACE_ITERATIONS = 3
+FAR = -1.0
+MIDWAY_STATE = 8  # per pair: midway point in A's body frame (3), lambda, d (3), clearance (see superquadric_pair)
+CLEARANCE_SAFETY = 0.99  # a positive gap bound is stored times this (the midway point is an iterate)
+
+
+_mv, _mtv = body_to_lab, lab_to_body  # entry by entry: fused elementwise work, no batched 3 x 3 dots
+
+
+# Around ``support_point`` (fractional powers, near-flat faces) the rotations stay dot products:
+# fused into one elementwise kernel with them, XLA CPU gave support points up to 0.4 % off the
+# surface for directions close to a face normal (eager evaluation and these agree to round-off).
+def _mv_dot(R, v):
+    return jnp.einsum("...ij,...j->...i", R, v)
+
+
+def _mtv_dot(R, v):
+    return jnp.einsum("...ji,...j->...i", R, v)
+
+
+def _hg(x, centre, R, shape, exponent=None):
+    """(h, grad h) at lab points x, the gradient in the lab frame (one evaluation of the powers)."""
+    h, g = inside_outside_value_and_gradient(_mtv(R, x - centre), shape, exponent)
+    return h, _mv(R, g)
+
+
+def obb_gap(d, R_A, half_A, R_B, half_B):
+    """Lower bound of the distance between two oriented boxes (centres 0 and d, rotations R_A,
+    R_B, half extents half_A, half_B) [same units as d]: the largest separation along the 15
+    axes of the separating-axis test (3 + 3 face normals, 9 edge cross products), <= 0 where
+    the boxes overlap. Along a unit axis u the separation is |d.u| - r_A(u) - r_B(u) with
+    r(u) = sum_k half_k |u . axis_k|; everything in A's frame with C = R_A^T R_B
+    (Gottschalk, Lin & Manocha 1996), scalar by scalar. A cross axis of nearly parallel
+    edges (|a_i x b_j| < 1e-6) is left out (the face axes cover that case)."""
+    C = [[sum(R_A[..., k, i] * R_B[..., k, j] for k in range(3)) for j in range(3)] for i in range(3)]
+    A = [[jnp.abs(c) for c in row] for row in C]
+    T = [sum(R_A[..., k, i] * d[..., k] for k in range(3)) for i in range(3)]
+    a = [half_A[..., i] for i in range(3)]
+    b = [half_B[..., j] for j in range(3)]
+    gap = None
+    for i in range(3):  # A's face normals
+        g = jnp.abs(T[i]) - a[i] - sum(b[j] * A[i][j] for j in range(3))
+        gap = g if gap is None else jnp.maximum(gap, g)
+    for j in range(3):  # B's face normals
+        g = jnp.abs(sum(T[i] * C[i][j] for i in range(3))) - sum(a[i] * A[i][j] for i in range(3)) - b[j]
+        gap = jnp.maximum(gap, g)
+    for i in range(3):  # edge cross products a_i x b_j
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            proj = T[i2] * C[i1][j] - T[i1] * C[i2][j]
+            r = a[i1] * A[i2][j] + a[i2] * A[i1][j] + b[j1] * A[i][j2] + b[j2] * A[i][j1]
+            norm = jnp.sqrt(jnp.maximum(1.0 - C[i][j] ** 2, 0.0))
+            ok = norm > 1e-6
+            gap = jnp.maximum(gap, jnp.where(ok, (jnp.abs(proj) - r) / jnp.where(ok, norm, 1.0), -jnp.inf))
+    return gap
+
+
+def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
+    """True where two oriented boxes (centres 0 and d) are not separated by more than margin
+    along any axis of the separating-axis test (``obb_gap`` <= margin)."""
+    return obb_gap(d, R_A, half_A, R_B, half_B) <= margin
+
+
+def _support_lower_bound(u, shape):
+    """Lower bound of the support extent e(u) = max over the body of X.u for a unit body-frame
+    direction u: the body holds its axis points (a, 0, 0), (0, b, 0), (0, 0, c) and the box of
+    corners (k a, k b, k c) on its surface, k = (2^(n1/n2) + 1)^(-1/n1) (n1, n2 >= 2: convex), so
+    e(u) >= max(a|u_x|, b|u_y|, c|u_z|, k (a|u_x| + b|u_y| + c|u_z|))."""
+    p = [shape[..., k] * jnp.abs(u[..., k]) for k in range(3)]
+    k = (2.0 ** (shape[..., 3] / shape[..., 4]) + 1.0) ** (-1.0 / shape[..., 3])
+    return jnp.maximum(jnp.maximum(jnp.maximum(p[0], p[1]), p[2]), k * (p[0] + p[1] + p[2]))
+
+
+def midway_gap_bound(t_star, n, R_A, shape_A, R_B, shape_B):
+    """Lower bound of the distance between two separated bodies from their midway point [units
+    of the shapes]: with h of degree one, {h_A <= t*} is body A scaled by t* about its centre,
+    and the plane through the midway point with normal n separates the two scaled bodies, so
+    the gap is at least (t* - 1) (e_A(n) + e_B(-n)) >= (t* - 1) (lower bounds of e). Valid where
+    the midway equations hold and t* > 1 (else returns -inf)."""
+    e = _support_lower_bound(_mtv(R_A, n), shape_A) + _support_lower_bound(_mtv(R_B, n), shape_B)
+    return jnp.where(t_star > 1.0, (t_star - 1.0) * e, -jnp.inf)
+
+
+def _projected_overlap(u, d, R_A, shape_A, R_B, shape_B):
+    """Overlap of the two bodies' projections on the unit lab direction u (A towards B) [m]:
+    s(u) = e_A(u) + e_B(-u) - d.u with the support extents e; also the support points of A
+    and of B (relative to A's centre). For convex bodies s(u) >= the penetration depth."""
+    p_A = _mv_dot(R_A, support_point(_mtv_dot(R_A, u), shape_A))
+    p_B = d + _mv_dot(R_B, support_point(_mtv_dot(R_B, -u), shape_B))
+    return dot(p_A - p_B, u), p_A, p_B
+
+
+def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
+    """Overlap, normal and contact point of a pair whose midway solve did not converge
+    (finite for every input).
+
+    The least projection overlap s(u) (``_projected_overlap``) over a few candidate normals:
+    the unconverged iterate's normal n_guess, the centre line and the three body axes of
+    each particle, each turned towards B. s(u) bounds the penetration depth from above and
+    is exact along the true contact normal, so the least candidate is a close estimate for a
+    face contact (a body axis) and near convergence (n_guess); the centre line alone can be
+    several times the true overlap (a cube seen along a diagonal). The contact point is the
+    midpoint of the two support points.
+    """
+    dist = norm(d)
+    centre_line = d / jnp.maximum(dist, 1e-300)[..., None]
+    good_guess = all_finite(n_guess) & (norm(n_guess) > 0.5)
+    candidates = [jnp.where(good_guess[..., None], n_guess, centre_line), centre_line]
+    candidates += [R[..., :, k] for R in (R_A, R_B) for k in range(3)]
+    best = None
+    for u in candidates:
+        u = u * jnp.where(dot(u, d) < 0, -1.0, 1.0)[..., None]
+        s, p_A, p_B = _projected_overlap(u, d, R_A, shape_A, R_B, shape_B)
+        if best is None:
+            best = (s, u, 0.5 * (p_A + p_B))
+        else:
+            take = s < best[0]
+            best = (jnp.where(take, s, best[0]), jnp.where(take[..., None], u, best[1]),
+                    jnp.where(take[..., None], 0.5 * (p_A + p_B), best[2]))
+    return best
+
+
+def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
+    """t with h(x + t n) = 1 by 1-D Newton from t0."""
+    def body(_, t):
+        h, g = _hg(x + t[..., None] * n, centre, R, shape, exponent)
+        slope = dot(g, n)
+        slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
+        return t - (h - 1.0) / slope
+    return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
+
+
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the entries of a symmetric 3 x 3 matrix
+
+
+def _derivatives(x, centre, R, shape, exponent=None):
+    """(h, grad h, Hessian of h) at lab points x, the last two in the lab frame; the (symmetric)
+    Hessian as a dict {(r, c): (...,) array} of its entries with r <= c. (R H R^T is formed whole:
+    written as the six entries, XLA CPU fused it with the step's solve into slower code.)"""
+    h, g, H = inside_outside_derivatives(_mtv(R, x - centre), shape, exponent)
+    H = tensor_body_to_lab(R, H)
+    return h, _mv(R, g), {(r, c): H[..., r, c] for r, c in _UPPER}
+
+
+def _equations(hA, gA, hB, gB, lam):
+    """Midway-point equations r1 = g_A + lambda g_B, r2 = h_A - h_B and the scaled residual norm."""
+    r1 = gA + lam[..., None] * gB
+    r2 = hA - hB
+    return r1, r2, jnp.sqrt(dot(r1, r1) / jnp.maximum(dot(gA, gA), 1e-300) + r2**2)
+
+
+def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
+    """Midway-point equations g_A + lambda g_B = 0, h_A = h_B at x: (h_A, g_A, h_B, g_B, scaled residual norm)."""
+    hA, gA = _hg(x, jnp.zeros_like(dB), R_A, sA, exponent)
+    hB, gB = _hg(x, dB, R_B, sB, exponent)
+    return hA, gA, hB, gB, _equations(hA, gA, hB, gB, lam)[2]
+
+
+def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
+    """(dx, dlambda) of one Newton step on the midway equations: the bordered system
+
+        [H + eps I   g_B] [dx]        [r1]
+        [c^T         eps] [dlambda] = -[r2],    H = H_A + lambda H_B (symmetric), c = g_A - g_B,
+
+    for a batch, entry by entry (H a dict of upper entries, vectors (..., 3)). H alone is singular
+    when the midway point lies on the centre line (h has degree one: H_A X_A = 0), so the second row
+    times mu c (mu = 1 / |c|^2) is added to the first: H' = H + eps I + mu c c^T is then invertible
+    (c . X_A ~ h_A > 0) and H' dx = -(r1 + mu r2 c) - dlambda (g_B + mu eps c). Solved with the
+    adjugate of H' (cofactors, no pivoting), then dlambda from the second row. Same solution as the
+    4 x 4 system; several times cheaper than eliminating it with pivoting."""
+    cc = dot(c, c)
+    mu = 1.0 / jnp.maximum(cc, 1e-300)
+    Hp = {(r, k): H[r, k] + mu * c[..., r] * c[..., k] + (eps if r == k else 0.0) for r, k in _UPPER}
+    a, b, e, d, f, q = (Hp[rk] for rk in _UPPER)  # [[a, b, e], [b, d, f], [e, f, q]]
+    adj = {(0, 0): d * q - f * f, (0, 1): e * f - b * q, (0, 2): b * f - e * d,
+           (1, 1): a * q - e * e, (1, 2): b * e - a * f, (2, 2): a * d - b * b}
+    det = a * adj[0, 0] + b * adj[0, 1] + e * adj[0, 2]
+
+    def adj_times(v):
+        return [sum(adj[min(r, k), max(r, k)] * v[..., k] for k in range(3)) for r in range(3)]
+
+    U = adj_times(r1 + (mu * r2)[..., None] * c)  # det H'^-1 (r1 + mu r2 c)
+    W = adj_times(g_B + (mu * eps)[..., None] * c)  # det H'^-1 (g_B + mu eps c)
+    cU = sum(c[..., r] * U[r] for r in range(3))
+    cW = sum(c[..., r] * W[r] for r in range(3))
+    # second row: c . dx + eps dlambda = -r2 with dx = -(U + dlambda W) / det
+    den = eps * det - cW
+    dl = (cU - r2 * det) / jnp.where(jnp.abs(den) > 1e-300, den, 1e-300)
+    det = jnp.where(jnp.abs(det) > 1e-300, det, 1e-300)
+    dx = jnp.stack([-(U[r] + dl * W[r]) / det for r in range(3)], -1)
+    return dx, dl
+
+
+def _lambda_start(gA, gB):
+    """lambda = |g_A| / |g_B|: the multiplier that balances the two gradients' lengths (a cold start)."""
+    return norm(gA) / jnp.maximum(norm(gB), 1e-300)
+
+
+def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
+    """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
+    midway-point equations, with a step limit; returns (x, lambda, iterations). A pair with
+    lambda <= 0 (no warm start) starts from ``_lambda_start`` at x."""
+    R_A, R_B, sA, sB, dB = geometry
+    zero = jnp.zeros_like(dB)
+
+    def cond(c):
+        _, _, it, done, _ = c
+        return (it < n_iterations) & jnp.any(~done)
+
+    def body(c):
+        x, lam, it, done, iters = c
+        hA, gA, HA = _derivatives(x, zero, R_A, sA, exponent)
+        hB, gB, HB = _derivatives(x, dB, R_B, sB, exponent)
+        lam = jnp.where(lam > 0, lam, _lambda_start(gA, gB))
+        r1, r2, err = _equations(hA, gA, hB, gB, lam)
+        now = done | (err < TOLERANCE) | ~active | (iters >= cap)
+        # Jacobian in (x, lambda): [[H_A + lambda H_B, g_B], [g_A - g_B, 0]] (+1e-14 on the diagonal)
+        dx, dl = _newton_step({rc: HA[rc] + lam * HB[rc] for rc in _UPPER}, gB, gA - gB, r1, r2)
+        size = norm(dx)
+        scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
+        ok = all_finite(dx) & jnp.isfinite(dl) & ~now
+        x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
+        lam_new = lam + scale * dl
+        lam_new = jnp.where(lam_new > 0, lam_new, 0.5 * lam)
+        lam_new = jnp.where(ok, lam_new, lam)
+        return x_new, lam_new, it + 1, now, iters + (~now).astype(jnp.int32)
+
+    init = (x, lam, jnp.asarray(0), ~active | (iters >= cap), iters)
+    x, lam, _, _, iters = jax.lax.while_loop(cond, body, init)
+    return x, lam, iters
+
+
+def _on_flagged(flag, sizes, compute, full, batch_axis=None, everywhere=None):
+    """``full`` (a tuple of (P, ...) arrays) with ``compute(k, real)`` put in at the flagged entries.
+
+    The flagged entries are compacted into the smallest buffer of ``sizes`` (increasing) that
+    holds them (k: their indices, padded with 0; real: the buffer slots that hold one); nothing is
+    computed when none is flagged. When more are flagged than the largest buffer holds:
+    ``everywhere()`` if given, else the largest buffer (the entries beyond it keep ``full``).
+    In an ensemble the branch follows the member with the most flagged entries.
+    """
+    p = flag.shape[0]
+
+    def compacted(size):
+        def run():
+            sel = jnp.nonzero(flag, size=size, fill_value=p)[0]
+            part = compute(jnp.where(sel < p, sel, 0), sel < p)
+            return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(full, part))
+        return run
+
+    branches = [lambda: full] + [compacted(size) for size in sizes] + ([everywhere] if everywhere else [])
+    count = any_over(jnp.sum(flag), batch_axis)
+    branch = (count > 0).astype(jnp.int32) + sum((count > size).astype(jnp.int32) for size in sizes)
+    return jax.lax.switch(jnp.minimum(branch, len(branches) - 1), branches)
+
+
+def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
+    """(overlap, normal, contact point) of ``_support_fallback`` where ``need``, else the midway values.
+
+    Rare: nothing is computed when no pair needs it; a few pairs (up to 16, else up to 1/32 of
+    them) are compacted first, since the fallback costs about as much as the midway solve of all pairs.
+    In an ensemble the branch follows the member with the most such pairs.
+    """
+    def everywhere():
+        fb = _support_fallback(d, R_A, shape_A, R_B, shape_B, midway_geometry[1])
+        return tuple(jnp.where(need.reshape(need.shape + (1,) * (f.ndim - need.ndim)), f, m)
+                     for f, m in zip(fb, midway_geometry))
+
+    if d.ndim != 2 or d.shape[0] < 64:
+        return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: midway_geometry)
+
+    def compute(k, _):
+        return _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
+
+    return _on_flagged(need, (16, max(16, d.shape[0] // 32)), compute, midway_geometry, batch_axis, everywhere)
+
+
+def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
+                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, batch_axis=None,
+                      staged=False, exponent=None):
+    """Geometry of pairs of superquadrics.
+
+    d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
+    (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
+    contact [m] (D_max with vdW); warm: (P, MIDWAY_STATE) previous midway point relative to A in
+    A's body frame [m], lambda (<= 0: no warm start), the d it was found for, and a clearance
+    (read by the caller, see ``compute_forces``);
+    mask: pairs to consider (others FAR). max_iterations(_warm): Newton iterations allowed
+    this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
+    the next call's warm start and uses the support fallback meanwhile.
+    batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
+    staged: run FIRST_STAGE_ITERATIONS on all pairs, then go on only with the unconverged
+    ones compacted into a buffer of 1/32 of the pairs (1/16 or 1/4 when more are left; those
+    beyond it keep their progress for the next call); for the time step, where nearly all pairs are warm.
+    exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
+    integer-power fast path of the shape function, shapes/superquadric.py).
+    Returns (ContactGeometry, new warm (P, MIDWAY_STATE), converged (P,), iterations (P,)); the
+    new warm state's last column is a lower bound of the pair's surface gap [m] (the largest of
+    the bounding spheres' gap, the boxes' ``obb_gap`` and ``midway_gap_bound``, times
+    CLEARANCE_SAFETY when positive; <= 0 for pairs in contact or unresolved).
+    """
+    R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
+    dist = norm(d)
+    sphere_gap = dist - bound_A - bound_B  # the bounding spheres' gap: a lower bound of the bodies' gap
+    box_gap = obb_gap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3])
+    near = (sphere_gap < reach) & (box_gap <= reach)
+    if mask is not None:
+        near = near & mask
+    L = 0.5 * (bound_A + bound_B)  # length scale
+    sA = shape_A.at[..., :3].divide(L[..., None])
+    sB = shape_B.at[..., :3].divide(L[..., None])
+    dB = d / L[..., None]
+    zero = jnp.zeros_like(dB)
+
+    # start: previous midway point, else the point dividing the centre line by the bounding radii
+    # warm start: the previous midway point, carried in A's body frame (so it turns with A)
+    # and moved by half the change of the centre-to-centre vector since then
+    has_warm = warm[..., 3] > 0
+    x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
+    x_prev = (_mv(R_A, warm[..., :3]) + 0.5 * (d - warm[..., 4:7])) / L[..., None]
+    x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
+    lam0 = jnp.where(has_warm, warm[..., 3], 0.0)  # cold: set in the first Newton iteration
+    cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
+    n_max = max(max_iterations, max_iterations_warm)
+    geometry = (R_A, R_B, sA, sB, dB)
+    x, lam, iters = x0, lam0, jnp.zeros(dist.shape, jnp.int32)
+    if staged and d.ndim == 2 and d.shape[0] >= 64 and n_max > FIRST_STAGE_ITERATIONS:
+        # stage 1: every pair, a few iterations; stage 2: the pairs still unconverged, compacted
+        # (the few cold or hard pairs no longer make every pair iterate)
+        x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
+                                FIRST_STAGE_ITERATIONS, exponent)
+        residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
+        left = near & (residual[-1] >= TOLERANCE) & (iters < cap)
+        p = d.shape[0]
+
+        def go_on(k, real):
+            sub = jax.tree.map(lambda a: a[k], geometry)
+            xk, lk, ik = _newton(x[k], lam[k], iters[k], sub, left[k] & real, cap[k], n_max - FIRST_STAGE_ITERATIONS,
+                                 exponent)
+            return (xk, lk, ik) + _residual(xk, lk, *sub, exponent)
+
+        # a buffer of 1/32 of the pairs in the usual step (a handful left; 1/16 or 1/4 after many
+        # new pairs); those beyond it keep their progress for the next call
+        sizes = tuple(max(16, p // m) for m in (32, 16, 4))
+        x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, sizes, go_on, (x, lam, iters) + residual, batch_axis)
+    else:
+        x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
+        hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
+    converged = (err < ACCEPT) & all_finite(x) & (lam > 0)
+
+    n = gA / jnp.maximum(norm(gA), 1e-300)[..., None]
+    t0A = (1.0 - hA) / dot(gA, n)
+    t0B = (1.0 - hB) / jnp.minimum(dot(gB, n), -1e-12)
+    tA = _surface_parameter(x, n, zero, R_A, sA, t0A, exponent)
+    tB = _surface_parameter(x, n, dB, R_B, sB, t0B, exponent)
+    overlap = (tA - tB) * L
+    contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
+    good = converged & jnp.isfinite(overlap) & all_finite(contact_point)
+
+    fb_overlap, fb_n, fb_x = _fallback_where_needed(~good & near, d, R_A, shape_A, R_B, shape_B,
+                                                     (overlap, n, contact_point), batch_axis)
+    overlap = jnp.where(good, overlap, fb_overlap)
+    n = jnp.where(good[..., None], n, fb_n)
+    contact_point = jnp.where(good[..., None], contact_point, fb_x)
+    overlap = jnp.where(near, overlap, FAR)
+    n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
+    contact_point = jnp.where(near[..., None], contact_point, 0.0)
+    keep = near & all_finite(x) & (lam > 0) & (err < 1.0)  # worth continuing next step
+    mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
+    clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
+    clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
+    new_warm = jnp.concatenate([_mtv(R_A, x * L[..., None]), jnp.where(keep, lam, 0.0)[..., None], d,
+                                jax.lax.stop_gradient(clearance)[..., None]], -1)
+    geom = ContactGeometry(overlap=overlap, normal=n, arm_i=contact_point, arm_j=contact_point - d)
+    return geom, new_warm, good | ~near, iters
+
+
+def superquadric_plate(position, q, shape, z_plate, facing_up):
+    """A superquadric against a horizontal plate, in closed form (the deepest point).
+
+    facing_up=True: bottom plate (normal (0, 0, -1)); False: top plate ((0, 0, +1)).
+    """
+    R = quaternion_to_matrix(q)
+    nz = -1.0 if facing_up else 1.0
+    n_lab = jnp.zeros(position.shape).at[..., 2].set(nz)
+    tip = _mv_dot(R, support_point(_mtv_dot(R, n_lab), shape))  # farthest surface point towards the plate
+    z_tip = position[..., 2] + tip[..., 2]
+    overlap = (z_plate - z_tip) if facing_up else (z_tip - z_plate)
+    arm = tip - (0.5 * overlap)[..., None] * n_lab
+    return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))

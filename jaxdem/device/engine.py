@@ -1,0 +1,300 @@
+"""build(spec) -> Engine: the compiled step of one case's settings, as plain functions (jax-md style).
+
+An ``Engine`` is frozen: its settings (domain, force model, reach, capacities' margin, shape
+path, batch size) are fixed when it is built and it holds no state of its own. Its functions
+take and return ``SimState``:
+
+    engine = build(spec)                           # or make_engine(domain, model, ...)
+    state = engine.initial_state(particles, params)   # neighbour list allocated, forces at t = 0
+    state, regrowths = advance(engine, [state], params, n_steps)   # one chunk, overflow recovered
+
+``engine.run_chunk(state, params, n)`` is the jitted ``lax.scan`` of ``engine.step`` (over the
+member axis when ``batch_size > 1``: ``jax.vmap`` with the neighbour rebuild decision shared).
+A neighbour overflow is recovered by ``advance``: larger capacities at the chunk's start, the
+chunk redone (so the result is that of a run with ample capacity); a non-finite value or an
+excessive overlap raises ``SimulationFailure`` naming the step and the particle, with the last
+good state kept for a checkpoint.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem.device._pytree import replace
+from jaxdem.device.contact.force_model import ForceModel, interaction_range
+from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE
+from jaxdem.device.domain import Domain
+from jaxdem.device.forces import Params, compute_forces
+from jaxdem.device.neighbors import NeighborFns, NeighborList, neighbor_list, remap_pair_history
+from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
+
+AXIS = "ensemble"  # the member axis of a batched engine
+MAX_REGROWTHS = 20  # capacity regrowths of one chunk before giving up
+
+
+class SimulationFailure(RuntimeError):
+    """A run that blew up: ``step``, ``particle``, ``reason`` and the last good ``state``
+    (``member``: its index in a batch)."""
+
+    def __init__(self, reason, step, particle, state, checkpoint=None, member=0):
+        self.reason, self.step, self.particle, self.state, self.checkpoint = reason, step, particle, state, checkpoint
+        self.member = member
+        where = f"; last good state written to {checkpoint}" if checkpoint else ""
+        super().__init__(f"simulation stopped at step {step}: {reason} (particle {particle}){where}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Engine:
+    """The compiled functions of one set of settings (see the module docstring); no state.
+
+    cutoff = 2 max_radius + reach (the force model's range beyond contact) [m]; skin: Verlet skin [m];
+    max_overlap_fraction: a contact overlap beyond this fraction of the smaller radius stops the run;
+    superquadric: any non-sphere particles; shape_exponent: n when every superquadric has
+    n1 = n2 = n, an even integer (the integer-power path of the midway solve, about 2x faster).
+    """
+
+    domain: Domain
+    model: ForceModel
+    max_radius: float
+    d_max: float
+    skin: float
+    max_overlap_fraction: float
+    capacity_factor: float
+    superquadric: bool
+    shape_exponent: int | None
+    batch_size: int
+    reach: float
+    cutoff: float
+    neighbor_fns: NeighborFns
+    step: Callable  # (SimState, Params) -> SimState, pure; batch axis AXIS when batch_size > 1
+    run_chunk: Callable  # jitted (state, params, n_steps [static]) -> state; vmapped when batch_size > 1
+    _build: Callable
+    _forces: Callable
+    member_sharding: object = None  # NamedSharding of the member axis over devices (None: one device)
+
+    # -- state ---------------------------------------------------------------------------------
+    def initial_state(self, particles, params: Params, pair_capacity=None, cell_capacity=None,
+                      near_capacity=None) -> SimState:
+        """One member's state at t = 0: the neighbour list allocated, the forces evaluated.
+
+        pair_capacity, cell_capacity, near_capacity (superquadric midway-solve buffer): fixed
+        capacities instead of measured ones (too small ones overflow and are grown by ``advance``).
+        """
+        self.check_shapes(particles)
+        nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
+                                          capacity=pair_capacity, cell_capacity=cell_capacity)
+        n = particles.position.shape[0]
+        sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
+                       midway=jnp.zeros((nbrs.capacity, MIDWAY_STATE)), newton_iterations=jnp.asarray(0),
+                       newton_failures=jnp.asarray(0), newton_pairs=jnp.asarray(0), near_pairs=jnp.asarray(0),
+                       wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
+                       contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
+                       max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
+                       failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
+        while bool(sim.neighbors.did_overflow):  # forces must never see a truncated list
+            sim = self.reallocate(sim, grow_near=False)
+        sim = self.refresh_forces(sim, params)
+        if self.superquadric:
+            # the first evaluation solves every pair in range and leaves each its gap bound; a second
+            # one counts the pairs not retired by it, which sizes the midway-solve buffer
+            sim = self.refresh_forces(sim, params)
+            q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
+            q = q if near_capacity is None else max(q, int(near_capacity))
+            sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
+        return sim
+
+    def check_shapes(self, particles):
+        """ValueError unless the particles fit the compiled shape settings (superquadric, shape_exponent)."""
+        shape_id = np.asarray(particles.shape_id)
+        if shape_id.any() and not self.superquadric:
+            raise ValueError("an engine built with superquadric=False got superquadric particles; "
+                             "build it with superquadric=True")
+        if self.shape_exponent is not None and shape_id.any():
+            n12 = np.asarray(particles.shape)[shape_id != 0, 3:]
+            bad = np.nonzero(np.any(n12 != self.shape_exponent, axis=1))[0]
+            if bad.size:
+                raise ValueError(f"an engine built with shape_exponent={self.shape_exponent} needs n1 = n2 = "
+                                 f"{self.shape_exponent} for every superquadric; one has (n1, n2) = "
+                                 f"{tuple(float(v) for v in n12[bad[0]])}: use shape_exponent=None for mixed shapes")
+
+    def refresh_forces(self, sim: SimState, params: Params) -> SimState:
+        """Forces and torques recomputed at the current state, the springs not advanced."""
+        nb = sim.neighbors
+        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.midway, params)
+        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), midway=fr.midway,
+                       near_pairs=fr.near_pairs,
+                       contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
+
+    def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
+        """A new neighbour list with larger capacities at the current positions; history carried over.
+
+        grow_list / grow_near: multiply the pair-list and cell capacities / the superquadric buffer
+        by ``grow`` (grow what overflowed: every slot costs work on every step); each is also at
+        least what the current positions need. at_least: (pair, cell, force-buffer) capacities not
+        to go below (a batch's members share one set).
+        """
+        old: NeighborList = sim.neighbors
+        p = sim.particles
+        fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
+        list_grow = grow if grow_list else 1.0
+        near_grow = grow if grow_near else 1.0
+        m = max(fresh.capacity, int(math.ceil(old.capacity * list_grow)), at_least[0])
+        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * list_grow)), at_least[1])
+        pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
+        near = 0 if not old.near_capacity else max(int(math.ceil(old.near_capacity * near_grow)),
+                                                    int(math.ceil(int(sim.near_pairs) * 1.25)) + 16, at_least[2])
+        nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
+                            did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
+                            near_capacity=near)
+        tang = remap_pair_history(old, nbrs, sim.tangential)
+        mid = remap_pair_history(old, nbrs, sim.midway)
+        return replace(sim, neighbors=nbrs, tangential=tang, midway=mid, status=jnp.asarray(STATUS_OK, jnp.int32),
+                       failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
+
+    def advance(self, sim: SimState, params: Params, n_steps: int) -> SimState:
+        """One member ``n_steps`` later in one chunk, overflow recovered (``advance`` for batches)."""
+        if self.batch_size != 1:
+            raise ValueError(f"Engine.advance runs one member; this engine is built for {self.batch_size}: "
+                             "use jaxdem.device.engine.advance(engine, states, stacked_params, n_steps)")
+        return advance(self, [sim], params, n_steps)[0][0]
+
+
+def member_devices(batch_size: int, devices=None):
+    """The devices a batch of ``batch_size`` members is spread over: ``devices`` (an int: the first
+    that many local devices; None: all local devices), at most one device per member."""
+    local = jax.local_devices()
+    if devices is None:
+        chosen = local
+    elif isinstance(devices, int):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices = {devices} is not allowed: this process has {len(local)} local "
+                             f"device(s) ({local[0].platform}); give 1 to {len(local)}")
+        chosen = local[:devices]
+    else:
+        chosen = list(devices)
+    return chosen[:max(1, batch_size)]
+
+
+def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: float, skin: float,
+                max_overlap_fraction: float = 0.5, capacity_factor: float = 1.25, superquadric: bool = False,
+                shape_exponent: int | None = None, batch_size: int = 1, devices=None) -> Engine:
+    """An Engine for these settings. max_radius: the largest bounding radius [m]; d_max: the
+    van der Waals cut-off [m] (the reach of the force model's non-bonded laws); batch_size: members
+    advanced together (B > 1: the step vmapped over AXIS). devices (B > 1): a list of devices to
+    spread the member axis over (a 1-D mesh, members split evenly; B must be a multiple of their
+    number); None or one device: all members on the default device."""
+    reach = interaction_range(model, d_max)
+    cutoff = 2.0 * max_radius + reach
+    nfns = neighbor_list(domain, cutoff, skin)
+    axis = AXIS if batch_size > 1 else None
+    step = make_step(domain, model, nfns, max_overlap_fraction, superquadric=superquadric, reach=reach,
+                     batch_axis=axis, shape_exponent=shape_exponent)
+    if batch_size > 1:
+        chunk = jax.jit(lambda s, prm, n: jax.vmap(lambda a, b: run_chunk(step, a, b, n), axis_name=AXIS)(s, prm),
+                        static_argnums=2)
+    else:
+        chunk = jax.jit(lambda s, prm, n: run_chunk(step, s, prm, n), static_argnums=2)
+    forces = jax.jit(lambda p, pi, pj, t, wt, mid, prm: compute_forces(
+        domain, model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), midway=mid, superquadric=superquadric,
+        reach=reach, staged=False, shape_exponent=shape_exponent))  # all listed pairs: measures the near count
+    sharding = None
+    if batch_size > 1 and devices is not None and len(devices) > 1:
+        if batch_size % len(devices):
+            raise ValueError(f"batch_size = {batch_size} members do not split evenly over {len(devices)} devices "
+                             "(pad the batch: the driver does)")
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+        sharding = NamedSharding(Mesh(np.asarray(devices), ("members",)), PartitionSpec("members"))
+    return Engine(domain=domain, model=model, max_radius=max_radius, d_max=d_max, skin=skin,
+                  max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor,
+                  superquadric=superquadric, shape_exponent=shape_exponent, batch_size=batch_size, reach=reach,
+                  cutoff=cutoff, neighbor_fns=nfns, step=step, run_chunk=chunk,
+                  _build=jax.jit(nfns.build, static_argnums=(2, 3)), _forces=forces, member_sharding=sharding)
+
+
+def shape_exponent_of(spec):
+    """n when the case's superquadric has n1 = n2 = n, an even integer (the fast path), else None."""
+    p = spec["particles"]
+    if p["shape"] != "superquadric" or p["n1"] != p["n2"] or p["n1"] != int(p["n1"]) or int(p["n1"]) % 2:
+        return None
+    return int(p["n1"])
+
+
+def domain_of(spec) -> Domain:
+    d = spec["domain"]
+    return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"])
+
+
+def build(spec, batch_size: int = 1, devices=None) -> Engine:
+    """The Engine of a validated case (``config.load_case``) for ``batch_size`` members (spread over
+    ``devices``, a list, when B > 1; see ``make_engine``)."""
+    fm = spec["force_model"]
+    return make_engine(domain_of(spec), ForceModel(fm["model"], fm["damping_stiffness"]),
+                       max_radius=spec.resolved.bounding_radius, d_max=spec["material"]["d_max"],
+                       skin=spec["neighbors"]["skin"] * spec.resolved.radius,
+                       max_overlap_fraction=spec["run"]["max_overlap_fraction"],
+                       capacity_factor=spec["neighbors"]["capacity_factor"],
+                       superquadric=spec["particles"]["shape"] == "superquadric",
+                       shape_exponent=shape_exponent_of(spec), batch_size=batch_size, devices=devices)
+
+
+# -- the one regrowth loop ----------------------------------------------------------------------
+def stack(trees, sharding=None):
+    """Member pytrees stacked on a new leading axis; with ``sharding`` the axis is placed over its
+    devices (assembled on the host: the members may live on different devices)."""
+    if sharding is None:
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+    return jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees), sharding)
+
+
+def unstack(tree, n, sharding=None):
+    if sharding is None:
+        return [jax.tree.map(lambda x, k=k: x[k], tree) for k in range(n)]
+    host = jax.tree.map(np.asarray, tree)  # members back on the default device, as single runs have them
+    return [jax.tree.map(lambda x, k=k: jnp.asarray(x[k]), host) for k in range(n)]
+
+
+def _capacities(s):
+    nb = s.neighbors
+    return nb.capacity, nb.cell_capacity, nb.near_capacity
+
+
+def equalise(engine: Engine, states):
+    """Every member given the largest member's neighbour capacities (a rebuild at its current state)."""
+    for _ in range(4):
+        caps = tuple(max(c) for c in zip(*(_capacities(s) for s in states)))
+        if all(_capacities(s) == caps for s in states):
+            return states
+        states = [s if _capacities(s) == caps else engine.reallocate(s, grow=1.0, at_least=caps) for s in states]
+    raise RuntimeError("batch members did not settle on common neighbour capacities")
+
+
+def advance(engine: Engine, states, params, n_steps: int):
+    """(the ``engine.batch_size`` member states ``n_steps`` later, regrowths done): one chunk, the
+    capacities regrown and the chunk redone until no member overflows. ``params``: one Params
+    (B = 1) or the members' stacked. Raises ``SimulationFailure`` with the failed member's index."""
+    b = engine.batch_size
+    if len(states) != b:
+        raise ValueError(f"advance: {len(states)} states for an engine built for {b} members")
+    regrowths = 0
+    for _ in range(MAX_REGROWTHS):
+        packed = states[0] if b == 1 else stack(equalise(engine, states), engine.member_sharding)
+        out = engine.run_chunk(packed, params, int(n_steps))
+        status = np.atleast_1d(np.asarray(out.status))
+        raw = [out] if b == 1 else unstack(out, b, engine.member_sharding)
+        if np.all(status == STATUS_OK):
+            return raw, regrowths
+        bad = np.nonzero((status != STATUS_OK) & (status != STATUS_NEIGHBOR_OVERFLOW))[0]
+        if len(bad):
+            m = int(bad[0])
+            raise SimulationFailure(STATUS_TEXT[int(status[m])], int(raw[m].failed_step), int(raw[m].failed_particle),
+                                    states[m], member=m)
+        full = np.atleast_1d(np.asarray(out.neighbors.did_overflow))
+        states = [engine.reallocate(s, grow_list=bool(f), grow_near=not f) if st == STATUS_NEIGHBOR_OVERFLOW
+                  else s for s, st, f in zip(states, status, full)]
+        regrowths += 1
+    raise RuntimeError(f"neighbour lists kept overflowing after {MAX_REGROWTHS} reallocations")

@@ -1,0 +1,230 @@
+"""Total force and torque on every particle: pairs (half neighbour list), plates, gravity.
+
+Pairs come from the compacted half list (i < j, each pair once). Each pair's
+force and torques are computed once and scattered onto i and j with one
+segment sum, so the momentum balance is exact pair by pair.
+
+Mixing rules for unlike materials: E*, G* as in materials.py; e and mu_s the
+arithmetic mean, gamma the geometric mean, D_min, D_max the arithmetic mean.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem.device._pytree import pytree_dataclass
+from jaxdem.device.contact.force_model import ForceModel, PairProperties, pair_force
+from jaxdem.device.contact.geometry_sphere import ContactGeometry, sphere_plate, sphere_sphere
+from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair, superquadric_plate
+from jaxdem.device.domain import Domain
+from jaxdem.device.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
+                              effective_youngs_modulus)
+from jaxdem.device.small_vectors import norm
+
+FAR = -1.0  # overlap [m] given to empty neighbour slots: far outside every range
+NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
+# near-contact cube pairs converge within 12, tests)
+
+
+@pytree_dataclass
+class Params:
+    """Everything differentiable a step needs."""
+
+    material: Material  # each field an array over material ids, shape (K,)
+    wall: Material  # the plates' material (scalars)
+    gravity: jnp.ndarray  # (3,) [m/s^2]
+    dt: jnp.ndarray  # () [s]
+
+
+@pytree_dataclass
+class ForceResult:
+    force: jnp.ndarray  # (N, 3)
+    torque: jnp.ndarray  # (N, 3)
+    tangential: jnp.ndarray  # (P, 3)
+    wall_tangential: jnp.ndarray  # (N, 2, 3)
+    contacts: jnp.ndarray  # () number of pair contacts (delta > 0)
+    wall_contacts: jnp.ndarray  # ()
+    max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
+    max_overlap_particle: jnp.ndarray  # () a particle of that contact
+    midway: jnp.ndarray  # (P, 8) superquadric midway-point warm starts and clearances (see geometry_superquadric)
+    newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
+    newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
+    newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
+    near_pairs: jnp.ndarray  # () pairs in the superquadric force buffer (bounding spheres in range, not retired)
+    near_overflow: jnp.ndarray  # () bool, more of them than near_capacity
+
+
+def _pair_properties(a: Material, b: Material, r_i, r_j, m_i, m_j):
+    """Reduced properties of partners i and j with materials ``a`` and ``b`` (fields broadcast over pairs).
+
+    A plate is a partner like any other, with r_j = m_j = inf (then R* = r_i, m* = m_i).
+    """
+    return PairProperties(
+        r_eff=effective_radius(r_i, r_j), m_eff=effective_mass(m_i, m_j),
+        E_eff=effective_youngs_modulus(a.youngs_modulus, a.poisson_ratio, b.youngs_modulus, b.poisson_ratio),
+        G_eff=effective_shear_modulus(a.youngs_modulus, a.poisson_ratio, b.youngs_modulus, b.poisson_ratio),
+        gamma=jnp.sqrt(a.surface_energy * b.surface_energy), restitution=0.5 * (a.restitution + b.restitution),
+        friction=0.5 * (a.friction + b.friction), d_min=0.5 * (a.d_min + b.d_min), d_max=0.5 * (a.d_max + b.d_max))
+
+
+def _material_of(table: Material, material_id) -> Material:
+    """Each particle's (or pair end's) material from the table over material ids."""
+    return jax.tree.map(lambda x: x[material_id], table)
+
+
+def _velocity_at(v, omega, arm):
+    return v + jnp.cross(omega, arm)
+
+
+def _select(mask, a: ContactGeometry, b: ContactGeometry) -> ContactGeometry:
+    m = mask[..., None]
+    return ContactGeometry(overlap=jnp.where(mask, a.overlap, b.overlap), normal=jnp.where(m, a.normal, b.normal),
+                           arm_i=jnp.where(m, a.arm_i, b.arm_i), arm_j=jnp.where(m, a.arm_j, b.arm_j))
+
+
+def _superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
+                        shape_exponent):
+    """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
+
+    A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
+    spheres, its stored clearance (a lower bound of the gap, ``superquadric_pair``) less both
+    bodies' ``motion`` does not exceed ``reach`` (else it is retired: certainly out of range).
+    Returns (slot (Q,) indices into the list, ok (Q,) real entries, geometry over the buffer,
+    midway state of every listed pair, (iterations, fallbacks, solved, candidates, overflow)).
+    near_capacity = 0: the buffer is the whole list.
+    """
+    npair = i.shape[0]
+    both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
+    need = valid & ~both_spheres
+    clearance = midway[:, -1] - (0.0 if motion is None else motion[i] + motion[j])
+    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+    retired = within & need & (clearance > reach)
+    candidate = within & ~retired
+    n_near = jnp.sum(candidate)
+    if near_capacity:
+        sel = jnp.nonzero(candidate, size=near_capacity, fill_value=npair)[0]
+        overflow = n_near > near_capacity
+    else:
+        sel = jnp.arange(npair)
+        overflow = jnp.asarray(False)
+    k = jnp.where(sel < npair, sel, 0)
+    ok = (sel < npair) & valid[k]
+    solve = ok & candidate[k] & need[k]
+    ik, jk = i[k], j[k]
+    gq, mid_k, conv_k, iters = superquadric_pair(
+        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
+        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
+        batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
+    geom = _select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
+    # retired pairs keep their warm start; the others out of the buffer restart cold
+    kept = jnp.concatenate([midway[:, :3], jnp.where(retired, midway[:, 3], 0.0)[:, None], midway[:, 4:-1],
+                            clearance[:, None]], -1)
+    mid_k = jnp.where(solve[:, None], mid_k, kept[k])
+    midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
+    stats = (jnp.sum(jnp.where(solve, iters, 0)), jnp.sum(solve & ~conv_k),
+             jnp.sum(solve & (gq.overlap > 0.5 * FAR)), n_near, overflow)
+    return k, ok, geom, midway, stats
+
+
+def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j, tangential, wall_tangential,
+                   params: Params, dt, midway=None, superquadric=False, reach=0.0,
+                   near_capacity=0, batch_axis=None, staged=True, shape_exponent=None, motion=None) -> ForceResult:
+    """Forces [N] and torques [N m] on all particles; updated tangential histories.
+
+    pair_i, pair_j: the half pair list (padded with N). ``dt`` advances the
+    tangential springs (pass 0 to evaluate without advancing them).
+    superquadric (static): use the midway-point geometry for pairs that are not two
+    spheres (``midway`` holds their warm starts); reach: range beyond contact [m].
+    near_capacity (static): when > 0, the pairs within their bounding spheres' range and not
+    retired are compacted into a buffer of this size before the midway-point solve (``near_overflow`` if it is
+    too small; the host then grows it). batch_axis: vmap axis name of an ensemble.
+    staged: the two-stage midway solve (``superquadric_pair``); False gives every pair its
+    full iteration cap (used for the forces at t = 0, when no pair is warm yet).
+    shape_exponent (static): n when every superquadric has n1 = n2 = n, an even integer
+    (integer-power fast path of the midway solve); None for any shapes.
+    motion: (N,) bound on how far any surface point of each particle moved since the last
+    evaluation [m] (``integrate.surface_motion_bound``; None: not moved). A superquadric pair
+    whose stored gap bound less the two motions still exceeds ``reach`` is retired: no solve
+    and no force this step (it is certainly out of range), its bound carried on.
+    """
+    p = particles
+    n = p.position.shape[0]
+    valid = pair_i < n
+    i = jnp.where(valid, pair_i, 0)
+    j = jnp.where(valid, pair_j, 0)
+    d = domain.displacement(p.position[i], p.position[j])
+    if midway is None:
+        midway = jnp.zeros(pair_i.shape + (MIDWAY_STATE,))
+    if superquadric:  # the force pass runs over the buffer of pairs that may interact
+        slot, ok, geom, midway, stats = _superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity,
+                                                            batch_axis, staged, shape_exponent)
+        n_iter, n_fail, n_solved, n_near, near_overflow = stats
+        i, j, spring = i[slot], j[slot], tangential[slot]
+    else:
+        ok, spring = valid, tangential
+        geom = sphere_sphere(d, p.radius[i], p.radius[j])
+        n_iter, n_fail, n_solved = jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)
+        n_near, near_overflow = jnp.asarray(0), jnp.asarray(False)
+    vm = ok[:, None]
+    geom = type(geom)(overlap=jnp.where(ok, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
+                      arm_i=jnp.where(vm, geom.arm_i, 0.0), arm_j=jnp.where(vm, geom.arm_j, 0.0))
+    v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
+    v_j = _velocity_at(p.velocity[j], p.angular_velocity[j], geom.arm_j)
+    props = _pair_properties(_material_of(params.material, p.material_id[i]),
+                             _material_of(params.material, p.material_id[j]), p.radius[i], p.radius[j],
+                             p.mass[i], p.mass[j])
+    pf = pair_force(model, geom, v_j - v_i, props, spring, dt)
+    f = jnp.where(vm, pf.force_i, 0.0)
+    load_i = jnp.concatenate([f, jnp.cross(geom.arm_i, f)], axis=1)
+    load_j = jnp.concatenate([-f, jnp.cross(geom.arm_j, -f)], axis=1)
+    load = jax.ops.segment_sum(jnp.concatenate([load_i, load_j]), jnp.concatenate([i, j]), num_segments=n)
+    force, torque = load[:, :3], load[:, 3:]
+    spring = jnp.where(vm, pf.history, 0.0)
+    if superquadric:  # slots outside the buffer are out of contact: no spring
+        spring = jnp.zeros_like(tangential).at[jnp.where(ok, slot, tangential.shape[0])].set(spring, mode="drop")
+    contact = pf.in_contact & ok
+    ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(p.radius[i], p.radius[j]), 0.0)
+    k = jnp.argmax(ratio_pair)
+    max_ratio, culprit = ratio_pair[k], i[k]
+
+    # plates: bottom (attracts) and top (contact only)
+    n_wall = jnp.asarray(0)
+    if not domain.periodic_z:
+        wprops = _pair_properties(_material_of(params.material, p.material_id), params.wall, p.radius, jnp.inf,
+                                  p.mass, jnp.inf)
+        hist = []
+        for w, (z_plate, up, attract) in enumerate(((domain.z_bottom, True, True), (domain.z_top, False, False))):
+            wg = sphere_plate(p.position[:, 2], p.radius, z_plate, up)
+            if superquadric:
+                wq = superquadric_plate(p.position, p.orientation, p.shape, z_plate, up)
+                wg = _select(p.shape_id == 0, wg, wq)
+            v_rel = -_velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
+            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=attract)
+            fw = jnp.where(p.active[:, None], wf.force_i, 0.0)
+            force = force + fw
+            torque = torque + jnp.cross(wg.arm_i, fw)
+            hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
+            cw = wf.in_contact & p.active
+            n_wall = n_wall + jnp.sum(cw)
+            ratio_w = jnp.where(cw, wg.overlap / p.radius, 0.0)
+            kw = jnp.argmax(ratio_w)
+            culprit = jnp.where(ratio_w[kw] > max_ratio, kw, culprit)
+            max_ratio = jnp.maximum(max_ratio, ratio_w[kw])
+        wall_tangential = jnp.stack(hist, axis=1)
+    force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
+    return ForceResult(force=force, torque=torque, tangential=spring,
+                       wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
+                       max_overlap_ratio=max_ratio, max_overlap_particle=culprit, midway=midway,
+                       newton_iterations=n_iter, newton_failures=n_fail, newton_pairs=n_solved,
+                       near_pairs=n_near, near_overflow=near_overflow)
+
+
+def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:
+    """Params from one Material or a list of them (index = material id); the plates
+    default to the first material."""
+    mats = [materials] if isinstance(materials, Material) else list(materials)
+    table = jax.tree.map(lambda *xs: jnp.asarray(xs, dtype=jnp.float64), *mats)
+    wall = mats[0] if wall is None else wall
+    wall = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.float64), wall)
+    return Params(material=table, wall=wall, gravity=jnp.asarray(gravity, dtype=jnp.float64),
+                  dt=jnp.asarray(dt, dtype=jnp.float64))

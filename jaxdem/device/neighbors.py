@@ -1,0 +1,221 @@
+"""Neighbour search on sorted cells, in the style of ``jax_md.partition``.
+
+``neighbor_list(domain, cutoff, skin)`` returns functions ``allocate`` (host:
+measures the capacities it needs) and ``update`` (jittable, static shapes).
+The list is a compacted *half* pair list: ``i[p] < j[p]`` for every pair of
+active particles closer than ``cutoff + skin``, each pair once, sorted by (i, j), padded with
+i = j = N up to a static ``capacity``. Only listed pairs cost force work.
+
+Why not a dense cell grid: the paper's columns are 13 333 cube edges tall and
+mostly empty, so a grid over the full height would cost memory in proportion
+to empty space. Here each active particle gets an integer cell key
+(cz * ncy + cy) * ncx + cx, the particles are sorted by key and the 27 cells
+around a particle are found by binary search in the sorted keys. Memory is
+O(N * 27 * cell_capacity) whatever the height of the domain.
+
+Overflow: a cell holding more than ``cell_capacity`` particles, or more pairs
+than ``capacity``, sets ``did_overflow``; the host must then
+reallocate (larger capacities) and redo the work. Nothing is silently lost.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxdem.device._batch import any_over
+from jaxdem.device._pytree import pytree_dataclass
+from jaxdem.device.domain import Domain
+
+
+@pytree_dataclass(static=("capacity", "cell_capacity", "near_capacity"))
+class NeighborList:
+    i: jax.Array  # (capacity,) int32, first particle of each pair, padded with N
+    j: jax.Array  # (capacity,) int32, second particle (j > i), padded with N
+    n_pairs: jax.Array  # () int, pairs found at the last build (may exceed capacity on overflow)
+    reference_position: jax.Array  # (N, 3) positions at the last build
+    reference_active: jax.Array  # (N,) active mask at the last build
+    did_overflow: jax.Array  # () bool
+    n_builds: jax.Array  # () int, builds since allocation
+    capacity: int
+    cell_capacity: int
+    near_capacity: int = 0  # superquadric pairs in range and not retired solved per step (0: all listed)
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighborFns:
+    allocate: Callable
+    update: Callable
+    build: Callable
+    cutoff: float
+    skin: float
+
+
+def _offsets(n_cells):
+    """Distinct periodic cell offsets among -1, 0, 1 for a row of n_cells cells."""
+    return sorted({(o % n_cells) for o in (-1, 0, 1)}) if n_cells < 3 else [-1, 0, 1]
+
+
+def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
+    """Build the neighbour functions for interaction range ``cutoff`` [m] and Verlet ``skin`` [m]."""
+    r_list = cutoff + skin
+    ncx = max(1, int(math.floor(domain.lx / r_list)))
+    ncy = max(1, int(math.floor(domain.ly / r_list)))
+    wx, wy = domain.lx / ncx, domain.ly / ncy
+    wz = r_list
+    ncz = max(1, int(math.floor(domain.height / wz))) if domain.periodic_z else None
+    if domain.periodic_z:
+        wz = domain.height / ncz
+    dxs, dys = _offsets(ncx), _offsets(ncy)
+    dzs = _offsets(ncz) if domain.periodic_z else [-1, 0, 1]
+    full = [(dx, dy, dz) for dz in dzs for dy in dys for dx in dxs]
+    # Half stencil: the own cell (pairs j > i) and the 13 cells "ahead" of it, each other
+    # pair found once from one side. Needs >= 3 distinct cells along every periodic axis
+    # (else +1 and -1 are the same cell); otherwise the full stencil with j > i.
+    half = ncx >= 3 and ncy >= 3 and (not domain.periodic_z or ncz >= 3)
+    if half:
+        full = [(0, 0, 0)] + [o for o in full if (o[2], o[1], o[0]) > (0, 0, 0)]
+    else:
+        full = [(0, 0, 0)] + [o for o in full if o != (0, 0, 0)]
+    stencil = np.array(full, dtype=np.int64)
+    sentinel = np.iinfo(np.int64).max
+
+    def cell_coords(position):
+        cx = jnp.clip(jnp.floor(position[:, 0] / wx).astype(jnp.int64), 0, ncx - 1)
+        cy = jnp.clip(jnp.floor(position[:, 1] / wy).astype(jnp.int64), 0, ncy - 1)
+        cz = jnp.floor((position[:, 2] - domain.z_bottom) / wz).astype(jnp.int64)
+        if domain.periodic_z:
+            cz = jnp.clip(cz, 0, ncz - 1)
+        return cx, cy, cz
+
+    def key_of(cx, cy, cz):
+        return (cz * ncy + cy) * ncx + cx
+
+    def candidates(position, active, cell_capacity):
+        """(N, S*C) candidate neighbour ids (N = none) and whether a cell overflowed."""
+        n = position.shape[0]
+        cx, cy, cz = cell_coords(position)
+        key = jnp.where(active, key_of(cx, cy, cz), sentinel)
+        order = jnp.argsort(key)
+        sorted_key = key[order]
+        st = jnp.asarray(stencil)
+        ncx_ = (cx[:, None] + st[None, :, 0]) % ncx
+        ncy_ = (cy[:, None] + st[None, :, 1]) % ncy
+        ncz_ = cz[:, None] + st[None, :, 2]
+        if domain.periodic_z:
+            ncz_ = ncz_ % ncz
+        nkey = key_of(ncx_, ncy_, ncz_)
+        ok = jnp.broadcast_to(active[:, None], nkey.shape)
+        nkey = jnp.where(ok, nkey, sentinel - 1)
+        start = jnp.searchsorted(sorted_key, nkey, side="left")
+        stop = jnp.searchsorted(sorted_key, nkey, side="right")
+        count = jnp.where(ok, stop - start, 0)
+        overflow = jnp.any(count > cell_capacity)
+        k = jnp.arange(cell_capacity)
+        slot = start[:, :, None] + k[None, None, :]
+        valid = k[None, None, :] < count[:, :, None]
+        cand = jnp.where(valid, order[jnp.clip(slot, 0, n - 1)], n)
+        return cand.reshape(n, -1), overflow
+
+    def pair_mask(position, active, cand, cell_capacity):
+        n = position.shape[0]
+        i = jnp.arange(n)[:, None]
+        j_safe = jnp.where(cand < n, cand, 0)
+        d = domain.displacement(position[:, None, :], position[j_safe])
+        close = jnp.sum(d * d, axis=-1) < r_list**2
+        own_cell = jnp.arange(cand.shape[1])[None, :] < cell_capacity  # stencil entry 0 is (0, 0, 0)
+        once = (cand > i) if not half else ((cand > i) | ~own_cell)
+        return (cand < n) & once & close & active[:, None]
+
+    def build(position, active, capacity, cell_capacity):
+        """Fresh pair list (jittable); returns (i, j, n_pairs, overflow)."""
+        n = position.shape[0]
+        cand, cell_overflow = candidates(position, active, cell_capacity)
+        mask = pair_mask(position, active, cand, cell_capacity).reshape(-1)
+        pos = jnp.cumsum(mask) - 1
+        n_pairs = jnp.sum(mask)
+        dest = jnp.where(mask & (pos < capacity), pos, capacity)
+        rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], cand.shape).reshape(-1)
+        cols = cand.reshape(-1).astype(jnp.int32)
+        pi = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.minimum(rows, cols))
+        pj = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.maximum(rows, cols))
+        pi, pj = pi[:capacity], pj[:capacity]
+        order = jnp.argsort(pi.astype(jnp.int64) * (n + 1) + pj)  # by i, then j: locality for the force pass
+        overflow = cell_overflow | (n_pairs > capacity)
+        return pi[order], pj[order], n_pairs, overflow
+
+    def needs_rebuild(position, active, nbrs):
+        d = domain.displacement(nbrs.reference_position, position)
+        moved = jnp.max(jnp.where(active, jnp.sum(d * d, axis=-1), 0.0), initial=0.0)
+        return (moved > (0.5 * skin) ** 2) | jnp.any(active != nbrs.reference_active)
+
+    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None):
+        """Rebuild if any particle moved more than skin/2 (or the active set changed).
+
+        Returns (new list, rebuilt flag). Static shapes; jittable. batch_axis: the vmap
+        axis name of an ensemble (every member rebuilds when one must).
+        """
+        def rebuild(_):
+            pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.cell_capacity)
+            return dataclasses.replace(
+                nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
+                did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
+
+        do = any_over(needs_rebuild(position, active, nbrs) | force, batch_axis)
+        return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
+
+    _count_cells = jax.jit(lambda p, a: _max_cell_occupancy(p, a))
+
+    def _max_cell_occupancy(position, active):
+        cx, cy, cz = cell_coords(position)
+        key = jnp.where(active, key_of(cx, cy, cz), sentinel)
+        sk = jnp.sort(key)
+        first = jnp.searchsorted(sk, sk, side="left")
+        last = jnp.searchsorted(sk, sk, side="right")
+        return jnp.max(jnp.where(sk < sentinel, last - first, 0), initial=0)
+
+    _build_jit = jax.jit(build, static_argnums=(2, 3))
+
+    def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
+                 cell_capacity=None):
+        """Host: measure the capacities this configuration needs (times a margin) and build.
+
+        capacity, cell_capacity: use these instead (too small ones flag overflow).
+        """
+        position = jnp.asarray(position)
+        active = jnp.asarray(active, dtype=bool)
+        if cell_capacity is None:
+            occ = int(_count_cells(position, active))
+            cell_capacity = max(min_cell, int(math.ceil(occ * capacity_factor)) + 1)
+        if capacity is None:
+            _, _, n_pairs, _ = _build_jit(position, active, 1, cell_capacity)
+            capacity = max(min_pairs, int(math.ceil(int(n_pairs) * capacity_factor)) + 8)
+        pi, pj, n_pairs, overflow = _build_jit(position, active, capacity, cell_capacity)
+        return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
+                            did_overflow=overflow, n_builds=jnp.asarray(1),
+                            capacity=capacity, cell_capacity=cell_capacity)
+
+    return NeighborFns(allocate=allocate, update=update, build=build, cutoff=cutoff, skin=skin)
+
+
+def remap_pair_history(old: NeighborList, new: NeighborList, history, fill=0.0):
+    """Carry per-pair history (P_old, ...) over to a new list's slots (P_new, ...).
+
+    A pair keeps its history when (i, j) is in both lists; new pairs start from
+    ``fill``. Works for different capacities (sort + binary search on i N + j).
+    """
+    n = old.reference_position.shape[0]
+    big = jnp.iinfo(jnp.int64).max
+    old_key = jnp.where(old.i < n, old.i.astype(jnp.int64) * n + old.j, big)
+    order = jnp.argsort(old_key)
+    sorted_key = old_key[order]
+    new_key = new.i.astype(jnp.int64) * n + new.j
+    at = jnp.clip(jnp.searchsorted(sorted_key, new_key), 0, old_key.shape[0] - 1)
+    found = (sorted_key[at] == new_key) & (new.i < n)
+    gathered = history[order[at]]
+    mask = found.reshape(found.shape + (1,) * (history.ndim - 1))
+    return jnp.where(mask, gathered, fill)

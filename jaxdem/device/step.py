@@ -1,0 +1,120 @@
+"""The jitted DEM step: a pure function of (SimState, Params).
+
+One step = half kick, drift (wrapped), neighbour update (rebuild on skin/2
+displacement, tangential history remapped), forces, half kick, health check.
+Once ``status`` is not OK the state freezes, so the host can see the step and
+the particle that failed.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxdem.device._pytree import pytree_dataclass, replace
+from jaxdem.device.forces import Params, compute_forces
+from jaxdem.device.integrate import (drift, half_kick, half_kick_rigid, half_kick_rotation_isotropic, rotate_orientation,
+                                     rotation_step_rigid, surface_motion_bound)
+from jaxdem.device.quaternion import quaternion_to_matrix
+from jaxdem.device.neighbors import NeighborList, remap_pair_history
+
+STATUS_OK = 0
+STATUS_NEIGHBOR_OVERFLOW = 1
+STATUS_NON_FINITE = 2
+STATUS_OVERLAP = 3
+STATUS_TEXT = {STATUS_OK: "ok", STATUS_NEIGHBOR_OVERFLOW: "neighbour list overflow",
+               STATUS_NON_FINITE: "non-finite position, velocity, orientation, force or torque",
+               STATUS_OVERLAP: "overlap beyond the allowed fraction of the radius"}
+
+
+@pytree_dataclass
+class SimState:
+    particles: object  # ParticleState
+    neighbors: NeighborList
+    tangential: jnp.ndarray  # (P, 3) tangential spring of each listed pair [m]
+    midway: jnp.ndarray  # (P, 8) superquadric midway-point warm start and clearance of each pair
+    wall_tangential: jnp.ndarray  # (N, 2, 3) springs against bottom, top plate [m]
+    step: jnp.ndarray  # () int64, steps done
+    contacts: jnp.ndarray  # () pair contacts at the last step
+    wall_contacts: jnp.ndarray  # ()
+    max_overlap_ratio: jnp.ndarray  # () largest delta / r at the last step
+    status: jnp.ndarray  # () int32, STATUS_*
+    failed_step: jnp.ndarray  # () int64, -1 if none
+    failed_particle: jnp.ndarray  # () int64, -1 if none
+    newton_iterations: jnp.ndarray  # () midway-point iterations summed over pairs, last step
+    newton_failures: jnp.ndarray  # () pairs whose midway solve fell back, last step
+    newton_pairs: jnp.ndarray  # () pairs that went through the midway solve, last step
+    near_pairs: jnp.ndarray  # () superquadric pairs through the midway solve buffer (in range, not retired), last step
+
+
+def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0,
+              batch_axis=None, shape_exponent=None):
+    """Return ``step(sim, params) -> sim`` for a domain, force model and neighbour functions.
+
+    superquadric (static): midway-point contact geometry and rigid-body rotation with a
+    general inertia tensor (body-frame splitting); otherwise the sphere fast path.
+    batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.host.ensemble``).
+    shape_exponent (static): every superquadric has n1 = n2 = this even integer (fast path).
+    """
+
+    def advance(sim: SimState, params: Params) -> SimState:
+        p, dt = sim.particles, params.dt
+        v = half_kick(p.velocity, p.force, p.mass, dt, p.active)
+        x = domain.wrap(drift(p.position, v, dt, p.active))
+        if superquadric:
+            q, w = rotation_step_rigid(p.orientation, p.angular_velocity, p.torque, p.inertia, dt, p.active,
+                                       quaternion_to_matrix)
+        else:
+            w = half_kick_rotation_isotropic(p.angular_velocity, p.torque, p.inertia, dt, p.active)
+            q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
+        nbrs, rebuilt = neighbor_fns.update(x, p.active, sim.neighbors, batch_axis=batch_axis)
+        tang, mid = jax.lax.cond(
+            rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
+                              remap_pair_history(sim.neighbors, nbrs, sim.midway)),
+            lambda: (sim.tangential, sim.midway))
+        moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
+        motion = None
+        if superquadric:  # how far each surface moved this step (lets far pairs skip the midway solve)
+            motion = jnp.where(p.active, surface_motion_bound(v * dt, p.orientation, q, p.bounding_radius), 0.0)
+        fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
+                            midway=mid, superquadric=superquadric, reach=reach,
+                            near_capacity=nbrs.near_capacity, batch_axis=batch_axis,
+                            shape_exponent=shape_exponent, motion=motion)
+        v = half_kick(v, fr.force, p.mass, dt, p.active)
+        if superquadric:
+            w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)
+        else:
+            w = half_kick_rotation_isotropic(w, fr.torque, p.inertia, dt, p.active)
+        new_p = replace(moved, velocity=v, angular_velocity=w, force=fr.force, torque=fr.torque)
+        bad = ~(jnp.all(jnp.isfinite(x), axis=1) & jnp.all(jnp.isfinite(v), axis=1)
+                & jnp.all(jnp.isfinite(fr.force), axis=1) & jnp.all(jnp.isfinite(fr.torque), axis=1)
+                & jnp.all(jnp.isfinite(q), axis=1) & jnp.all(jnp.isfinite(w), axis=1)) & p.active
+        max_ratio = fr.max_overlap_ratio
+        status = jnp.where(nbrs.did_overflow | fr.near_overflow, STATUS_NEIGHBOR_OVERFLOW,
+                           jnp.where(jnp.any(bad), STATUS_NON_FINITE,
+                                     jnp.where(max_ratio > max_overlap_fraction, STATUS_OVERLAP, STATUS_OK)))
+        culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
+        failed = status != STATUS_OK
+        return SimState(
+            particles=new_p, neighbors=nbrs, tangential=fr.tangential, midway=fr.midway,
+            wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
+            newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
+            step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
+            max_overlap_ratio=max_ratio, status=status.astype(jnp.int32),
+            failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
+
+    def step(sim: SimState, params: Params) -> SimState:
+        return jax.lax.cond(sim.status == STATUS_OK, advance, lambda s, _: s, sim, params)
+
+    return step
+
+
+def run_chunk(step, sim, params, n_steps):
+    """``n_steps`` steps as one ``lax.scan`` (n_steps static)."""
+    return jax.lax.scan(lambda c, _: (step(c, params), None), sim, None, length=n_steps)[0]
+
+
+def rollout(step, sim, params, n_chunks, chunk_steps):
+    """n_chunks x chunk_steps steps, each chunk under ``jax.checkpoint``: reverse-mode
+    memory grows with n_chunks, not with the number of steps."""
+    chunk = jax.checkpoint(lambda s, prm: run_chunk(step, s, prm, chunk_steps))
+    return jax.lax.scan(lambda c, _: (chunk(c, params), None), sim, None, length=n_chunks)[0]

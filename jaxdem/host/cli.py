@@ -1,0 +1,199 @@
+"""Command line: ``jaxdem run | sweep | analyze | plot | info | demo | keys``.
+
+User errors (a bad case, a directory that holds another run, an unreadable
+run file) end with one line on stderr and exit code 2; a run that blows up or
+cannot insert its particles, exit code 3; Ctrl-C during a run, a checkpoint
+and exit code 130. ``--debug`` (or ``JAXDEM_DEBUG=1``) shows full tracebacks.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from importlib import resources
+
+DEMO_NAME = "demo_stream_cubes"  # [run] name of the embedded demo case: `jaxdem demo` replaces only its own runs
+
+
+def _demo_case_path():
+    return str(resources.files("jaxdem") / "cases" / "demo_stream_cubes.toml")
+
+
+def _parser():
+    ap = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for fine, cohesive powders")
+    ap.add_argument("--debug", action="store_true", help="show full tracebacks (also: JAXDEM_DEBUG=1)")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run a case file")
+    r.add_argument("case")
+    r.add_argument("--out", required=True, help="run directory (run.h5, summary.json, figures, checkpoint.h5)")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case key")
+    r.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 (same case; a longer "
+                   "run.duration is the one change allowed)")
+    r.add_argument("--force", action="store_true", help="replace a run already in OUT (its files are removed first)")
+    r.add_argument("--no-progress", action="store_true")
+    i = sub.add_parser("info", help="print derived quantities of a case")
+    i.add_argument("case")
+    i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    i.add_argument("--json", action="store_true")
+    d = sub.add_parser("demo", help="run the embedded default job (a mini stream-insertion pour of cohesive cubes)")
+    d.add_argument("--out", default="demo_output", help="run directory; an earlier demo run there is replaced")
+    p = sub.add_parser("plot", help="remake the figures (and run.xdmf) of a run directory")
+    p.add_argument("run_dir")
+    a = sub.add_parser("analyze", help="bed, profile, coordination and clusters of a saved run -> analysis.json")
+    a.add_argument("run_dir")
+    w = sub.add_parser("sweep", help="run a case for several values of some keys (vmapped where shapes agree)")
+    w.add_argument("case")
+    w.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
+                   help="a key and its values (repeat for a product; default: the case's [sweep] vary)")
+    w.add_argument("--zip", action="store_true", default=None, help="pair the --vary lists instead of a product")
+    w.add_argument("--out", required=True, help="sweep directory: one run directory per member, sweep.json/png")
+    w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    w.add_argument("--no-batch", action="store_true", help="run members one by one instead of as vmapped ensembles")
+    w.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="spread each batch's members over N local devices (default: all; members padded to a "
+                        "multiple of N)")
+    w.add_argument("--resume", action="store_true", help="continue a sweep in OUT: finished batches are kept, "
+                   "started ones continue from their checkpoints (a longer run.duration is allowed)")
+    w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
+    sub.add_parser("keys", help="print the case-file reference")
+    return ap
+
+
+def _demo_out_ok(out):
+    """`jaxdem demo` may replace an earlier demo run in ``out``, never another run."""
+    from jaxdem.host.config import ConfigError, stored_case
+    from jaxdem.host.io import RunFileError, checkpoint_info
+    from jaxdem.host.run_dir import RunDirectoryError, holds_run
+    found = holds_run(out)
+    if not found:
+        return
+    name = None
+    try:
+        if "checkpoint.h5" in found:
+            name = stored_case(str(checkpoint_info(os.path.join(out, "checkpoint.h5"))[1]["case"]))["run"]["name"]
+        elif "run.h5" in found:
+            from jaxdem.host.io import load_run
+            name = load_run(out).case["run"]["name"]
+    except (RunFileError, ConfigError, KeyError):
+        name = None
+    if name != DEMO_NAME:
+        raise RunDirectoryError(f"--out {out!r} already holds a run that is not the demo's ({', '.join(found)}): "
+                                "choose another --out for the demo")
+
+
+def _command(args):
+    from jaxdem.host.config import load_case, reference_markdown
+    if args.cmd == "keys":
+        print(reference_markdown())
+        return 0
+    if args.cmd == "plot":
+        from jaxdem.analysis.plots import run_figures
+        for path in run_figures(args.run_dir):
+            print(path)
+        return 0
+    if args.cmd == "analyze":
+        from jaxdem.analysis.run_report import analyze_run
+        res = analyze_run(args.run_dir)
+        print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=2))
+        print(f"written: {os.path.join(args.run_dir, 'analysis.json')}")
+        return 0
+    if args.cmd == "sweep":
+        from jaxdem.host.sweep import run_sweep
+        _check_devices(args.devices)
+        recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
+                         zip_lists=args.zip, force=args.force, resume=args.resume, devices=args.devices)
+        for r in recs:
+            s_ = r["summary"]
+            print(f"{r['member']:<40} bed phi {s_.get('bed_packing_fraction_robust', float('nan')):.4f} robust, "
+                  f"{s_['bed_packing_fraction']:.4f} paper's  coordination {s_['bed_mean_coordination']:.3f}  "
+                  f"(batch of {r['ensemble_size']})")
+        print(f"written: {os.path.join(args.out, 'sweep.json')}")
+        return 0
+    if args.cmd == "info":
+        from jaxdem.host.runner import derived_quantities
+        q = derived_quantities(load_case(args.case, args.set))
+        if args.json:
+            print(json.dumps(q, indent=2))
+        else:
+            width = max(len(k) for k in q)
+            for k, v in q.items():
+                print(f"{k:<{width}}  {v:.6g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+        return 0
+    from jaxdem.host.runner import run_case
+    if args.cmd == "demo":
+        case = load_case(_demo_case_path())
+        _demo_out_ok(args.out)
+        out, resume, force, prog = args.out, False, True, None
+    else:
+        case, out, resume, force = load_case(args.case, args.set), args.out, args.resume, args.force
+        prog = False if args.no_progress else None
+    summary = run_case(case, out, resume=resume, progress=prog, force=force)
+    print(f"results: {os.path.join(out, 'run.h5')}  summary: {os.path.join(out, 'summary.json')}")
+    for f in summary.get("figures", []):
+        print(f"figure:  {f}")
+    keys = ("particles", "time_s", "bed_height_robust_m", "bed_packing_fraction_robust", "bed_height_m",
+            "bed_packing_fraction", "contacts_per_particle", "particle_steps_per_s", "wall_time_s")
+    print(json.dumps({k: summary[k] for k in keys}, indent=2))
+    return 0
+
+
+def _check_devices(n):
+    """ConfigError unless --devices N names 1 to the number of local devices (checked before any work)."""
+    if n is None:
+        return
+    import jax
+    from jaxdem.host.config import ConfigError
+    local = jax.local_devices()
+    if not 1 <= n <= len(local):
+        raise ConfigError(f"--devices {n} is not allowed: this process has {len(local)} local device(s) "
+                          f"({local[0].platform}); give 1 to {len(local)}")
+
+
+def _resume_hint(args):
+    if args.cmd in ("run", "sweep"):
+        import shlex
+        extra = "".join(f" --set {shlex.quote(s)}" for s in args.set)
+        if args.cmd == "sweep":
+            extra += "".join(f" --vary {shlex.quote(v)}" for v in args.vary) + (" --zip" if args.zip else "")
+            extra += " --no-batch" if args.no_batch else ""
+            extra += f" --devices {args.devices}" if args.devices else ""
+        return f"continue with: jaxdem {args.cmd} {shlex.quote(args.case)} --out {shlex.quote(args.out)}{extra} --resume"
+    return "the demo starts afresh when run again"
+
+
+def main(argv=None):
+    args = _parser().parse_args(argv)
+    debug = args.debug or os.environ.get("JAXDEM_DEBUG", "") not in ("", "0")
+    from jaxdem.host.config import ConfigError
+    from jaxdem.host.insertion import InsertionError
+    from jaxdem.host.io import RunFileError
+    from jaxdem.host.run_dir import RunDirectoryError
+    from jaxdem.host.driver import RunInterrupted
+    from jaxdem.device.engine import SimulationFailure
+    try:
+        return _command(args)
+    except (ConfigError, RunDirectoryError, RunFileError, FileNotFoundError) as exc:
+        if debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (SimulationFailure, InsertionError) as exc:
+        if debug:
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
+    except RunInterrupted as exc:
+        if debug:
+            raise
+        print(f"{exc}; {_resume_hint(args)}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"interrupted: jaxdem {args.cmd} stopped before it had a state to checkpoint", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

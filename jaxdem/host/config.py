@@ -1,0 +1,550 @@
+"""Case files (TOML) and their validation.
+
+A case is a TOML file with the sections below. Every key is checked: unknown
+keys, missing required keys, wrong types and out-of-range values raise
+``ConfigError`` naming the key, the value and what is allowed. ``SCHEMA`` is
+the single source of the case-file reference (``jaxdem keys`` prints it).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass
+
+from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
+from jaxdem.device.contact.registry import model_names, split_model
+from jaxdem.device.materials import Material
+from jaxdem.host.spec import CaseSpec, Resolved, freeze
+
+
+class ConfigError(ValueError):
+    """A case file (or --set override) that cannot be run, with the key, value and what is allowed."""
+
+
+REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Key:
+    kind: type | tuple
+    default: object
+    doc: str
+    check: object = None  # callable(value) -> error text or None
+    unit: str = ""
+    allow_inf: bool = False  # a float key may be +-inf only where this says so (none does today)
+
+
+def _positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def _non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def _in(lo, hi, lo_open=True, hi_open=False):
+    def f(v):
+        ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+        return None if ok else f"must be in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    return f
+
+
+def _one_of(options):
+    return lambda v: None if v in options else f"must be one of {list(options)}"
+
+
+def _vec3(v):
+    ok = isinstance(v, list) and len(v) == 3 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+    return None if ok else "must be a list of 3 finite numbers"
+
+
+def _strings(v):
+    return None if all(isinstance(x, str) for x in v) else "must be a list of strings"
+
+
+def _word_or_number(word, positive=True):
+    """A check for keys whose default is a word (\"auto\", \"top\") and otherwise a number > 0 (or >= 0)."""
+    bound = "> 0" if positive else ">= 0"
+
+    def check(v):
+        if isinstance(v, str):
+            return None if v == word else f'must be "{word}" or a number {bound}'
+        ok = v > 0 if positive else v >= 0
+        return None if ok else f'must be "{word}" or a number {bound} (negative numbers are not a default marker)'
+    return check
+
+
+_dt = _word_or_number("auto")
+_MATERIAL = Material()  # the material defaults are the Material dataclass's (the paper's Table 1)
+
+
+def _force_model_name(v):
+    try:
+        split_model(v)
+    except ValueError as e:
+        return str(e).split(": ", 1)[1]
+    return None
+
+
+SCHEMA = {
+    "run": {
+        "name": Key(str, "run", "label written to the outputs"),
+        "duration": Key(float, REQUIRED, "simulated time", _positive, "s"),
+        "dt": Key((str, float), "auto", 'time step; "auto" = dt_fraction x Rayleigh time', _dt, "s"),
+        "dt_fraction": Key(float, 0.2, "fraction of the Rayleigh time used when dt = \"auto\"", _in(0, 0.5)),
+        "chunk_steps": Key(int, 1000, "steps per jitted lax.scan chunk", _positive),
+        "snapshots": Key(int, 10, "number of state snapshots written over the run", _non_negative),
+        "checkpoint_every": Key(int, 20, "chunks between checkpoints", _positive),
+        "seed": Key(int, 0, "random seed of the insertion", _non_negative),
+        "max_overlap_fraction": Key(float, 0.5, "stop when an overlap exceeds this fraction of the radius",
+                                    _in(0, 1)),
+        "progress": Key(bool, True, "show a progress bar"),
+    },
+    "material": {
+        "density": Key(float, _MATERIAL.density, "particle density", _positive, "kg/m^3"),
+        "youngs_modulus": Key(float, _MATERIAL.youngs_modulus, "Young's modulus E", _positive, "Pa"),
+        "poisson_ratio": Key(float, _MATERIAL.poisson_ratio, "Poisson's ratio nu", _in(-1, 0.5, hi_open=True)),
+        "friction": Key(float, _MATERIAL.friction, "coefficient of sliding friction mu_s", _non_negative),
+        "restitution": Key(float, _MATERIAL.restitution, "coefficient of restitution e", _in(0, 1)),
+        "surface_energy": Key(float, _MATERIAL.surface_energy, "surface energy density gamma of one surface", _non_negative, "J/m^2"),
+        "d_min": Key(float, _MATERIAL.d_min, "van der Waals minimum distance D_min", _positive, "m"),
+        "d_max": Key(float, _MATERIAL.d_max, "van der Waals cut-off distance D_max", _positive, "m"),
+    },
+    "particles": {
+        "shape": Key(str, "sphere", "particle shape", _one_of(("sphere", "superquadric"))),
+        "radius": Key(float, 1.82e-6, "sphere radius (spheres only)", _positive, "m"),
+        "a": Key(float, 1.5e-6, "superquadric half-axis along body x (paper: 1.5e-6)", _positive, "m"),
+        "b": Key(float, 1.5e-6, "superquadric half-axis along body y", _positive, "m"),
+        "c": Key(float, 1.5e-6, "superquadric half-axis along body z", _positive, "m"),
+        "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4); n1 = n2 = an even integer runs the faster integer-power path", _in(2, 100, lo_open=False)),
+        "n2": Key(float, 8.0, "superquadric blockiness n2 (x-y)", _in(2, 100, lo_open=False)),
+        "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
+    },
+    "domain": {
+        "lx": Key(float, REQUIRED, "periodic length in x", _positive, "m"),
+        "ly": Key(float, REQUIRED, "periodic length in y", _positive, "m"),
+        "lz": Key(float, REQUIRED, "height between the bottom and the top plate", _positive, "m"),
+        "gravity": Key(list, [0.0, 0.0, -9.81], "gravitational acceleration", _vec3, "m/s^2"),
+    },
+    "force_model": {
+        "model": Key(str, "jkr+vdw", 'force model "<normal>[+<non-bonded>...]" of registered contact laws, '
+                     f"one of {model_names()}", _force_model_name),
+        "damping_stiffness": Key(str, "overlap", "stiffness in the damping: sqrt(R* delta) or the JKR a",
+                                 _one_of(DAMPING_STIFFNESS)),
+    },
+    "insertion": {
+        "kind": Key(str, "at_once", "insertion method: all particles at t = 0 in [z_min, z_max], or a stream "
+                    "from a factory region", _one_of(("at_once", "stream"))),
+        "z_min": Key(float, 0.0, "bottom of the at-once insertion region", _non_negative, "m"),
+        "z_max": Key((str, float), "top", 'top of the at-once insertion region ("top": the top plate)',
+                     _word_or_number("top"), "m"),
+        "v_ad": Key(float, 0.0, "average downward velocity (paper Eq. 15)", _non_negative, "m/s"),
+        "v_vf": Key(float, 0.0, "vertical velocity fluctuation (paper Eq. 15)", _non_negative, "m/s"),
+        "factory_center": Key((str, float), "top", 'stream: centre height of the factory region ("top": its top '
+                              "touches the top plate)", _word_or_number("top"), "m"),
+        "factory_height": Key((str, float), "auto", "stream: height of the factory region (full cross-section; "
+                              '"auto": 267 x 2a as in the paper, capped at lz)', _word_or_number("auto"), "m"),
+        "mass_flow_rate": Key(float, 0.0, "stream: mass inserted per second", _non_negative, "kg/s"),
+        "interval": Key((str, float), "auto", 'stream: time between batches, rounded to whole chunks; "auto" = '
+                        "time to fall the factory height from v_ad", _dt, "s"),
+    },
+    "analysis": {
+        "bed_contact_tolerance": Key(float, 0.05, "bounding spheres closer than (1 + tol) x (r_i + r_j) are in "
+                                     "touch (bed = particles linked to the bottom plate through touches)",
+                                     _in(0, 1, lo_open=False)),
+        "falling_z_min": Key((str, float), "auto", 'bottom of the falling-particle window ("auto": 1/3 of the way '
+                             "from the bed top to the factory; paper: 1 mm)", _word_or_number("auto", False), "m"),
+        "falling_z_max": Key((str, float), "auto", 'top of the falling-particle window ("auto": 2/3 of the way; '
+                             "paper: 2 mm)", _word_or_number("auto", False), "m"),
+    },
+    "sweep": {
+        "vary": Key(list, [], 'what `jaxdem sweep CASE` varies when no --vary is given: "section.key=v1,v2,..." '
+                    "strings", _strings),
+        "zip": Key(bool, False, "pair the varied lists element by element instead of taking their product"),
+        "seeds": Key(int, 1, "run every member with this many insertion seeds (run.seed, run.seed + 1, ...; "
+                     "one vmapped batch where shapes agree); sweep_stats.json: mean, std, standard error",
+                     _positive),
+    },
+    "neighbors": {
+        "skin": Key(float, 0.4, "Verlet skin as a fraction of the radius", _positive),
+        "capacity_factor": Key(float, 1.25, "margin on measured neighbour capacities", _in(1, 10, lo_open=False)),
+    },
+}
+
+
+def _type_ok(kind, v):
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    for k in kinds:
+        if k is float and isinstance(v, (int, float)) and not isinstance(v, bool):
+            return True
+        if k is int and isinstance(v, int) and not isinstance(v, bool):
+            return True
+        if k is not float and k is not int and isinstance(v, k):
+            return True
+    return False
+
+
+def _type_name(kind):
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    return " or ".join({float: "a number", int: "an integer", str: "a string", bool: "true/false",
+                        list: "a list"}[k] for k in kinds)
+
+
+def validate(raw: dict) -> CaseSpec:
+    """Check a parsed case against SCHEMA; return it with defaults filled in, frozen, placeholders resolved."""
+    if not isinstance(raw, dict):
+        raise ConfigError("a case must be a TOML table")
+    for section in raw:
+        if section not in SCHEMA:
+            raise ConfigError(f"unknown section [{section}]; allowed sections: {sorted(SCHEMA)}")
+    case = {}
+    for section, keys in SCHEMA.items():
+        given = raw.get(section, {})
+        if not isinstance(given, dict):
+            raise ConfigError(f"[{section}] must be a table, got {given!r}")
+        for k in given:
+            if k not in keys:
+                raise ConfigError(f"unknown key [{section}] {k} = {given[k]!r}; allowed keys: {sorted(keys)}")
+        out = {}
+        for k, spec in keys.items():
+            if k not in given:
+                if spec.default is REQUIRED:
+                    raise ConfigError(f"missing key [{section}] {k}: {spec.doc}"
+                                      + (f" [{spec.unit}]" if spec.unit else ""))
+                out[k] = copy.deepcopy(spec.default)
+                continue
+            v = given[k]
+            if not _type_ok(spec.kind, v):
+                raise ConfigError(f"[{section}] {k} = {v!r} has the wrong type: must be {_type_name(spec.kind)}")
+            if isinstance(v, int) and not isinstance(v, bool) and spec.kind is float:
+                v = float(v)
+            if isinstance(v, float) and not math.isfinite(v) and not (spec.allow_inf and not math.isnan(v)):
+                raise ConfigError(f"[{section}] {k} = {v!r} is not allowed: must be a finite number"
+                                  + (f" [{spec.unit}]" if spec.unit else ""))
+            if spec.check is not None:
+                msg = spec.check(v)
+                if msg:
+                    raise ConfigError(f"[{section}] {k} = {v!r} is not allowed: {msg}"
+                                      + (f" [{spec.unit}]" if spec.unit else ""))
+            out[k] = v
+        case[section] = out
+    _check_shape_keys(case, raw.get("particles", {}))
+    _cross_checks(case)
+    return freeze(case, _resolve(case))
+
+
+def _resolve(case) -> Resolved:
+    """Every placeholder of a checked case, resolved: the one place where the words and defaults
+    ("auto", "top", the factory, the interval) become numbers."""
+    r_eq, r_b, half = _radii(case)
+    stream = case["insertion"]["kind"] == "stream"
+    interval = _stream_interval(case) if stream else (None, None)
+    volume = _particle_volume(case)
+    reach = interaction_range(ForceModel(case["force_model"]["model"]), case["material"]["d_max"])
+    dt = _time_step(case)
+    return Resolved(dt=dt, rayleigh_time=_rayleigh_time(case), radius=r_eq, bounding_radius=r_b,
+                    half_size=half, particle_volume=volume, particle_mass=case["material"]["density"] * volume,
+                    insertion_top=_insertion_top(case), factory=_factory(case) if stream else None,
+                    stream_interval=interval[0], stream_interval_chunks=interval[1],
+                    interaction_range=reach, list_reach=2 * r_b + reach + case["neighbors"]["skin"] * r_eq,
+                    chunks=max(1, math.ceil(case["run"]["duration"] / (dt * case["run"]["chunk_steps"]))))
+
+
+SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2")}  # keys only one shape reads
+
+
+def _check_shape_keys(case, given):
+    """A particle key of another shape is an error, not silently ignored; the validated case keeps
+    only its own shape's keys."""
+    shape = case["particles"]["shape"]
+    for other, keys in SHAPE_KEYS.items():
+        if other == shape:
+            continue
+        for k in keys:
+            if k in given:
+                raise ConfigError(f"[particles] {k} = {given[k]!r} does not apply to shape = {shape!r}: remove it "
+                                  f"({shape} particles read {', '.join(SHAPE_KEYS[shape])}; {k} is a {other} key)")
+            del case["particles"][k]
+
+
+def insertion_top_of(spec):
+    """Top of the at-once insertion region [m]: the given z_max, or the top plate ("top")."""
+    return spec.resolved.insertion_top
+
+
+def particle_radii(spec):
+    """(volume-equivalent radius, bounding radius, half size 'a' for the profile slabs) [m]."""
+    r = spec.resolved
+    return r.radius, r.bounding_radius, r.half_size
+
+
+def factory_of(spec):
+    """(z_low, z_high) of the stream factory region [m] (paper: 267 x 2a, top at the lid)."""
+    if spec.resolved.factory is None:
+        raise ValueError(f"insertion.kind = {spec['insertion']['kind']!r}: only a stream has a factory")
+    return spec.resolved.factory
+
+
+def particle_volume_of(spec):
+    return spec.resolved.particle_volume
+
+
+def particle_mass_of(spec):
+    return spec.resolved.particle_mass
+
+
+def stream_interval_of(spec):
+    """(time between batches [s], chunks between batches): the requested or automatic interval
+    rounded to a whole number (>= 1) of chunks, since batches are inserted between chunks."""
+    if spec.resolved.stream_interval is None:
+        raise ValueError(f"insertion.kind = {spec['insertion']['kind']!r}: only a stream has an interval")
+    return spec.resolved.stream_interval, spec.resolved.stream_interval_chunks
+
+
+def rayleigh_time_of(spec):
+    return spec.resolved.rayleigh_time
+
+
+def time_step_of(spec):
+    """The run's time step [s]: given, or dt_fraction x Rayleigh time."""
+    return spec.resolved.dt
+
+
+# -- the resolution, on the checked dict (before it is frozen) -------------------------------------
+def _insertion_top(case):
+    z_max = case["insertion"]["z_max"]
+    return case["domain"]["lz"] if z_max == "top" else z_max
+
+
+def _radii(case):
+    p = case["particles"]
+    if p["shape"] == "sphere":
+        return p["radius"], p["radius"], p["radius"]
+    from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
+    args = (p["a"], p["b"], p["c"], p["n1"], p["n2"])
+    return float(volume_equivalent_radius(*args)), float(bounding_radius(*args)), max(p["a"], p["b"], p["c"])
+
+
+def _particle_volume(case):
+    return 4.0 / 3.0 * math.pi * _radii(case)[0] ** 3
+
+
+def _cross_checks(case):
+    m, p, d, ins = case["material"], case["particles"], case["domain"], case["insertion"]
+    r = _radii(case)[1]  # the bounding radius sets the reach
+    if m["d_max"] <= m["d_min"]:
+        raise ConfigError(f"[material] d_max = {m['d_max']!r} is not allowed: must be > d_min = {m['d_min']!r}")
+    reach = 2 * r + interaction_range(ForceModel(case["force_model"]["model"]), m["d_max"])
+    reach += case["neighbors"]["skin"] * r
+    for k in ("lx", "ly"):
+        if d[k] < 2 * r:
+            raise ConfigError(f"[domain] {k} = {d[k]!r} is not allowed: the box is smaller than a particle "
+                              f"(diameter {2 * r!r} m)")
+        if d[k] < 2 * reach:
+            raise ConfigError(f"[domain] {k} = {d[k]!r} is not allowed: a periodic length must be at least twice "
+                              f"the interaction reach 2r + D_max + skin = {reach:.4g} m, i.e. >= {2 * reach:.4g} m")
+    if d["lz"] < 2 * r:
+        raise ConfigError(f"[domain] lz = {d['lz']!r} is not allowed: the box is smaller than a particle "
+                          f"(diameter {2 * r!r} m)")
+    z_max = _insertion_top(case)
+    if not (0 <= ins["z_min"] < z_max <= d["lz"]):
+        raise ConfigError(f"[insertion] z_min = {ins['z_min']!r}, z_max = {ins['z_max']!r} is not allowed: "
+                          f"need 0 <= z_min < z_max <= lz = {d['lz']!r}")
+    if ins["kind"] == "stream":
+        _check_stream(case)
+    if case["run"]["dt"] != "auto":
+        t_r = _rayleigh_time(case)
+        if case["run"]["dt"] > 0.5 * t_r:
+            raise ConfigError(f"[run] dt = {case['run']['dt']!r} is not allowed: above the stability limit "
+                              f"0.5 x Rayleigh time = {0.5 * t_r:.4g} s")
+
+
+FACTORY_PACKING_LIMIT = 0.2  # solid fraction of one batch in the factory above which placement is refused
+
+
+def _factory(case):
+    d, ins = case["domain"], case["insertion"]
+    half = _radii(case)[2]
+    h = min(267 * 2 * half, d["lz"]) if ins["factory_height"] == "auto" else ins["factory_height"]
+    zc = d["lz"] - 0.5 * h if ins["factory_center"] == "top" else ins["factory_center"]
+    return zc - 0.5 * h, zc + 0.5 * h
+
+
+def _stream_interval(case):
+    from jaxdem.host.insertion import default_interval
+    ins = case["insertion"]
+    lo, hi = _factory(case)
+    want = default_interval(hi - lo, ins["v_ad"], abs(case["domain"]["gravity"][2]) or 9.81) \
+        if ins["interval"] == "auto" else float(ins["interval"])
+    chunk_time = case["run"]["chunk_steps"] * _time_step(case)
+    k = max(1, round(want / chunk_time))
+    return k * chunk_time, k
+
+
+def _check_stream(case):
+    d, ins = case["domain"], case["insertion"]
+    if ins["mass_flow_rate"] <= 0:
+        raise ConfigError(f"[insertion] mass_flow_rate = {ins['mass_flow_rate']!r} is not allowed: stream insertion "
+                          "needs a mass flow rate > 0 [kg/s]")
+    lo, hi = _factory(case)
+    r_b = _radii(case)[1]
+    if lo < 0 or hi > d["lz"] * (1 + 1e-12) or hi - lo < 2 * r_b:
+        raise ConfigError(f"[insertion] factory_center = {ins['factory_center']!r}, factory_height = "
+                          f"{ins['factory_height']!r} is not allowed: the factory z in [{lo:.4g}, {hi:.4g}] m must lie "
+                          f"in [0, lz = {d['lz']!r}] and be at least one particle (2 r = {2 * r_b:.4g} m) high")
+    interval, _ = _stream_interval(case)
+    volume = _particle_volume(case)
+    per_batch = ins["mass_flow_rate"] * interval / (case["material"]["density"] * volume)
+    phi = per_batch * volume / (d["lx"] * d["ly"] * (hi - lo))
+    if phi > FACTORY_PACKING_LIMIT:
+        raise ConfigError(f"[insertion] interval = {ins['interval']!r} is not allowed: a batch every {interval:.4g} s "
+                          f"({per_batch:.0f} particles) fills the factory to {phi:.3f} > {FACTORY_PACKING_LIMIT}; "
+                          "use a shorter interval (or fewer chunk_steps), a taller factory or a lower mass flow rate")
+
+
+def _rayleigh_time(case):
+    from jaxdem.device.materials import rayleigh_time
+    m = case["material"]
+    return rayleigh_time(_radii(case)[0], m["density"], m["youngs_modulus"], m["poisson_ratio"])
+
+
+def _time_step(case):
+    dt = case["run"]["dt"]
+    return case["run"]["dt_fraction"] * _rayleigh_time(case) if dt == "auto" else float(dt)
+
+
+def parse_override(text: str):
+    """'section.key=value' -> (section, key, value); value parsed as TOML, else kept as a string."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise ConfigError(f"--set {text!r} is not allowed: use section.key=value, e.g. material.surface_energy=0.004")
+    path, value = text.split("=", 1)
+    section, key = path.strip().split(".", 1)
+    try:
+        v = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        v = value.strip()
+    return section, key, v
+
+
+def load_case(path_or_text, overrides=(), is_text=False) -> CaseSpec:
+    """Read, apply ``--set`` overrides and validate a case file."""
+    if is_text:
+        text = path_or_text
+    else:
+        try:
+            with open(path_or_text, "rb") as fh:
+                data = fh.read()
+        except OSError as exc:
+            raise ConfigError(f"cannot read case file {path_or_text!r}: {exc.strerror}") from None
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"case file {path_or_text!r} is not a TOML text file: byte {data[exc.start]:#04x} at "
+                              f"offset {exc.start} is not UTF-8") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"case file {path_or_text if not is_text else '<text>'} is not valid TOML: {exc}") from None
+    for o in overrides:
+        section, key, v = parse_override(o)
+        raw.setdefault(section, {})
+        if not isinstance(raw[section], dict):
+            raise ConfigError(f"--set {o!r}: [{section}] is not a table")
+        raw[section][key] = v
+    return validate(raw)
+
+
+def to_toml(case: dict) -> str:
+    """Write a validated case back as TOML text (stored with every run)."""
+    lines = []
+    for section, keys in case.items():
+        lines.append(f"[{section}]")
+        for k, v in keys.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _toml_value(v):
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        if math.isnan(v):
+            raise ValueError("a NaN cannot be written as a case value (validated cases hold none)")
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+    return repr(v)
+
+
+def reference_markdown() -> str:
+    """The case-file reference as a Markdown table (for the README and ``jaxdem keys``)."""
+    rows = ["| section | key | default | unit | meaning |", "|---|---|---|---|---|"]
+    for section, keys in SCHEMA.items():
+        for k, spec in keys.items():
+            default = "required" if spec.default is REQUIRED else _toml_value(spec.default)
+            rows.append(f"| [{section}] | {k} | {default} | {spec.unit} | {spec.doc} |")
+    return "\n".join(rows)
+
+
+LEGACY_MARKERS = {("insertion", "z_max"): "top", ("insertion", "factory_center"): "top",
+                  ("insertion", "factory_height"): "auto", ("analysis", "falling_z_min"): "auto",
+                  ("analysis", "falling_z_max"): "auto"}  # runs written before 0.2 stored -1 for these defaults
+
+
+def stored_case(toml_text: str, source="stored case") -> dict:
+    """The validated case stored in a run.h5 or checkpoint (TOML written by ``to_toml``).
+
+    Runs written by earlier versions stored -1 for the defaults that are words now
+    (z_max = "top", ...): those are read as the words. ``ConfigError`` names ``source``."""
+    try:
+        raw = tomllib.loads(toml_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: the stored case is not valid TOML: {exc}") from None
+    for (section, key), word in LEGACY_MARKERS.items():
+        v = raw.get(section, {}).get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and v < 0:
+            raw[section][key] = word
+    particles = raw.get("particles", {})
+    for other, keys in SHAPE_KEYS.items():  # earlier versions stored every particle key
+        if other != particles.get("shape", "sphere"):
+            for k in keys:
+                particles.pop(k, None)
+    try:
+        return validate(raw)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def case_differences(old: dict, new: dict):
+    """[(section, key, old value, new value)] for every key whose value differs."""
+    out = []
+    for section in sorted(set(old) | set(new)):
+        a, b = old.get(section, {}), new.get(section, {})
+        for k in sorted(set(a) | set(b)):
+            if a.get(k, "<unset>") != b.get(k, "<unset>"):
+                out.append((section, k, a.get(k, "<unset>"), b.get(k, "<unset>")))
+    return out
+
+
+def check_resume(stored: dict, case: dict, source: str):
+    """ConfigError unless ``case`` continues ``stored`` (the case in a checkpoint): the same case,
+    except that ``[run] duration`` may be longer (continuing a run is the one change allowed)."""
+    bad = []
+    for section, key, was, now in case_differences(stored, case):
+        if (section, key) == ("run", "duration") and now >= was:
+            continue
+        note = " (a resume may only make it longer)" if (section, key) == ("run", "duration") else ""
+        bad.append(f"[{section}] {key} = {_shown(was)} there, {_shown(now)} now{note}")
+    if bad:
+        raise ConfigError(f"--resume: the case differs from the one in {source}: " + "; ".join(bad)
+                          + ". A resumed run must be the same case; only a longer [run] duration may change, to "
+                          "continue it. Start a new run with --force or another --out instead")
+
+
+def _shown(v):
+    return v if isinstance(v, str) and v == "<unset>" else _toml_value(v)

@@ -1,0 +1,305 @@
+"""Run output: HDF5 (h5py) snapshots and time series, checkpoints, summary.json, a reader.
+
+Layout of ``run.h5``::
+
+    attrs: case (TOML text), jaxdem_version, dt
+    /timeseries/<name>      one row per chunk: step, time, kinetic_energy, contacts,
+                            wall_contacts, max_overlap_ratio, n_active, n_builds
+    /snapshots/<k:012d>/    position, velocity, orientation, angular_velocity, radius,
+                            bounding_radius, shape (a, b, c, n1, n2), active (attrs step, time)
+    /topology/polyvertex    0 .. N-1, the vertex cells ``run.xdmf`` refers to
+
+``checkpoint.h5`` holds the whole SimState bit for bit, so a restarted run
+continues exactly as if it had not stopped.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+import h5py
+import jax.numpy as jnp
+import numpy as np
+
+import jaxdem
+from jaxdem.device.neighbors import NeighborList
+from jaxdem.device.state import ParticleState, kinetic_energy
+from jaxdem.device.step import SimState
+
+TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "max_overlap_ratio", "n_active",
+              "n_builds")
+SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "bounding_radius", "shape",
+                   "active")
+_CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList)}
+
+
+
+class RunFileError(ValueError):
+    """A run.h5 or checkpoint.h5 that cannot be read as one (missing, truncated, foreign), naming the file."""
+
+
+def _unreadable(path, exc, what):
+    detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    return RunFileError(f"{path} is not a readable {what} (truncated, or not written by jaxdem?): {detail}")
+
+
+class RunWriter:
+    """Appends time series and snapshots to ``run.h5`` in a run directory.
+
+    append=True (a resumed run) keeps what is there up to ``resume_step``: later
+    time-series rows and snapshots belong to the interrupted continuation and are
+    dropped; the stored case is replaced by the resumed one (it may run longer)."""
+
+    def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None):
+        os.makedirs(out_dir, exist_ok=True)
+        self.path = os.path.join(out_dir, "run.h5")
+        mode = "a" if append and os.path.exists(self.path) else "w"
+        try:
+            with h5py.File(self.path, mode) as f:
+                f.attrs["case"] = case_toml
+                f.attrs["jaxdem_version"] = jaxdem.__version__
+                f.attrs["dt"] = dt
+                if mode == "w":
+                    ts = f.create_group("timeseries")
+                    for name in TIMESERIES:
+                        ts.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8")
+                    f.create_group("snapshots")
+                elif resume_step is not None:
+                    for name in [n for n in f["snapshots"] if int(f["snapshots"][n].attrs["step"]) > resume_step]:
+                        del f["snapshots"][name]
+        except (OSError, KeyError) as exc:
+            raise _unreadable(self.path, exc, "jaxdem run file") from None
+
+    def record(self, sim: SimState, dt):
+        p = sim.particles
+        row = {"step": int(sim.step), "time": int(sim.step) * dt, "kinetic_energy": kinetic_energy(p),
+               "contacts": int(sim.contacts), "wall_contacts": int(sim.wall_contacts),
+               "max_overlap_ratio": float(sim.max_overlap_ratio), "n_active": int(np.sum(np.asarray(p.active))),
+               "n_builds": int(sim.neighbors.n_builds)}
+        with h5py.File(self.path, "a") as f:
+            ts = f["timeseries"]
+            rows = min(ts[name].shape[0] for name in TIMESERIES)  # equal unless a write was cut short
+            keep = ts["step"][:rows] < row["step"]  # on resume, drop rows past the checkpoint
+            for name in TIMESERIES:
+                d = ts[name]
+                old = d[:rows][keep]
+                d.resize((len(old) + 1,))
+                d[: len(old)] = old
+                d[len(old)] = row[name]
+        return row
+
+    def snapshot(self, sim: SimState, dt):
+        p = sim.particles
+        with h5py.File(self.path, "a") as f:
+            g = f["snapshots"]
+            name = f"{int(sim.step):012d}"
+            if name in g:
+                del g[name]
+            s = g.create_group(name)
+            for k in SNAPSHOT_FIELDS:
+                v = np.asarray(getattr(p, k))
+                v = v.astype(np.uint8) if v.dtype == bool else v  # plain integers: readable by ParaView
+                s.create_dataset(k, data=v, compression="gzip", compression_opts=1)
+            s.attrs["step"] = int(sim.step)
+            s.attrs["time"] = int(sim.step) * dt
+
+
+def _save_tree(group, obj):
+    group.attrs["__class__"] = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            _save_tree(group.create_group(f.name), v)
+        elif isinstance(v, (int, float)) and not hasattr(v, "shape"):
+            group.attrs[f.name] = v
+        else:
+            group.create_dataset(f.name, data=np.asarray(v))
+
+
+def _load_tree(group):
+    cls = _CLASSES[group.attrs["__class__"]]
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if f.name in group:
+            item = group[f.name]
+            kw[f.name] = _load_tree(item) if isinstance(item, h5py.Group) else jnp.asarray(item[()])
+        else:
+            kw[f.name] = int(group.attrs[f.name])
+    return cls(**kw)
+
+
+def write_checkpoint(path, sim: SimState, case_toml="", extra=None):
+    """Write the whole SimState (bit for bit) and the case to ``path``."""
+    tmp = path + ".tmp"
+    with h5py.File(tmp, "w") as f:
+        f.attrs["case"] = case_toml
+        f.attrs["jaxdem_version"] = jaxdem.__version__
+        for k, v in (extra or {}).items():
+            f.attrs[k] = v
+        _save_tree(f.create_group("state"), sim)
+    os.replace(tmp, path)
+    return path
+
+
+def _open_checkpoint(path, read):
+    """read(file) on an open checkpoint; ``RunFileError`` if the file is missing or not one."""
+    if not os.path.isfile(path):
+        raise RunFileError(f"no checkpoint at {path}")
+    try:
+        with h5py.File(path, "r") as f:
+            if f.get("state") is None or "case" not in f.attrs:
+                raise KeyError("no /state group or case attribute")
+            return read(f)
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise _unreadable(path, exc, "jaxdem checkpoint") from None
+
+
+def read_checkpoint(path):
+    """(SimState, attrs dict) from a checkpoint file; ``RunFileError`` if it is not one."""
+    return _open_checkpoint(path, lambda f: (_load_tree(f["state"]), dict(f.attrs)))
+
+
+def checkpoint_info(path):
+    """(step, attrs dict) of a checkpoint without loading its state (the stored case is attrs["case"])."""
+    return _open_checkpoint(path, lambda f: (int(f["state"]["step"][()]), dict(f.attrs)))
+
+
+_XDMF_ATTRIBUTES = (("position", "Vector", 3), ("velocity", "Vector", 3), ("angular_velocity", "Vector", 3),
+                    ("orientation", "Matrix", 4), ("shape", "Matrix", 5), ("radius", "Scalar", 1),
+                    ("bounding_radius", "Scalar", 1), ("active", "Scalar", 1))
+POLYVERTEX = "topology/polyvertex"  # 0 .. N-1: one vertex cell per particle slot (written once per run.h5)
+
+
+def _xdmf_number(ds):
+    """(NumberType, Precision) of an HDF5 dataset for an XDMF DataItem."""
+    kind = {"f": "Float", "u": "UInt", "i": "Int"}.get(ds.dtype.kind)
+    if kind is None:
+        raise RunFileError(f"dataset {ds.name} has dtype {ds.dtype}, which XDMF cannot describe")
+    return kind, ds.dtype.itemsize
+
+
+def _hdf_item(ds, dims):
+    num, prec = _xdmf_number(ds)
+    return (f'<DataItem Dimensions="{dims}" NumberType="{num}" Precision="{prec}" Format="HDF">'
+            f'run.h5:{ds.name}</DataItem>')
+
+
+def _ensure_polyvertex(path, n):
+    """The connectivity dataset 0 .. n-1 in run.h5 (added to files written before it existed)."""
+    with h5py.File(path, "r") as f:
+        if POLYVERTEX in f and f[POLYVERTEX].shape == (n,):
+            return
+    with h5py.File(path, "a") as f:
+        if POLYVERTEX in f:
+            del f[POLYVERTEX]
+        f.create_dataset(POLYVERTEX, data=np.arange(n, dtype=np.int64))
+
+
+def write_xdmf(run_dir) -> str:
+    """Write ``run.xdmf`` beside ``run.h5``: a temporal collection of the snapshots (XDMF 3).
+
+    Each snapshot is a Polyvertex grid with one vertex cell per particle slot (the
+    connectivity 0 .. N-1 in ``run.h5:/topology/polyvertex``), so ParaView's default
+    XDMF reader (Xdmf3ReaderS), its legacy XDMFReader and meshio read it. Every slot
+    is a point, inserted or not: particles not yet inserted (stream runs) have
+    ``active = 0`` and sit parked at the factory centre; keep ``active >= 0.5``
+    (ParaView: Threshold; ``tools/paraview_cubes.py`` does it) to see the inserted ones.
+    Point attributes: position (again, for readers that take the geometry of the first
+    step only, as meshio's TimeSeriesReader), velocity, angular_velocity, orientation
+    (quaternion w, x, y, z, body -> lab), shape (a, b, c, n1, n2), radius
+    (volume-equivalent), bounding_radius, active (1 = inserted). Precision follows
+    each dataset's dtype."""
+    h5 = os.path.join(run_dir, "run.h5")
+    grids = []
+    try:
+        with h5py.File(h5, "r") as f:
+            names = sorted(f["snapshots"])
+            n = f["snapshots"][names[0]]["position"].shape[0] if names else 0
+        if names:
+            _ensure_polyvertex(h5, n)
+        with h5py.File(h5, "r") as f:
+            for name in names:
+                g = f["snapshots"][name]
+                items = [f'   <Grid Name="step {name}" GridType="Uniform">',
+                         f'    <Time Value="{float(g.attrs["time"])!r}"/>',
+                         f'    <Topology TopologyType="Polyvertex" NumberOfElements="{n}" NodesPerElement="1">',
+                         f'     {_hdf_item(f[POLYVERTEX], n)}', '    </Topology>',
+                         '    <Geometry GeometryType="XYZ">', f'     {_hdf_item(g["position"], f"{n} 3")}',
+                         '    </Geometry>']
+                for attr, kind, width in _XDMF_ATTRIBUTES:
+                    if attr not in g:
+                        continue
+                    dims = f"{n}" if width == 1 else f"{n} {width}"
+                    items += [f'    <Attribute Name="{attr}" AttributeType="{kind}" Center="Node">',
+                              f'     {_hdf_item(g[attr], dims)}', '    </Attribute>']
+                items.append("   </Grid>")
+                grids.append("\n".join(items))
+    except (OSError, KeyError) as exc:
+        raise _unreadable(h5, exc, "jaxdem run file") from None
+    text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n <Domain>\n'
+            '  <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
+            + "\n".join(grids) + "\n  </Grid>\n </Domain>\n</Xdmf>\n")
+    path = os.path.join(run_dir, "run.xdmf")
+    with open(path, "w") as fh:
+        fh.write(text)
+    return path
+
+
+def write_summary(out_dir, summary: dict):
+    path = os.path.join(out_dir, "summary.json")
+    with open(path, "w") as fh:
+        json.dump(summary, fh, indent=2, sort_keys=True)
+    return path
+
+
+@dataclasses.dataclass
+class RunData:
+    """A run loaded back: the case, the time series, the snapshot steps and a loader for each."""
+
+    path: str
+    case_toml: str
+    dt: float
+    timeseries: dict
+    snapshot_names: list
+    summary: dict
+
+    def snapshot(self, k=-1) -> dict:
+        """Snapshot k (default: the last) as a dict of numpy arrays plus step and time."""
+        if not self.snapshot_names:
+            raise RunFileError(f"{self.path} holds no snapshot (run.snapshots = 0?)")
+        try:
+            with h5py.File(self.path, "r") as f:
+                g = f["snapshots"][self.snapshot_names[k]]
+                out = {name: g[name][()] for name in g}
+                out["active"] = out["active"].astype(bool)
+                out["step"], out["time"] = int(g.attrs["step"]), float(g.attrs["time"])
+        except (OSError, KeyError, ValueError) as exc:
+            raise _unreadable(self.path, exc, "jaxdem run file") from None
+        return out
+
+    @property
+    def case(self) -> dict:
+        """The validated case this run ran (defaults filled; ``config.stored_case``)."""
+        from jaxdem.host.config import stored_case
+        return stored_case(self.case_toml, source=self.path)
+
+
+def load_run(run_dir) -> RunData:
+    """Read a run directory written by ``jaxdem run``; ``RunFileError`` if its run.h5 is missing or unreadable."""
+    path = os.path.join(run_dir, "run.h5")
+    if not os.path.isfile(path):
+        raise RunFileError(f"no run.h5 in {run_dir!r}")
+    try:
+        with h5py.File(path, "r") as f:
+            ts = {k: f["timeseries"][k][()] for k in f["timeseries"]}
+            names = sorted(f["snapshots"].keys())
+            case, dt = str(f.attrs["case"]), float(f.attrs["dt"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise _unreadable(path, exc, "jaxdem run file") from None
+    sp = os.path.join(run_dir, "summary.json")
+    try:
+        summary = json.load(open(sp)) if os.path.exists(sp) else {}
+    except (OSError, ValueError) as exc:
+        raise RunFileError(f"{sp} is not readable JSON: {exc}") from None
+    return RunData(path=path, case_toml=case, dt=dt, timeseries=ts, snapshot_names=names, summary=summary)

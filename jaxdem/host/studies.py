@@ -1,0 +1,102 @@
+"""The paper's studies (§4.1.1 to §4.2.4) as mini cases, their saved results, and tiny re-runs.
+
+``cases/mini/<study>.toml`` holds each study's base case and its ``[sweep]``;
+``cases/mini/run_all.sh`` runs them and copies the small results (sweep.json,
+every member's summary.json and analysis.json, figures) to
+``docs/mini_results/<study>/``. The notebooks read those with ``load_study``;
+with ``tiny=True`` (the test suite) they re-run a study in seconds instead:
+spheres of the cube's volume-equivalent radius, 40 particles, 0.06 ms, two members
+that differ in v_vf only (one vmapped ensemble).
+"""
+from __future__ import annotations
+
+import json
+import os
+
+STUDIES = ("4_1_1_at_once_dense", "4_1_2_at_once_sparse", "4_2_1_stream_vs_at_once", "4_2_2_velocity_fluctuation",
+           "4_2_3_domain_size", "4_2_4_force_model_equivalence")
+TINY_OVERRIDES = ('particles.shape="sphere"', "particles.count=40", "run.duration=6e-5", "run.chunk_steps=200",
+                  "run.snapshots=2", "run.progress=false")
+TINY_VARY = "insertion.v_vf=0,0.5"  # what a tiny re-run varies (the figures' code paths, not the study's keys)
+
+
+def project_root():
+    """The checkout's root (jaxdem/host/studies.py -> three levels up)."""
+    return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def case_path(study):
+    if study not in STUDIES:
+        raise ValueError(f"study {study!r} is not known; allowed: {list(STUDIES)}")
+    return os.path.join(project_root(), "cases", "mini", f"{study}.toml")
+
+
+def load_study(study, root=None):
+    """Saved records of a mini study: [{member, values, summary, analysis}], or None if not run yet."""
+    root = root or os.path.join(project_root(), "docs", "mini_results")
+    path = os.path.join(root, study, "sweep.json")
+    if not os.path.exists(path):
+        return None
+    records = json.load(open(path))
+    for r in records:
+        a = os.path.join(root, study, r["member"], "analysis.json")
+        r["analysis"] = json.load(open(a)) if os.path.exists(a) else None
+    return records
+
+
+def tiny_case_path(study):
+    """A temporary copy of the study's case without its superquadric keys (a, b, c, n1, n2), which
+    do not apply to the spheres of a tiny re-run; the remaining changes are ``TINY_OVERRIDES``."""
+    import tempfile
+    import tomllib
+
+    from jaxdem.host.config import SHAPE_KEYS
+    text = open(case_path(study)).read()
+    raw = tomllib.loads(text)
+    drop = set(SHAPE_KEYS["superquadric"]) & set(raw.get("particles", {}))
+    lines, section = [], None
+    for line in text.splitlines():
+        head = line.strip()
+        if head.startswith("["):
+            section = head.strip("[]").strip()
+        elif section == "particles" and head.split("=", 1)[0].strip() in drop:
+            continue
+        lines.append(line)
+    fd, path = tempfile.mkstemp(prefix=f"tiny_{study}_", suffix=".toml")
+    with os.fdopen(fd, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    return path
+
+
+def run_study(study, out_dir, tiny=False, vary=()):
+    """Run a study's sweep into out_dir (tiny: the seconds-long stand-in); records as ``load_study``."""
+    from jaxdem.analysis.run_report import analyze_run
+    from jaxdem.host.sweep import run_sweep
+    overrides = TINY_OVERRIDES if tiny else ()
+    if tiny and not vary:  # two members that share shapes: one vmapped ensemble, one compile per study
+        vary = [TINY_VARY]
+    path = tiny_case_path(study) if tiny else case_path(study)
+    try:
+        records = run_sweep(path, list(vary), out_dir, overrides, progress=False, make_figures=not tiny)
+    finally:
+        if tiny:
+            os.remove(path)
+    for r in records:
+        r["analysis"] = analyze_run(r["dir"])
+    return records
+
+
+def study_records(study, tiny=False, out_dir=None, run_missing=False):
+    """What a notebook draws: a tiny re-run, else the saved mini results, else (run_missing)
+    a full mini run; [] when the study has not been run and run_missing is False."""
+    if tiny:
+        import tempfile
+        return run_study(study, out_dir or tempfile.mkdtemp(prefix=f"tiny_{study}_"), tiny=True)
+    saved = load_study(study)
+    if saved is not None:
+        return saved
+    if run_missing:
+        return run_study(study, out_dir or os.path.join(project_root(), "runs", f"mini_{study}"))
+    print(f"{study}: no saved results yet; run `cases/mini/run_all.sh {study}` (or study_records(..., "
+          "run_missing=True)) to make them")
+    return []

@@ -1,0 +1,266 @@
+"""Parameter sweeps (``jaxdem sweep``): one case, some keys varied, members batched where they can be.
+
+``expand(case_path, vary, overrides)`` gives the product of the varied values
+(``section.key=v1,v2,...``); ``run_sweep`` groups the members by
+``ensemble.batch_key`` and runs each group as one vmapped ensemble (a group of
+one, or ``batch=False``, runs alone), then writes each member's figures and
+``sweep.json`` / ``sweep.png`` (bed packing fraction against the first varied key,
+paper Figs 17b, 18b).
+"""
+from __future__ import annotations
+
+import itertools
+import json
+import os
+
+import numpy as np
+
+from jaxdem.host.config import ConfigError, load_case, parse_override
+from jaxdem.host.spec import replace
+
+
+def parse_vary(text):
+    """'section.key=v1,v2' -> ('section.key', [v1, v2]) with TOML-parsed values."""
+    if "=" not in text:
+        raise ConfigError(f"--vary {text!r} is not allowed: use section.key=v1,v2,... e.g. insertion.v_vf=0,0.25,0.5")
+    name, values = text.split("=", 1)
+    vals = [parse_override(f"{name}={v}")[2] for v in values.split(",") if v.strip()]
+    for v in vals:
+        if isinstance(v, float) and v != v:
+            raise ConfigError(f"--vary {name.strip()} = nan is not allowed: must be a finite number")
+    if not vals:
+        raise ConfigError(f"--vary {text!r}: no values given")
+    return name.strip(), vals
+
+
+def member_name(assign):
+    return "__".join(f"{k.split('.', 1)[1]}={v}" for k, v in assign)
+
+
+SEED = "run.seed"
+
+
+def expand(case_path, vary=(), overrides=(), zip_lists=None):
+    """[(assignments [(key, value)], validated case)] for the product of the varied values
+    (element by element with zip_lists). Without vary: the case's [sweep] vary and zip.
+    ``[sweep] seeds = N`` > 1 runs every combination with run.seed = s, s + 1, ..., s + N - 1
+    (s the case's seed): a product axis, also when the others are zipped."""
+    base = load_case(case_path, overrides)
+    if not vary:  # the case's own sweep, zipped as it says
+        vary = base["sweep"]["vary"]
+        zip_lists = base["sweep"]["zip"] if zip_lists is None else zip_lists
+    seeds = base["sweep"]["seeds"]
+    if not vary and seeds == 1:
+        raise ConfigError(f"{case_path}: nothing to sweep: give --vary section.key=v1,v2,..., [sweep] vary or "
+                          "[sweep] seeds")
+    zip_lists = bool(zip_lists)
+    axes = [parse_vary(v) for v in vary]
+    if seeds > 1 and any(name == SEED for name, _ in axes):
+        raise ConfigError(f"[sweep] seeds = {seeds} is not allowed together with a varied {SEED}: use one of them")
+    if zip_lists and len({len(vals) for _, vals in axes}) > 1:
+        raise ConfigError(f"[sweep] zip = true needs lists of one length, got {[len(v) for _, v in axes]} values")
+    combos = list(zip(*[vals for _, vals in axes]) if zip_lists else itertools.product(*[vals for _, vals in axes]))
+    names = [name for name, _ in axes]
+    if seeds > 1:
+        first = base["run"]["seed"]
+        combos = [combo + (s,) for combo in combos for s in range(first, first + seeds)]
+        names.append(SEED)
+    out = []
+    for combo in combos:
+        assign = list(zip(names, combo))
+        member = replace(base, {**dict(assign), "run.name": f"{base['run']['name']}__{member_name(assign)}"})
+        out.append((assign, member))
+    return out
+
+
+def _group_state(cases, dirs):
+    """'done' (every member finished its duration: summary.json and a checkpoint at the last step),
+    'started' (every member has a checkpoint: resume them), or 'new'."""
+    from jaxdem.host.io import RunFileError, checkpoint_info
+    from jaxdem.host.runner import steps_of
+    ckpts = [os.path.join(d, "checkpoint.h5") for d in dirs]
+    if not all(os.path.isfile(c) for c in ckpts):
+        return "new"
+    n_chunks, chunk = steps_of(cases[0])
+    try:
+        steps = [checkpoint_info(c)[0] for c in ckpts]
+    except RunFileError:
+        return "started"  # the resume names the damaged file
+    finished = all(s >= n_chunks * chunk for s in steps) and all(
+        os.path.isfile(os.path.join(d, "summary.json")) for d in dirs)
+    return "done" if finished else "started"
+
+
+def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True, zip_lists=None,
+              force=False, resume=False, devices=None):
+    """Run the sweep into out_dir/<member>/; return the list of member records.
+
+    Members that share shapes run as one batch (``driver.run_batch``, vmapped). A
+    directory that already holds a sweep or member runs is refused unless ``force``
+    (the old sweep's and members' files are removed first) or ``resume``: then
+    finished batches are kept, started ones continue from their members'
+    checkpoints bit for bit (a longer ``[run] duration`` is allowed), and batches
+    never started run afresh. ``sweep.json`` is rewritten after every batch, so an
+    interrupted sweep keeps the records of the batches it finished. devices: local devices a
+    batch's members are spread over (None: all; ``driver.run_batch``)."""
+    from jaxdem.host.driver import run_batch
+    from jaxdem.host.ensemble import batch_key
+    from jaxdem.host.run_dir import clear_run, prepare_sweep_dir
+    members = expand(case_path, vary, overrides, zip_lists)
+    prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force,
+                      resume=resume)
+    groups = {}
+    for m in members:
+        groups.setdefault(batch_key(m[1]) if batch else id(m), []).append(m)
+    records = []
+    for group in groups.values():
+        dirs = [os.path.join(out_dir, member_name(a)) for a, _ in group]
+        cases = [c for _, c in group]
+        state = _group_state(cases, dirs) if resume else "new"
+        if state == "done":
+            summaries = [json.load(open(os.path.join(d, "summary.json"))) for d in dirs]
+        else:
+            if state == "new":
+                for d in dirs:
+                    clear_run(d)
+            summaries = run_batch(cases, dirs, resume=state == "started", progress=progress, devices=devices)
+        for (assign, _), d, s in zip(group, dirs, summaries):
+            drawn = os.path.isfile(os.path.join(d, "profile.png"))
+            if make_figures and cases[0]["run"]["snapshots"] and (state != "done" or not drawn):
+                from jaxdem.analysis.plots import run_figures
+                from jaxdem.host.io import write_summary
+                s["figures"] = run_figures(d)
+                write_summary(d, s)
+            records.append({"member": member_name(assign), "dir": d, "values": dict(assign),
+                            "ensemble_size": len(group), "summary": s})
+        with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
+            json.dump(records, fh, indent=1)
+    write_seed_statistics(records, out_dir)
+    if make_figures:
+        sweep_figure(records, out_dir)
+        if any(SEED in r["values"] for r in records) and any(
+                os.path.isfile(os.path.join(r["dir"], "analysis.json")) for r in records):
+            seed_profiles_figure(records, out_dir)
+    return records
+
+
+def seed_profiles(records):
+    """Per combination of the non-seed values: (slab centres [m], mean packing fraction per slab,
+    its standard error over the seeds, n) from the members' analysis.json; slabs a seed's bed does
+    not reach count as 0 there (no solid)."""
+    groups = {}
+    for r in records:
+        key = tuple((k, v) for k, v in r["values"].items() if k != SEED)
+        path = os.path.join(r["dir"], "analysis.json")
+        if os.path.isfile(path):
+            a = json.load(open(path))
+            groups.setdefault(key, []).append((np.asarray(a["profile_z_m"], float), np.asarray(a["profile_phi"], float)))
+    out = {}
+    for key, profiles in groups.items():
+        longest = max(profiles, key=lambda p: len(p[0]))[0]
+        phi = np.zeros((len(profiles), len(longest)))
+        for k, (_, f) in enumerate(profiles):
+            phi[k, :len(f)] = f
+        n = len(profiles)
+        sem = np.std(phi, axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(longest))
+        out[key] = (longest, phi.mean(axis=0), sem, n)
+    return out
+
+
+def seed_profiles_figure(records, out_dir):
+    """sweep_profiles.png: each combination's packing-fraction profile, mean over seeds with a band
+    of +- one standard error (paper Figs 7, 10, 12, 14, 18a, 19)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(4.5, 5))
+    for key, (z, mean, sem, n) in seed_profiles(records).items():
+        label = ", ".join(f"{k.split('.', 1)[1]}={v}" for k, v in key) or "all"
+        line, = ax.plot(mean, z * 1e3, label=f"{label} (n = {n})")
+        ax.fill_betweenx(z * 1e3, mean - sem, mean + sem, color=line.get_color(), alpha=0.25, lw=0)
+    ax.set_xlabel("packing fraction [-] (mean over seeds +- s.e.)")
+    ax.set_ylabel("height from the bottom [mm]")
+    ax.set_xlim(0, 1)
+    ax.legend(fontsize=7)
+    return _save(fig, os.path.join(out_dir, "sweep_profiles.png"))
+
+
+SEED_STATISTICS = ("bed_packing_fraction_robust", "bed_height_robust_m", "bed_packing_fraction", "bed_height_m",
+                   "bed_mean_coordination", "contacts_per_particle", "bed_particles", "kinetic_energy_J")
+
+
+def seed_statistics(records):
+    """Members grouped by every varied value but run.seed: [{values, seeds, n, mean, std, sem}] with,
+    per statistic of ``SEED_STATISTICS``, the mean over seeds, the sample standard deviation
+    (n - 1) and the standard error std / sqrt(n) (None where n = 1 or a value is missing)."""
+    groups = {}
+    for r in records:
+        key = tuple((k, v) for k, v in r["values"].items() if k != SEED)
+        groups.setdefault(key, []).append(r)
+    out = []
+    for key, rs in groups.items():
+        row = {"values": dict(key), "seeds": [r["values"].get(SEED) for r in rs], "n": len(rs), "mean": {},
+               "std": {}, "sem": {}}
+        for stat in SEED_STATISTICS:
+            v = np.array([r["summary"].get(stat, np.nan) for r in rs], float)
+            ok = np.all(np.isfinite(v))
+            row["mean"][stat] = float(np.mean(v)) if ok else None
+            sd = float(np.std(v, ddof=1)) if ok and len(v) > 1 else None
+            row["std"][stat] = sd
+            row["sem"][stat] = sd / float(np.sqrt(len(v))) if sd is not None else None
+        out.append(row)
+    return out
+
+
+def write_seed_statistics(records, out_dir):
+    """sweep_stats.json: ``seed_statistics`` of the records (standard JSON: missing values are null)."""
+    path = os.path.join(out_dir, "sweep_stats.json")
+    with open(path, "w") as fh:
+        json.dump(seed_statistics(records), fh, indent=1, allow_nan=False)
+    return path
+
+
+def sweep_figure(records, out_dir):
+    """sweep.png: bed packing fraction against the first varied key other than the seed, one line
+    per combination of the others: the robust measure (mean over seeds with its standard error as
+    error bars when there are several) and the paper's measure dashed."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    keys = [k for k in records[0]["values"] if k != SEED]
+    rows = seed_statistics(records) if keys else [
+        {"values": r["values"], "n": 1, "mean": {s: r["summary"].get(s, float("nan")) for s in SEED_STATISTICS},
+         "sem": {s: None for s in SEED_STATISTICS}} for r in records]
+    first = keys[0] if keys else SEED
+    lines = {}
+    for row in rows:
+        rest = tuple((k, v) for k, v in row["values"].items() if k != first)
+        m, e = row["mean"], row["sem"]
+        lines.setdefault(rest, []).append((row["values"][first], _num(m["bed_packing_fraction_robust"]),
+                                           _num(e["bed_packing_fraction_robust"], 0.0),
+                                           _num(m["bed_packing_fraction"])))
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    for rest, pts in lines.items():
+        pts.sort(key=lambda p: (isinstance(p[0], str), p[0]))
+        x = [p[0] for p in pts]
+        label = ", ".join(f"{k.split('.', 1)[1]}={v}" for k, v in rest) or "robust"
+        bars = ax.errorbar(x, [p[1] for p in pts], yerr=[p[2] for p in pts], marker="o", capsize=3, label=label)
+        ax.plot(x, [p[3] for p in pts], "--", marker="x", color=bars[0].get_color(), lw=0.8)
+    ax.plot([], [], "k--", marker="x", lw=0.8, label="paper's measure")
+    n = max(row["n"] for row in rows)
+    ax.set_xlabel(first)
+    ax.set_ylabel("bed packing fraction [-]" + (f" (mean of {n} seeds, +- s.e.)" if n > 1 else ""))
+    ax.legend(fontsize=7)
+    return _save(fig, os.path.join(out_dir, "sweep.png"))
+
+
+def _save(fig, path):
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _num(v, missing=float("nan")):
+    return missing if v is None else v
