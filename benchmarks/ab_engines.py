@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import os
 import sys
 import time
@@ -43,6 +44,10 @@ def _load(tree):
             mods["make_engine"] = _module(tree, "engine").make_engine
         except ModuleNotFoundError:
             mods["make_engine"] = importlib.import_module("jaxdem.simulate").Simulation
+        try:
+            mods["pair_geometry"] = _module(tree, "contact.geometry").pair_geometry
+        except ModuleNotFoundError:
+            pass
     finally:
         sys.path.pop(0)
     assert os.path.abspath(mods["domain"].__file__).startswith(os.path.abspath(tree)), mods["domain"].__file__
@@ -69,9 +74,12 @@ def _workload(mods, n, cubes, steps, seed=0):
         ps = M["state"].make_superquadrics(pos, cube, mat.density, velocity=vel, orientation=q)
     else:
         ps = M["state"].make_spheres(pos, r_eq, mat.density, velocity=vel)
+    if "geometry" in inspect.signature(M["make_engine"]).parameters:  # trees with pluggable pair geometries
+        shape = {"geometry": M["pair_geometry"]("superquadric", shape_exponent=8) if cubes else None}
+    else:
+        shape = {"superquadric": cubes, "shape_exponent": 8 if cubes else None}
     sim = M["make_engine"](dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
-                                   skin=(0.4 if cubes else 0.3) * r_eq, superquadric=cubes,
-                                   shape_exponent=8 if cubes else None)
+                           skin=(0.4 if cubes else 0.3) * r_eq, **shape)
     params = M["forces"].make_params(mat, dt, gravity=(0, 0, 0))
     s0 = sim.initial_state(ps, params)
     s1 = jax.block_until_ready(sim.advance(s0, params, steps))  # compile; grow what overflows

@@ -29,6 +29,7 @@ from jaxdem.device.forces import make_params  # noqa: E402
 from jaxdem.host.insertion import random_positions  # noqa: E402
 from jaxdem.device.materials import Material, rayleigh_time  # noqa: E402
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
+from jaxdem.device.contact.geometry import pair_geometry  # noqa: E402
 from jaxdem.device.engine import advance, make_engine  # noqa: E402
 from jaxdem.device.state import make_spheres, make_superquadrics, random_orientations  # noqa: E402
 
@@ -54,7 +55,7 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None):
     else:
         ps = make_spheres(pos, R_EQ, MAT.density, velocity=vel)
     sim = make_engine(dom, ForceModel("jkr+vdw"), R_B if cubes else R_EQ, MAT.d_max, skin=0.4 * R_EQ,
-                     superquadric=cubes, shape_exponent=shape_exponent if cubes else None)
+                      geometry=pair_geometry("superquadric", shape_exponent=shape_exponent) if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
     s = sim.initial_state(ps, params)
     for _ in range(2):  # compile, and let the buffers settle (a regrown buffer recompiles)

@@ -7,6 +7,7 @@ from jaxdem.device.contact.force_model import ForceModel
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material
+from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.engine import make_engine
 from jaxdem.device.state import make_spheres
 
@@ -87,6 +88,6 @@ def build_superquadrics(positions, shape, orientations=None, velocities=None, mo
         from jaxdem.device._pytree import replace
         ps = replace(ps, angular_velocity=jax.numpy.asarray(angular_velocities, float))
     sim = make_engine(dom, ForceModel(model), max_radius=float(np.max(ps.bounding_radius)), d_max=material.d_max,
-                     skin=skin, superquadric=True, shape_exponent=shape_exponent)
+                     skin=skin, geometry=pair_geometry("superquadric", shape_exponent=shape_exponent))
     params = make_params(material, dt=dt, gravity=gravity)
     return sim, params, sim.initial_state(ps, params, near_capacity=near_capacity)

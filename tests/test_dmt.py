@@ -13,7 +13,7 @@ import pytest
 from helpers import R, SMALL_CASE, build, run_until
 from jaxdem.host.config import load_case
 from jaxdem.device.contact.force_model import ForceModel, PairProperties, elastic_normal_force, pair_force
-from jaxdem.device.contact.geometry_sphere import ContactGeometry
+from jaxdem.device.contact.geometry import ContactGeometry
 from jaxdem.device.contact.normal.dmt import equilibrium_overlap_dmt, normal_force_dmt, pull_off_force_dmt
 from jaxdem.device.contact.normal.hertz import normal_force_hertz
 from jaxdem.device.contact.registry import NORMAL_LAWS, model_names

@@ -7,7 +7,7 @@ import numpy as np
 
 from helpers import build_superquadrics
 from jaxdem.device.contact.force_model import interaction_range
-from jaxdem.device.contact.geometry_superquadric import (CLEARANCE_SAFETY, MIDWAY_STATE, obb_gap, quaternion_to_matrix,
+from jaxdem.device.contact.geometry_superquadric import (CLEARANCE_SAFETY, MID_CLEARANCE, MIDWAY_STATE, obb_gap, quaternion_to_matrix,
                                                   superquadric_pair)
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import compute_forces
@@ -121,7 +121,7 @@ def test_retired_pairs_are_out_of_range_and_the_forces_are_those_of_solving_ever
     i, j = np.where(valid, nb.i, 0), np.where(valid, nb.j, 0)
     d = sim.domain.displacement(p.position[i], p.position[j])
     within = valid & (np.linalg.norm(np.asarray(d), axis=1) < 2 * RB + reach)
-    retired = within & (np.asarray(s.midway[:, -1]) > reach)
+    retired = within & (np.asarray(s.pair_state[:, MID_CLEARANCE]) > reach)
     assert retired.sum() > 0.2 * within.sum()  # the test has pairs to check
     g, _, conv, _ = _solve(d, p.orientation[i], p.orientation[j], reach=3e-6)
     true_overlap = np.asarray(g.overlap)
@@ -130,13 +130,13 @@ def test_retired_pairs_are_out_of_range_and_the_forces_are_those_of_solving_ever
     assert np.sum(retired & (true_overlap > -2 * reach)) > 0  # some are retired just beyond the range
 
     @jax.jit
-    def forces(midway):
-        return compute_forces(sim.domain, sim.model, p, nb.i, nb.j, s.tangential, s.wall_tangential, params,
-                              jnp.zeros(()), midway=midway, superquadric=True, reach=reach,
-                              near_capacity=nb.near_capacity, staged=False, shape_exponent=8)
+    def forces(pair_state):
+        return compute_forces(sim.domain, sim.model, sim.geometry, p, nb.i, nb.j, s.tangential, s.wall_tangential,
+                              params, jnp.zeros(()), pair_state=pair_state, reach=reach,
+                              near_capacity=nb.near_capacity, staged=False)
 
-    fr = forces(s.midway)
-    full = forces(s.midway.at[:, -1].set(0.0))  # nothing retired: every pair in range solved
+    fr = forces(s.pair_state)
+    full = forces(s.pair_state.at[:, MID_CLEARANCE].set(0.0))  # nothing retired: every pair in range solved
     assert not bool(full.near_overflow) and int(fr.near_pairs) < int(full.near_pairs) == int(within.sum())
     scale = float(jnp.max(jnp.abs(full.force)))
     np.testing.assert_allclose(np.asarray(fr.force), np.asarray(full.force), rtol=0, atol=1e-9 * scale)

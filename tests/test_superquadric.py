@@ -13,6 +13,7 @@ from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE, quaternion
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import compute_forces, make_params
 from jaxdem.device.materials import Material
+from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.engine import make_engine
 from jaxdem.device.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume, support_point,
                                         volume_equivalent_radius)
@@ -69,9 +70,9 @@ def test_sphere_shaped_superquadric_equals_sphere_path():
     sph = replace(sph, angular_velocity=sq.angular_velocity)
     i, j = np.triu_indices(n, 1)
     out = []
-    for p, flag in ((sph, False), (sq, True)):
-        fr = compute_forces(dom, ForceModel("jkr+vdw"), p, jnp.asarray(i), jnp.asarray(j), jnp.zeros((len(i), 3)),
-                            jnp.zeros((n, 2, 3)), params, params.dt, superquadric=flag, reach=1e-6)
+    for p, family in ((sph, "sphere"), (sq, "superquadric")):
+        fr = compute_forces(dom, ForceModel("jkr+vdw"), pair_geometry(family), p, jnp.asarray(i), jnp.asarray(j),
+                            jnp.zeros((len(i), 3)), jnp.zeros((n, 2, 3)), params, params.dt, reach=1e-6)
         out.append(fr)
     assert int(out[0].contacts) > 3 and int(out[1].newton_failures) == 0
     scale = float(jnp.max(jnp.abs(out[0].force)))
@@ -205,7 +206,7 @@ def test_dropped_cube_comes_to_rest_face_down_at_height_a():
     sim, params, s = build_superquadrics([[20e-6, 20e-6, 1.02 * A * (math.cos(th) + math.sin(th))]], CUBE,
                                          orientations=q, model="hertz",
                                          material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
-                                         gravity=(0, 0, -9.81))
+                                         gravity=(0, 0, -9.81), shape_exponent=8)
     s = run_until(sim, params, s, 100_000, chunk=20_000)
     weight_scale = float(s.particles.mass[0]) * 9.81 * A  # tipping over an edge costs 0.41 of this
     for _ in range(3):  # at rest: stays face-down at height a over the last 40 000 steps
@@ -223,7 +224,7 @@ def test_cube_balanced_on_an_edge_topples_onto_a_face():
     tip = float(-np.asarray(support_point(jnp.asarray(R0.T @ [0, 0, -1.0]), CUBE)) @ R0[2])  # centre height on the edge
     sim, params, s = build_superquadrics([[20e-6, 20e-6, tip]], CUBE, orientations=q, model="hertz",
                                          material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
-                                         gravity=(0, 0, -9.81))
+                                         gravity=(0, 0, -9.81), shape_exponent=8)
     assert _upright(s.particles.orientation[0]) < 0.75  # starts on the edge
     s = run_until(sim, params, s, 160_000, chunk=20_000)
     # it fell onto a face (edge-balanced the centre sits at 1.30 a); the rocking that remains
@@ -287,8 +288,8 @@ def test_integer_power_path_equals_the_general_path():
     dom = Domain(lx=40e-6, ly=40e-6, z_bottom=0.0, z_top=40e-6)
     ps = make_superquadrics(np.array([[10e-6, 10e-6, 10e-6], [30e-6, 30e-6, 30e-6]]),
                             np.array([[A, A, A, 8.0, 8.0], [A, A, A, 4.0, 8.0]]), 2730.0)
-    sim = make_engine(dom, ForceModel("hertz"), max_radius=RB, d_max=1e-6, skin=0.5e-6, superquadric=True,
-                     shape_exponent=8)
+    sim = make_engine(dom, ForceModel("hertz"), max_radius=RB, d_max=1e-6, skin=0.5e-6,
+                      geometry=pair_geometry("superquadric", shape_exponent=8))
     with pytest.raises(ValueError, match=r"shape_exponent=8.*\(n1, n2\) = \(4.0, 8.0\)"):
         sim.initial_state(ps, make_params(Material(), dt=1e-9))
     from jaxdem.device.engine import shape_exponent_of

@@ -27,7 +27,7 @@ import numpy as np
 
 from jaxdem.device._pytree import replace
 from jaxdem.device.contact.force_model import ForceModel, interaction_range
-from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE
+from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.neighbors import NeighborFns, NeighborList, neighbor_list, remap_pair_history
@@ -54,8 +54,8 @@ class Engine:
 
     cutoff = 2 max_radius + reach (the force model's range beyond contact) [m]; skin: Verlet skin [m];
     max_overlap_fraction: a contact overlap beyond this fraction of the smaller radius stops the run;
-    superquadric: any non-sphere particles; shape_exponent: n when every superquadric has
-    n1 = n2 = n, an even integer (the integer-power path of the midway solve, about 2x faster).
+    geometry: the particles' shape family (``contact.geometry``: sphere, superquadric; mixed runs use
+    the superquadric one), which owns the per-pair state and the contact geometry.
     """
 
     domain: Domain
@@ -65,8 +65,7 @@ class Engine:
     skin: float
     max_overlap_fraction: float
     capacity_factor: float
-    superquadric: bool
-    shape_exponent: int | None
+    geometry: object
     batch_size: int
     reach: float
     cutoff: float
@@ -90,7 +89,7 @@ class Engine:
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
         n = particles.position.shape[0]
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
-                       midway=jnp.zeros((nbrs.capacity, MIDWAY_STATE)), newton_iterations=jnp.asarray(0),
+                       pair_state=jnp.zeros((nbrs.capacity, self.geometry.pair_state)), newton_iterations=jnp.asarray(0),
                        newton_failures=jnp.asarray(0), newton_pairs=jnp.asarray(0), near_pairs=jnp.asarray(0),
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
@@ -99,7 +98,7 @@ class Engine:
         while bool(sim.neighbors.did_overflow):  # forces must never see a truncated list
             sim = self.reallocate(sim, grow_near=False)
         sim = self.refresh_forces(sim, params)
-        if self.superquadric:
+        if self.geometry.buffered:
             # the first evaluation solves every pair in range and leaves each its gap bound; a second
             # one counts the pairs not retired by it, which sizes the midway-solve buffer
             sim = self.refresh_forces(sim, params)
@@ -109,24 +108,16 @@ class Engine:
         return sim
 
     def check_shapes(self, particles):
-        """ValueError unless the particles fit the compiled shape settings (superquadric, shape_exponent)."""
-        shape_id = np.asarray(particles.shape_id)
-        if shape_id.any() and not self.superquadric:
-            raise ValueError("an engine built with superquadric=False got superquadric particles; "
-                             "build it with superquadric=True")
-        if self.shape_exponent is not None and shape_id.any():
-            n12 = np.asarray(particles.shape)[shape_id != 0, 3:]
-            bad = np.nonzero(np.any(n12 != self.shape_exponent, axis=1))[0]
-            if bad.size:
-                raise ValueError(f"an engine built with shape_exponent={self.shape_exponent} needs n1 = n2 = "
-                                 f"{self.shape_exponent} for every superquadric; one has (n1, n2) = "
-                                 f"{tuple(float(v) for v in n12[bad[0]])}: use shape_exponent=None for mixed shapes")
+        """ValueError unless the particles fit the compiled pair geometry (its family, shape_exponent)."""
+        why = self.geometry.unsupported(particles.shape_id, particles.shape)
+        if why:
+            raise ValueError(why)
 
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
         """Forces and torques recomputed at the current state, the springs not advanced."""
         nb = sim.neighbors
-        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.midway, params)
-        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), midway=fr.midway,
+        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params)
+        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), pair_state=fr.pair_state,
                        near_pairs=fr.near_pairs,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
@@ -152,8 +143,8 @@ class Engine:
                             did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
                             near_capacity=near)
         tang = remap_pair_history(old, nbrs, sim.tangential)
-        mid = remap_pair_history(old, nbrs, sim.midway)
-        return replace(sim, neighbors=nbrs, tangential=tang, midway=mid, status=jnp.asarray(STATUS_OK, jnp.int32),
+        state = remap_pair_history(old, nbrs, sim.pair_state)
+        return replace(sim, neighbors=nbrs, tangential=tang, pair_state=state, status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
 
     def advance(self, sim: SimState, params: Params, n_steps: int) -> SimState:
@@ -181,27 +172,28 @@ def member_devices(batch_size: int, devices=None):
 
 
 def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: float, skin: float,
-                max_overlap_fraction: float = 0.5, capacity_factor: float = 1.25, superquadric: bool = False,
-                shape_exponent: int | None = None, batch_size: int = 1, devices=None) -> Engine:
+                max_overlap_fraction: float = 0.5, capacity_factor: float = 1.25, geometry=None,
+                batch_size: int = 1, devices=None) -> Engine:
     """An Engine for these settings. max_radius: the largest bounding radius [m]; d_max: the
-    van der Waals cut-off [m] (the reach of the force model's non-bonded laws); batch_size: members
+    van der Waals cut-off [m] (the reach of the force model's non-bonded laws); geometry: the shape
+    family's pair geometry (``pair_geometry("superquadric", shape_exponent=8)``; None: spheres); batch_size: members
     advanced together (B > 1: the step vmapped over AXIS). devices (B > 1): a list of devices to
     spread the member axis over (a 1-D mesh, members split evenly; B must be a multiple of their
     number); None or one device: all members on the default device."""
+    geometry = pair_geometry("sphere") if geometry is None else geometry
     reach = interaction_range(model, d_max)
     cutoff = 2.0 * max_radius + reach
     nfns = neighbor_list(domain, cutoff, skin)
     axis = AXIS if batch_size > 1 else None
-    step = make_step(domain, model, nfns, max_overlap_fraction, superquadric=superquadric, reach=reach,
-                     batch_axis=axis, shape_exponent=shape_exponent)
+    step = make_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
     if batch_size > 1:
         chunk = jax.jit(lambda s, prm, n: jax.vmap(lambda a, b: run_chunk(step, a, b, n), axis_name=AXIS)(s, prm),
                         static_argnums=2)
     else:
         chunk = jax.jit(lambda s, prm, n: run_chunk(step, s, prm, n), static_argnums=2)
-    forces = jax.jit(lambda p, pi, pj, t, wt, mid, prm: compute_forces(
-        domain, model, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), midway=mid, superquadric=superquadric,
-        reach=reach, staged=False, shape_exponent=shape_exponent))  # all listed pairs: measures the near count
+    forces = jax.jit(lambda p, pi, pj, t, wt, state, prm: compute_forces(
+        domain, model, geometry, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), pair_state=state, reach=reach,
+        staged=False))  # all listed pairs: measures the near count
     sharding = None
     if batch_size > 1 and devices is not None and len(devices) > 1:
         if batch_size % len(devices):
@@ -211,7 +203,7 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
         sharding = NamedSharding(Mesh(np.asarray(devices), ("members",)), PartitionSpec("members"))
     return Engine(domain=domain, model=model, max_radius=max_radius, d_max=d_max, skin=skin,
                   max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor,
-                  superquadric=superquadric, shape_exponent=shape_exponent, batch_size=batch_size, reach=reach,
+                  geometry=geometry, batch_size=batch_size, reach=reach,
                   cutoff=cutoff, neighbor_fns=nfns, step=step, run_chunk=chunk,
                   _build=jax.jit(nfns.build, static_argnums=(2, 3)), _forces=forces, member_sharding=sharding)
 
@@ -222,6 +214,12 @@ def shape_exponent_of(spec):
     if p["shape"] != "superquadric" or p["n1"] != p["n2"] or p["n1"] != int(p["n1"]) or int(p["n1"]) % 2:
         return None
     return int(p["n1"])
+
+
+def geometry_of(spec):
+    """The pair geometry of the case's ``[particles] shape`` (the integer-power path where it applies)."""
+    shape = spec["particles"]["shape"]
+    return pair_geometry(shape, **({"shape_exponent": shape_exponent_of(spec)} if shape == "superquadric" else {}))
 
 
 def domain_of(spec) -> Domain:
@@ -238,8 +236,7 @@ def build(spec, batch_size: int = 1, devices=None) -> Engine:
                        skin=spec["neighbors"]["skin"] * spec.resolved.radius,
                        max_overlap_fraction=spec["run"]["max_overlap_fraction"],
                        capacity_factor=spec["neighbors"]["capacity_factor"],
-                       superquadric=spec["particles"]["shape"] == "superquadric",
-                       shape_exponent=shape_exponent_of(spec), batch_size=batch_size, devices=devices)
+                       geometry=geometry_of(spec), batch_size=batch_size, devices=devices)
 
 
 # -- the one regrowth loop ----------------------------------------------------------------------

@@ -14,16 +14,11 @@ import jax.numpy as jnp
 
 from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.contact.force_model import ForceModel, PairProperties, pair_force
-from jaxdem.device.contact.geometry_sphere import ContactGeometry, sphere_plate, sphere_sphere
-from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair, superquadric_plate
 from jaxdem.device.domain import Domain
 from jaxdem.device.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
                               effective_youngs_modulus)
-from jaxdem.device.small_vectors import norm
 
 FAR = -1.0  # overlap [m] given to empty neighbour slots: far outside every range
-NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
-# near-contact cube pairs converge within 12, tests)
 
 
 @pytree_dataclass
@@ -46,7 +41,7 @@ class ForceResult:
     wall_contacts: jnp.ndarray  # ()
     max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
     max_overlap_particle: jnp.ndarray  # () a particle of that contact
-    midway: jnp.ndarray  # (P, 8) superquadric midway-point warm starts and clearances (see geometry_superquadric)
+    pair_state: jnp.ndarray  # (P, geometry.pair_state) e.g. superquadric midway warm starts and gap bounds
     newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
     newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
     newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
@@ -76,72 +71,20 @@ def _velocity_at(v, omega, arm):
     return v + jnp.cross(omega, arm)
 
 
-def _select(mask, a: ContactGeometry, b: ContactGeometry) -> ContactGeometry:
-    m = mask[..., None]
-    return ContactGeometry(overlap=jnp.where(mask, a.overlap, b.overlap), normal=jnp.where(m, a.normal, b.normal),
-                           arm_i=jnp.where(m, a.arm_i, b.arm_i), arm_j=jnp.where(m, a.arm_j, b.arm_j))
+def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_i, pair_j, tangential,
+                   wall_tangential, params: Params, dt, pair_state=None, reach=0.0, near_capacity=0, batch_axis=None,
+                   staged=True, motion=None) -> ForceResult:
+    """Forces [N] and torques [N m] on all particles; updated tangential histories and pair states.
 
-
-def _superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
-                        shape_exponent):
-    """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
-
-    A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
-    spheres, its stored clearance (a lower bound of the gap, ``superquadric_pair``) less both
-    bodies' ``motion`` does not exceed ``reach`` (else it is retired: certainly out of range).
-    Returns (slot (Q,) indices into the list, ok (Q,) real entries, geometry over the buffer,
-    midway state of every listed pair, (iterations, fallbacks, solved, candidates, overflow)).
-    near_capacity = 0: the buffer is the whole list.
-    """
-    npair = i.shape[0]
-    both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
-    need = valid & ~both_spheres
-    clearance = midway[:, -1] - (0.0 if motion is None else motion[i] + motion[j])
-    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
-    retired = within & need & (clearance > reach)
-    candidate = within & ~retired
-    n_near = jnp.sum(candidate)
-    if near_capacity:
-        sel = jnp.nonzero(candidate, size=near_capacity, fill_value=npair)[0]
-        overflow = n_near > near_capacity
-    else:
-        sel = jnp.arange(npair)
-        overflow = jnp.asarray(False)
-    k = jnp.where(sel < npair, sel, 0)
-    ok = (sel < npair) & valid[k]
-    solve = ok & candidate[k] & need[k]
-    ik, jk = i[k], j[k]
-    gq, mid_k, conv_k, iters = superquadric_pair(
-        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
-        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
-        batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
-    geom = _select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
-    # retired pairs keep their warm start; the others out of the buffer restart cold
-    kept = jnp.concatenate([midway[:, :3], jnp.where(retired, midway[:, 3], 0.0)[:, None], midway[:, 4:-1],
-                            clearance[:, None]], -1)
-    mid_k = jnp.where(solve[:, None], mid_k, kept[k])
-    midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
-    stats = (jnp.sum(jnp.where(solve, iters, 0)), jnp.sum(solve & ~conv_k),
-             jnp.sum(solve & (gq.overlap > 0.5 * FAR)), n_near, overflow)
-    return k, ok, geom, midway, stats
-
-
-def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j, tangential, wall_tangential,
-                   params: Params, dt, midway=None, superquadric=False, reach=0.0,
-                   near_capacity=0, batch_axis=None, staged=True, shape_exponent=None, motion=None) -> ForceResult:
-    """Forces [N] and torques [N m] on all particles; updated tangential histories.
-
+    geometry (static): the shape family's pair geometry (``contact.geometry``: sphere, superquadric);
     pair_i, pair_j: the half pair list (padded with N). ``dt`` advances the
-    tangential springs (pass 0 to evaluate without advancing them).
-    superquadric (static): use the midway-point geometry for pairs that are not two
-    spheres (``midway`` holds their warm starts); reach: range beyond contact [m].
-    near_capacity (static): when > 0, the pairs within their bounding spheres' range and not
-    retired are compacted into a buffer of this size before the midway-point solve (``near_overflow`` if it is
+    tangential springs (pass 0 to evaluate without advancing them). pair_state: the geometry's
+    per-pair state (None: zeros, e.g. no warm starts); reach: range beyond contact [m].
+    near_capacity (static): when > 0, a superquadric pass compacts the pairs within their bounding spheres'
+    range and not retired into a buffer of this size before the midway-point solve (``near_overflow`` if it is
     too small; the host then grows it). batch_axis: vmap axis name of an ensemble.
     staged: the two-stage midway solve (``superquadric_pair``); False gives every pair its
     full iteration cap (used for the forces at t = 0, when no pair is warm yet).
-    shape_exponent (static): n when every superquadric has n1 = n2 = n, an even integer
-    (integer-power fast path of the midway solve); None for any shapes.
     motion: (N,) bound on how far any surface point of each particle moved since the last
     evaluation [m] (``integrate.surface_motion_bound``; None: not moved). A superquadric pair
     whose stored gap bound less the two motions still exceeds ``reach`` is retired: no solve
@@ -153,18 +96,15 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     i = jnp.where(valid, pair_i, 0)
     j = jnp.where(valid, pair_j, 0)
     d = domain.displacement(p.position[i], p.position[j])
-    if midway is None:
-        midway = jnp.zeros(pair_i.shape + (MIDWAY_STATE,))
-    if superquadric:  # the force pass runs over the buffer of pairs that may interact
-        slot, ok, geom, midway, stats = _superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity,
-                                                            batch_axis, staged, shape_exponent)
-        n_iter, n_fail, n_solved, n_near, near_overflow = stats
-        i, j, spring = i[slot], j[slot], tangential[slot]
-    else:
-        ok, spring = valid, tangential
-        geom = sphere_sphere(d, p.radius[i], p.radius[j])
-        n_iter, n_fail, n_solved = jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)
-        n_near, near_overflow = jnp.asarray(0), jnp.asarray(False)
+    if pair_state is None:
+        pair_state = jnp.zeros(pair_i.shape + (geometry.pair_state,))
+    pp = geometry.pairs(p, i, j, d, valid, pair_state, motion=motion, reach=reach, near_capacity=near_capacity,
+                        batch_axis=batch_axis, staged=staged)
+    ok, geom = pp.ok, pp.geometry
+    if pp.slot is None:  # the pass computed the whole list, in order
+        spring = tangential
+    else:  # the pass computed a buffer of the list's slots
+        i, j, spring = i[pp.slot], j[pp.slot], tangential[pp.slot]
     vm = ok[:, None]
     geom = type(geom)(overlap=jnp.where(ok, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
                       arm_i=jnp.where(vm, geom.arm_i, 0.0), arm_j=jnp.where(vm, geom.arm_j, 0.0))
@@ -180,8 +120,8 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     load = jax.ops.segment_sum(jnp.concatenate([load_i, load_j]), jnp.concatenate([i, j]), num_segments=n)
     force, torque = load[:, :3], load[:, 3:]
     spring = jnp.where(vm, pf.history, 0.0)
-    if superquadric:  # slots outside the buffer are out of contact: no spring
-        spring = jnp.zeros_like(tangential).at[jnp.where(ok, slot, tangential.shape[0])].set(spring, mode="drop")
+    if pp.slot is not None:  # slots outside the buffer are out of contact: no spring
+        spring = jnp.zeros_like(tangential).at[jnp.where(ok, pp.slot, tangential.shape[0])].set(spring, mode="drop")
     contact = pf.in_contact & ok
     ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(p.radius[i], p.radius[j]), 0.0)
     k = jnp.argmax(ratio_pair)
@@ -194,10 +134,7 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
                                   p.mass, jnp.inf)
         hist = []
         for w, (z_plate, up, attract) in enumerate(((domain.z_bottom, True, True), (domain.z_top, False, False))):
-            wg = sphere_plate(p.position[:, 2], p.radius, z_plate, up)
-            if superquadric:
-                wq = superquadric_plate(p.position, p.orientation, p.shape, z_plate, up)
-                wg = _select(p.shape_id == 0, wg, wq)
+            wg = geometry.plate(p, z_plate, up)
             v_rel = -_velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
             wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=attract)
             fw = jnp.where(p.active[:, None], wf.force_i, 0.0)
@@ -214,9 +151,9 @@ def compute_forces(domain: Domain, model: ForceModel, particles, pair_i, pair_j,
     force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
     return ForceResult(force=force, torque=torque, tangential=spring,
                        wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
-                       max_overlap_ratio=max_ratio, max_overlap_particle=culprit, midway=midway,
-                       newton_iterations=n_iter, newton_failures=n_fail, newton_pairs=n_solved,
-                       near_pairs=n_near, near_overflow=near_overflow)
+                       max_overlap_ratio=max_ratio, max_overlap_particle=culprit, pair_state=pp.state,
+                       newton_iterations=pp.iterations, newton_failures=pp.failures, newton_pairs=pp.solved,
+                       near_pairs=pp.near, near_overflow=pp.overflow)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:

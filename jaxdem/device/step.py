@@ -31,7 +31,8 @@ class SimState:
     particles: object  # ParticleState
     neighbors: NeighborList
     tangential: jnp.ndarray  # (P, 3) tangential spring of each listed pair [m]
-    midway: jnp.ndarray  # (P, 8) superquadric midway-point warm start and clearance of each pair
+    pair_state: jnp.ndarray  # (P, geometry.pair_state) each listed pair's geometry state (superquadrics: midway
+    # warm start and gap bound; spheres: none)
     wall_tangential: jnp.ndarray  # (N, 2, 3) springs against bottom, top plate [m]
     step: jnp.ndarray  # () int64, steps done
     contacts: jnp.ndarray  # () pair contacts at the last step
@@ -46,41 +47,38 @@ class SimState:
     near_pairs: jnp.ndarray  # () superquadric pairs through the midway solve buffer (in range, not retired), last step
 
 
-def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=False, reach=0.0,
-              batch_axis=None, shape_exponent=None):
-    """Return ``step(sim, params) -> sim`` for a domain, force model and neighbour functions.
+def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=0.0, batch_axis=None):
+    """Return ``step(sim, params) -> sim`` for a domain, force model, pair geometry and neighbour functions.
 
-    superquadric (static): midway-point contact geometry and rigid-body rotation with a
-    general inertia tensor (body-frame splitting); otherwise the sphere fast path.
-    batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.host.ensemble``).
-    shape_exponent (static): every superquadric has n1 = n2 = this even integer (fast path).
+    geometry (static, ``contact.geometry``): the shape family; with ``rigid_rotation`` the bodies turn
+    by the rigid-body rotation with a general inertia tensor (body-frame splitting), else as isotropic
+    spheres. batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.host.ensemble``).
     """
 
     def advance(sim: SimState, params: Params) -> SimState:
         p, dt = sim.particles, params.dt
         v = half_kick(p.velocity, p.force, p.mass, dt, p.active)
         x = domain.wrap(drift(p.position, v, dt, p.active))
-        if superquadric:
+        if geometry.rigid_rotation:
             q, w = rotation_step_rigid(p.orientation, p.angular_velocity, p.torque, p.inertia, dt, p.active,
                                        quaternion_to_matrix)
         else:
             w = half_kick_rotation_isotropic(p.angular_velocity, p.torque, p.inertia, dt, p.active)
             q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
         nbrs, rebuilt = neighbor_fns.update(x, p.active, sim.neighbors, batch_axis=batch_axis)
-        tang, mid = jax.lax.cond(
+        tang, pair_state = jax.lax.cond(
             rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
-                              remap_pair_history(sim.neighbors, nbrs, sim.midway)),
-            lambda: (sim.tangential, sim.midway))
+                              remap_pair_history(sim.neighbors, nbrs, sim.pair_state)),
+            lambda: (sim.tangential, sim.pair_state))
         moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
         motion = None
-        if superquadric:  # how far each surface moved this step (lets far pairs skip the midway solve)
+        if geometry.tracks_motion:  # how far each surface moved this step (lets far pairs skip the midway solve)
             motion = jnp.where(p.active, surface_motion_bound(v * dt, p.orientation, q, p.bounding_radius), 0.0)
-        fr = compute_forces(domain, model, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
-                            midway=mid, superquadric=superquadric, reach=reach,
-                            near_capacity=nbrs.near_capacity, batch_axis=batch_axis,
-                            shape_exponent=shape_exponent, motion=motion)
+        fr = compute_forces(domain, model, geometry, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
+                            pair_state=pair_state, reach=reach, near_capacity=nbrs.near_capacity,
+                            batch_axis=batch_axis, motion=motion)
         v = half_kick(v, fr.force, p.mass, dt, p.active)
-        if superquadric:
+        if geometry.rigid_rotation:
             w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)
         else:
             w = half_kick_rotation_isotropic(w, fr.torque, p.inertia, dt, p.active)
@@ -95,7 +93,7 @@ def make_step(domain, model, neighbor_fns, max_overlap_fraction, superquadric=Fa
         culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
         failed = status != STATUS_OK
         return SimState(
-            particles=new_p, neighbors=nbrs, tangential=fr.tangential, midway=fr.midway,
+            particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
             wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
             newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
             step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,

@@ -117,12 +117,16 @@ def _save_tree(group, obj):
             group.create_dataset(f.name, data=np.asarray(v))
 
 
+_FORMER_NAMES = {"pair_state": "midway"}  # field -> its name in checkpoints written before it was renamed
+
+
 def _load_tree(group):
     cls = _CLASSES[group.attrs["__class__"]]
     kw = {}
     for f in dataclasses.fields(cls):
-        if f.name in group:
-            item = group[f.name]
+        name = f.name if f.name in group or f.name in group.attrs else _FORMER_NAMES.get(f.name, f.name)
+        if name in group:
+            item = group[name]
             kw[f.name] = _load_tree(item) if isinstance(item, h5py.Group) else jnp.asarray(item[()])
         else:
             kw[f.name] = int(group.attrs[f.name])

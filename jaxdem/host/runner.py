@@ -20,7 +20,7 @@ from jaxdem.device.state import kinetic_energy
 from jaxdem.host.io import write_summary
 from jaxdem.device.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
                               hertz_contact_time, rayleigh_time, sphere_mass)
-from jaxdem.device.engine import domain_of
+from jaxdem.device.engine import domain_of, geometry_of
 from jaxdem.device.state import make_spheres, make_superquadrics
 
 
@@ -137,9 +137,9 @@ def derived_quantities(case) -> dict:
     n_chunks, chunk = steps_of(case)
     n = p["count"]
     # pair list: half the neighbours within the list reach at a packing of 0.6 (4 + 4 bytes of indices,
-    # 3 + 8 doubles of tangential history and midway warm start per slot) + ~40 doubles per particle
+    # 3 doubles of tangential history and the shape family's pair state per slot) + ~40 doubles per particle
     slots = 0.5 * 0.6 * (case.resolved.list_reach / r) ** 3 * case["neighbors"]["capacity_factor"]
-    mem = n * (slots * (8 + 11 * 8) + 40 * 8)
+    mem = n * (slots * (8 + (3 + geometry_of(case).pair_state) * 8) + 40 * 8)
     # particle-steps/s measured on 2 CPU cores (benchmarks/RESULTS.md; mini cube pours in docs/results.md)
     rate = 2.0e5 if p["shape"] == "sphere" else 1.5e4
     return {

@@ -33,7 +33,7 @@ import jaxdem.device.contact.normal  # noqa: F401  (registers the normal laws)
 from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.contact._safe import safe_sqrt
 from jaxdem.device.contact.damping.tsuji import damping_coefficient, normal_stiffness, tangential_stiffness
-from jaxdem.device.contact.geometry_sphere import ContactGeometry
+from jaxdem.device.contact.geometry import ContactGeometry
 from jaxdem.device.contact.registry import NonBondedLaw, NormalLaw, split_model
 from jaxdem.device.contact.tangential.spring_history import tangential_force
 from jaxdem.device.small_vectors import dot

@@ -1,22 +1,20 @@
-"""Contact geometry of spheres: with each other and with the flat plates.
+"""Contact geometry of spheres: with each other and with the flat plates; the sphere shape family.
 
 For a pair, n is the unit vector from i to j, the overlap is
 delta = r_i + r_j - |x_j - x_i| (negative when apart), and the contact point
 (or, when apart, the midway point between the surfaces) lies at
 x_i + (r_i - delta/2) n. The lever arms run from each centre to that point.
+Spheres carry no pair state and rotate with an isotropic inertia.
 """
+from __future__ import annotations
+
+import dataclasses
+
 import jax.numpy as jnp
+import numpy as np
 
-from jaxdem.device._pytree import pytree_dataclass
+from jaxdem.device.contact.geometry import ContactGeometry, PairPass, register_geometry
 from jaxdem.device.small_vectors import dot
-
-
-@pytree_dataclass
-class ContactGeometry:
-    overlap: jnp.ndarray  # (P,) [m], > 0 in contact
-    normal: jnp.ndarray  # (P, 3) unit, from i towards j (or towards the plate)
-    arm_i: jnp.ndarray  # (P, 3) [m] centre of i -> contact (midway) point
-    arm_j: jnp.ndarray  # (P, 3) [m] centre of j -> contact point (zeros for a plate)
 
 
 def sphere_sphere(displacement, r_i, r_j):
@@ -46,3 +44,34 @@ def sphere_plate(z, r, z_plate, facing_up):
     normal = jnp.zeros(z.shape + (3,)).at[..., 2].set(nz)
     arm_i = (r - 0.5 * overlap)[..., None] * normal
     return ContactGeometry(overlap=overlap, normal=normal, arm_i=arm_i, arm_j=jnp.zeros_like(arm_i))
+
+
+@dataclasses.dataclass(frozen=True)
+class SphereGeometry:
+    """The sphere family: every listed pair by its centre distance, no pair state."""
+
+    name: str = "sphere"
+    pair_state: int = 0
+    rigid_rotation: bool = False
+    tracks_motion: bool = False
+    buffered: bool = False
+
+    def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
+              staged=True) -> PairPass:
+        p = particles
+        zero = jnp.asarray(0)
+        return PairPass(slot=None, ok=valid, geometry=sphere_sphere(d, p.radius[i], p.radius[j]), state=state,
+                        iterations=zero, failures=zero, solved=zero, near=zero, overflow=jnp.asarray(False))
+
+    def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
+        return sphere_plate(particles.position[:, 2], particles.radius, z_plate, facing_up)
+
+    def unsupported(self, shape_id, shape):
+        """Why these particles do not fit this family (None: they do)."""
+        if np.any(np.asarray(shape_id) != 0):
+            return ("a sphere engine got superquadric particles; build it with the superquadric geometry "
+                    "(pair_geometry('superquadric'), or [particles] shape = \"superquadric\")")
+        return None
+
+
+register_geometry("sphere", SphereGeometry)

@@ -26,11 +26,15 @@ surfaces can have moved since, and skips the solve while it exceeds the range.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxdem.device._batch import any_over
-from jaxdem.device.contact.geometry_sphere import ContactGeometry
+from jaxdem.device.contact.geometry import ContactGeometry, PairPass, register_geometry, select
+from jaxdem.device.contact.geometry_sphere import sphere_plate, sphere_sphere
 from jaxdem.device.quaternion import body_to_lab, lab_to_body, quaternion_to_matrix, tensor_body_to_lab
 from jaxdem.device.shapes.superquadric import inside_outside_derivatives, inside_outside_value_and_gradient, support_point
 from jaxdem.device.small_vectors import all_finite, dot, norm
@@ -43,7 +47,14 @@ MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
 FIRST_STAGE_ITERATIONS = 3  # iterations for every pair; the pairs still unconverged go on compacted
 SURFACE_ITERATIONS = 3
 FAR = -1.0
-MIDWAY_STATE = 8  # per pair: midway point in A's body frame (3), lambda, d (3), clearance (see superquadric_pair)
+NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
+# near-contact cube pairs converge within 12, tests)
+# The pair state of a superquadric pair (MIDWAY_STATE doubles per listed pair), by column:
+MID_POINT = slice(0, 3)  # the midway point relative to A, in A's body frame [m]
+MID_LAMBDA = 3  # lambda of that point (<= 0: no warm start)
+MID_D = slice(4, 7)  # the centre-to-centre vector d it was found for [m]
+MID_CLEARANCE = 7  # a lower bound of the pair's surface gap [m] (<= 0: in contact or unresolved)
+MIDWAY_STATE = 8
 CLEARANCE_SAFETY = 0.99  # a positive gap bound is stored times this (the midway point is an iterate)
 
 
@@ -328,7 +339,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
     contact [m] (D_max with vdW); warm: (P, MIDWAY_STATE) previous midway point relative to A in
     A's body frame [m], lambda (<= 0: no warm start), the d it was found for, and a clearance
-    (read by the caller, see ``compute_forces``);
+    (read by ``superquadric_pairs``); columns MID_POINT, MID_LAMBDA, MID_D, MID_CLEARANCE;
     mask: pairs to consider (others FAR). max_iterations(_warm): Newton iterations allowed
     this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
     the next call's warm start and uses the support fallback meanwhile.
@@ -359,11 +370,11 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     # start: previous midway point, else the point dividing the centre line by the bounding radii
     # warm start: the previous midway point, carried in A's body frame (so it turns with A)
     # and moved by half the change of the centre-to-centre vector since then
-    has_warm = warm[..., 3] > 0
+    has_warm = warm[..., MID_LAMBDA] > 0
     x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
-    x_prev = (_mv(R_A, warm[..., :3]) + 0.5 * (d - warm[..., 4:7])) / L[..., None]
+    x_prev = (_mv(R_A, warm[..., MID_POINT]) + 0.5 * (d - warm[..., MID_D])) / L[..., None]
     x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
-    lam0 = jnp.where(has_warm, warm[..., 3], 0.0)  # cold: set in the first Newton iteration
+    lam0 = jnp.where(has_warm, warm[..., MID_LAMBDA], 0.0)  # cold: set in the first Newton iteration
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
     n_max = max(max_iterations, max_iterations_warm)
     geometry = (R_A, R_B, sA, sB, dB)
@@ -432,3 +443,85 @@ def superquadric_plate(position, q, shape, z_plate, facing_up):
     overlap = (z_plate - z_tip) if facing_up else (z_tip - z_plate)
     arm = tip - (0.5 * overlap)[..., None] * n_lab
     return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))
+
+
+def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
+                       shape_exponent) -> PairPass:
+    """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
+
+    A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
+    spheres, its stored clearance (a lower bound of the gap, ``superquadric_pair``) less both
+    bodies' ``motion`` does not exceed ``reach`` (else it is retired: certainly out of range).
+    near_capacity = 0: the buffer is the whole list. Pairs of two spheres take the sphere geometry.
+    """
+    npair = i.shape[0]
+    both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
+    need = valid & ~both_spheres
+    clearance = midway[:, MID_CLEARANCE] - (0.0 if motion is None else motion[i] + motion[j])
+    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+    retired = within & need & (clearance > reach)
+    candidate = within & ~retired
+    n_near = jnp.sum(candidate)
+    if near_capacity:
+        sel = jnp.nonzero(candidate, size=near_capacity, fill_value=npair)[0]
+        overflow = n_near > near_capacity
+    else:
+        sel = jnp.arange(npair)
+        overflow = jnp.asarray(False)
+    k = jnp.where(sel < npair, sel, 0)
+    ok = (sel < npair) & valid[k]
+    solve = ok & candidate[k] & need[k]
+    ik, jk = i[k], j[k]
+    gq, mid_k, conv_k, iters = superquadric_pair(
+        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
+        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
+        batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
+    geom = select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
+    # retired pairs keep their warm start; the others out of the buffer restart cold (lambda 0)
+    kept = midway.at[:, MID_LAMBDA].set(jnp.where(retired, midway[:, MID_LAMBDA], 0.0))
+    kept = kept.at[:, MID_CLEARANCE].set(clearance)
+    mid_k = jnp.where(solve[:, None], mid_k, kept[k])
+    midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
+    return PairPass(slot=k, ok=ok, geometry=geom, state=midway, iterations=jnp.sum(jnp.where(solve, iters, 0)),
+                    failures=jnp.sum(solve & ~conv_k), solved=jnp.sum(solve & (gq.overlap > 0.5 * FAR)),
+                    near=n_near, overflow=overflow)
+
+
+@dataclasses.dataclass(frozen=True)
+class SuperquadricGeometry:
+    """The superquadric family (spheres among them allowed): the midway-point geometry with a warm
+    start and gap bound per pair, rigid-body rotation. shape_exponent: n when every superquadric has
+    n1 = n2 = n, an even integer (the integer-power fast path, about 2x faster); None for any shapes."""
+
+    shape_exponent: int | None = None
+    name: str = "superquadric"
+    pair_state: int = MIDWAY_STATE
+    rigid_rotation: bool = True
+    tracks_motion: bool = True
+    buffered: bool = True
+
+    def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
+              staged=True) -> PairPass:
+        return superquadric_pairs(particles, i, j, d, valid, state, motion, reach, near_capacity, batch_axis,
+                                  staged, self.shape_exponent)
+
+    def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
+        p = particles
+        return select(p.shape_id == 0, sphere_plate(p.position[:, 2], p.radius, z_plate, facing_up),
+                      superquadric_plate(p.position, p.orientation, p.shape, z_plate, facing_up))
+
+    def unsupported(self, shape_id, shape):
+        """Why these particles do not fit this geometry (None: they do)."""
+        shape_id = np.asarray(shape_id)
+        if self.shape_exponent is None or not shape_id.any():
+            return None
+        n12 = np.asarray(shape)[shape_id != 0, 3:]
+        bad = np.nonzero(np.any(n12 != self.shape_exponent, axis=1))[0]
+        if bad.size:
+            return (f"an engine built with shape_exponent={self.shape_exponent} needs n1 = n2 = "
+                    f"{self.shape_exponent} for every superquadric; one has (n1, n2) = "
+                    f"{tuple(float(v) for v in n12[bad[0]])}: use shape_exponent=None for mixed shapes")
+        return None
+
+
+register_geometry("superquadric", SuperquadricGeometry)
