@@ -56,6 +56,13 @@ def _parser():
     w.add_argument("--resume", action="store_true", help="continue a sweep in OUT: finished batches are kept, "
                    "started ones continue from their checkpoints (a longer run.duration is allowed)")
     w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
+    w.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="several processes share the sweep (jax.distributed): the address of process 0 "
+                        "(or JAXDEM_COORDINATOR)")
+    w.add_argument("--num-processes", type=int, default=None, metavar="P",
+                   help="how many processes share the sweep (or JAXDEM_NUM_PROCESSES)")
+    w.add_argument("--process-id", type=int, default=None, metavar="K",
+                   help="this process's index, 0 to P - 1 (or JAXDEM_PROCESS_ID); process 0 writes sweep.json")
     sub.add_parser("keys", help="print the case-file reference")
     return ap
 
@@ -99,16 +106,21 @@ def _command(args):
         print(f"written: {os.path.join(args.run_dir, 'analysis.json')}")
         return 0
     if args.cmd == "sweep":
+        from jaxdem.host.processes import check_processes, initialize
         from jaxdem.host.sweep import run_sweep
+        check_processes(args.coordinator, args.num_processes, args.process_id)  # before any work
+        group = initialize(args.coordinator, args.num_processes, args.process_id)
         _check_devices(args.devices)
         recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
-                         zip_lists=args.zip, force=args.force, resume=args.resume, devices=args.devices)
+                         zip_lists=args.zip, force=args.force, resume=args.resume, devices=args.devices,
+                         processes=group)
         for r in recs:
             s_ = r["summary"]
             print(f"{r['member']:<40} bed phi {s_.get('bed_packing_fraction_robust', float('nan')):.4f} robust, "
                   f"{s_['bed_packing_fraction']:.4f} paper's  coordination {s_['bed_mean_coordination']:.3f}  "
                   f"(batch of {r['ensemble_size']})")
-        print(f"written: {os.path.join(args.out, 'sweep.json')}")
+        if group.leader:
+            print(f"written: {os.path.join(args.out, 'sweep.json')}")
         return 0
     if args.cmd == "info":
         from jaxdem.host.runner import derived_quantities
@@ -158,6 +170,9 @@ def _resume_hint(args):
             extra += "".join(f" --vary {shlex.quote(v)}" for v in args.vary) + (" --zip" if args.zip else "")
             extra += " --no-batch" if args.no_batch else ""
             extra += f" --devices {args.devices}" if args.devices else ""
+            if args.coordinator:
+                extra += (f" --coordinator {args.coordinator} --num-processes {args.num_processes}"
+                          f" --process-id {args.process_id}")
         return f"continue with: jaxdem {args.cmd} {shlex.quote(args.case)} --out {shlex.quote(args.out)}{extra} --resume"
     return "the demo starts afresh when run again"
 

@@ -92,7 +92,7 @@ def _group_state(cases, dirs):
 
 
 def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False, make_figures=True, zip_lists=None,
-              force=False, resume=False, devices=None):
+              force=False, resume=False, devices=None, processes=None):
     """Run the sweep into out_dir/<member>/; return the list of member records.
 
     Members that share shapes run as one batch (``driver.run_batch``, vmapped). A
@@ -102,18 +102,28 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
     checkpoints bit for bit (a longer ``[run] duration`` is allowed), and batches
     never started run afresh. ``sweep.json`` is rewritten after every batch, so an
     interrupted sweep keeps the records of the batches it finished. devices: local devices a
-    batch's members are spread over (None: all; ``driver.run_batch``)."""
+    batch's members are spread over (None: all; ``driver.run_batch``). processes: this process's
+    ``processes.ProcessGroup`` when several processes share the sweep (each runs its share of every
+    batch; the leader prepares the directory and writes sweep.json once all have finished; the others
+    return the records of their own members)."""
     from jaxdem.host.driver import run_batch
     from jaxdem.host.ensemble import batch_key
+    from jaxdem.host.processes import ONE_PROCESS, barrier, share
     from jaxdem.host.run_dir import clear_run, prepare_sweep_dir
+    processes = processes or ONE_PROCESS
     members = expand(case_path, vary, overrides, zip_lists)
-    prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force,
-                      resume=resume)
+    if processes.leader:
+        prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force,
+                          resume=resume)
+    barrier("jaxdem sweep: directory prepared", processes)
     groups = {}
     for m in members:
         groups.setdefault(batch_key(m[1]) if batch else id(m), []).append(m)
     records = []
-    for group in groups.values():
+    for whole in groups.values():
+        group = share(whole, processes)
+        if not group:
+            continue
         dirs = [os.path.join(out_dir, member_name(a)) for a, _ in group]
         cases = [c for _, c in group]
         state = _group_state(cases, dirs) if resume else "new"
@@ -133,6 +143,14 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
                 write_summary(d, s)
             records.append({"member": member_name(assign), "dir": d, "values": dict(assign),
                             "ensemble_size": len(group), "summary": s})
+        if processes.count == 1:
+            with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
+                json.dump(records, fh, indent=1)
+    if processes.count > 1:
+        barrier("jaxdem sweep: every member finished", processes)
+        if not processes.leader:
+            return records
+        records = [_record_on_disk(out_dir, assign) for assign, _ in members]
         with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
             json.dump(records, fh, indent=1)
     write_seed_statistics(records, out_dir)
@@ -142,6 +160,15 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
                 os.path.isfile(os.path.join(r["dir"], "analysis.json")) for r in records):
             seed_profiles_figure(records, out_dir)
     return records
+
+
+def _record_on_disk(out_dir, assign):
+    """A member's sweep record from its run directory (written by whichever process ran it)."""
+    d = os.path.join(out_dir, member_name(assign))
+    with open(os.path.join(d, "summary.json")) as fh:
+        s = json.load(fh)
+    return {"member": member_name(assign), "dir": d, "values": dict(assign),
+            "ensemble_size": s.get("ensemble_size", 1), "summary": s}
 
 
 def seed_profiles(records):
