@@ -4,6 +4,7 @@ config.py, spec.py          case-file schema and validation -> an immutable Case
 insertion.py                overlap-free placement, at once or as a stream
 runner.py, driver.py        the one host loop over a batch of B >= 1 members: run, sweep, resume
 sweep.py, ensemble.py       sweeps (members by spec.replace) and batched ensembles
+processes.py                several processes (hosts) sharing a sweep: jax.distributed, shares, barriers
 io.py, run_dir.py           run.h5, checkpoints, summary.json; run-directory safety
 studies.py, cli.py          the paper's mini studies; the `jaxdem` command
 """
