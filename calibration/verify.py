@@ -18,6 +18,7 @@ import numpy as np
 
 from calibration.equivalent import equivalent_surface_energy
 from jaxdem.analysis.coordination import coordination_histogram
+from jaxdem.analysis.seed_statistics import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, claim_verdict, difference, mean_sem
 from jaxdem.analysis.run_report import snapshot_bed
 from jaxdem.host.config import load_case, particle_radii
 from jaxdem.host.spec import replace
@@ -34,11 +35,6 @@ def bed_coordination(run_dir, case):
     bed = snapshot_bed(load_run(run_dir).snapshot(-1), case)
     z = bed["coordination"][bed["mask"]]
     return z, coordination_histogram(z)
-
-
-def _mean_sem(values):
-    v = np.asarray(values, float)
-    return float(np.mean(v)), (float(np.std(v, ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan"))
 
 
 def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, overrides=(), progress=False,
@@ -78,15 +74,16 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
                              "bed_packing_fraction": summ["bed_packing_fraction_robust"],
                              "bed_packing_fraction_paper": summ["bed_packing_fraction"],
                              "mean_coordination": float(np.mean(z)) if len(z) else 0.0})
-        mean, sem = _mean_sem([p["bed_packing_fraction"] for p in per_seed])
+        mean, sem = mean_sem([p["bed_packing_fraction"] for p in per_seed])
         z_all = np.concatenate(zs) if zs else np.zeros(0, int)
         results[label] = {"surface_energy": g, "bed_packing_fraction_mean": mean, "bed_packing_fraction_sem": sem,
                           "mean_coordination": float(np.mean(z_all)) if len(z_all) else 0.0,
                           "coordination_histogram": coordination_histogram(z_all).tolist(), "seeds": per_seed}
     a, b = results["jkr+vdw"], results["jkr"]
-    diff = b["bed_packing_fraction_mean"] - a["bed_packing_fraction_mean"]
-    se = float(np.hypot(a["bed_packing_fraction_sem"], b["bed_packing_fraction_sem"]))
-    verdict = "undecided" if not np.isfinite(se) else ("equivalent" if abs(diff) <= sigmas * se else "not equivalent")
+    diff, se = difference(a["bed_packing_fraction_mean"], a["bed_packing_fraction_sem"], b["bed_packing_fraction_mean"],
+                          b["bed_packing_fraction_sem"])
+    verdict = {REPRODUCED: "equivalent", NOT_REPRODUCED: "not equivalent", INCONCLUSIVE: "undecided"}[
+        claim_verdict("same", diff, se, sigmas)]
     report = {"gamma_jkr_vdw": gamma, "gamma_jkr_equivalent": g_eq, "ratio": g_eq / gamma if gamma else None,
               "statistic": "robust bed packing fraction (docs/physics.md), mean over seeds",
               "seeds": seeds, "runs": results, "packing_fraction_difference": diff,

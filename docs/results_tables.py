@@ -1,13 +1,34 @@
 """Print the markdown tables of docs/results.md from the saved mini results (docs/mini_results).
 
-    python docs/results_tables.py [study ...]
+    python docs/results_tables.py [study ...]        one run per member (the first mini results)
+    python docs/results_tables.py --seeds [folder ...]  seeded results (folders with sweep_stats.json):
+                                                        mean +- standard error over seeds, per seed, and
+                                                        the verdicts on the paper's claims (CLAIMS below)
 """
 from __future__ import annotations
 
+import json
 import math
+import os
 import sys
 
-from jaxdem.host.studies import STUDIES, load_study
+from jaxdem.analysis.seed_statistics import claim_verdict, difference
+from jaxdem.host.studies import STUDIES, load_study, project_root
+
+SEEDED = os.path.join(project_root(), "docs", "mini_results")
+STAT = "bed_packing_fraction_robust"  # comparisons use the robust bed measure (docs/physics.md)
+# The paper's claims read from seeded folders: (folder, claim, member A, member B, what the paper says);
+# members are named by their varied values (run.seed left out), B is compared with A.
+CLAIMS = [
+    ("4_2_4_seeds_high", "same", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
+     "§4.2.4: JKR only at the equivalent 0.0105 J/m² gives the bed of JKR + vdW at 0.004"),
+    ("4_2_4_seeds_intermediate", "same", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
+     "§4.2.4: JKR only at the equivalent 0.00105 J/m² gives the bed of JKR + vdW at 0.0004"),
+    ("4_1_1_at_once_dense", "lower", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
+     "§4.1.1: from a dense start, JKR + vdW packs looser than JKR only (vdW closes the gaps in the fall)"),
+    ("4_2_3_seeds", "lower", {"domain.lx": 1.8e-05}, {"domain.lx": 3.6e-05},
+     "§4.2.3: a wider cross-section (N = 6 -> 12) packs the cohesive bed looser"),
+]
 
 HEADER = ("| member | bed φ | bed Z | falling Z (n) | bed / falling particles | bed height [µm] | profile φ from the floor "
           "| run time [s] | p-steps/s |\n|---|---|---|---|---|---|---|---|---|")
@@ -42,6 +63,69 @@ def table(study):
     return "\n".join(rows)
 
 
+def _load_seeded(folder):
+    path = os.path.join(SEEDED, folder, "sweep_stats.json")
+    if not os.path.isfile(path):
+        return None, None
+    stats = json.load(open(path))
+    records = json.load(open(os.path.join(SEEDED, folder, "sweep.json")))
+    return stats, records
+
+
+def _pm(stats, key, fmt, scale=1.0):
+    m, e = stats["mean"].get(key), stats["sem"].get(key)
+    if m is None:
+        return "nan"
+    return f"{m * scale:{fmt}}" + ("" if e is None else f" ± {e * scale:{fmt}}")
+
+
+def seeded_table(folder):
+    """Each member's statistics over its seeds: mean ± standard error and the values per seed."""
+    stats, records = _load_seeded(folder)
+    if stats is None:
+        return f"({folder}: no seeded results)"
+    rows = ["| member | seeds | robust bed φ | per seed | paper's bed φ | robust height [µm] | bed Z |",
+            "|---|---|---|---|---|---|---|"]
+    for g in stats:
+        per = [r["summary"][STAT] for r in records
+               if {k: v for k, v in r["values"].items() if k != "run.seed"} == g["values"]]
+        rows.append(f"| {member_name(g['values']) or 'all'} | {g['n']} | {_pm(g, STAT, '.3f')} "
+                    f"| {', '.join(format(v, '.3f') for v in per)} | {_pm(g, 'bed_packing_fraction', '.3f')} "
+                    f"| {_pm(g, 'bed_height_robust_m', '.1f', 1e6)} | {_pm(g, 'bed_mean_coordination', '.2f')} |")
+    return "\n".join(rows)
+
+
+def _member(stats, values):
+    found = [g for g in stats if all(g["values"].get(k) == v for k, v in values.items())]
+    return found[0] if len(found) == 1 else None
+
+
+def claims_table(sigmas=2.0):
+    """Every claim of CLAIMS with the difference B - A of the robust bed φ, its combined standard
+    error and the verdict (``seed_statistics.claim_verdict``)."""
+    rows = ["| the paper's claim | B − A (robust bed φ) | combined s.e. | seeds | verdict |", "|---|---|---|---|---|"]
+    for folder, claim, a_values, b_values, text in CLAIMS:
+        stats, _ = _load_seeded(folder)
+        a = b = None
+        if stats is not None:
+            a, b = _member(stats, a_values), _member(stats, b_values)
+        if a is None or b is None:
+            rows.append(f"| {text} | – | – | – | not run with seeds yet |")
+            continue
+        sem_a = a["sem"][STAT] if a["sem"][STAT] is not None else float("nan")
+        sem_b = b["sem"][STAT] if b["sem"][STAT] is not None else float("nan")
+        d, se = difference(a["mean"][STAT], sem_a, b["mean"][STAT], sem_b)
+        rows.append(f"| {text} | {d:+.3f} | {se:.3f} | {a['n']} + {b['n']} | **{claim_verdict(claim, d, se, sigmas)}** |")
+    return "\n".join(rows)
+
+
 if __name__ == "__main__":
-    for study in sys.argv[1:] or STUDIES:
-        print(f"### {study}\n\n{table(study)}\n")
+    args = sys.argv[1:]
+    if args and args[0] == "--seeds":
+        folders = args[1:] or sorted(f for f in os.listdir(SEEDED) if os.path.isfile(os.path.join(SEEDED, f, "sweep_stats.json")))
+        for folder in folders:
+            print(f"### {folder}\n\n{seeded_table(folder)}\n")
+        print(f"### The paper's claims (difference at 2 standard errors)\n\n{claims_table()}\n")
+    else:
+        for study in args or STUDIES:
+            print(f"### {study}\n\n{table(study)}\n")

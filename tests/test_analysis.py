@@ -158,3 +158,20 @@ def test_one_particle_on_a_deposited_bed_moves_the_robust_measure_by_under_2_per
         assert abs(h2 / h - 1) < 0.02 and abs(phi2 / phi - 1) < 0.02
         if k == 0:
             assert bed_height(more, r) - bed_height(pos, r) == pytest.approx(2 * r)  # the paper's: a diameter
+
+
+def test_seed_comparison_verdicts_follow_the_difference_against_two_standard_errors():
+    from jaxdem.analysis.seed_statistics import (INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, claim_verdict,
+                                                 difference, mean_sem)
+    a, b = [0.305, 0.262, 0.278], [0.259, 0.288, 0.317]
+    ma, sa = mean_sem(a)
+    assert ma == pytest.approx(np.mean(a), abs=1e-15) and sa == pytest.approx(np.std(a, ddof=1) / np.sqrt(3))
+    d, se = difference(ma, sa, *mean_sem(b))
+    assert d == pytest.approx(np.mean(b) - np.mean(a)) and se == pytest.approx(np.hypot(sa, mean_sem(b)[1]))
+    assert claim_verdict("same", d, se) == REPRODUCED  # +0.006 against 2 x 0.021
+    assert claim_verdict("lower", d, se) == INCONCLUSIVE
+    assert claim_verdict("lower", -0.10, 0.02) == REPRODUCED and claim_verdict("higher", -0.10, 0.02) == NOT_REPRODUCED
+    assert claim_verdict("same", 0.05, 0.02) == NOT_REPRODUCED
+    assert claim_verdict("same", 0.0, mean_sem([0.3])[1]) == INCONCLUSIVE  # one seed: no standard error
+    with pytest.raises(ValueError, match="claim 'equal' is not allowed: one of same, higher, lower"):
+        claim_verdict("equal", 0.0, 1.0)
