@@ -173,6 +173,60 @@ def cmd_verify(args):
     return 0 if report["verdict"] == "equivalent" else 1
 
 
+def cmd_fit(args):
+    import dataclasses as dc
+
+    import jax
+    from calibration.fit import FitError, fit, pair_impact, parse_vary, read_restitution_csv
+    mat, r = _material_and_radius(args)
+    parameters = [parse_vary(v, mat) for v in args.vary]
+    if (args.target_csv is None) == (not args.target_from):
+        raise FitError("give the target either as --target-csv FILE or as --target-from KEY=VALUE ...")
+    speeds = np.asarray(args.speeds, float)
+    if args.target_csv:
+        speeds, target = read_restitution_csv(args.target_csv)
+    obs = pair_impact(mat, speeds, model=args.model, radius=r, steps=args.steps)
+    if args.target_from:
+        truth = {}
+        for item in args.target_from:
+            key, sep, val = item.partition("=")
+            if not sep or key.strip() not in {f.name for f in dc.fields(mat)}:
+                raise FitError(f"--target-from {item!r} is not allowed: give KEY=VALUE with KEY a material field")
+            truth[key.strip()] = float(val)
+        target = np.asarray(jax.jit(obs)(truth))
+
+    def progress(i, loss, values):
+        if not args.json:
+            print(f"iteration {i:3d}  loss {loss:.4e}  " + "  ".join(f"{k} = {v:.6g}" for k, v in values.items()),
+                  file=sys.stderr, flush=True)
+    res = fit(obs, target, parameters, max_iterations=args.max_iterations, progress=progress)
+    out = res.as_json()
+    out["impact_speeds_m_s"] = speeds.tolist()
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "fit.json"), "w") as fh:
+            json.dump(out, fh, indent=2)
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+        fig, ax = plt.subplots(figsize=(4.5, 3.5))
+        ax.semilogx(speeds, res.target, "o", label="target")
+        ax.semilogx(speeds, res.observed, "-", label="fitted model")
+        ax.set_xlabel("impact speed [m/s]")
+        ax.set_ylabel("restitution [-]")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(os.path.join(args.out, "fit.png"), dpi=120)
+        plt.close(fig)
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        for k in res.parameters:
+            print(f"{k} = {res.fitted[k]:.6g} +- {res.standard_error[k]:.2g}")
+        print(f"loss {res.loss_initial:.3e} -> {res.loss_final:.3e} in {res.iterations} iterations")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="jaxdem-calibrate",
                                  description="Equivalent JKR surface energy by pair-potential autodiff")
@@ -210,12 +264,28 @@ def main(argv=None):
                    help="equivalent when |difference of the means| <= sigmas x combined standard error")
     v.add_argument("--set", action="append", default=[])
     v.add_argument("--force", action="store_true", help="replace the runs of an earlier verify in --out")
+    f = sub.add_parser("fit", help="fit material parameters to pair-impact restitution by gradients through DEM runs")
+    f.add_argument("--observable", default="pair-impact", choices=("pair-impact",),
+                   help="what is matched: the restitution of head-on sphere pairs at the impact speeds")
+    f.add_argument("--vary", nargs="+", required=True, metavar="KEY[=START[:LO:HI]]",
+                   help="material fields to fit (e.g. restitution surface_energy=0.002)")
+    f.add_argument("--target-from", nargs="+", default=None, metavar="KEY=VALUE",
+                   help="synthetic target: the same model at these values (an identifiability check)")
+    f.add_argument("--target-csv", default=None, help="measured restitution: columns impact_speed_m_s,restitution")
+    f.add_argument("--speeds", type=float, nargs="+", default=[0.05, 0.1, 0.3, 1.0], help="impact speeds [m/s]")
+    f.add_argument("--model", default="jkr", help="force model of the simulated pairs (e.g. jkr, jkr+vdw, hertz)")
+    f.add_argument("--steps", type=int, default=3000, help="steps per impact run (the slowest pair must separate)")
+    f.add_argument("--max-iterations", type=int, default=50)
+    f.add_argument("--out", default=None, help="directory for fit.json and fit.png")
+    f.add_argument("--json", action="store_true", help="print parameters, fitted, standard_error, loss_initial, "
+                   "loss_final, iterations as JSON")
+    common(f)
     args = ap.parse_args(argv)
     from calibration.equivalent import CalibrationError
     from jaxdem.host.config import ConfigError
     try:
-        return {"equivalent": cmd_equivalent, "curves": cmd_curves, "sweep": cmd_sweep, "verify": cmd_verify}[
-            args.cmd](args)
+        return {"equivalent": cmd_equivalent, "curves": cmd_curves, "sweep": cmd_sweep, "verify": cmd_verify,
+                "fit": cmd_fit}[args.cmd](args)
     except (CalibrationError, ConfigError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

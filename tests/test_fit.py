@@ -1,0 +1,74 @@
+"""Gradient-based calibration through DEM runs (calibration/fit.py, `jaxdem-calibrate fit`)."""
+import json
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from calibration.cli import main
+from calibration.fit import FitError, Parameter, parse_vary, read_restitution_csv
+from jaxdem.device.materials import Material
+
+
+def test_bounded_parameters_never_leave_their_bounds_and_round_trip():
+    p = Parameter("restitution", 0.3, 0.0, 1.0)
+    for u in (-800.0, -30.0, 0.0, 30.0, 800.0):
+        x = float(p.from_unbounded(jnp.asarray(u)))
+        assert 0.0 <= x <= 1.0
+    assert float(p.from_unbounded(p.to_unbounded(0.3))) == pytest.approx(0.3, rel=1e-12)
+    q = Parameter("surface_energy", 0.004)  # (0, inf): log transform
+    assert float(q.from_unbounded(jnp.asarray(-800.0))) >= 0.0
+    assert float(q.from_unbounded(q.to_unbounded(0.004))) == pytest.approx(0.004, rel=1e-12)
+
+
+def test_vary_and_bounds_errors_name_the_key_the_value_and_what_is_allowed():
+    mat = Material()
+    assert parse_vary("restitution", mat) == Parameter("restitution", mat.restitution, 0.0, 1.0)
+    assert parse_vary("surface_energy=0.002:0.0001:0.1", mat) == Parameter("surface_energy", 0.002, 0.0001, 0.1)
+    with pytest.raises(FitError, match=r"--vary 'stiffness' is not allowed: fit one of .*restitution"):
+        parse_vary("stiffness", mat)
+    with pytest.raises(FitError, match=r"restitution = 1.5 is not allowed: the start must lie strictly inside"):
+        parse_vary("restitution=1.5", mat)
+    with pytest.raises(FitError, match=r"use KEY, KEY=START or KEY=START:LO:HI"):
+        parse_vary("restitution=0.5:0.1", mat)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("speed,restitution\n0.1,0.3\n", r"column 'impact_speed_m_s' is missing"),
+    ("impact_speed_mm_s,restitution\n100,0.3\n", r"found 'impact_speed_mm_s': give the speed in m/s"),
+    ("impact_speed_m_s,restitution\n0.1,nan\n", r"line 2: impact speed 0.1 m/s, restitution nan are not allowed"),
+    ("impact_speed_m_s,restitution\n0.1,high\n", r"line 2: .* must be numbers"),
+    ("impact_speed_m_s,restitution\n", r"no data rows"),
+])
+def test_restitution_csv_errors_are_clear(tmp_path, text, message):
+    path = tmp_path / "m.csv"
+    path.write_text(text)
+    with pytest.raises(FitError, match=message):
+        read_restitution_csv(str(path))
+
+
+def test_restitution_csv_is_read_in_its_units(tmp_path):
+    path = tmp_path / "m.csv"
+    path.write_text("restitution,impact_speed_m_s\n0.31,0.1\n0.29,0.5\n")
+    v, e = read_restitution_csv(str(path))
+    np.testing.assert_array_equal(v, [0.1, 0.5])
+    np.testing.assert_array_equal(e, [0.31, 0.29])
+
+
+@pytest.mark.slow
+def test_fit_recovers_a_synthetic_restitution_through_dem_runs(tmp_path, capsys):
+    """The restitution of the same model at e = 0.3 is fitted back from e = 0.6 within 1 %, by
+    gradients through 1200-step pair impacts at two speeds."""
+    rc = main(["fit", "--vary", "restitution=0.6", "--target-from", "restitution=0.3", "--model", "hertz",
+               "--speeds", "0.1", "0.5", "--steps", "1200", "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"parameters", "fitted", "standard_error", "loss_initial", "loss_final", "iterations"}
+    assert out["parameters"] == ["restitution"]
+    assert out["fitted"]["restitution"] == pytest.approx(0.3, rel=0.01)
+    assert out["loss_final"] < 1e-6 * out["loss_initial"] and out["iterations"] >= 2
+    assert math.isfinite(out["standard_error"]["restitution"])
+    assert (tmp_path / "fit.png").is_file() and json.load(open(tmp_path / "fit.json"))["fitted"] == out["fitted"]
+    # the simulated restitution falls with the input one: the fit had something to match
+    assert all(0.2 < e < 0.35 for e in out["target"])
