@@ -19,7 +19,7 @@ import numpy as np
 from calibration.equivalent import equivalent_surface_energy
 from jaxdem.analysis.coordination import coordination_histogram
 from jaxdem.analysis.seed_statistics import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, claim_verdict, difference, mean_sem
-from jaxdem.analysis.run_report import snapshot_bed
+from jaxdem.analysis.run_report import add_bed_summary, snapshot_bed
 from jaxdem.host.config import load_case, particle_radii
 from jaxdem.host.spec import replace
 from jaxdem.host.io import load_run
@@ -65,7 +65,7 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
                                         "run.progress": bool(progress)}))
             dirs.append(os.path.join(out_dir, label.replace("+", "_"), f"seed={k}"))
             prepare_run_dir(dirs[-1], force=force)
-        summaries = run_batch(cases, dirs, progress=progress)
+        summaries = [add_bed_summary(d, c, s) for d, c, s in zip(dirs, cases, run_batch(cases, dirs, progress=progress))]
         per_seed, zs = [], []
         for c, d, summ in zip(cases, dirs, summaries):
             z, hist = bed_coordination(d, c)

@@ -198,6 +198,8 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True, forc
     from jaxdem.host.run_dir import prepare_run_dir
     prepare_run_dir(out_dir, resume=resume, force=force)
     summary = run_batch([case], [out_dir], resume=resume, progress=progress)[0]
+    from jaxdem.analysis.run_report import add_bed_summary
+    summary = add_bed_summary(out_dir, case, summary)
     if make_figures and case["run"]["snapshots"]:  # figures and run.xdmf are drawn from the snapshots
         from jaxdem.analysis.plots import run_figures
         summary["figures"] = run_figures(out_dir)
@@ -206,24 +208,16 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True, forc
 
 
 def summarize(case, state, dt, wall, steps_run, regrowths=0) -> dict:
-    """Summary of a finished run: counts, energies, the settled bed (``analysis.run_report``)."""
-    from jaxdem.analysis.run_report import snapshot_bed
+    """Summary of a finished run: counts, energies, neighbour work and speed (the bed is the
+    analysis's: ``analysis.run_report.add_bed_summary``, called by ``run_case`` and the sweep)."""
     p = state.particles
-    snap = {k: np.asarray(getattr(p, k)) for k in ("position", "radius", "bounding_radius", "shape",
-                                                    "orientation", "active")}
-    bed = snapshot_bed(snap, case)
     n = int(np.sum(np.asarray(p.active)))
     return {
         "name": case["run"]["name"], "jaxdem_version": jaxdem.__version__,
         "steps": int(state.step), "time_s": int(state.step) * dt, "dt_s": dt, "particles": n,
-        "bed_particles": int(bed["mask"].sum()),
         "kinetic_energy_J": kinetic_energy(p), "contacts": int(state.contacts),
         "contacts_per_particle": 2 * int(state.contacts) / max(n, 1),
-        "max_overlap_ratio": float(state.max_overlap_ratio), "bed_height_m": bed["height"],
-        "bed_packing_fraction": bed["average"], "bed_height_robust_m": bed["robust_height"],
-        "bed_packing_fraction_robust": bed["robust_average"],
-        "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
-        else float("nan"),
+        "max_overlap_ratio": float(state.max_overlap_ratio),
         "neighbour_builds": int(state.neighbors.n_builds),
         "neighbour_reallocations": regrowths, "wall_time_s": wall,
         "shape": case["particles"]["shape"], "insertion": case["insertion"]["kind"],

@@ -133,7 +133,9 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
             if state == "new":
                 for d in dirs:
                     clear_run(d)
+            from jaxdem.analysis.run_report import add_bed_summary
             summaries = run_batch(cases, dirs, resume=state == "started", progress=progress, devices=devices)
+            summaries = [add_bed_summary(d, c, s) for d, c, s in zip(dirs, cases, summaries)]
         for (assign, _), d, s in zip(group, dirs, summaries):
             drawn = os.path.isfile(os.path.join(d, "profile.png"))
             if make_figures and cases[0]["run"]["snapshots"] and (state != "done" or not drawn):
