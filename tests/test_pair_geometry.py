@@ -30,6 +30,7 @@ def test_shape_families_by_name_declare_their_pair_state():
         pair_geometry("cylinder")
 
 
+@pytest.mark.slow  # compiles a superquadric engine
 def test_spheres_carry_no_pair_state_and_superquadrics_carry_the_midway_warm_start(tmp_path):
     r = 1.82e-6
     _, _, s = build([[10e-6, 20e-6, 20e-6], [10e-6 + 2 * r + 1e-8, 20e-6, 20e-6]], [[0, 0, 0], [0, 0, 0]], radius=r)
