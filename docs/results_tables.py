@@ -24,7 +24,7 @@ CLAIMS = [
      "§4.2.4: JKR only at the equivalent 0.0105 J/m² gives the bed of JKR + vdW at 0.004"),
     ("4_2_4_seeds_intermediate", "same", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
      "§4.2.4: JKR only at the equivalent 0.00105 J/m² gives the bed of JKR + vdW at 0.0004"),
-    ("4_1_1_seeds", "lower", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
+    ("4_1_1_at_once_dense_seeds", "lower", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
      "§4.1.1: from a dense start, JKR + vdW packs looser than JKR only (vdW closes the gaps in the fall)"),
     ("4_2_3_seeds", "lower", {"domain.lx": 1.8e-05}, {"domain.lx": 3.6e-05},
      "§4.2.3: a wider cross-section (N = 6 -> 12) packs the cohesive bed looser"),
