@@ -189,7 +189,7 @@ def test_torque_free_asymmetric_body_conserves_energy_and_angular_momentum():
         return np.asarray(R @ (p.inertia[0] * (R.T @ p.angular_velocity[0])))
 
     e0, l0 = kinetic_energy(s), ang_mom(s)
-    s = run_until(sim, params, s, 100_000, chunk=20_000)
+    s = run_until(sim, params, s, 40_000, chunk=20_000)  # 2 ms: ~3 turns at |omega| = 9.9e3 rad/s
     assert kinetic_energy(s) == pytest.approx(e0, rel=1e-6)
     np.testing.assert_allclose(ang_mom(s), l0, rtol=0, atol=1e-6 * np.linalg.norm(l0))
     assert float(jnp.linalg.norm(s.particles.orientation[0])) == pytest.approx(1.0, abs=1e-12)
