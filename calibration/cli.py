@@ -174,10 +174,8 @@ def cmd_verify(args):
 
 
 def cmd_fit(args):
-    import dataclasses as dc
-
     import jax
-    from calibration.fit import FitError, fit, pair_impact, parse_vary, read_restitution_csv
+    from calibration.fit import FITTABLE, FitError, fit, pair_impact, parse_vary, read_restitution_csv
     mat, r = _material_and_radius(args)
     parameters = [parse_vary(v, mat) for v in args.vary]
     if (args.target_csv is None) == (not args.target_from):
@@ -190,7 +188,7 @@ def cmd_fit(args):
         truth = {}
         for item in args.target_from:
             key, sep, val = item.partition("=")
-            if not sep or key.strip() not in {f.name for f in dc.fields(mat)}:
+            if not sep or key.strip() not in FITTABLE:
                 raise FitError(f"--target-from {item!r} is not allowed: give KEY=VALUE with KEY a material field")
             truth[key.strip()] = float(val)
         target = np.asarray(jax.jit(obs)(truth))

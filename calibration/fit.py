@@ -101,13 +101,11 @@ def pair_impact(material: Material, speeds, model="jkr", radius=1.82e-6, gap=2e-
     batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
     n_chunks = steps // chunk
     tail = max(1, n_chunks // 4)
-    chunk_fn = jax.checkpoint(lambda s, prm: rollout(engine.step, s, prm, 1, chunk))
-
     def one(state, prm, v):
         state = rollout(engine.step, state, prm, n_chunks - tail, chunk)
 
         def body(s, _):
-            s = chunk_fn(s, prm)
+            s = rollout(engine.step, s, prm, 1, chunk)  # one chunk, under jax.checkpoint as every rollout chunk
             vel = s.particles.velocity
             return s, vel[1, 0] - vel[0, 0]
         _, rel = jax.lax.scan(body, state, None, length=tail)
@@ -163,12 +161,11 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
     def values_of(u):
         return {p.name: p.from_unbounded(u[k]) for k, p in enumerate(parameters)}
 
-    def loss_of(u):
-        r = observe(values_of(u)) - target
-        return jnp.mean(r * r)
+    def residual_of(u):
+        return observe(values_of(u)) - target
 
-    residual = jax.jit(lambda u: observe(values_of(u)) - target)
-    value_and_grad = jax.jit(jax.value_and_grad(loss_of))
+    residual = jax.jit(residual_of)
+    value_and_grad = jax.jit(jax.value_and_grad(lambda u: jnp.mean(residual_of(u) ** 2)))
     u = jnp.asarray([float(p.to_unbounded(p.initial)) for p in parameters])
     opt = optax.lbfgs(learning_rate=1.0, linesearch=None)
     state = opt.init(u)

@@ -106,10 +106,9 @@ def _command(args):
         print(f"written: {os.path.join(args.run_dir, 'analysis.json')}")
         return 0
     if args.cmd == "sweep":
-        from jaxdem.host.processes import check_processes, initialize
+        from jaxdem.host.processes import initialize
         from jaxdem.host.sweep import run_sweep
-        check_processes(args.coordinator, args.num_processes, args.process_id)  # before any work
-        group = initialize(args.coordinator, args.num_processes, args.process_id)
+        group = initialize(args.coordinator, args.num_processes, args.process_id)  # flags checked first
         _check_devices(args.devices)
         recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
                          zip_lists=args.zip, force=args.force, resume=args.resume, devices=args.devices,

@@ -143,8 +143,7 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
                 from jaxdem.host.io import write_summary
                 s["figures"] = run_figures(d)
                 write_summary(d, s)
-            records.append({"member": member_name(assign), "dir": d, "values": dict(assign),
-                            "ensemble_size": len(group), "summary": s})
+            records.append(_record(assign, d, s, len(group)))
         if processes.count == 1:
             with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
                 json.dump(records, fh, indent=1)
@@ -164,13 +163,18 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
     return records
 
 
+def _record(assign, run_dir, summary, ensemble_size):
+    """A member's record in sweep.json."""
+    return {"member": member_name(assign), "dir": run_dir, "values": dict(assign), "ensemble_size": ensemble_size,
+            "summary": summary}
+
+
 def _record_on_disk(out_dir, assign):
     """A member's sweep record from its run directory (written by whichever process ran it)."""
     d = os.path.join(out_dir, member_name(assign))
     with open(os.path.join(d, "summary.json")) as fh:
         s = json.load(fh)
-    return {"member": member_name(assign), "dir": d, "values": dict(assign),
-            "ensemble_size": s.get("ensemble_size", 1), "summary": s}
+    return _record(assign, d, s, s.get("ensemble_size", 1))
 
 
 def seed_profiles(records):
