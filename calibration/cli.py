@@ -279,6 +279,8 @@ def main(argv=None):
                    "loss_final, iterations as JSON")
     common(f)
     args = ap.parse_args(argv)
+    from jaxdem.host.compilation import use_persistent_cache
+    use_persistent_cache()  # before anything compiles (host/compilation.py: where, and how to turn it off)
     from calibration.equivalent import CalibrationError
     from jaxdem.host.config import ConfigError
     try:

@@ -10,7 +10,6 @@ from jaxdem.device.contact.force_model import interaction_range
 from jaxdem.device.contact.geometry_superquadric import (CLEARANCE_SAFETY, MID_CLEARANCE, MIDWAY_STATE, obb_gap, quaternion_to_matrix,
                                                   superquadric_pair)
 from jaxdem.device.domain import Domain
-from jaxdem.device.forces import compute_forces
 from jaxdem.host.insertion import random_positions
 from jaxdem.device.integrate import surface_motion_bound
 from jaxdem.device.quaternion import rotation_angle
@@ -129,15 +128,12 @@ def test_retired_pairs_are_out_of_range_and_the_forces_are_those_of_solving_ever
     assert np.all(true_overlap[retired] < -reach)
     assert np.sum(retired & (true_overlap > -2 * reach)) > 0  # some are retired just beyond the range
 
-    @jax.jit
-    def forces(pair_state):
-        return compute_forces(sim.domain, sim.model, sim.geometry, p, nb.i, nb.j, s.tangential, s.wall_tangential,
-                              params, jnp.zeros(()), pair_state=pair_state, reach=reach,
-                              near_capacity=nb.near_capacity, staged=False)
+    def forces(pair_state):  # the engine's own force pass (every listed pair a candidate unless retired)
+        return sim._forces(p, nb.i, nb.j, s.tangential, s.wall_tangential, pair_state, params)
 
     fr = forces(s.pair_state)
     full = forces(s.pair_state.at[:, MID_CLEARANCE].set(0.0))  # nothing retired: every pair in range solved
-    assert not bool(full.near_overflow) and int(fr.near_pairs) < int(full.near_pairs) == int(within.sum())
+    assert int(fr.near_pairs) < int(full.near_pairs) == int(within.sum())
     scale = float(jnp.max(jnp.abs(full.force)))
     np.testing.assert_allclose(np.asarray(fr.force), np.asarray(full.force), rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(np.asarray(fr.torque), np.asarray(full.torque), rtol=0,

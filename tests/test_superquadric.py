@@ -71,8 +71,9 @@ def test_sphere_shaped_superquadric_equals_sphere_path():
     i, j = np.triu_indices(n, 1)
     out = []
     for p, family in ((sph, "sphere"), (sq, "superquadric")):
-        fr = compute_forces(dom, ForceModel("jkr+vdw"), pair_geometry(family), p, jnp.asarray(i), jnp.asarray(j),
-                            jnp.zeros((len(i), 3)), jnp.zeros((n, 2, 3)), params, params.dt, reach=1e-6)
+        fr = jax.jit(lambda p, family=family: compute_forces(
+            dom, ForceModel("jkr+vdw"), pair_geometry(family), p, jnp.asarray(i), jnp.asarray(j),
+            jnp.zeros((len(i), 3)), jnp.zeros((n, 2, 3)), params, params.dt, reach=1e-6))(p)
         out.append(fr)
     assert int(out[0].contacts) > 3 and int(out[1].newton_failures) == 0
     scale = float(jnp.max(jnp.abs(out[0].force)))
@@ -245,16 +246,17 @@ def _pairs_at_distance(p, seed, lo, hi):
 
 def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
     """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted
-    into a buffer of 1/32, 1/16 or 1/4 of the pairs) gives the geometry of the one-stage solve when most
-    pairs are warm and some are cold."""
+    1/32 of the pairs at a time, in as many passes as they need) gives the geometry of the one-stage
+    solve when most pairs are warm and some are cold."""
     p = 4000
     qa, qb, d, sh, rb = _pairs_at_distance(p, 7, 3.2e-6, 4.4e-6)
     args = (sh, rb)
     solve = jax.jit(superquadric_pair, static_argnames=("max_iterations", "max_iterations_warm", "staged"))
-    _, warm, conv, _ = solve(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=40)
+    _, warm, conv, _ = solve(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=12,
+                             max_iterations_warm=6)  # cold: 12 iterations, the time step's cap
     assert float(jnp.mean(conv)) > 0.99
     moved = d * (1 + 2e-3)
-    for stride in (50, 20, 6):  # 80 cold pairs: the 1/32 buffer of stage 2; 200: the 1/16 one; 667: the 1/4 one
+    for stride in (50, 20, 6):  # 80 cold pairs: one pass of stage 2 (p / 32 = 125 pairs); 200: two; 667: six
         cold = warm.at[::stride, 3].set(0.0)
         ref, _, conv_ref, it_ref = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=12,
                                          max_iterations_warm=6)
@@ -299,7 +301,7 @@ def test_integer_power_path_equals_the_general_path():
 
 
 def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
-    """The compacted branches (few pairs) and the everywhere branch give the direct fallback."""
+    """The compacted passes (none, one, several) give the direct fallback at the pairs that need it."""
     from jaxdem.device.contact.geometry_superquadric import _fallback_where_needed, _support_fallback
     rng = np.random.default_rng(4)
     p = 640
@@ -309,8 +311,8 @@ def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
     d = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True) * rng.uniform(3e-6, 4e-6, p)[:, None])
     sh = jnp.tile(CUBE, (p, 1))
     mid = (jnp.asarray(rng.normal(size=p)), jnp.asarray(rng.normal(size=(p, 3))), jnp.asarray(rng.normal(size=(p, 3))))
-    direct = _support_fallback(d, Ra, sh, Rb, sh, mid[1])
-    for k in (0, 7, 20, 200):  # none, compacted into 16 slots, into p/32 = 20, everywhere
+    direct = jax.jit(_support_fallback)(d, Ra, sh, Rb, sh, mid[1])
+    for k in (0, 7, 20, 200):  # none; one pass of p / 32 = 20 slots, partly and wholly filled; ten passes
         need = jnp.zeros(p, bool).at[rng.choice(p, k, replace=False)].set(True)
         got = jax.jit(_fallback_where_needed)(need, d, Ra, sh, Rb, sh, mid)
         for g, f, m in zip(got, direct, mid):

@@ -8,8 +8,9 @@ take and return ``SimState``:
     state = engine.initial_state(particles, params)   # neighbour list allocated, forces at t = 0
     state, regrowths = advance(engine, [state], params, n_steps)   # one chunk, overflow recovered
 
-``engine.run_chunk(state, params, n)`` is the jitted ``lax.scan`` of ``engine.step`` (over the
-member axis when ``batch_size > 1``: ``jax.vmap`` with the neighbour rebuild decision shared).
+``engine.run_chunk(state, params, n)`` is the jitted loop of ``n`` calls of ``engine.step`` (n traced:
+one program for every chunk length; over the member axis when ``batch_size > 1``: ``jax.vmap`` with
+the neighbour rebuild decision shared).
 A neighbour overflow is recovered by ``advance``: larger capacities at the chunk's start, the
 chunk redone (so the result is that of a run with ample capacity); a non-finite value or an
 excessive overlap raises ``SimulationFailure`` naming the step and the particle, with the last
@@ -30,8 +31,8 @@ from jaxdem.device.contact.force_model import ForceModel, interaction_range
 from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
-from jaxdem.device.neighbors import NeighborFns, NeighborList, neighbor_list, remap_pair_history
-from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
+from jaxdem.device.neighbors import NeighborFns, NeighborList, capacity_bucket, neighbor_list, remap_pair_history
+from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_steps
 
 AXIS = "ensemble"  # the member axis of a batched engine
 MAX_REGROWTHS = 20  # capacity regrowths of one chunk before giving up
@@ -71,7 +72,7 @@ class Engine:
     cutoff: float
     neighbor_fns: NeighborFns
     step: Callable  # (SimState, Params) -> SimState, pure; batch axis AXIS when batch_size > 1
-    run_chunk: Callable  # jitted (state, params, n_steps [static]) -> state; vmapped when batch_size > 1
+    run_chunk: Callable  # jitted (state, params, n_steps [traced]) -> state; vmapped when batch_size > 1
     _build: Callable
     _forces: Callable
     member_sharding: object = None  # NamedSharding of the member axis over devices (None: one device)
@@ -102,7 +103,7 @@ class Engine:
             # the first evaluation solves every pair in range and leaves each its gap bound; a second
             # one counts the pairs not retired by it, which sizes the midway-solve buffer
             sim = self.refresh_forces(sim, params)
-            q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
+            q = capacity_bucket(int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16)
             q = q if near_capacity is None else max(q, int(near_capacity))
             sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
         return sim
@@ -114,10 +115,20 @@ class Engine:
             raise ValueError(why)
 
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
-        """Forces and torques recomputed at the current state, the springs not advanced."""
-        nb = sim.neighbors
-        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params)
-        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), pair_state=fr.pair_state,
+        """Forces and torques recomputed at the current state, the springs not advanced.
+
+        One member of an unbuffered geometry (spheres): one step of zero length (dt = 0: nothing moves,
+        no spring is advanced) through the compiled chunk itself, so no second program is compiled. A
+        buffered geometry (superquadrics) solves every listed pair (what sizes its midway-solve buffer),
+        and a batch engine's chunk takes stacked members: both use the separate force pass."""
+        if self.geometry.buffered or self.batch_size != 1:
+            nb = sim.neighbors
+            fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params)
+            force, torque = fr.force, fr.torque
+        else:
+            fr = self.run_chunk(sim, replace(params, dt=jnp.zeros_like(params.dt)), 1)
+            force, torque = fr.particles.force, fr.particles.torque
+        return replace(sim, particles=replace(sim.particles, force=force, torque=torque), pair_state=fr.pair_state,
                        near_pairs=fr.near_pairs,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
@@ -134,11 +145,11 @@ class Engine:
         fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
         list_grow = grow if grow_list else 1.0
         near_grow = grow if grow_near else 1.0
-        m = max(fresh.capacity, int(math.ceil(old.capacity * list_grow)), at_least[0])
-        c = max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * list_grow)), at_least[1])
+        m = capacity_bucket(max(fresh.capacity, int(math.ceil(old.capacity * list_grow)), at_least[0]))
+        c = capacity_bucket(max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * list_grow)), at_least[1]))
         pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
-        near = 0 if not old.near_capacity else max(int(math.ceil(old.near_capacity * near_grow)),
-                                                    int(math.ceil(int(sim.near_pairs) * 1.25)) + 16, at_least[2])
+        near = 0 if not old.near_capacity else capacity_bucket(max(
+            int(math.ceil(old.near_capacity * near_grow)), int(math.ceil(int(sim.near_pairs) * 1.25)) + 16, at_least[2]))
         nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
                             did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
                             near_capacity=near)
@@ -187,13 +198,16 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
     axis = AXIS if batch_size > 1 else None
     step = make_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
     if batch_size > 1:
-        chunk = jax.jit(lambda s, prm, n: jax.vmap(lambda a, b: run_chunk(step, a, b, n), axis_name=AXIS)(s, prm),
-                        static_argnums=2)
+        def dem_chunk(s, prm, n):  # the name compilation logs show (host/compilation.CHUNK_NAME)
+            return jax.vmap(lambda a, b: run_steps(step, a, b, n), axis_name=AXIS)(s, prm)
     else:
-        chunk = jax.jit(lambda s, prm, n: run_chunk(step, s, prm, n), static_argnums=2)
-    forces = jax.jit(lambda p, pi, pj, t, wt, state, prm: compute_forces(
-        domain, model, geometry, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt), pair_state=state, reach=reach,
-        staged=False))  # all listed pairs: measures the near count
+        def dem_chunk(s, prm, n):
+            return run_steps(step, s, prm, n)
+    chunk = jax.jit(dem_chunk)  # n traced: every chunk length (and refresh_forces' zero-length step) shares it
+    def force_pass(p, pi, pj, t, wt, state, prm):  # all listed pairs: measures the near count
+        return compute_forces(domain, model, geometry, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt),
+                              pair_state=state, reach=reach, staged=False)
+    forces = jax.jit(force_pass)  # compiled on first use only (refresh_forces: buffered geometries, batches)
     sharding = None
     if batch_size > 1 and devices is not None and len(devices) > 1:
         if batch_size % len(devices):

@@ -178,6 +178,8 @@ def _resume_hint(args):
 
 def main(argv=None):
     args = _parser().parse_args(argv)
+    from jaxdem.host.compilation import use_persistent_cache
+    use_persistent_cache()  # before anything compiles: a second identical run loads its compiled step
     debug = args.debug or os.environ.get("JAXDEM_DEBUG", "") not in ("", "0")
     from jaxdem.host.config import ConfigError
     from jaxdem.host.insertion import InsertionError

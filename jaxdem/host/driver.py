@@ -26,6 +26,7 @@ import time
 
 import jax
 
+from jaxdem.host.compilation import compile_log
 from jaxdem.host.config import check_resume, stored_case, stream_interval_of, to_toml
 from jaxdem.host.insertion import InsertionError
 from jaxdem.host.io import RunFileError, RunWriter, read_checkpoint, write_checkpoint, write_summary
@@ -121,6 +122,8 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
         raise ValueError("run_batch: the cases differ in shapes or compiled settings (see ensemble.batch_key); "
                          "run them separately")
     b = len(cases)
+    compiles = compile_log()
+    mark = compiles.mark()
     states = _resumed_states(cases, out_dirs) if resume else None
     devs = member_devices(len(cases), devices) if len(cases) > 1 else None
     padded = len(cases) if not devs or len(devs) == 1 else -(-len(cases) // len(devs)) * len(devs)
@@ -221,6 +224,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     summaries = []
     for c, s, d in zip(cases, states, out_dirs):
         summary = summarize(c, s, dt, wall, steps_run, batch.regrowths)
+        summary.update(compiles.since(mark))  # this invocation's compilations (a batch's are shared)
         if b > 1:
             summary["ensemble_size"] = b
             summary["ensemble_particle_steps_per_s"] = b * summary["particle_steps_per_s"]

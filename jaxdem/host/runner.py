@@ -21,6 +21,7 @@ from jaxdem.host.io import write_summary
 from jaxdem.device.materials import (Material, effective_mass, effective_radius, effective_youngs_modulus,
                               hertz_contact_time, rayleigh_time, sphere_mass)
 from jaxdem.device.engine import domain_of, geometry_of
+from jaxdem.device.neighbors import capacity_bucket
 from jaxdem.device.state import make_spheres, make_superquadrics
 
 
@@ -93,14 +94,15 @@ def pair_capacity_of(case):
     so sizing for the densest bed would slow loose beds down."""
     r = particle_radii(case)[0]
     per_particle = 0.5 * BED_FRACTION_FOR_CAPACITY * (case.resolved.list_reach / r) ** 3
-    return int(math.ceil(case["particles"]["count"] * per_particle * case["neighbors"]["capacity_factor"])) + 64
+    return capacity_bucket(int(math.ceil(case["particles"]["count"] * per_particle
+                                         * case["neighbors"]["capacity_factor"])) + 64)
 
 
 def cell_capacity_of(case):
     """Particles per neighbour cell (edge = list reach) in a bed at a solid fraction of 0.8
     (cells are few and cheap, so they are sized for the densest bed)."""
-    return int(math.ceil(0.8 * case.resolved.list_reach ** 3 / particle_volume_of(case)
-                         * case["neighbors"]["capacity_factor"])) + 2
+    return capacity_bucket(int(math.ceil(0.8 * case.resolved.list_reach ** 3 / particle_volume_of(case)
+                                         * case["neighbors"]["capacity_factor"])) + 2)
 
 
 def initial_state_of(case, engine, params):
@@ -109,7 +111,7 @@ def initial_state_of(case, engine, params):
     if case["insertion"]["kind"] != "stream":
         return engine.initial_state(particles, params)
     n = case["particles"]["count"]
-    near = None if case["particles"]["shape"] == "sphere" else 3 * n + 16
+    near = None if case["particles"]["shape"] == "sphere" else capacity_bucket(3 * n + 16)
     return engine.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
                                  cell_capacity=cell_capacity_of(case), near_capacity=near)
 

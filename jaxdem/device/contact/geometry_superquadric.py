@@ -285,49 +285,45 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
     return x, lam, iters
 
 
-def _on_flagged(flag, sizes, compute, full, batch_axis=None, everywhere=None):
+def _on_flagged(flag, size, compute, full, batch_axis=None):
     """``full`` (a tuple of (P, ...) arrays) with ``compute(k, real)`` put in at the flagged entries.
 
-    The flagged entries are compacted into the smallest buffer of ``sizes`` (increasing) that
-    holds them (k: their indices, padded with 0; real: the buffer slots that hold one); nothing is
-    computed when none is flagged. When more are flagged than the largest buffer holds:
-    ``everywhere()`` if given, else the largest buffer (the entries beyond it keep ``full``).
-    In an ensemble the branch follows the member with the most flagged entries.
+    The flagged entries are taken in index order, ``size`` at a time (k: their indices, padded with 0;
+    real: the slots that hold one), in as many passes of one compiled body as they need: none when
+    nothing is flagged, one for a few. In an ensemble every member makes the passes of the member
+    with the most flagged entries (its extra passes find nothing).
     """
     p = flag.shape[0]
+    rank = jnp.cumsum(flag) - 1  # position of a flagged entry among the flagged ones
+    passes = (any_over(jnp.sum(flag), batch_axis) + size - 1) // size
 
-    def compacted(size):
-        def run():
-            sel = jnp.nonzero(flag, size=size, fill_value=p)[0]
-            part = compute(jnp.where(sel < p, sel, 0), sel < p)
-            return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(full, part))
-        return run
+    def one_pass(k, out):
+        this = flag & (rank // size == k)
+        sel = jnp.nonzero(this, size=size, fill_value=p)[0]
+        part = compute(jnp.where(sel < p, sel, 0), sel < p)
+        return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(out, part))
 
-    branches = [lambda: full] + [compacted(size) for size in sizes] + ([everywhere] if everywhere else [])
-    count = any_over(jnp.sum(flag), batch_axis)
-    branch = (count > 0).astype(jnp.int32) + sum((count > size).astype(jnp.int32) for size in sizes)
-    return jax.lax.switch(jnp.minimum(branch, len(branches) - 1), branches)
+    return jax.lax.fori_loop(0, passes, one_pass, tuple(full))
 
 
 def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
     """(overlap, normal, contact point) of ``_support_fallback`` where ``need``, else the midway values.
 
-    Rare: nothing is computed when no pair needs it; a few pairs (up to 16, else up to 1/32 of
-    them) are compacted first, since the fallback costs about as much as the midway solve of all pairs.
-    In an ensemble the branch follows the member with the most such pairs.
+    Rare: nothing is computed when no pair needs it; the pairs that do are compacted, 1/32 of the
+    pairs at a time (at least 16), since the fallback costs about as much as the midway solve of
+    all pairs. In an ensemble the passes follow the member with the most such pairs.
     """
-    def everywhere():
-        fb = _support_fallback(d, R_A, shape_A, R_B, shape_B, midway_geometry[1])
-        return tuple(jnp.where(need.reshape(need.shape + (1,) * (f.ndim - need.ndim)), f, m)
-                     for f, m in zip(fb, midway_geometry))
-
     if d.ndim != 2 or d.shape[0] < 64:
-        return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: midway_geometry)
+        def everywhere():
+            fb = _support_fallback(d, R_A, shape_A, R_B, shape_B, midway_geometry[1])
+            return tuple(jnp.where(need.reshape(need.shape + (1,) * (f.ndim - need.ndim)), f, m)
+                         for f, m in zip(fb, midway_geometry))
+        return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: tuple(midway_geometry))
 
     def compute(k, _):
         return _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
 
-    return _on_flagged(need, (16, max(16, d.shape[0] // 32)), compute, midway_geometry, batch_axis, everywhere)
+    return _on_flagged(need, max(16, d.shape[0] // 32), compute, midway_geometry, batch_axis)
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
@@ -345,8 +341,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     the next call's warm start and uses the support fallback meanwhile.
     batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
     staged: run FIRST_STAGE_ITERATIONS on all pairs, then go on only with the unconverged
-    ones compacted into a buffer of 1/32 of the pairs (1/16 or 1/4 when more are left; those
-    beyond it keep their progress for the next call); for the time step, where nearly all pairs are warm.
+    ones, compacted 1/32 of the pairs at a time (as many passes as they need; one compiled body);
+    for the time step, where nearly all pairs are warm.
     exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
     integer-power fast path of the shape function, shapes/superquadric.py).
     Returns (ContactGeometry, new warm (P, MIDWAY_STATE), converged (P,), iterations (P,)); the
@@ -394,10 +390,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
                                  exponent)
             return (xk, lk, ik) + _residual(xk, lk, *sub, exponent)
 
-        # a buffer of 1/32 of the pairs in the usual step (a handful left; 1/16 or 1/4 after many
-        # new pairs); those beyond it keep their progress for the next call
-        sizes = tuple(max(16, p // m) for m in (32, 16, 4))
-        x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, sizes, go_on, (x, lam, iters) + residual, batch_axis)
+        # 1/32 of the pairs at a time: one pass in the usual step (a handful left), more after many new pairs
+        x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, max(16, p // 32), go_on, (x, lam, iters) + residual,
+                                                         batch_axis)
     else:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
         hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
