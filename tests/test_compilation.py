@@ -14,16 +14,16 @@ from jaxdem.host.compilation import default_cache_dir, use_persistent_cache
 from helpers import SMALL_CASE
 
 
-def test_capacity_ladder_holds_every_need_with_at_most_19_percent_margin():
+def test_capacity_ladder_holds_every_need_with_at_most_9_percent_margin():
     n = np.arange(1, 200_001)
     b = np.array([capacity_bucket(int(k)) for k in n])
     assert np.all(b >= n) and np.all(np.diff(b) >= 0)  # holds it; never smaller for a larger need
     assert all(capacity_bucket(int(v)) == v for v in np.unique(b))  # a bucket is its own bucket
     big = n >= 64
-    assert np.max(b[big] / n[big]) < 2 ** 0.25 + 1e-3  # four buckets per doubling
+    assert np.max(b[big] / n[big]) < 2 ** 0.125 + 1e-3  # eight buckets per doubling
     rungs = np.unique(b[(n > 1024) & (n <= 2048)])
-    assert len(rungs) == 4 and rungs[-1] == 2048  # 1218, 1449, 1723, 2048
-    assert [capacity_bucket(k) for k in (9, 17, 33)] == [10, 20, 39]
+    assert len(rungs) == 8 and rungs[0] == 1117 and rungs[-1] == 2048
+    assert [capacity_bucket(k) for k in (9, 17, 33, 100)] == [9, 18, 35, 108]
 
 
 def test_persistent_cache_directory_follows_the_environment(monkeypatch, tmp_path):
@@ -62,29 +62,3 @@ def test_a_second_identical_run_loads_its_compiled_step(tmp_path):
     assert second["compile_s"] < 0.5 * first["compile_s"]
     assert second["steps"] == first["steps"] and second["contacts"] == first["contacts"]  # the same run
 
-
-def test_initial_forces_of_spheres_come_from_the_chunk_itself():
-    """A one-member sphere engine gets its forces at t = 0 from a zero-length step of its compiled
-    chunk (no separate force program); they equal the separate force pass's, and chunks of any
-    length reuse that one program."""
-    from helpers import build
-    from jaxdem.host.compilation import compile_log
-    log = compile_log()
-    mark = log.mark()
-    r = 1.82e-6
-    pos = [[10e-6, 10e-6, 10e-6], [10e-6 + 2 * r - 2e-8, 10e-6, 10e-6], [10e-6, 10e-6 + 2 * r + 5e-7, 10e-6]]
-    vel = [[0.1, 0, 0], [-0.1, 0.02, 0], [0, -0.05, 0]]
-    sim, params, s = build(pos, vel, model="jkr+vdw", gravity=(0, 0, -9.81))
-    names = [rec[0] for rec in log.records[mark:]]
-    assert not any("force_pass" in n for n in names) and sum("dem_chunk" in n for n in names) == 1
-    nb = s.neighbors
-    fr = sim._forces(s.particles, nb.i, nb.j, s.tangential, s.wall_tangential, s.pair_state, params)
-    assert int(s.contacts) == int(fr.contacts) == 1
-    scale = float(np.max(np.abs(np.asarray(fr.force))))
-    np.testing.assert_allclose(np.asarray(s.particles.force), np.asarray(fr.force), rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(np.asarray(s.particles.torque), np.asarray(fr.torque), rtol=0, atol=1e-12 * scale * r)
-    assert int(s.step) == 0
-    mark = log.mark()
-    s = sim.advance(s, params, 7)
-    s = sim.advance(s, params, 13)
-    assert int(s.step) == 20 and not any("dem_chunk" in rec[0] for rec in log.records[mark:])

@@ -8,9 +8,8 @@ take and return ``SimState``:
     state = engine.initial_state(particles, params)   # neighbour list allocated, forces at t = 0
     state, regrowths = advance(engine, [state], params, n_steps)   # one chunk, overflow recovered
 
-``engine.run_chunk(state, params, n)`` is the jitted loop of ``n`` calls of ``engine.step`` (n traced:
-one program for every chunk length; over the member axis when ``batch_size > 1``: ``jax.vmap`` with
-the neighbour rebuild decision shared).
+``engine.run_chunk(state, params, n)`` is the jitted ``lax.scan`` of ``engine.step`` (over the
+member axis when ``batch_size > 1``: ``jax.vmap`` with the neighbour rebuild decision shared).
 A neighbour overflow is recovered by ``advance``: larger capacities at the chunk's start, the
 chunk redone (so the result is that of a run with ample capacity); a non-finite value or an
 excessive overlap raises ``SimulationFailure`` naming the step and the particle, with the last
@@ -32,7 +31,7 @@ from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.neighbors import NeighborFns, NeighborList, capacity_bucket, neighbor_list, remap_pair_history
-from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_steps
+from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
 
 AXIS = "ensemble"  # the member axis of a batched engine
 MAX_REGROWTHS = 20  # capacity regrowths of one chunk before giving up
@@ -72,7 +71,7 @@ class Engine:
     cutoff: float
     neighbor_fns: NeighborFns
     step: Callable  # (SimState, Params) -> SimState, pure; batch axis AXIS when batch_size > 1
-    run_chunk: Callable  # jitted (state, params, n_steps [traced]) -> state; vmapped when batch_size > 1
+    run_chunk: Callable  # jitted (state, params, n_steps [static]) -> state; vmapped when batch_size > 1
     _build: Callable
     _forces: Callable
     member_sharding: object = None  # NamedSharding of the member axis over devices (None: one device)
@@ -103,7 +102,7 @@ class Engine:
             # the first evaluation solves every pair in range and leaves each its gap bound; a second
             # one counts the pairs not retired by it, which sizes the midway-solve buffer
             sim = self.refresh_forces(sim, params)
-            q = capacity_bucket(int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16)
+            q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
             q = q if near_capacity is None else max(q, int(near_capacity))
             sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
         return sim
@@ -115,20 +114,10 @@ class Engine:
             raise ValueError(why)
 
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
-        """Forces and torques recomputed at the current state, the springs not advanced.
-
-        One member of an unbuffered geometry (spheres): one step of zero length (dt = 0: nothing moves,
-        no spring is advanced) through the compiled chunk itself, so no second program is compiled. A
-        buffered geometry (superquadrics) solves every listed pair (what sizes its midway-solve buffer),
-        and a batch engine's chunk takes stacked members: both use the separate force pass."""
-        if self.geometry.buffered or self.batch_size != 1:
-            nb = sim.neighbors
-            fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params)
-            force, torque = fr.force, fr.torque
-        else:
-            fr = self.run_chunk(sim, replace(params, dt=jnp.zeros_like(params.dt)), 1)
-            force, torque = fr.particles.force, fr.particles.torque
-        return replace(sim, particles=replace(sim.particles, force=force, torque=torque), pair_state=fr.pair_state,
+        """Forces and torques recomputed at the current state, the springs not advanced."""
+        nb = sim.neighbors
+        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params)
+        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), pair_state=fr.pair_state,
                        near_pairs=fr.near_pairs,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
@@ -199,15 +188,15 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
     step = make_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
     if batch_size > 1:
         def dem_chunk(s, prm, n):  # the name compilation logs show (host/compilation.CHUNK_NAME)
-            return jax.vmap(lambda a, b: run_steps(step, a, b, n), axis_name=AXIS)(s, prm)
+            return jax.vmap(lambda a, b: run_chunk(step, a, b, n), axis_name=AXIS)(s, prm)
     else:
         def dem_chunk(s, prm, n):
-            return run_steps(step, s, prm, n)
-    chunk = jax.jit(dem_chunk)  # n traced: every chunk length (and refresh_forces' zero-length step) shares it
+            return run_chunk(step, s, prm, n)
+    chunk = jax.jit(dem_chunk, static_argnums=2)  # a static count: a traced one ran ~5 % slower here
     def force_pass(p, pi, pj, t, wt, state, prm):  # all listed pairs: measures the near count
         return compute_forces(domain, model, geometry, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt),
                               pair_state=state, reach=reach, staged=False)
-    forces = jax.jit(force_pass)  # compiled on first use only (refresh_forces: buffered geometries, batches)
+    forces = jax.jit(force_pass)
     sharding = None
     if batch_size > 1 and devices is not None and len(devices) > 1:
         if batch_size % len(devices):

@@ -17,8 +17,10 @@ Overflow: a cell holding more than ``cell_capacity`` particles, or more pairs
 than ``capacity``, sets ``did_overflow``; the host must then
 reallocate (larger capacities) and redo the work. Nothing is silently lost.
 
-Capacities that are measured (not given) take values on a geometric ladder (``capacity_bucket``),
-so runs whose needs differ a little (another seed, a grown bed) share one compiled step.
+Capacities that are grown after an overflow (``engine.Engine.reallocate``) and a stream run's
+capacities take values on a geometric ladder (``capacity_bucket``), so a growing run recompiles only
+when its needs cross a rung and runs whose needs differ a little share one compiled step. The first
+measured allocation keeps exactly ``capacity_factor``'s margin (every slot costs work on every step).
 """
 from __future__ import annotations
 
@@ -35,15 +37,15 @@ from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.domain import Domain
 
 
-BUCKETS_PER_DOUBLING = 4
+BUCKETS_PER_DOUBLING = 8
 
 
 def capacity_bucket(n) -> int:
-    """The smallest capacity ceil(2^(k / 4)), k = 0, 1, 2, ... (1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, 23,
-    27, 32, 39, ...) that holds n. Every capacity is static in the compiled step: on this ladder a run
-    that grows recompiles at most four times per doubling of its needs, runs whose needs differ by a
-    few per cent compile (and find in the persistent cache) the same step, and at most 19 % of the
-    slots are margin beyond what was asked for."""
+    """The smallest capacity ceil(2^(k / 8)), k = 0, 1, 2, ... (1, 2, ..., 16, 18, 20, 21, 23, 25, 27, 30,
+    32, 35, 39, ...) that holds n. Every capacity is static in the compiled step: on this ladder runs
+    whose needs differ by a few per cent compile (and find in the persistent cache) the same step, a
+    growing run recompiles only when its need crosses a rung, and at most 9 % of the slots (every slot
+    costs work on every step) are margin beyond what was asked for."""
     n = max(1, int(n))
     k = max(0, math.floor(BUCKETS_PER_DOUBLING * math.log2(n)) - 1)
     while math.ceil(2.0 ** (k / BUCKETS_PER_DOUBLING)) < n:
@@ -203,17 +205,16 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
                  cell_capacity=None):
         """Host: measure the capacities this configuration needs (times a margin) and build.
 
-        capacity, cell_capacity: use these instead (too small ones flag overflow); measured ones
-        are rounded up to ``capacity_bucket``.
+        capacity, cell_capacity: use these instead (too small ones flag overflow).
         """
         position = jnp.asarray(position)
         active = jnp.asarray(active, dtype=bool)
         if cell_capacity is None:
             occ = int(_count_cells(position, active))
-            cell_capacity = capacity_bucket(max(min_cell, int(math.ceil(occ * capacity_factor)) + 1))
+            cell_capacity = max(min_cell, int(math.ceil(occ * capacity_factor)) + 1)
         if capacity is None:
             _, _, n_pairs, _ = _build_jit(position, active, 1, cell_capacity)
-            capacity = capacity_bucket(max(min_pairs, int(math.ceil(int(n_pairs) * capacity_factor)) + 8))
+            capacity = max(min_pairs, int(math.ceil(int(n_pairs) * capacity_factor)) + 8)
         pi, pj, n_pairs, overflow = _build_jit(position, active, capacity, cell_capacity)
         return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                             did_overflow=overflow, n_builds=jnp.asarray(1),

@@ -106,12 +106,6 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
     return step
 
 
-def run_steps(step, sim, params, n_steps):
-    """``n_steps`` steps as one ``lax.fori_loop`` with a traced count: one compiled program serves every
-    chunk length. Forward only; ``run_chunk`` and ``rollout`` are the ones to differentiate."""
-    return jax.lax.fori_loop(0, n_steps, lambda _, c: step(c, params), sim)
-
-
 def run_chunk(step, sim, params, n_steps):
     """``n_steps`` steps as one ``lax.scan`` (n_steps static)."""
     return jax.lax.scan(lambda c, _: (step(c, params), None), sim, None, length=n_steps)[0]

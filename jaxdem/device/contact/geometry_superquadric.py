@@ -294,12 +294,11 @@ def _on_flagged(flag, size, compute, full, batch_axis=None):
     with the most flagged entries (its extra passes find nothing).
     """
     p = flag.shape[0]
-    rank = jnp.cumsum(flag) - 1  # position of a flagged entry among the flagged ones
+    order = jnp.concatenate([jnp.nonzero(flag, size=p, fill_value=p)[0], jnp.full(size, p)])  # flagged first
     passes = (any_over(jnp.sum(flag), batch_axis) + size - 1) // size
 
     def one_pass(k, out):
-        this = flag & (rank // size == k)
-        sel = jnp.nonzero(this, size=size, fill_value=p)[0]
+        sel = jax.lax.dynamic_slice(order, (k * size,), (size,))
         part = compute(jnp.where(sel < p, sel, 0), sel < p)
         return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(out, part))
 
