@@ -19,22 +19,14 @@ import numpy as np
 from calibration.equivalent import equivalent_surface_energy
 from jaxdem.analysis.coordination import coordination_histogram
 from jaxdem.analysis.seed_statistics import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, claim_verdict, difference, mean_sem
-from jaxdem.analysis.run_report import add_bed_summary, snapshot_bed
+from jaxdem.analysis.run_report import add_bed_summary, final_bed
 from jaxdem.host.config import load_case, particle_radii
 from jaxdem.host.spec import replace
-from jaxdem.host.io import load_run
 from jaxdem.host.runner import material_of
 
 
 def default_case_path():
     return str(resources.files("calibration") / "cases" / "verify_default.toml")
-
-
-def bed_coordination(run_dir, case):
-    """Coordination numbers (touching bounding spheres) of the bed particles and their histogram."""
-    bed = snapshot_bed(load_run(run_dir).snapshot(-1), case)
-    z = bed["coordination"][bed["mask"]]
-    return z, coordination_histogram(z)
 
 
 def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, overrides=(), progress=False,
@@ -65,10 +57,11 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
                                         "run.progress": bool(progress)}))
             dirs.append(os.path.join(out_dir, label.replace("+", "_"), f"seed={k}"))
             prepare_run_dir(dirs[-1], force=force)
-        summaries = [add_bed_summary(d, c, s) for d, c, s in zip(dirs, cases, run_batch(cases, dirs, progress=progress))]
         per_seed, zs = [], []
-        for c, d, summ in zip(cases, dirs, summaries):
-            z, hist = bed_coordination(d, c)
+        for c, d, summ in zip(cases, dirs, run_batch(cases, dirs, progress=progress)):
+            bed = final_bed(d, c)  # one bed per run: its summary and its coordination numbers
+            summ = add_bed_summary(d, c, summ, bed)
+            z = bed["coordination"][bed["mask"]]  # touching bounding spheres
             zs.append(z)
             per_seed.append({"seed": c["run"]["seed"], "run_dir": d,
                              "bed_packing_fraction": summ["bed_packing_fraction_robust"],

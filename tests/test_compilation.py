@@ -28,7 +28,7 @@ def test_capacity_ladder_holds_every_need_with_at_most_9_percent_margin():
 
 def test_persistent_cache_directory_follows_the_environment(monkeypatch, tmp_path):
     import jax
-    before = jax.config.jax_compilation_cache_dir
+    before = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
     try:
         monkeypatch.setenv("JAXDEM_CACHE_DIR", "off")
         assert use_persistent_cache() is None
@@ -38,8 +38,9 @@ def test_persistent_cache_directory_follows_the_environment(monkeypatch, tmp_pat
         assert use_persistent_cache() == str(tmp_path / "c")  # one JAX was given is kept
         monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
         assert default_cache_dir() == str(tmp_path / "xdg" / "jaxdem" / "xla")
-    finally:
-        jax.config.update("jax_compilation_cache_dir", before)
+    finally:  # the suite's own cache settings back for the tests after this one
+        jax.config.update("jax_compilation_cache_dir", before[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])
 
 
 @pytest.mark.xdist_group("subprocess")

@@ -68,13 +68,20 @@ def snapshot_bed(snap, case):
             "bounding_radius": rb}
 
 
-def bed_summary(case, particles) -> dict:
-    """The settled bed of a state's particles, as summary.json reports it: bed_particles, the paper's
-    bed height and average (bed_height_m, bed_packing_fraction), the robust ones (docs/physics.md) and
-    the bed's mean coordination."""
-    snap = {k: np.asarray(getattr(particles, k)) for k in ("position", "radius", "bounding_radius", "shape",
-                                                            "orientation", "active")}
-    bed = snapshot_bed(snap, case)
+def final_bed(run_dir, case):
+    """``snapshot_bed`` of the run's final state (its checkpoint.h5)."""
+    from jaxdem.host.io import read_checkpoint
+    state, _ = read_checkpoint(os.path.join(run_dir, "checkpoint.h5"))
+    p = state.particles
+    snap = {k: np.asarray(getattr(p, k)) for k in ("position", "radius", "bounding_radius", "shape", "orientation",
+                                                    "active")}
+    return snapshot_bed(snap, case)
+
+
+def bed_summary(bed) -> dict:
+    """A settled bed (``snapshot_bed``) as summary.json reports it: bed_particles, the paper's bed height
+    and average (bed_height_m, bed_packing_fraction), the robust ones (docs/physics.md) and the bed's
+    mean coordination."""
     return {"bed_particles": int(bed["mask"].sum()), "bed_height_m": bed["height"],
             "bed_packing_fraction": bed["average"], "bed_height_robust_m": bed["robust_height"],
             "bed_packing_fraction_robust": bed["robust_average"],
@@ -82,12 +89,12 @@ def bed_summary(case, particles) -> dict:
             else float("nan")}
 
 
-def add_bed_summary(run_dir, case, summary) -> dict:
-    """``summary`` (a run's, from the driver) with the bed of the run's final state (its checkpoint.h5)
-    added; summary.json rewritten. The driver writes the run; the bed is the analysis's."""
-    from jaxdem.host.io import read_checkpoint, write_summary
-    state, _ = read_checkpoint(os.path.join(run_dir, "checkpoint.h5"))
-    summary = {**summary, **bed_summary(case, state.particles)}
+def add_bed_summary(run_dir, case, summary, bed=None) -> dict:
+    """``summary`` (a run's, from the driver) with the bed of the run's final state added (``bed``:
+    ``final_bed(run_dir, case)`` when not given); summary.json rewritten. The driver writes the run;
+    the bed is the analysis's."""
+    from jaxdem.host.io import write_summary
+    summary = {**summary, **bed_summary(final_bed(run_dir, case) if bed is None else bed)}
     write_summary(run_dir, summary)
     return summary
 

@@ -221,10 +221,10 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
             write_checkpoint(checkpoints[m], s, tomls[m])
     jax.block_until_ready(states)
     wall = time.perf_counter() - t0
+    compiled = compiles.since(mark)  # this invocation's compilations (a batch's members share them)
     summaries = []
     for c, s, d in zip(cases, states, out_dirs):
-        summary = summarize(c, s, dt, wall, steps_run, batch.regrowths)
-        summary.update(compiles.since(mark))  # this invocation's compilations (a batch's are shared)
+        summary = {**summarize(c, s, dt, wall, steps_run, batch.regrowths), **compiled}
         if b > 1:
             summary["ensemble_size"] = b
             summary["ensemble_particle_steps_per_s"] = b * summary["particle_steps_per_s"]

@@ -317,7 +317,7 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
             fb = _support_fallback(d, R_A, shape_A, R_B, shape_B, midway_geometry[1])
             return tuple(jnp.where(need.reshape(need.shape + (1,) * (f.ndim - need.ndim)), f, m)
                          for f, m in zip(fb, midway_geometry))
-        return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: tuple(midway_geometry))
+        return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: midway_geometry)
 
     def compute(k, _):
         return _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
