@@ -73,7 +73,7 @@ def _velocity_at(v, omega, arm):
 
 def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_i, pair_j, tangential,
                    wall_tangential, params: Params, dt, pair_state=None, reach=0.0, near_capacity=0, batch_axis=None,
-                   staged=True, motion=None) -> ForceResult:
+                   staged=True, motion=None, counted=None) -> ForceResult:
     """Forces [N] and torques [N m] on all particles; updated tangential histories and pair states.
 
     geometry (static): the shape family's pair geometry (``contact.geometry``: sphere, superquadric);
@@ -89,6 +89,8 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     evaluation [m] (``integrate.surface_motion_bound``; None: not moved). A superquadric pair
     whose stored gap bound less the two motions still exceeds ``reach`` is retired: no solve
     and no force this step (it is certainly out of range), its bound carried on.
+    counted: ((P,) pairs, (N,) particles) whose contacts ``contacts`` and ``wall_contacts`` count (None:
+    all; a device of a spatial decomposition counts the pairs and particles it reports).
     """
     p = particles
     n = p.position.shape[0]
@@ -123,6 +125,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     if pp.slot is not None:  # slots outside the buffer are out of contact: no spring
         spring = jnp.zeros_like(tangential).at[jnp.where(ok, pp.slot, tangential.shape[0])].set(spring, mode="drop")
     contact = pf.in_contact & ok
+    count_pair = contact if counted is None else contact & (counted[0] if pp.slot is None else counted[0][pp.slot])
     ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(p.radius[i], p.radius[j]), 0.0)
     k = jnp.argmax(ratio_pair)
     max_ratio, culprit = ratio_pair[k], i[k]
@@ -142,7 +145,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
             torque = torque + jnp.cross(wg.arm_i, fw)
             hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
             cw = wf.in_contact & p.active
-            n_wall = n_wall + jnp.sum(cw)
+            n_wall = n_wall + jnp.sum(cw if counted is None else cw & counted[1])
             ratio_w = jnp.where(cw, wg.overlap / p.radius, 0.0)
             kw = jnp.argmax(ratio_w)
             culprit = jnp.where(ratio_w[kw] > max_ratio, kw, culprit)
@@ -150,7 +153,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
         wall_tangential = jnp.stack(hist, axis=1)
     force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
     return ForceResult(force=force, torque=torque, tangential=spring,
-                       wall_tangential=wall_tangential, contacts=jnp.sum(contact), wall_contacts=n_wall,
+                       wall_tangential=wall_tangential, contacts=jnp.sum(count_pair), wall_contacts=n_wall,
                        max_overlap_ratio=max_ratio, max_overlap_particle=culprit, pair_state=pp.state,
                        newton_iterations=pp.iterations, newton_failures=pp.failures, newton_pairs=pp.solved,
                        near_pairs=pp.near, near_overflow=pp.overflow)

@@ -72,6 +72,7 @@ class NeighborFns:
     allocate: Callable
     update: Callable
     build: Callable
+    needs_rebuild: Callable  # (position, active, reference_position, reference_active) -> bool
     cutoff: float
     skin: float
 
@@ -169,10 +170,11 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         overflow = cell_overflow | (n_pairs > capacity)
         return pi[order], pj[order], n_pairs, overflow
 
-    def needs_rebuild(position, active, nbrs):
-        d = domain.displacement(nbrs.reference_position, position)
+    def needs_rebuild(position, active, reference_position, reference_active):
+        """True when a particle moved more than skin/2 since the reference positions or the active set changed."""
+        d = domain.displacement(reference_position, position)
         moved = jnp.max(jnp.where(active, jnp.sum(d * d, axis=-1), 0.0), initial=0.0)
-        return (moved > (0.5 * skin) ** 2) | jnp.any(active != nbrs.reference_active)
+        return (moved > (0.5 * skin) ** 2) | jnp.any(active != reference_active)
 
     def update(position, active, nbrs: NeighborList, force=False, batch_axis=None):
         """Rebuild if any particle moved more than skin/2 (or the active set changed).
@@ -186,7 +188,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
                 nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                 did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
 
-        do = any_over(needs_rebuild(position, active, nbrs) | force, batch_axis)
+        do = any_over(needs_rebuild(position, active, nbrs.reference_position, nbrs.reference_active) | force, batch_axis)
         return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
 
     _count_cells = jax.jit(lambda p, a: _max_cell_occupancy(p, a))
@@ -220,7 +222,8 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
                             did_overflow=overflow, n_builds=jnp.asarray(1),
                             capacity=capacity, cell_capacity=cell_capacity)
 
-    return NeighborFns(allocate=allocate, update=update, build=build, cutoff=cutoff, skin=skin)
+    return NeighborFns(allocate=allocate, update=update, build=build, needs_rebuild=needs_rebuild, cutoff=cutoff,
+                       skin=skin)
 
 
 def remap_pair_history(old: NeighborList, new: NeighborList, history, fill=0.0):
@@ -230,13 +233,28 @@ def remap_pair_history(old: NeighborList, new: NeighborList, history, fill=0.0):
     ``fill``. Works for different capacities (sort + binary search on i N + j).
     """
     n = old.reference_position.shape[0]
-    big = jnp.iinfo(jnp.int64).max
-    old_key = jnp.where(old.i < n, old.i.astype(jnp.int64) * n + old.j, big)
+    return remap_by_key(pair_keys(old.i, old.j, n), pair_keys(new.i, new.j, n), history, fill)
+
+
+NO_PAIR = np.iinfo(np.int64).max  # the key of an empty pair slot
+
+
+def pair_keys(i, j, n, ids=None):
+    """(P,) int64 key i N + j of each listed pair (NO_PAIR for padding, i = n); ``ids``: the particles'
+    identities to key by instead of their indices (``ids[i] n + ids[j]``, n their count)."""
+    valid = i < (n if ids is None else ids.shape[0])
+    if ids is not None:
+        i, j = ids[jnp.where(valid, i, 0)], ids[jnp.where(valid, j, 0)]
+    return jnp.where(valid, i.astype(jnp.int64) * n + j, NO_PAIR)
+
+
+def remap_by_key(old_key, new_key, history, fill=0.0):
+    """history (P_old, ...) of the pairs keyed ``old_key`` given to the pairs keyed ``new_key`` (P_new,):
+    a pair in both keeps its history, the others get ``fill``."""
     order = jnp.argsort(old_key)
     sorted_key = old_key[order]
-    new_key = new.i.astype(jnp.int64) * n + new.j
     at = jnp.clip(jnp.searchsorted(sorted_key, new_key), 0, old_key.shape[0] - 1)
-    found = (sorted_key[at] == new_key) & (new.i < n)
+    found = (sorted_key[at] == new_key) & (new_key != NO_PAIR)
     gathered = history[order[at]]
     mask = found.reshape(found.shape + (1,) * (history.ndim - 1))
     return jnp.where(mask, gathered, fill)

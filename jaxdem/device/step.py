@@ -47,6 +47,49 @@ class SimState:
     near_pairs: jnp.ndarray  # () superquadric pairs through the midway solve buffer (in range, not retired), last step
 
 
+def kick_drift(domain, geometry, p, dt):
+    """The first half of a step: half kick, drift (wrapped), rotation. Returns the moved particles
+    (velocities half-kicked) and, when the geometry tracks motion, each body's surface motion bound [m]."""
+    v = half_kick(p.velocity, p.force, p.mass, dt, p.active)
+    x = domain.wrap(drift(p.position, v, dt, p.active))
+    if geometry.rigid_rotation:
+        q, w = rotation_step_rigid(p.orientation, p.angular_velocity, p.torque, p.inertia, dt, p.active,
+                                   quaternion_to_matrix)
+    else:
+        w = half_kick_rotation_isotropic(p.angular_velocity, p.torque, p.inertia, dt, p.active)
+        q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
+    motion = None
+    if geometry.tracks_motion:  # how far each surface moved this step (lets far pairs skip the midway solve)
+        motion = jnp.where(p.active, surface_motion_bound(v * dt, p.orientation, q, p.bounding_radius), 0.0)
+    return replace(p, position=x, velocity=v, angular_velocity=w, orientation=q), motion
+
+
+def kick_after(geometry, moved, fr, dt):
+    """The second half of a step: the half kick with the new forces and torques (``ForceResult`` fr)."""
+    v = half_kick(moved.velocity, fr.force, moved.mass, dt, moved.active)
+    if geometry.rigid_rotation:
+        w = half_kick_rigid(moved.orientation, moved.angular_velocity, fr.torque, moved.inertia, dt, moved.active,
+                            quaternion_to_matrix)
+    else:
+        w = half_kick_rotation_isotropic(moved.angular_velocity, fr.torque, moved.inertia, dt, moved.active)
+    return replace(moved, velocity=v, angular_velocity=w, force=fr.force, torque=fr.torque)
+
+
+def non_finite(p, fr):
+    """(N,) active particles with a non-finite position, velocity, orientation, force or torque."""
+    ok = (jnp.all(jnp.isfinite(p.position), axis=1) & jnp.all(jnp.isfinite(p.velocity), axis=1)
+          & jnp.all(jnp.isfinite(fr.force), axis=1) & jnp.all(jnp.isfinite(fr.torque), axis=1)
+          & jnp.all(jnp.isfinite(p.orientation), axis=1) & jnp.all(jnp.isfinite(p.angular_velocity), axis=1))
+    return ~ok & p.active
+
+
+def step_status(overflow, any_bad, max_ratio, max_overlap_fraction):
+    """STATUS_* of a step: overflow first, then non-finite values, then an excessive overlap."""
+    return jnp.where(overflow, STATUS_NEIGHBOR_OVERFLOW,
+                     jnp.where(any_bad, STATUS_NON_FINITE,
+                               jnp.where(max_ratio > max_overlap_fraction, STATUS_OVERLAP, STATUS_OK)))
+
+
 def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=0.0, batch_axis=None):
     """Return ``step(sim, params) -> sim`` for a domain, force model, pair geometry and neighbour functions.
 
@@ -57,39 +100,19 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
 
     def advance(sim: SimState, params: Params) -> SimState:
         p, dt = sim.particles, params.dt
-        v = half_kick(p.velocity, p.force, p.mass, dt, p.active)
-        x = domain.wrap(drift(p.position, v, dt, p.active))
-        if geometry.rigid_rotation:
-            q, w = rotation_step_rigid(p.orientation, p.angular_velocity, p.torque, p.inertia, dt, p.active,
-                                       quaternion_to_matrix)
-        else:
-            w = half_kick_rotation_isotropic(p.angular_velocity, p.torque, p.inertia, dt, p.active)
-            q = rotate_orientation(p.orientation, jnp.where(p.active[:, None], w, 0.0), dt)
-        nbrs, rebuilt = neighbor_fns.update(x, p.active, sim.neighbors, batch_axis=batch_axis)
+        moved, motion = kick_drift(domain, geometry, p, dt)
+        nbrs, rebuilt = neighbor_fns.update(moved.position, p.active, sim.neighbors, batch_axis=batch_axis)
         tang, pair_state = jax.lax.cond(
             rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
                               remap_pair_history(sim.neighbors, nbrs, sim.pair_state)),
             lambda: (sim.tangential, sim.pair_state))
-        moved = replace(p, position=x, velocity=v, angular_velocity=w, orientation=q)
-        motion = None
-        if geometry.tracks_motion:  # how far each surface moved this step (lets far pairs skip the midway solve)
-            motion = jnp.where(p.active, surface_motion_bound(v * dt, p.orientation, q, p.bounding_radius), 0.0)
         fr = compute_forces(domain, model, geometry, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
                             pair_state=pair_state, reach=reach, near_capacity=nbrs.near_capacity,
                             batch_axis=batch_axis, motion=motion)
-        v = half_kick(v, fr.force, p.mass, dt, p.active)
-        if geometry.rigid_rotation:
-            w = half_kick_rigid(q, w, fr.torque, p.inertia, dt, p.active, quaternion_to_matrix)
-        else:
-            w = half_kick_rotation_isotropic(w, fr.torque, p.inertia, dt, p.active)
-        new_p = replace(moved, velocity=v, angular_velocity=w, force=fr.force, torque=fr.torque)
-        bad = ~(jnp.all(jnp.isfinite(x), axis=1) & jnp.all(jnp.isfinite(v), axis=1)
-                & jnp.all(jnp.isfinite(fr.force), axis=1) & jnp.all(jnp.isfinite(fr.torque), axis=1)
-                & jnp.all(jnp.isfinite(q), axis=1) & jnp.all(jnp.isfinite(w), axis=1)) & p.active
+        new_p = kick_after(geometry, moved, fr, dt)
+        bad = non_finite(new_p, fr)
         max_ratio = fr.max_overlap_ratio
-        status = jnp.where(nbrs.did_overflow | fr.near_overflow, STATUS_NEIGHBOR_OVERFLOW,
-                           jnp.where(jnp.any(bad), STATUS_NON_FINITE,
-                                     jnp.where(max_ratio > max_overlap_fraction, STATUS_OVERLAP, STATUS_OK)))
+        status = step_status(nbrs.did_overflow | fr.near_overflow, jnp.any(bad), max_ratio, max_overlap_fraction)
         culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
         failed = status != STATUS_OK
         return SimState(

@@ -1,0 +1,470 @@
+"""One case over several devices: the column cut into z-slabs, each device owning the particles of its slab.
+
+    slabs = slab_decomposition(engine, devices)          # the slab programs of a one-member Engine
+    states, regrowths = slabs.advance([state], params, n_steps)   # one global SimState in and out
+
+Why z-slabs: the paper's columns are 13 333 cube edges tall and 60-100 wide, a stream column is a dense
+bed at the bottom and a sparse stream above it; slabs cut at count quantiles of the particles' heights
+give every device the same number of particles and a halo of two faces of the narrow cross-section
+(``benchmarks/decomposition_balance.py`` measures it against x-y columns; benchmarks/RESULTS.md).
+
+Each chunk, on the host: cut the column at count quantiles of the active particles' heights (interior
+slabs at least ``halo_width`` + skin thick); ``decompose`` gives every device its owned particles (in its
+slab), its halo (the neighbours' owned particles within ``halo_width`` of its faces) and the pairs among
+them with their history; the chunk runs as ``lax.scan`` of ``slab_step`` under ``jax.shard_map``;
+``compose`` writes each device's owned particles, and the pairs whose lower-id particle it owns, back into
+one global SimState (what checkpoints, insertion, analysis and a one-device run see).
+
+A device's slots: owned [0, L), halo from the device below [L, L+H), from the device above [L+H, L+2H).
+The slab step: kick and drift every slot; the halo's new kinematics from their owners (two ``ppermute``s);
+when any particle on any device moved more than skin/2 since the last build: particles that left their
+slab go to the neighbour, the halo is rebuilt, the pairs among all local slots (halo-halo included, so
+that a pair's history is on every device that may own one of its particles next) are listed and keep
+their history by the particles' global ids; forces on every local pair (a pair across a face is
+computed by both devices, in the same orientation, lower id first, and each keeps the force on the
+particle it owns); kick; the health check and the counters reduced over the devices.
+
+The halo width ``cutoff + 3 skin`` is what the history needs: between builds no particle moves more than
+skin/2 from its build position, a chunk may start half-way between builds (its first list is built at the
+global list's reference positions, so it is the one-device list), and a particle that changes owner takes
+all its listed pairs with it.
+
+Overflow of any capacity (owned L, halo H, local pairs and cells, superquadric buffer) stops the chunk
+like a neighbour overflow on one device: ``advance`` grows what overflowed and redoes the chunk from
+the global state. The first forces (``Engine.initial_state``) are computed on one device.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec as P
+
+from jaxdem.device._pytree import pytree_dataclass, replace
+from jaxdem.device.forces import compute_forces
+from jaxdem.device.neighbors import NeighborList, capacity_bucket, pair_keys, remap_by_key
+from jaxdem.device.step import (STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, kick_after, kick_drift,
+                                non_finite, step_status)
+
+SPACE = "space"  # the mesh axis the slabs are spread over
+OVER_ROWS, OVER_LIST, OVER_NEAR = 0, 1, 2  # which capacity overflowed: owned/halo, local pairs/cells, buffer
+
+
+@pytree_dataclass
+class Rows:
+    """Particles with what travels with them between devices."""
+
+    particles: object  # ParticleState
+    gid: jnp.ndarray  # (n,) int32 global index (the particle's slot in the global state)
+    wall_tangential: jnp.ndarray  # (n, 2, 3) springs against the plates [m]
+    motion: jnp.ndarray  # (n,) surface motion bound of this step [m]
+
+
+@pytree_dataclass
+class SlabState:
+    """One device's part of the decomposed state (stacked over devices on a leading axis)."""
+
+    sim: SimState  # over the local slots: owned, halo from below, halo from above
+    gid: jnp.ndarray  # (L + 2H,) int32, global index of each slot (n_global: empty)
+    send: jnp.ndarray  # (2, H) int32 owned slots whose copies the device below [0] / above [1] holds (L: none)
+    bounds: jnp.ndarray  # (2,) this device's slab [lo, hi) in z [m]
+    overflow: jnp.ndarray  # (3,) bool, OVER_ROWS, OVER_LIST, OVER_NEAR
+    migrated: jnp.ndarray  # () particles that changed device during this chunk (all devices)
+
+
+@dataclasses.dataclass(frozen=True)
+class Capacities:
+    owned: int  # L
+    halo: int  # H, per face
+    pairs: int  # local pair list
+    cells: int
+    near: int  # superquadric buffer (0: none)
+
+    def grown(self, which, factor=1.5):
+        g = lambda c: capacity_bucket(math.ceil(c * factor))  # noqa: E731
+        return Capacities(owned=g(self.owned) if which[OVER_ROWS] else self.owned,
+                          halo=g(self.halo) if which[OVER_ROWS] else self.halo,
+                          pairs=g(self.pairs) if which[OVER_LIST] else self.pairs,
+                          cells=g(self.cells) if which[OVER_LIST] else self.cells,
+                          near=g(self.near) if which[OVER_NEAR] and self.near else self.near)
+
+
+# -- moving rows between slots and devices ------------------------------------------------------------
+def _compact(mask, capacity):
+    """(capacity,) indices of the True entries of mask, in order, padded with len(mask); and whether
+    there were more than capacity."""
+    n = mask.shape[0]
+    pos = jnp.cumsum(mask) - 1
+    dest = jnp.where(mask & (pos < capacity), pos, capacity)
+    idx = jnp.full((capacity + 1,), n, jnp.int32).at[dest].set(jnp.arange(n, dtype=jnp.int32))[:capacity]
+    return idx, jnp.sum(mask) > capacity
+
+
+def _take(rows: Rows, idx, n_global):
+    """The rows at idx; an index past the end gives an empty row (inactive, finite values, gid n_global)."""
+    n = rows.gid.shape[0]
+    real = idx < n
+    out = jax.tree.map(lambda x: x[jnp.clip(idx, 0, n - 1)], rows)
+    return _emptied(out, real, n_global)
+
+
+def _emptied(rows: Rows, keep, n_global):
+    p = replace(rows.particles, active=rows.particles.active & keep)
+    return replace(rows, particles=p, gid=jnp.where(p.active, rows.gid, n_global))
+
+
+def _concat(*rows):
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *rows)
+
+
+def _shift(tree, up, n_devices):
+    """Every device's ``tree`` sent to the device above (up) or below; the end device gets zeros."""
+    perm = [(d, d + 1) for d in range(n_devices - 1)] if up else [(d + 1, d) for d in range(n_devices - 1)]
+    return jax.tree.map(lambda x: jax.lax.ppermute(x, SPACE, perm), tree)
+
+
+def _received(rows: Rows, template: Rows, n_global):
+    """Rows from a neighbour: where none came (zeros, inactive), a copy of a real row, made inactive."""
+    act = rows.particles.active
+    filled = jax.tree.map(lambda x, t: jnp.where(act.reshape(act.shape + (1,) * (x.ndim - 1)), x, t[0]),
+                          rows, template)
+    return _emptied(filled, act, n_global)
+
+
+# -- the slab programs --------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class SlabDecomposition:
+    """The slab programs of one-member engine ``engine`` over ``devices`` (see the module docstring)."""
+
+    engine: object
+    devices: tuple
+    halo_width: float  # [m]
+    mesh: object
+    _programs: dict = dataclasses.field(default_factory=dict, compare=False)
+    _caps: list = dataclasses.field(default_factory=list, compare=False)
+    last_chunk: dict = dataclasses.field(default_factory=dict, compare=False)  # migrated, capacities
+
+    @property
+    def n_devices(self):
+        return len(self.devices)
+
+    @property
+    def min_slab(self):
+        """The thinnest an interior slab may be [m]: its halo comes from its two neighbours only."""
+        return self.halo_width + self.engine.skin
+
+    # ---- the pieces, run inside shard_map on one device's part ------------------------------------
+    def _with_halo(self, owned: Rows, lo, hi, caps, n_global):
+        """The local rows (owned, halo from below, from above), the send lists and a halo overflow."""
+        z, act = owned.particles.position[:, 2], owned.particles.active
+        down, o1 = _compact(act & (z < lo + self.halo_width), caps.halo)
+        up, o2 = _compact(act & (z >= hi - self.halo_width), caps.halo)
+        template = jax.tree.map(lambda x: x[:1], owned)
+        below = _received(_shift(_take(owned, up, n_global), True, self.n_devices), template, n_global)
+        above = _received(_shift(_take(owned, down, n_global), False, self.n_devices), template, n_global)
+        return _concat(owned, below, above), jnp.stack([down, up]), o1 | o2
+
+    def _exchange(self, rows: Rows, send, caps):
+        """The halo slots given their owners' kinematics of this step."""
+        L, H = caps.owned, caps.halo
+        p = rows.particles
+        kin = (p.position, p.velocity, p.orientation, p.angular_velocity, rows.motion)
+        idx = jnp.clip(send, 0, L - 1)
+        below = _shift([k[idx[1]] for k in kin], True, self.n_devices)
+        above = _shift([k[idx[0]] for k in kin], False, self.n_devices)
+        act = p.active
+        new = []
+        for k, b, a in zip(kin, below, above):
+            m = lambda s: act[s].reshape((-1,) + (1,) * (k.ndim - 1))  # noqa: E731
+            k = k.at[L:L + H].set(jnp.where(m(slice(L, L + H)), b, k[L:L + H]))
+            new.append(k.at[L + H:].set(jnp.where(m(slice(L + H, L + 2 * H)), a, k[L + H:])))
+        x, v, q, w, motion = new
+        return replace(rows, particles=replace(p, position=x, velocity=v, orientation=q, angular_velocity=w),
+                       motion=motion)
+
+    def _migrate(self, rows: Rows, lo, hi, caps, n_global):
+        """Owned rows after the particles that left [lo, hi) went to the neighbours and theirs came in."""
+        L, H = caps.owned, caps.halo
+        owned = jax.tree.map(lambda x: x[:L], rows)
+        z, act = owned.particles.position[:, 2], owned.particles.active
+        down, o1 = _compact(act & (z < lo), H)
+        up, o2 = _compact(act & (z >= hi), H)
+        template = jax.tree.map(lambda x: x[:1], owned)
+        from_above = _received(_shift(_take(owned, down, n_global), False, self.n_devices), template, n_global)
+        from_below = _received(_shift(_take(owned, up, n_global), True, self.n_devices), template, n_global)
+        cand = _concat(_emptied(owned, (z >= lo) & (z < hi), n_global), from_below, from_above)
+        keep, o3 = _compact(cand.particles.active, L)
+        moved = jax.lax.psum(jnp.sum(act & ((z < lo) | (z >= hi))), SPACE)
+        return _take(cand, keep, n_global), o1 | o2 | o3, moved
+
+    def _local_list(self, rows: Rows, position, caps, n_builds, reference_active=None):
+        """The local pair list (every pair among the local slots within cutoff + skin of ``position``),
+        each pair oriented lower global id first."""
+        e = self.engine
+        act = rows.particles.active
+        pi, pj, n_pairs, overflow = e.neighbor_fns.build(position, act, caps.pairs, caps.cells)
+        n = position.shape[0]
+        valid = pi < n
+        gi, gj = rows.gid[jnp.where(valid, pi, 0)], rows.gid[jnp.where(valid, pj, 0)]
+        swap = valid & (gi > gj)
+        pi, pj = jnp.where(swap, pj, pi), jnp.where(swap, pi, pj)
+        return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position,
+                            reference_active=act if reference_active is None else reference_active,
+                            did_overflow=overflow, n_builds=n_builds, capacity=caps.pairs, cell_capacity=caps.cells,
+                            near_capacity=caps.near)
+
+    def _keys(self, nbrs, gid, n_global):
+        return pair_keys(nbrs.i, nbrs.j, n_global, ids=gid)
+
+    def _slab_step(self, s: SlabState, params, caps, n_global):
+        e = self.engine
+        sim, L = s.sim, caps.owned
+        dt = params.dt
+        moved, motion = kick_drift(e.domain, e.geometry, sim.particles, dt)
+        rows = Rows(moved, s.gid, sim.wall_tangential, jnp.zeros(s.gid.shape) if motion is None else motion)
+        rows = self._exchange(rows, s.send, caps)
+        p, nb = rows.particles, sim.neighbors
+        need = e.neighbor_fns.needs_rebuild(p.position[:L], p.active[:L], nb.reference_position[:L],
+                                            nb.reference_active[:L])
+        need = jax.lax.pmax(need, SPACE)
+        lo, hi = s.bounds[0], s.bounds[1]
+
+        def rebuild(_):
+            owned, o_mig, n_moved = self._migrate(rows, lo, hi, caps, n_global)
+            new_rows, send, o_halo = self._with_halo(owned, lo, hi, caps, n_global)
+            nbrs = self._local_list(new_rows, new_rows.particles.position, caps, nb.n_builds + 1)
+            nbrs = replace(nbrs, did_overflow=nbrs.did_overflow | nb.did_overflow)
+            old_key, new_key = self._keys(nb, s.gid, n_global), self._keys(nbrs, new_rows.gid, n_global)
+            return (new_rows, send, nbrs, remap_by_key(old_key, new_key, sim.tangential),
+                    remap_by_key(old_key, new_key, sim.pair_state), o_mig | o_halo, n_moved)
+
+        def keep(_):
+            return rows, s.send, nb, sim.tangential, sim.pair_state, jnp.asarray(False), jnp.zeros((), s.migrated.dtype)
+
+        rows, send, nbrs, tang, pair_state, over_rows, n_moved = jax.lax.cond(need, rebuild, keep, None)
+        p = rows.particles
+        n_local = p.position.shape[0]
+        owned = jnp.arange(n_local) < L
+        fr = compute_forces(e.domain, e.model, e.geometry, p, nbrs.i, nbrs.j, tang, rows.wall_tangential, params, dt,
+                            pair_state=pair_state, reach=e.reach, near_capacity=nbrs.near_capacity,
+                            motion=rows.motion if motion is not None else None, counted=(nbrs.i < L, owned))
+        new_p = kick_after(e.geometry, p, fr, dt)
+        bad = non_finite(new_p, fr) & owned
+        over = jax.lax.pmax(jnp.stack([s.overflow[OVER_ROWS] | over_rows, nbrs.did_overflow,
+                                       s.overflow[OVER_NEAR] | fr.near_overflow]), SPACE)
+        any_bad = jax.lax.pmax(jnp.any(bad), SPACE)
+        ratio = jax.lax.pmax(fr.max_overlap_ratio, SPACE)
+        culprit_local = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
+        mine = jnp.where(any_bad, jnp.any(bad), fr.max_overlap_ratio >= ratio)  # a device holding the culprit
+        culprit = jax.lax.pmin(jnp.where(mine, rows.gid[culprit_local], n_global), SPACE).astype(jnp.int64)
+        status = step_status(jnp.any(over), any_bad, ratio, e.max_overlap_fraction)
+        failed = status != STATUS_OK
+        total = lambda x: jax.lax.psum(x, SPACE)  # noqa: E731
+        out = SimState(
+            particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
+            wall_tangential=fr.wall_tangential, newton_iterations=total(fr.newton_iterations),
+            newton_failures=total(fr.newton_failures), newton_pairs=total(fr.newton_pairs),
+            near_pairs=jax.lax.pmax(fr.near_pairs, SPACE), step=sim.step + 1, contacts=total(fr.contacts),
+            wall_contacts=total(fr.wall_contacts), max_overlap_ratio=ratio, status=status.astype(jnp.int32),
+            failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
+        return SlabState(sim=out, gid=rows.gid, send=send, bounds=s.bounds, overflow=over,
+                         migrated=s.migrated + n_moved)
+
+    def _decompose_local(self, g: SimState, bounds, caps):
+        """This device's SlabState from the global state (replicated on every device)."""
+        n_global = g.particles.position.shape[0]
+        d = jax.lax.axis_index(SPACE)
+        lo, hi = bounds[d], bounds[d + 1]
+        gp = g.particles
+        rows_g = Rows(gp, jnp.arange(n_global, dtype=jnp.int32), g.wall_tangential, jnp.zeros(n_global))
+        z = gp.position[:, 2]
+        idx, o_owned = _compact(gp.active & (z >= lo) & (z < hi), caps.owned)
+        rows, send, o_halo = self._with_halo(_take(rows_g, idx, n_global), lo, hi, caps, n_global)
+        at = jnp.clip(rows.gid, 0, n_global - 1)
+        real = rows.gid < n_global
+        nb = g.neighbors
+        # listed at the global list's reference positions: the one-device list, its next build at the same step
+        ref = jnp.where(real[:, None], nb.reference_position[at], rows.particles.position)
+        nbrs = self._local_list(rows, ref, caps, nb.n_builds, reference_active=nb.reference_active[at] & real)
+        old_key, new_key = pair_keys(nb.i, nb.j, n_global), self._keys(nbrs, rows.gid, n_global)
+        sim = replace(g, particles=rows.particles, neighbors=nbrs, tangential=remap_by_key(old_key, new_key, g.tangential),
+                      pair_state=remap_by_key(old_key, new_key, g.pair_state), wall_tangential=rows.wall_tangential)
+        over = jax.lax.pmax(jnp.stack([o_owned | o_halo, nbrs.did_overflow, jnp.asarray(False)]), SPACE)
+        return SlabState(sim=sim, gid=rows.gid, send=send, bounds=jnp.stack([lo, hi]), overflow=over,
+                         migrated=jnp.zeros((), jnp.int64))
+
+    def _compose_local(self, s: SlabState, g: SimState, caps):
+        """The global state from every device's owned rows and reported pairs (replicated outputs but the
+        pair arrays, which stay split over the devices)."""
+        n_global = g.particles.position.shape[0]
+        L = caps.owned
+        sim = s.sim
+        gid = s.gid[:L]
+        act = sim.particles.active[:L]
+        dest = jnp.where(act, gid, n_global)
+
+        def gathered(local, base):
+            x = jnp.zeros(base.shape, local.dtype if local.dtype != jnp.bool_ else jnp.int32)
+            x = jax.lax.psum(x.at[dest].set(local[:L].astype(x.dtype), mode="drop"), SPACE)
+            return x.astype(base.dtype)
+
+        held = gathered(jnp.ones(L, jnp.int32), jnp.zeros(n_global, jnp.int32)) > 0
+
+        def merged(local, base):
+            m = held.reshape(held.shape + (1,) * (base.ndim - 1))
+            return jnp.where(m, gathered(local, base), base)
+
+        particles = jax.tree.map(merged, sim.particles, g.particles)
+        nb = sim.neighbors
+        n_local = s.gid.shape[0]
+        reported = (nb.i < L) & (nb.i < n_local)  # the pair's lower-id particle is owned here
+        keep, _ = _compact(reported, nb.capacity)
+        kk = jnp.clip(keep, 0, nb.capacity - 1)
+        real = keep < nb.capacity
+        gi = jnp.where(real, s.gid[jnp.clip(nb.i[kk], 0, n_local - 1)], n_global).astype(jnp.int32)
+        gj = jnp.where(real, s.gid[jnp.clip(nb.j[kk], 0, n_local - 1)], n_global).astype(jnp.int32)
+        tang = jnp.where(real[:, None], sim.tangential[kk], 0.0)
+        pstate = jnp.where(real[:, None], sim.pair_state[kk], 0.0)
+        gnb = g.neighbors
+        return dict(particles=particles, wall_tangential=merged(sim.wall_tangential, g.wall_tangential),
+                    reference_position=merged(nb.reference_position, gnb.reference_position),
+                    reference_active=merged(nb.reference_active, gnb.reference_active),
+                    n_pairs=jax.lax.psum(jnp.sum(reported), SPACE), n_builds=nb.n_builds, i=gi, j=gj,
+                    tangential=tang, pair_state=pstate,
+                    scalars={k: getattr(sim, k) for k in _SCALARS})
+
+    # ---- compiled programs ---------------------------------------------------------------------------
+    def _program(self, kind, caps, n_global, n_steps=0):
+        key = (kind, caps, n_global, n_steps)
+        if key in self._programs:
+            return self._programs[key]
+        mesh, split, whole = self.mesh, P(SPACE), P()
+        if kind == "decompose":
+            def slab_decompose(g, faces):
+                return _stacked(self._decompose_local(g, faces, caps))
+            f = jax.shard_map(slab_decompose, mesh=mesh, in_specs=(whole, whole), out_specs=split, check_vma=False)
+        elif kind == "compose":
+            def slab_compose(s, g):
+                return self._compose_local(_unstacked(s), g, caps)
+            specs = {k: whole for k in ("particles", "wall_tangential", "reference_position", "reference_active",
+                                        "n_pairs", "n_builds", "scalars")}
+            specs.update({k: split for k in ("i", "j", "tangential", "pair_state")})
+            f = jax.shard_map(slab_compose, mesh=mesh, in_specs=(split, whole), out_specs=specs, check_vma=False)
+        else:
+            def one(c, prm):
+                return jax.lax.cond(c.sim.status == STATUS_OK, lambda c: self._slab_step(c, prm, caps, n_global),
+                                    lambda c: c, c)
+
+            def slab_chunk(s, prm):
+                return _stacked(jax.lax.scan(lambda c, _: (one(c, prm), None), _unstacked(s), None,
+                                             length=n_steps)[0])
+            body = jax.shard_map(slab_chunk, mesh=mesh, in_specs=(split, whole), out_specs=split, check_vma=False)
+
+            def dem_chunk(s, prm):  # the name compilation logs show (host/compilation.CHUNK_NAME)
+                return body(s, prm)
+            f = dem_chunk
+        self._programs[key] = jax.jit(f)
+        return self._programs[key]
+
+    # ---- host ----------------------------------------------------------------------------------------
+    def bounds(self, position, active):
+        """(D + 1,) slab faces: count quantiles of the active particles' heights, interior slabs at least
+        ``min_slab`` thick, the outer faces at -inf and +inf."""
+        d = self.n_devices
+        z = np.sort(np.asarray(position)[np.asarray(active), 2])
+        faces = [-np.inf]
+        for k in range(1, d):
+            q = z[min(len(z) - 1, (k * len(z)) // d)] if len(z) else 0.0
+            faces.append(q if k == 1 else max(q, faces[-1] + self.min_slab))
+        return np.asarray(faces + [np.inf])
+
+    def _first_capacities(self, g: SimState, faces):
+        """Owned and halo capacities from the slabs' counts; pairs from the global list's density."""
+        e = self.engine
+        x = np.asarray(g.particles.position)
+        act = np.asarray(g.particles.active)
+        z = x[act, 2]
+        slab = np.searchsorted(faces, z, side="right") - 1
+        owned = np.bincount(slab, minlength=self.n_devices)
+        halo = [np.sum((slab == k) & (z >= faces[k + 1] - self.halo_width)) for k in range(self.n_devices)]
+        halo += [np.sum((slab == k) & (z < faces[k] + self.halo_width)) for k in range(self.n_devices)]
+        f = e.capacity_factor
+        L = capacity_bucket(math.ceil(max(owned.max(initial=1), 1) * f) + 8)
+        H = capacity_bucket(math.ceil(max(max(halo), 1) * f) + 8)
+        per_particle = max(int(g.neighbors.n_pairs), 1) / max(int(act.sum()), 1)
+        pairs = capacity_bucket(math.ceil(per_particle * (L + 2 * H) * f) + 16)
+        near = g.neighbors.near_capacity
+        if near:
+            near = capacity_bucket(math.ceil(near * pairs / max(g.neighbors.capacity, 1)) + 16)
+        return Capacities(owned=L, halo=H, pairs=pairs, cells=g.neighbors.cell_capacity, near=near)
+
+    def decompose(self, g: SimState, caps=None):
+        """(stacked SlabState, capacities) of the global state ``g``; capacities grown until it fits."""
+        faces = self.bounds(g.particles.position, g.particles.active)
+        caps = caps or (self._caps[0] if self._caps else self._first_capacities(g, faces))
+        n_global = g.particles.position.shape[0]
+        for _ in range(20):
+            s = self._program("decompose", caps, n_global)(g, jnp.asarray(faces))
+            over = np.asarray(s.overflow)[0]
+            if not over.any():
+                return s, caps
+            caps = caps.grown(over)
+        raise RuntimeError("slab decomposition: capacities kept overflowing")
+
+    def compose(self, s: SlabState, g: SimState, caps) -> SimState:
+        out = self._program("compose", caps, g.particles.position.shape[0])(s, g)
+        sc = out["scalars"]
+        nbrs = NeighborList(i=out["i"], j=out["j"], n_pairs=out["n_pairs"],
+                            reference_position=out["reference_position"], reference_active=out["reference_active"],
+                            did_overflow=jnp.asarray(False), n_builds=out["n_builds"],
+                            capacity=int(out["i"].shape[0]), cell_capacity=g.neighbors.cell_capacity,
+                            near_capacity=g.neighbors.near_capacity)
+        return replace(g, particles=out["particles"], neighbors=nbrs, tangential=out["tangential"],
+                       pair_state=out["pair_state"], wall_tangential=out["wall_tangential"], **sc)
+
+    def advance(self, states, params, n_steps):
+        """([the one member n_steps later], regrowths): decompose, the chunk, compose; a capacity that
+        overflowed is grown and the chunk redone from the global state."""
+        from jaxdem.device.engine import MAX_REGROWTHS, SimulationFailure
+        (g,) = states
+        caps = None
+        for regrowths in range(MAX_REGROWTHS):
+            s, caps = self.decompose(g, caps)
+            out = self._program("chunk", caps, g.particles.position.shape[0], int(n_steps))(s, params)
+            status = int(np.asarray(out.sim.status)[0])
+            if status == STATUS_OK:
+                self._caps[:] = [caps]
+                self.last_chunk.update(migrated=int(np.asarray(out.migrated)[0]), capacities=caps)
+                return [self.compose(out, g, caps)], regrowths
+            if status != STATUS_NEIGHBOR_OVERFLOW:
+                raise SimulationFailure(STATUS_TEXT[status], int(np.asarray(out.sim.failed_step)[0]),
+                                        int(np.asarray(out.sim.failed_particle)[0]), g)
+            caps = caps.grown(np.asarray(out.overflow)[0])
+        raise RuntimeError(f"slab decomposition: capacities kept overflowing after {MAX_REGROWTHS} regrowths")
+
+
+_SCALARS = ("newton_iterations", "newton_failures", "newton_pairs", "near_pairs", "step", "contacts", "wall_contacts",
+            "max_overlap_ratio", "status", "failed_step", "failed_particle")
+
+
+def _stacked(tree):
+    return jax.tree.map(lambda x: x[None], tree)
+
+
+def _unstacked(tree):
+    return jax.tree.map(lambda x: x[0], tree)
+
+
+def slab_decomposition(engine, devices) -> SlabDecomposition:
+    """The slab programs of ``engine`` (one member, plates at the bottom and the top) over ``devices``."""
+    if engine.batch_size != 1:
+        raise ValueError("a spatial decomposition runs one member; spread a sweep's members with member devices")
+    if engine.domain.periodic_z:
+        raise ValueError("the slab decomposition cuts the column in z; a box periodic in z is not supported")
+    devices = tuple(devices)
+    width = engine.cutoff + 3.0 * engine.skin
+    return SlabDecomposition(engine=engine, devices=devices, halo_width=width,
+                             mesh=Mesh(np.asarray(devices), (SPACE,)))
