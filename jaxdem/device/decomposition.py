@@ -200,7 +200,7 @@ class SlabDecomposition:
         moved = jax.lax.psum(jnp.sum(act & ((z < lo) | (z >= hi))), SPACE)
         return _take(cand, keep, n_global), o1 | o2 | o3, moved
 
-    def _local_list(self, rows: Rows, position, caps, n_builds, reference_active=None):
+    def _local_list(self, rows: Rows, position, caps, n_builds, n_global, reference_active=None):
         """The local pair list (every pair among the local slots within cutoff + skin of ``position``),
         each pair oriented lower global id first."""
         e = self.engine
@@ -211,6 +211,9 @@ class SlabDecomposition:
         gi, gj = rows.gid[jnp.where(valid, pi, 0)], rows.gid[jnp.where(valid, pj, 0)]
         swap = valid & (gi > gj)
         pi, pj = jnp.where(swap, pj, pi), jnp.where(swap, pi, pj)
+        # in the order of the one-device list (by global ids): every particle's forces summed in the same order
+        order = jnp.argsort(pair_keys(pi, pj, n_global, ids=rows.gid))
+        pi, pj = pi[order], pj[order]
         return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position,
                             reference_active=act if reference_active is None else reference_active,
                             did_overflow=overflow, n_builds=n_builds, capacity=caps.pairs, cell_capacity=caps.cells,
@@ -235,7 +238,7 @@ class SlabDecomposition:
         def rebuild(_):
             owned, o_mig, n_moved = self._migrate(rows, lo, hi, caps, n_global)
             new_rows, send, o_halo = self._with_halo(owned, lo, hi, caps, n_global)
-            nbrs = self._local_list(new_rows, new_rows.particles.position, caps, nb.n_builds + 1)
+            nbrs = self._local_list(new_rows, new_rows.particles.position, caps, nb.n_builds + 1, n_global)
             nbrs = replace(nbrs, did_overflow=nbrs.did_overflow | nb.did_overflow)
             old_key, new_key = self._keys(nb, s.gid, n_global), self._keys(nbrs, new_rows.gid, n_global)
             return (new_rows, send, nbrs, remap_by_key(old_key, new_key, sim.tangential),
@@ -288,7 +291,8 @@ class SlabDecomposition:
         nb = g.neighbors
         # listed at the global list's reference positions: the one-device list, its next build at the same step
         ref = jnp.where(real[:, None], nb.reference_position[at], rows.particles.position)
-        nbrs = self._local_list(rows, ref, caps, nb.n_builds, reference_active=nb.reference_active[at] & real)
+        nbrs = self._local_list(rows, ref, caps, nb.n_builds, n_global,
+                                reference_active=nb.reference_active[at] & real)
         old_key, new_key = pair_keys(nb.i, nb.j, n_global), self._keys(nbrs, rows.gid, n_global)
         sim = replace(g, particles=rows.particles, neighbors=nbrs, tangential=remap_by_key(old_key, new_key, g.tangential),
                       pair_state=remap_by_key(old_key, new_key, g.pair_state), wall_tangential=rows.wall_tangential)

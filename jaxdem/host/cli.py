@@ -32,6 +32,8 @@ def _parser():
                    "run.duration is the one change allowed)")
     r.add_argument("--force", action="store_true", help="replace a run already in OUT (its files are removed first)")
     r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--devices", type=int, default=None, metavar="N",
+                   help="cut the column into N z-slabs, one per local device (default: one device)")
     i = sub.add_parser("info", help="print derived quantities of a case")
     i.add_argument("case")
     i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
@@ -139,7 +141,9 @@ def _command(args):
     else:
         case, out, resume, force = load_case(args.case, args.set), args.out, args.resume, args.force
         prog = False if args.no_progress else None
-    summary = run_case(case, out, resume=resume, progress=prog, force=force)
+        _check_devices(args.devices)
+    devices = getattr(args, "devices", None)
+    summary = run_case(case, out, resume=resume, progress=prog, force=force, devices=devices)
     print(f"results: {os.path.join(out, 'run.h5')}  summary: {os.path.join(out, 'summary.json')}")
     for f in summary.get("figures", []):
         print(f"figure:  {f}")
@@ -165,6 +169,8 @@ def _resume_hint(args):
     if args.cmd in ("run", "sweep"):
         import shlex
         extra = "".join(f" --set {shlex.quote(s)}" for s in args.set)
+        if args.cmd == "run" and args.devices:
+            extra += f" --devices {args.devices}"
         if args.cmd == "sweep":
             extra += "".join(f" --vary {shlex.quote(v)}" for v in args.vary) + (" --zip" if args.zip else "")
             extra += " --no-batch" if args.no_batch else ""

@@ -73,8 +73,9 @@ class _Batch:
     member axis is spread over d devices and d does not divide B, the batch is padded with copies of
     its last member (computed and dropped)."""
 
-    def __init__(self, engine, params, chunk, members):
-        self.engine, self.chunk, self.regrowths, self.members = engine, chunk, 0, members
+    def __init__(self, engine, params, chunk, members, slabs=None):
+        self.engine, self.chunk, self.regrowths, self.members, self.slabs = engine, chunk, 0, members, slabs
+        self.migrated = 0
         self.pad = engine.batch_size - members
         params = list(params) + [params[-1]] * self.pad
         self.params = params[0] if engine.batch_size == 1 else stack(params, engine.member_sharding)
@@ -83,7 +84,11 @@ class _Batch:
         """The member states one chunk later (``engine.advance``: overflow regrown, chunk redone)."""
         padded = list(states) + [states[-1]] * self.pad
         try:
-            out, grown = advance(self.engine, padded, self.params, self.chunk)
+            if self.slabs is None:
+                out, grown = advance(self.engine, padded, self.params, self.chunk)
+            else:
+                out, grown = self.slabs.advance(padded, self.params, self.chunk)
+                self.migrated += self.slabs.last_chunk["migrated"]
         except SimulationFailure as fail:
             fail.member = min(fail.member, self.members - 1)  # a pad copy fails as its original does
             raise
@@ -115,7 +120,8 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     resume=True continues every member from its ``checkpoint.h5`` bit for bit (the case may
     differ from the stored one only by a longer ``[run] duration``). devices: how many local
     devices the members are spread over (None: all; see ``engine.member_devices``); each member
-    gives the same result as on one device."""
+    gives the same result as on one device. One case (B = 1) with devices > 1: the column cut into
+    that many z-slabs, one per local device (``device.decomposition``), the same physics as on one."""
     from jaxdem.host.ensemble import batch_key
     from jaxdem.host.runner import initial_state_of, insert_batch, params_of, steps_of, stream_of, summarize
     if len({batch_key(c) for c in cases}) != 1:
@@ -128,13 +134,18 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     devs = member_devices(len(cases), devices) if len(cases) > 1 else None
     padded = len(cases) if not devs or len(devs) == 1 else -(-len(cases) // len(devs)) * len(devs)
     engine = build(cases[0], batch_size=padded, devices=devs)
+    slabs = None
+    if len(cases) == 1 and devices is not None and devices > 1:
+        from jaxdem.device.decomposition import slab_decomposition
+        devs = member_devices(devices, devices)
+        slabs = slab_decomposition(engine, devs)
     params = [params_of(c) for c in cases]
     dt = float(params[0].dt)
     n_chunks, chunk = steps_of(cases[0])
     run = cases[0]["run"]
     if states is None:
         states = [initial_state_of(c, engine, p) for c, p in zip(cases, params)]
-    batch = _Batch(engine, params, chunk, len(cases))
+    batch = _Batch(engine, params, chunk, len(cases), slabs)
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
     writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None)
@@ -225,6 +236,8 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     summaries = []
     for c, s, d in zip(cases, states, out_dirs):
         summary = {**summarize(c, s, dt, wall, steps_run, batch.regrowths), **compiled}
+        if slabs is not None:
+            summary.update(devices=slabs.n_devices, decomposition="z-slabs", migrations=batch.migrated)
         if b > 1:
             summary["ensemble_size"] = b
             summary["ensemble_particle_steps_per_s"] = b * summary["particle_steps_per_s"]

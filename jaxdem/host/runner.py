@@ -186,7 +186,7 @@ def insertion_quantities(case) -> dict:
             "feed time for all particles [s]": n * particle_mass_of(case) / ins["mass_flow_rate"]}
 
 
-def run_case(case, out_dir, resume=False, progress=None, make_figures=True, force=False):
+def run_case(case, out_dir, resume=False, progress=None, make_figures=True, force=False, devices=None):
     """Run a validated case into ``out_dir``; return the summary dict.
 
     A directory that holds another run is refused (``run_dir.RunDirectoryError``)
@@ -194,12 +194,13 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True, forc
     ``out_dir/checkpoint.h5`` bit for bit; the case must be the stored one, except
     for a longer ``[run] duration`` (``config.check_resume``). Ctrl-C writes a
     checkpoint after the last completed chunk and raises ``driver.RunInterrupted``.
-    The run itself is ``driver.run_batch`` with one member; then the figures.
+    The run itself is ``driver.run_batch`` with one member (``devices`` > 1: the column cut into
+    that many z-slabs, one per local device, ``device.decomposition``); then the figures.
     """
     from jaxdem.host.driver import run_batch
     from jaxdem.host.run_dir import prepare_run_dir
     prepare_run_dir(out_dir, resume=resume, force=force)
-    summary = run_batch([case], [out_dir], resume=resume, progress=progress)[0]
+    summary = run_batch([case], [out_dir], resume=resume, progress=progress, devices=devices)[0]
     from jaxdem.analysis.run_report import add_bed_summary
     summary = add_bed_summary(out_dir, case, summary)
     if make_figures and case["run"]["snapshots"]:  # figures and run.xdmf are drawn from the snapshots
