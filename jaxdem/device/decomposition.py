@@ -375,15 +375,8 @@ class SlabDecomposition:
 
     # ---- host ----------------------------------------------------------------------------------------
     def bounds(self, position, active):
-        """(D + 1,) slab faces: count quantiles of the active particles' heights, interior slabs at least
-        ``min_slab`` thick, the outer faces at -inf and +inf."""
-        d = self.n_devices
-        z = np.sort(np.asarray(position)[np.asarray(active), 2])
-        faces = [-np.inf]
-        for k in range(1, d):
-            q = z[min(len(z) - 1, (k * len(z)) // d)] if len(z) else 0.0
-            faces.append(q if k == 1 else max(q, faces[-1] + self.min_slab))
-        return np.asarray(faces + [np.inf])
+        """(D + 1,) slab faces of these particles (``slab_faces``)."""
+        return slab_faces(position, active, self.n_devices, self.min_slab)
 
     def _first_capacities(self, g: SimState, faces):
         """Owned and halo capacities from the slabs' counts; pairs from the global list's density."""
@@ -462,6 +455,22 @@ def _unstacked(tree):
     return jax.tree.map(lambda x: x[0], tree)
 
 
+def halo_width_of(engine):
+    """The halo a slab needs [m]: cutoff + 3 skin (the module docstring says why)."""
+    return engine.cutoff + 3.0 * engine.skin
+
+
+def slab_faces(position, active, n_devices, min_slab):
+    """(D + 1,) faces of D slabs: count quantiles of the active particles' heights, the interior slabs at
+    least ``min_slab`` thick (pushed up where the particles are denser), the outer faces at -inf and +inf."""
+    z = np.sort(np.asarray(position)[np.asarray(active), 2])
+    faces = [-np.inf]
+    for k in range(1, n_devices):
+        q = z[min(len(z) - 1, (k * len(z)) // n_devices)] if len(z) else 0.0
+        faces.append(q if k == 1 else max(q, faces[-1] + min_slab))
+    return np.asarray(faces + [np.inf])
+
+
 def slab_decomposition(engine, devices) -> SlabDecomposition:
     """The slab programs of ``engine`` (one member, plates at the bottom and the top) over ``devices``."""
     if engine.batch_size != 1:
@@ -469,6 +478,5 @@ def slab_decomposition(engine, devices) -> SlabDecomposition:
     if engine.domain.periodic_z:
         raise ValueError("the slab decomposition cuts the column in z; a box periodic in z is not supported")
     devices = tuple(devices)
-    width = engine.cutoff + 3.0 * engine.skin
-    return SlabDecomposition(engine=engine, devices=devices, halo_width=width,
+    return SlabDecomposition(engine=engine, devices=devices, halo_width=halo_width_of(engine),
                              mesh=Mesh(np.asarray(devices), (SPACE,)))

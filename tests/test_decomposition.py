@@ -1,0 +1,170 @@
+"""One case over several devices: the slab decomposition against the one-device run.
+
+Every check runs in one subprocess with four forced CPU devices (``--xla_force_host_platform_device_count``
+must be set before JAX starts), which prints one JSON line of measurements:
+
+- a falling column of 350 spheres, 4 chunks of 50 steps, on 1, 2 and 4 devices: the same neighbour pairs
+  and contacts as the one-device run after every chunk, positions equal to 1e-9 of the radius, particles
+  handed between devices and across the periodic seam on the way;
+- 128 paper cubes (n = 8) in the same way on 1, 2 and 4 devices: the same contacts after every chunk.
+  Their positions are compared with what round-off does to the one-device run itself: the same run with
+  every velocity multiplied by 1 + 1e-15 (a midway-solve decision taken one way or the other moves a cube
+  by ~1e-4 of its radius within 100 steps; measured), so the decomposed run must stay within twice that;
+- a run that blows up stops with the same step and particle on 2 devices as on one;
+- the small poured case through ``run_batch`` (the driver, insertion, outputs) on 2 devices: its bed
+  statistic as on one device.
+"""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from helpers import R, SMALL_CASE
+
+SCRIPT = textwrap.dedent('''
+    import json, os, sys
+    import numpy as np, jax
+    from helpers import build, build_superquadrics, R
+    from jaxdem.device._pytree import replace
+    from jaxdem.device.decomposition import slab_decomposition
+    from jaxdem.device.engine import SimulationFailure, advance
+    from jaxdem.device.state import random_orientations
+    out = {"devices": len(jax.devices())}
+
+    def pair_set(s):
+        i, j = np.asarray(s.neighbors.i), np.asarray(s.neighbors.j)
+        n = s.particles.position.shape[0]
+        return set(zip(i[i < n].tolist(), j[i < n].tolist()))
+
+    def one_device(eng, params, s, chunks, steps):
+        states = [s]
+        for _ in range(chunks):
+            (s,), _ = advance(eng, [s], params, steps)
+            states.append(s)
+        return states
+
+    def compare(eng, params, ref, devices, steps, lists=True):
+        slabs = slab_decomposition(eng, jax.devices()[:devices])
+        s, rec = ref[0], dict(same_contacts=True, same_pairs=True, dx=0.0, migrated=0, seam=0)
+        for r in ref[1:]:
+            x0 = np.asarray(s.particles.position)
+            (s,), _ = slabs.advance([s], params, steps)
+            x1 = np.asarray(s.particles.position)
+            rec["seam"] += int(np.sum(np.abs(x1[:, :2] - x0[:, :2]) > 0.5 * eng.domain.lx))
+            rec["migrated"] += slabs.last_chunk["migrated"]
+            rec["same_contacts"] &= (int(s.contacts), int(s.wall_contacts)) == (int(r.contacts), int(r.wall_contacts))
+            if lists:
+                rec["same_pairs"] &= pair_set(s) == pair_set(r)
+            rec["dx"] = max(rec["dx"], float(np.abs(x1 - np.asarray(r.particles.position)).max()))
+        return rec
+
+    # spheres: a column falling onto the bottom plate
+    rng = np.random.default_rng(0)
+    nx, nz = 5, 14
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)
+    box = (nx * 2.3 * R, nx * 2.3 * R, nz * 2.6 * R + 10 * R)
+    pos = (g + 0.5) * 2.3 * R + rng.uniform(-0.1, 0.1, g.shape) * R
+    pos[:, 2] += 0.2 * R
+    pos[:, 0] = (pos[:, 0] - 1.1 * R) % box[0]  # a row of spheres on the periodic seam
+    eng, params, s0 = build(pos, rng.normal(0, 2.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9)
+    ref = one_device(eng, params, s0, 4, 50)
+    out["spheres"] = {d: compare(eng, params, ref, d, 50) for d in (1, 2, 4)}
+    out["sphere_contacts"] = int(ref[-1].contacts)
+
+    # a blow-up: the same step and particle
+    fast = build(pos, rng.normal(0, 4.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9)
+    stops = {}
+    for d in (0, 2):
+        try:
+            one_device(fast[0], fast[1], fast[2], 4, 50) if d == 0 else \\
+                compare(fast[0], fast[1], [fast[2]] * 5, d, 50)
+        except SimulationFailure as e:
+            stops[d] = [e.step, e.particle, e.reason]
+    out["failure"] = stops
+
+    # cubes
+    rng = np.random.default_rng(1)
+    nx, nz, sp = 4, 8, 5.2e-6
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)
+    pos = (g + 0.5) * sp + rng.uniform(-0.2, 0.2, g.shape) * 1e-6
+    eng, params, s0 = build_superquadrics(pos, [1.5e-6, 1.5e-6, 1.5e-6, 8, 8],
+                                          orientations=random_orientations(len(pos), rng),
+                                          velocities=rng.normal(0, 0.3, pos.shape), gravity=(0, 0, -9.81e4),
+                                          box=(nx * sp, nx * sp, nz * sp + 10e-6), dt=4.66e-8, shape_exponent=8,
+                                          near_capacity=2000)
+    s0 = eng.reallocate(s0, grow=3.0)  # ample capacities: no regrowth rebuild shifts the one-device schedule
+    ref = one_device(eng, params, s0, 4, 50)
+    nudged = one_device(eng, params, replace(s0, particles=replace(s0.particles,
+                                             velocity=s0.particles.velocity * (1 + 1e-15))), 4, 50)
+    out["cube_roundoff_dx"] = max(float(np.abs(np.asarray(a.particles.position) - np.asarray(b.particles.position)).max())
+                                  for a, b in zip(ref, nudged))
+    out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (1, 2, 4)}
+    out["cube_contacts"] = int(ref[-1].contacts)
+
+    # the driver: a poured case on 2 devices
+    from jaxdem.host.config import load_case
+    from jaxdem.host.driver import run_batch
+    from jaxdem.analysis.run_report import bed_summary, final_bed
+    case = load_case(sys.argv[1], is_text=True)
+    beds = {}
+    for d in (1, 2):
+        run = os.path.join(sys.argv[2], f"d{d}")
+        os.makedirs(run)
+        summary = run_batch([case], [run], progress=False, devices=d)[0]
+        beds[d] = dict(phi=bed_summary(final_bed(run, case))["bed_packing_fraction_robust"],
+                       devices=summary.get("devices", 1), migrations=summary.get("migrations", 0),
+                       steps=summary["steps"], contacts=summary["contacts"])
+    out["driver"] = beds
+    print(json.dumps(out))
+''')
+
+
+@pytest.fixture(scope="module")
+def measured(tmp_path_factory):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    tmp = tmp_path_factory.mktemp("slabs")
+    out = subprocess.run([sys.executable, "-c", SCRIPT, SMALL_CASE, str(tmp)], env=env, capture_output=True,
+                         text=True, timeout=1500, cwd=os.path.dirname(__file__))
+    assert out.returncode == 0, out.stderr[-4000:]
+    print(out.stdout.strip().splitlines()[-1])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("slabs")]
+
+
+def test_a_sphere_column_on_1_2_4_devices_is_the_one_device_run(measured):
+    assert measured["devices"] == 4 and measured["sphere_contacts"] > 100
+    for d, rec in measured["spheres"].items():
+        assert rec["same_pairs"] and rec["same_contacts"], (d, rec)
+        assert rec["dx"] <= 1e-9 * R, (d, rec)
+        if d != "1":
+            assert rec["migrated"] > 0, (d, rec)  # particles were handed between devices inside the chunks
+        assert rec["seam"] > 0, (d, rec)  # and crossed the periodic seam
+
+
+def test_cubes_on_1_2_4_devices_stay_within_the_one_device_runs_round_off(measured):
+    assert measured["cube_contacts"] > 10
+    scatter = measured["cube_roundoff_dx"]
+    for d, rec in measured["cubes"].items():
+        assert rec["same_contacts"], (d, rec)
+        assert rec["dx"] <= max(2.0 * scatter, 1e-9 * R), (d, rec, scatter)
+        if d != "1":
+            assert rec["migrated"] > 0, (d, rec)
+    assert measured["cubes"]["1"]["dx"] <= 1e-9 * R  # one slab: the one-device arithmetic
+
+
+def test_a_blow_up_stops_at_the_same_step_and_particle_on_two_devices(measured):
+    stops = measured["failure"]
+    assert "0" in stops and stops["0"] == stops["2"], stops
+
+
+def test_the_driver_runs_a_poured_case_on_two_devices_with_the_one_device_bed(measured):
+    one, two = measured["driver"]["1"], measured["driver"]["2"]
+    assert two["devices"] == 2 and two["migrations"] > 0
+    assert (one["steps"], one["contacts"]) == (two["steps"], two["contacts"])
+    # far inside the seed-to-seed scatter of a bed (0.02 to 0.04): the runs agree to round-off
+    assert abs(one["phi"] - two["phi"]) < 1e-6
