@@ -97,7 +97,7 @@ def main(argv=None):
     width = halo_width_of(engine)
     halo = args.halo_per_face or int(math.ceil((60 * a) ** 2 * width * 0.3 / a ** 3))
     d = args.devices
-    L = capacity_bucket(math.ceil(n / d * f) + 8)
+    L = capacity_bucket(math.ceil(n / d * 1.05) + 8)  # as SlabDecomposition._first_capacities
     H = capacity_bucket(math.ceil(halo * f) + 8)
     local_pairs = capacity_bucket(math.ceil((L + 2 * H) * pairs_pp * f) + 16)
     caps = Capacities(owned=L, halo=H, pairs=local_pairs, cells=one["cells"],

@@ -379,7 +379,10 @@ class SlabDecomposition:
         return slab_faces(position, active, self.n_devices, self.min_slab)
 
     def _first_capacities(self, g: SimState, faces):
-        """Owned and halo capacities from the slabs' counts; pairs from the global list's density."""
+        """Capacities for the whole run, so that a growing stream recompiles rarely: owned for every slot
+        of the state (inactive ones included) spread evenly plus 5 %, a halo of at least a dense layer (packing
+        fraction 0.64) of the halo width over the cross-section, pairs at least 6 per local particle
+        (a settled bed of cubes lists ~4.5 within cutoff + skin); more where the state has more now."""
         e = self.engine
         x = np.asarray(g.particles.position)
         act = np.asarray(g.particles.active)
@@ -389,13 +392,17 @@ class SlabDecomposition:
         halo = [np.sum((slab == k) & (z >= faces[k + 1] - self.halo_width)) for k in range(self.n_devices)]
         halo += [np.sum((slab == k) & (z < faces[k] + self.halo_width)) for k in range(self.n_devices)]
         f = e.capacity_factor
-        L = capacity_bucket(math.ceil(max(owned.max(initial=1), 1) * f) + 8)
-        H = capacity_bucket(math.ceil(max(max(halo), 1) * f) + 8)
-        per_particle = max(int(g.neighbors.n_pairs), 1) / max(int(act.sum()), 1)
+        n_slots = x.shape[0]
+        # slabs cut at count quantiles hold N/D each when cut: 5 % for what crosses a face during a chunk
+        L = capacity_bucket(math.ceil(max(owned.max(initial=1) * f, n_slots / self.n_devices * 1.05)) + 8)
+        r = float(np.min(np.asarray(g.particles.radius)[act])) if act.any() else float(np.min(g.particles.radius))
+        layer = e.domain.lx * e.domain.ly * self.halo_width * 0.64 / (4.0 / 3.0 * math.pi * r ** 3)
+        H = capacity_bucket(math.ceil(min(max(max(halo), layer), L) * f) + 8)
+        per_particle = max(int(g.neighbors.n_pairs) / max(int(act.sum()), 1), 6.0)
         pairs = capacity_bucket(math.ceil(per_particle * (L + 2 * H) * f) + 16)
         near = g.neighbors.near_capacity
         if near:
-            near = capacity_bucket(math.ceil(near * pairs / max(g.neighbors.capacity, 1)) + 16)
+            near = capacity_bucket(math.ceil(pairs * max(near / max(g.neighbors.capacity, 1), 0.4)) + 16)
         return Capacities(owned=L, halo=H, pairs=pairs, cells=g.neighbors.cell_capacity, near=near)
 
     def decompose(self, g: SimState, caps=None):
