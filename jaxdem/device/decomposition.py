@@ -168,20 +168,18 @@ class SlabDecomposition:
         return _concat(owned, below, above), jnp.stack([down, up]), o1 | o2
 
     def _exchange(self, rows: Rows, send, caps):
-        """The halo slots given their owners' kinematics of this step."""
+        """The halo slots given their owners' kinematics of this step: position, velocity, orientation,
+        angular velocity and surface motion bound packed in one (H, 14) block per face, one ``ppermute`` each."""
         L, H = caps.owned, caps.halo
         p = rows.particles
-        kin = (p.position, p.velocity, p.orientation, p.angular_velocity, rows.motion)
+        kin = jnp.concatenate([p.position, p.velocity, p.orientation, p.angular_velocity, rows.motion[:, None]],
+                              axis=1)
         idx = jnp.clip(send, 0, L - 1)
-        below = _shift([k[idx[1]] for k in kin], True, self.n_devices)
-        above = _shift([k[idx[0]] for k in kin], False, self.n_devices)
-        act = p.active
-        new = []
-        for k, b, a in zip(kin, below, above):
-            m = lambda s: act[s].reshape((-1,) + (1,) * (k.ndim - 1))  # noqa: E731
-            k = k.at[L:L + H].set(jnp.where(m(slice(L, L + H)), b, k[L:L + H]))
-            new.append(k.at[L + H:].set(jnp.where(m(slice(L + H, L + 2 * H)), a, k[L + H:])))
-        x, v, q, w, motion = new
+        below = _shift(kin[idx[1]], True, self.n_devices)
+        above = _shift(kin[idx[0]], False, self.n_devices)
+        act = p.active[L:, None]
+        kin = kin.at[L:].set(jnp.where(act, jnp.concatenate([below, above]), kin[L:]))
+        x, v, q, w, motion = kin[:, 0:3], kin[:, 3:6], kin[:, 6:10], kin[:, 10:13], kin[:, 13]
         return replace(rows, particles=replace(p, position=x, velocity=v, orientation=q, angular_velocity=w),
                        motion=motion)
 
@@ -256,23 +254,25 @@ class SlabDecomposition:
                             motion=rows.motion if motion is not None else None, counted=(nbrs.i < L, owned))
         new_p = kick_after(e.geometry, p, fr, dt)
         bad = non_finite(new_p, fr) & owned
-        over = jax.lax.pmax(jnp.stack([s.overflow[OVER_ROWS] | over_rows, nbrs.did_overflow,
-                                       s.overflow[OVER_NEAR] | fr.near_overflow]), SPACE)
-        any_bad = jax.lax.pmax(jnp.any(bad), SPACE)
-        ratio = jax.lax.pmax(fr.max_overlap_ratio, SPACE)
-        culprit_local = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
-        mine = jnp.where(any_bad, jnp.any(bad), fr.max_overlap_ratio >= ratio)  # a device holding the culprit
-        culprit = jax.lax.pmin(jnp.where(mine, rows.gid[culprit_local], n_global), SPACE).astype(jnp.int64)
+        # one reduction per step for what every device must agree on: the overflows, a bad value, the overlap
+        local = jnp.stack([s.overflow[OVER_ROWS] | over_rows, nbrs.did_overflow, s.overflow[OVER_NEAR] | fr.near_overflow,
+                           jnp.any(bad)]).astype(jnp.float64)
+        flags = jax.lax.pmax(jnp.concatenate([local, fr.max_overlap_ratio[None]]), SPACE)
+        over, any_bad, ratio = flags[:3] > 0, flags[3] > 0, flags[4]
         status = step_status(jnp.any(over), any_bad, ratio, e.max_overlap_fraction)
         failed = status != STATUS_OK
-        total = lambda x: jax.lax.psum(x, SPACE)  # noqa: E731
-        out = SimState(
+
+        def culprit():  # the particle (global id) that stopped the run, from a device holding it
+            at = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
+            mine = jnp.where(any_bad, jnp.any(bad), fr.max_overlap_ratio >= ratio)
+            return jax.lax.pmin(jnp.where(mine, rows.gid[at], n_global), SPACE).astype(jnp.int64)
+        who = jax.lax.cond(failed, culprit, lambda: jnp.asarray(-1, jnp.int64))
+        out = SimState(  # the counters are this device's (its reported pairs, owned particles); compose sums them
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
-            wall_tangential=fr.wall_tangential, newton_iterations=total(fr.newton_iterations),
-            newton_failures=total(fr.newton_failures), newton_pairs=total(fr.newton_pairs),
-            near_pairs=jax.lax.pmax(fr.near_pairs, SPACE), step=sim.step + 1, contacts=total(fr.contacts),
-            wall_contacts=total(fr.wall_contacts), max_overlap_ratio=ratio, status=status.astype(jnp.int32),
-            failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
+            wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
+            newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
+            step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=ratio,
+            status=status.astype(jnp.int32), failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=who)
         return SlabState(sim=out, gid=rows.gid, send=send, bounds=s.bounds, overflow=over,
                          migrated=s.migrated + n_moved)
 
@@ -338,7 +338,7 @@ class SlabDecomposition:
                     reference_active=merged(nb.reference_active, gnb.reference_active),
                     n_pairs=jax.lax.psum(jnp.sum(reported), SPACE), n_builds=nb.n_builds, i=gi, j=gj,
                     tangential=tang, pair_state=pstate,
-                    scalars={k: getattr(sim, k) for k in _SCALARS})
+                    scalars={k: _REDUCE.get(k, lambda x, _: x)(getattr(sim, k), SPACE) for k in _SCALARS})
 
     # ---- compiled programs ---------------------------------------------------------------------------
     def _program(self, kind, caps, n_global, n_steps=0):
@@ -381,7 +381,7 @@ class SlabDecomposition:
     def _first_capacities(self, g: SimState, faces):
         """Capacities for the whole run, so that a growing stream recompiles rarely: owned for every slot
         of the state (inactive ones included) spread evenly plus 5 %, a halo of at least a dense layer (packing
-        fraction 0.64) of the halo width over the cross-section, pairs at least 6 per local particle
+        fraction 0.64) of the halo width over the cross-section, pairs at least 4.5 per local particle
         (a settled bed of cubes lists ~4.5 within cutoff + skin); more where the state has more now."""
         e = self.engine
         x = np.asarray(g.particles.position)
@@ -398,7 +398,7 @@ class SlabDecomposition:
         r = float(np.min(np.asarray(g.particles.radius)[act])) if act.any() else float(np.min(g.particles.radius))
         layer = e.domain.lx * e.domain.ly * self.halo_width * 0.64 / (4.0 / 3.0 * math.pi * r ** 3)
         H = capacity_bucket(math.ceil(min(max(max(halo), layer), L) * f) + 8)
-        per_particle = max(int(g.neighbors.n_pairs) / max(int(act.sum()), 1), 6.0)
+        per_particle = max(int(g.neighbors.n_pairs) / max(int(act.sum()), 1), 4.5)
         pairs = capacity_bucket(math.ceil(per_particle * (L + 2 * H) * f) + 16)
         near = g.neighbors.near_capacity
         if near:
@@ -450,6 +450,8 @@ class SlabDecomposition:
         raise RuntimeError(f"slab decomposition: capacities kept overflowing after {MAX_REGROWTHS} regrowths")
 
 
+_REDUCE = {"contacts": jax.lax.psum, "wall_contacts": jax.lax.psum, "newton_iterations": jax.lax.psum,
+           "newton_failures": jax.lax.psum, "newton_pairs": jax.lax.psum, "near_pairs": jax.lax.pmax}
 _SCALARS = ("newton_iterations", "newton_failures", "newton_pairs", "near_pairs", "step", "contacts", "wall_contacts",
             "max_overlap_ratio", "status", "failed_step", "failed_particle")
 
