@@ -26,6 +26,10 @@ CLAIMS = [
      "§4.2.4: JKR only at the equivalent 0.00105 J/m² gives the bed of JKR + vdW at 0.0004"),
     ("4_1_1_at_once_dense_seeds", "lower", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
      "§4.1.1: from a dense start, JKR + vdW packs looser than JKR only (vdW closes the gaps in the fall)"),
+    ("4_2_2_velocity_fluctuation_seeds", "lower", {"insertion.v_vf": 0.0}, {"insertion.v_vf": 1.25},
+     "§4.2.2: a vertical velocity fluctuation (v_vf 0 -> 1.25 m/s) packs the bed looser"),
+    ("4_2_2_velocity_fluctuation_seeds", "same", {"insertion.v_vf": 0.5}, {"insertion.v_vf": 1.25},
+     "§4.2.2: above v_vf = 0.25 m/s the bed no longer loosens (plateau: 0.5 and 1.25 m/s alike)"),
     ("4_2_3_seeds", "lower", {"domain.lx": 1.8e-05}, {"domain.lx": 3.6e-05},
      "§4.2.3: a wider cross-section (N = 6 -> 12) packs the cohesive bed looser"),
 ]
