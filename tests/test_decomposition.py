@@ -6,16 +6,21 @@ must be set before JAX starts), which prints one JSON line of measurements:
 - a falling column of 350 spheres, 4 chunks of 50 steps, on 1, 2 and 4 devices: the same neighbour pairs
   and contacts as the one-device run after every chunk, positions equal to 1e-9 of the radius, particles
   handed between devices and across the periodic seam on the way;
-- 128 paper cubes (n = 8) in the same way on 1, 2 and 4 devices: the same contacts after every chunk.
+- 128 paper cubes (n = 8) in the same way on 2 and 4 devices (one slab is the spheres' check): the same
+  contacts after every chunk.
   Their positions are compared with what round-off does to the one-device run itself: the same run with
   every velocity multiplied by 1 + 1e-15 (a midway-solve decision taken one way or the other moves a cube
   by ~1e-4 of its radius within 100 steps; measured), so the decomposed run must stay within twice that;
 - a run that blows up stops with the same step and particle on 2 devices as on one;
 - the small poured case through ``run_batch`` (the driver, insertion, outputs) on 2 devices: its bed
   statistic as on one device.
+
+And one run over two processes (``jaxdem run --coordinator ... --num-processes 2``, one CPU device each,
+gloo collectives): the small case's end state as on one device, its files written once, by process 0.
 """
 import json
 import os
+import socket
 import subprocess
 import sys
 import textwrap
@@ -101,7 +106,7 @@ SCRIPT = textwrap.dedent('''
                                              velocity=s0.particles.velocity * (1 + 1e-15))), 4, 50)
     out["cube_roundoff_dx"] = max(float(np.abs(np.asarray(a.particles.position) - np.asarray(b.particles.position)).max())
                                   for a, b in zip(ref, nudged))
-    out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (1, 2, 4)}
+    out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (2, 4)}
     out["cube_contacts"] = int(ref[-1].contacts)
 
     # the driver: a poured case on 2 devices
@@ -118,6 +123,7 @@ SCRIPT = textwrap.dedent('''
                        devices=summary.get("devices", 1), migrations=summary.get("migrations", 0),
                        steps=summary["steps"], contacts=summary["contacts"])
     out["driver"] = beds
+    out["one_device_run"] = os.path.join(sys.argv[2], "d1")
     print(json.dumps(out))
 ''')
 
@@ -146,15 +152,13 @@ def test_a_sphere_column_on_1_2_4_devices_is_the_one_device_run(measured):
         assert rec["seam"] > 0, (d, rec)  # and crossed the periodic seam
 
 
-def test_cubes_on_1_2_4_devices_stay_within_the_one_device_runs_round_off(measured):
+def test_cubes_on_2_and_4_devices_stay_within_the_one_device_runs_round_off(measured):
     assert measured["cube_contacts"] > 10
     scatter = measured["cube_roundoff_dx"]
     for d, rec in measured["cubes"].items():
         assert rec["same_contacts"], (d, rec)
         assert rec["dx"] <= max(2.0 * scatter, 1e-9 * R), (d, rec, scatter)
-        if d != "1":
-            assert rec["migrated"] > 0, (d, rec)
-    assert measured["cubes"]["1"]["dx"] <= 1e-9 * R  # one slab: the one-device arithmetic
+        assert rec["migrated"] > 0, (d, rec)
 
 
 def test_a_blow_up_stops_at_the_same_step_and_particle_on_two_devices(measured):
@@ -168,3 +172,30 @@ def test_the_driver_runs_a_poured_case_on_two_devices_with_the_one_device_bed(me
     assert (one["steps"], one["contacts"]) == (two["steps"], two["contacts"])
     # far inside the seed-to-seed scatter of a bed (0.02 to 0.04): the runs agree to round-off
     assert abs(one["phi"] - two["phi"]) < 1e-6
+
+
+def test_one_run_over_two_processes_is_the_one_device_run(measured, tmp_path):
+    from jaxdem.host.io import read_checkpoint
+    import numpy as np
+    case = tmp_path / "case.toml"
+    case.write_text(SMALL_CASE)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS", None)
+    out = tmp_path / "two"
+    procs = [subprocess.Popen([sys.executable, "-m", "jaxdem.host.cli", "run", str(case), "--out", str(out),
+                               "--no-progress", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                               "--process-id", str(k)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for k in range(2)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, err) in zip(procs, outs):
+        assert p.returncode == 0, err[-3000:]
+    assert "summary:" in outs[0][0] and "summary:" not in outs[1][0]  # process 0 writes and reports
+    summary = json.load(open(out / "summary.json"))
+    assert summary["devices"] == 2 and summary["decomposition"] == "z-slabs" and summary["migrations"] > 0
+    a = read_checkpoint(os.path.join(measured["one_device_run"], "checkpoint.h5"))[0]
+    b = read_checkpoint(str(out / "checkpoint.h5"))[0]
+    assert int(a.step) == int(b.step) and int(a.contacts) == int(b.contacts)
+    assert np.abs(np.asarray(a.particles.position) - np.asarray(b.particles.position)).max() <= 1e-9 * R

@@ -41,7 +41,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
 from jaxdem.device._pytree import pytree_dataclass, replace
 from jaxdem.device.forces import compute_forces
@@ -336,8 +336,9 @@ class SlabDecomposition:
         return dict(particles=particles, wall_tangential=merged(sim.wall_tangential, g.wall_tangential),
                     reference_position=merged(nb.reference_position, gnb.reference_position),
                     reference_active=merged(nb.reference_active, gnb.reference_active),
-                    n_pairs=jax.lax.psum(jnp.sum(reported), SPACE), n_builds=nb.n_builds, i=gi, j=gj,
-                    tangential=tang, pair_state=pstate,
+                    n_pairs=jax.lax.psum(jnp.sum(reported), SPACE), n_builds=nb.n_builds,
+                    **{k: jax.lax.all_gather(v, SPACE, tiled=True)  # every device (and process) gets the list
+                       for k, v in dict(i=gi, j=gj, tangential=tang, pair_state=pstate).items()},
                     scalars={k: _REDUCE.get(k, lambda x, _: x)(getattr(sim, k), SPACE) for k in _SCALARS})
 
     # ---- compiled programs ---------------------------------------------------------------------------
@@ -355,7 +356,7 @@ class SlabDecomposition:
                 return self._compose_local(_unstacked(s), g, caps)
             specs = {k: whole for k in ("particles", "wall_tangential", "reference_position", "reference_active",
                                         "n_pairs", "n_builds", "scalars")}
-            specs.update({k: split for k in ("i", "j", "tangential", "pair_state")})
+            specs.update({k: whole for k in ("i", "j", "tangential", "pair_state")})
             f = jax.shard_map(slab_compose, mesh=mesh, in_specs=(split, whole), out_specs=specs, check_vma=False)
         else:
             def one(c, prm):
@@ -374,6 +375,16 @@ class SlabDecomposition:
         return self._programs[key]
 
     # ---- host ----------------------------------------------------------------------------------------
+    def _replicated(self, tree):
+        """``tree`` as arrays replicated over the mesh. Over several processes (``jax.distributed``) each
+        process holds the same values (every process runs the same deterministic host loop) and gives its
+        copy; in one process JAX places the arrays itself."""
+        if jax.process_count() == 1:
+            return tree
+        whole = NamedSharding(self.mesh, P())
+        return jax.tree.map(lambda x: x if isinstance(x, jax.Array) and x.sharding == whole else
+                            jax.make_array_from_process_local_data(whole, np.asarray(x)), tree)
+
     def bounds(self, position, active):
         """(D + 1,) slab faces of these particles (``slab_faces``)."""
         return slab_faces(position, active, self.n_devices, self.min_slab)
@@ -411,15 +422,15 @@ class SlabDecomposition:
         caps = caps or (self._caps[0] if self._caps else self._first_capacities(g, faces))
         n_global = g.particles.position.shape[0]
         for _ in range(20):
-            s = self._program("decompose", caps, n_global)(g, jnp.asarray(faces))
-            over = np.asarray(s.overflow)[0]
+            s = self._program("decompose", caps, n_global)(self._replicated(g), self._replicated(jnp.asarray(faces)))
+            over = _first(s.overflow)
             if not over.any():
                 return s, caps
             caps = caps.grown(over)
         raise RuntimeError("slab decomposition: capacities kept overflowing")
 
     def compose(self, s: SlabState, g: SimState, caps) -> SimState:
-        out = self._program("compose", caps, g.particles.position.shape[0])(s, g)
+        out = self._program("compose", caps, g.particles.position.shape[0])(s, self._replicated(g))
         sc = out["scalars"]
         nbrs = NeighborList(i=out["i"], j=out["j"], n_pairs=out["n_pairs"],
                             reference_position=out["reference_position"], reference_active=out["reference_active"],
@@ -437,16 +448,16 @@ class SlabDecomposition:
         caps = None
         for regrowths in range(MAX_REGROWTHS):
             s, caps = self.decompose(g, caps)
-            out = self._program("chunk", caps, g.particles.position.shape[0], int(n_steps))(s, params)
-            status = int(np.asarray(out.sim.status)[0])
+            out = self._program("chunk", caps, g.particles.position.shape[0], int(n_steps))(s, self._replicated(params))
+            status = int(_first(out.sim.status))
             if status == STATUS_OK:
                 self._caps[:] = [caps]
-                self.last_chunk.update(migrated=int(np.asarray(out.migrated)[0]), capacities=caps)
+                self.last_chunk.update(migrated=int(_first(out.migrated)), capacities=caps)
                 return [self.compose(out, g, caps)], regrowths
             if status != STATUS_NEIGHBOR_OVERFLOW:
-                raise SimulationFailure(STATUS_TEXT[status], int(np.asarray(out.sim.failed_step)[0]),
-                                        int(np.asarray(out.sim.failed_particle)[0]), g)
-            caps = caps.grown(np.asarray(out.overflow)[0])
+                raise SimulationFailure(STATUS_TEXT[status], int(_first(out.sim.failed_step)),
+                                        int(_first(out.sim.failed_particle)), g)
+            caps = caps.grown(_first(out.overflow))
         raise RuntimeError(f"slab decomposition: capacities kept overflowing after {MAX_REGROWTHS} regrowths")
 
 
@@ -454,6 +465,11 @@ _REDUCE = {"contacts": jax.lax.psum, "wall_contacts": jax.lax.psum, "newton_iter
            "newton_failures": jax.lax.psum, "newton_pairs": jax.lax.psum, "near_pairs": jax.lax.pmax}
 _SCALARS = ("newton_iterations", "newton_failures", "newton_pairs", "near_pairs", "step", "contacts", "wall_contacts",
             "max_overlap_ratio", "status", "failed_step", "failed_particle")
+
+
+def _first(x):
+    """The first device's value of a per-device array (read from this process's own devices)."""
+    return np.asarray(x.addressable_shards[0].data)[0]
 
 
 def _stacked(tree):

@@ -33,7 +33,9 @@ def _parser():
     r.add_argument("--force", action="store_true", help="replace a run already in OUT (its files are removed first)")
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--devices", type=int, default=None, metavar="N",
-                   help="cut the column into N z-slabs, one per local device (default: one device)")
+                   help="cut the column into N z-slabs, one per device (default: one device; over several "
+                        "processes: every device of every process)")
+    _process_flags(r, "run")
     i = sub.add_parser("info", help="print derived quantities of a case")
     i.add_argument("case")
     i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
@@ -58,15 +60,43 @@ def _parser():
     w.add_argument("--resume", action="store_true", help="continue a sweep in OUT: finished batches are kept, "
                    "started ones continue from their checkpoints (a longer run.duration is allowed)")
     w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
-    w.add_argument("--coordinator", default=None, metavar="HOST:PORT",
-                   help="several processes share the sweep (jax.distributed): the address of process 0 "
-                        "(or JAXDEM_COORDINATOR)")
-    w.add_argument("--num-processes", type=int, default=None, metavar="P",
-                   help="how many processes share the sweep (or JAXDEM_NUM_PROCESSES)")
-    w.add_argument("--process-id", type=int, default=None, metavar="K",
-                   help="this process's index, 0 to P - 1 (or JAXDEM_PROCESS_ID); process 0 writes sweep.json")
+    _process_flags(w, "sweep")
     sub.add_parser("keys", help="print the case-file reference")
     return ap
+
+
+def _process_flags(parser, what):
+    parser.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                        help=f"several processes share the {what} (jax.distributed): the address of process 0 "
+                             "(or JAXDEM_COORDINATOR)")
+    parser.add_argument("--num-processes", type=int, default=None, metavar="P",
+                        help=f"how many processes share the {what} (or JAXDEM_NUM_PROCESSES)")
+    parser.add_argument("--process-id", type=int, default=None, metavar="K",
+                        help="this process's index, 0 to P - 1 (or JAXDEM_PROCESS_ID); process 0 writes the "
+                             "outputs")
+
+
+def _run_over_processes(args, case, group):
+    """`jaxdem run` shared by several processes: one slab per device of every process, process 0
+    prepares the run directory and writes every file, the others run the same loop and write nothing."""
+    import jax
+    from jaxdem.host.config import ConfigError
+    from jaxdem.host.driver import run_batch
+    from jaxdem.host.processes import barrier
+    from jaxdem.host.run_dir import prepare_run_dir
+    from jaxdem.host.runner import run_case
+    n = args.devices or jax.device_count()
+    if not 1 <= n <= jax.device_count():
+        raise ConfigError(f"--devices {n} is not allowed: the {group.count} processes have {jax.device_count()} "
+                          f"device(s) together; give 1 to {jax.device_count()}")
+    if group.leader:
+        prepare_run_dir(args.out, resume=args.resume, force=args.force)
+    barrier("jaxdem run: directory prepared", group)
+    if group.leader:
+        return run_case(case, args.out, resume=args.resume, progress=False if args.no_progress else None,
+                        devices=n)
+    run_batch([case], [args.out], resume=args.resume, progress=False, devices=n, writes=False)
+    return None
 
 
 def _demo_out_ok(out):
@@ -139,11 +169,22 @@ def _command(args):
         _demo_out_ok(args.out)
         out, resume, force, prog = args.out, False, True, None
     else:
+        from jaxdem.host.processes import initialize
+        group = initialize(args.coordinator, args.num_processes, args.process_id)  # flags checked first
         case, out, resume, force = load_case(args.case, args.set), args.out, args.resume, args.force
         prog = False if args.no_progress else None
+        if group.count > 1:
+            summary = _run_over_processes(args, case, group)
+            if summary is None:
+                return 0
+            return _print_run(out, summary)
         _check_devices(args.devices)
     devices = getattr(args, "devices", None)
     summary = run_case(case, out, resume=resume, progress=prog, force=force, devices=devices)
+    return _print_run(out, summary)
+
+
+def _print_run(out, summary):
     print(f"results: {os.path.join(out, 'run.h5')}  summary: {os.path.join(out, 'summary.json')}")
     for f in summary.get("figures", []):
         print(f"figure:  {f}")
@@ -175,9 +216,9 @@ def _resume_hint(args):
             extra += "".join(f" --vary {shlex.quote(v)}" for v in args.vary) + (" --zip" if args.zip else "")
             extra += " --no-batch" if args.no_batch else ""
             extra += f" --devices {args.devices}" if args.devices else ""
-            if args.coordinator:
-                extra += (f" --coordinator {args.coordinator} --num-processes {args.num_processes}"
-                          f" --process-id {args.process_id}")
+        if args.coordinator:
+            extra += (f" --coordinator {args.coordinator} --num-processes {args.num_processes}"
+                      f" --process-id {args.process_id}")
         return f"continue with: jaxdem {args.cmd} {shlex.quote(args.case)} --out {shlex.quote(args.out)}{extra} --resume"
     return "the demo starts afresh when run again"
 

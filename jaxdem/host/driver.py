@@ -29,7 +29,7 @@ import jax
 from jaxdem.host.compilation import compile_log
 from jaxdem.host.config import check_resume, stored_case, stream_interval_of, to_toml
 from jaxdem.host.insertion import InsertionError
-from jaxdem.host.io import RunFileError, RunWriter, read_checkpoint, write_checkpoint, write_summary
+from jaxdem.host.io import RunFileError, RunWriter, UnwrittenRun, read_checkpoint, write_checkpoint, write_summary
 from jaxdem.device.engine import SimulationFailure, advance, build, member_devices, stack
 from jaxdem.device.step import SimState
 
@@ -113,7 +113,7 @@ def _resumed_states(cases, out_dirs):
     return states
 
 
-def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
+def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes=True):
     """Run cases that share one compiled step (equal ``ensemble.batch_key``) together, each into
     its directory (prepared by the caller: ``run_dir``); return their summaries.
 
@@ -121,7 +121,9 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     differ from the stored one only by a longer ``[run] duration``). devices: how many local
     devices the members are spread over (None: all; see ``engine.member_devices``); each member
     gives the same result as on one device. One case (B = 1) with devices > 1: the column cut into
-    that many z-slabs, one per local device (``device.decomposition``), the same physics as on one."""
+    that many z-slabs, one per local device (``device.decomposition``), the same physics as on one;
+    under ``jax.distributed`` the first ``devices`` devices of all processes, every process running this
+    loop and only the one with ``writes`` (process 0) writing files."""
     from jaxdem.host.ensemble import batch_key
     from jaxdem.host.runner import initial_state_of, insert_batch, params_of, steps_of, stream_of, summarize
     if len({batch_key(c) for c in cases}) != 1:
@@ -137,7 +139,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     slabs = None
     if len(cases) == 1 and devices is not None and devices > 1:
         from jaxdem.device.decomposition import slab_decomposition
-        devs = member_devices(devices, devices)
+        devs = member_devices(devices, devices) if jax.process_count() == 1 else jax.devices()[:devices]
         slabs = slab_decomposition(engine, devs)
     params = [params_of(c) for c in cases]
     dt = float(params[0].dt)
@@ -148,7 +150,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     batch = _Batch(engine, params, chunk, len(cases), slabs)
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
-    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None)
+    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None) if writes else UnwrittenRun()
                for d, t in zip(out_dirs, tomls)]
     snap_every = max(1, n_chunks // run["snapshots"]) if run["snapshots"] else None
     if not resume:
@@ -162,12 +164,14 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     saved = [start if resume else -1] * b
 
     def save(members):
-        for m, s in enumerate(members):
+        for m, s in enumerate(members if writes else []):
             if saved[m] != int(s.step):
                 write_checkpoint(checkpoints[m], s, tomls[m])
                 saved[m] = int(s.step)
 
     def failure_file(m, state, info):
+        if not writes:
+            return os.path.join(out_dirs[m], "checkpoint_failure.h5 (written by process 0)")
         return write_checkpoint(os.path.join(out_dirs[m], "checkpoint_failure.h5"), state, tomls[m], info)
 
     who = (lambda m: "") if b == 1 else (lambda m: f"batch member {m} ({out_dirs[m]}): ")
@@ -227,7 +231,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
     finally:
         if bar is not None:
             bar.close()
-    for m, s in enumerate(states):
+    for m, s in enumerate(states if writes else []):
         if saved[m] != int(s.step) or steps_run == 0:  # nothing left to run: the checkpoint takes the case
             write_checkpoint(checkpoints[m], s, tomls[m])
     jax.block_until_ready(states)
@@ -242,6 +246,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None):
             summary["ensemble_size"] = b
             summary["ensemble_particle_steps_per_s"] = b * summary["particle_steps_per_s"]
             summary["devices"] = len(devs)
-        write_summary(d, summary)
+        if writes:
+            write_summary(d, summary)
         summaries.append(summary)
     return summaries

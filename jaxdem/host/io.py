@@ -44,6 +44,25 @@ def _unreadable(path, exc, what):
     return RunFileError(f"{path} is not a readable {what} (truncated, or not written by jaxdem?): {detail}")
 
 
+def timeseries_row(sim: SimState, dt) -> dict:
+    """One row of run.h5's time series (TIMESERIES) at the state ``sim``."""
+    p = sim.particles
+    return {"step": int(sim.step), "time": int(sim.step) * dt, "kinetic_energy": kinetic_energy(p),
+            "contacts": int(sim.contacts), "wall_contacts": int(sim.wall_contacts),
+            "max_overlap_ratio": float(sim.max_overlap_ratio), "n_active": int(np.sum(np.asarray(p.active))),
+            "n_builds": int(sim.neighbors.n_builds)}
+
+
+class UnwrittenRun:
+    """A RunWriter that writes nothing (the processes other than 0 of a run over several processes)."""
+
+    def record(self, sim: SimState, dt):
+        return timeseries_row(sim, dt)
+
+    def snapshot(self, sim: SimState, dt):
+        pass
+
+
 class RunWriter:
     """Appends time series and snapshots to ``run.h5`` in a run directory.
 
@@ -72,11 +91,7 @@ class RunWriter:
             raise _unreadable(self.path, exc, "jaxdem run file") from None
 
     def record(self, sim: SimState, dt):
-        p = sim.particles
-        row = {"step": int(sim.step), "time": int(sim.step) * dt, "kinetic_energy": kinetic_energy(p),
-               "contacts": int(sim.contacts), "wall_contacts": int(sim.wall_contacts),
-               "max_overlap_ratio": float(sim.max_overlap_ratio), "n_active": int(np.sum(np.asarray(p.active))),
-               "n_builds": int(sim.neighbors.n_builds)}
+        row = timeseries_row(sim, dt)
         with h5py.File(self.path, "a") as f:
             ts = f["timeseries"]
             rows = min(ts[name].shape[0] for name in TIMESERIES)  # equal unless a write was cut short
