@@ -54,8 +54,8 @@ def _load(tree):
     return mods
 
 
-def _workload(mods, n, cubes, steps, seed=0):
-    import jax
+def _setup(mods, n, cubes, seed=0):
+    """(engine, params, state at t = 0) of the work: N spheres or paper cubes in a periodic box."""
     M = mods
     mat = M["materials"].Material(surface_energy=0.004)
     cube = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
@@ -81,7 +81,12 @@ def _workload(mods, n, cubes, steps, seed=0):
     sim = M["make_engine"](dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
                            skin=(0.4 if cubes else 0.3) * r_eq, **shape)
     params = M["forces"].make_params(mat, dt, gravity=(0, 0, 0))
-    s0 = sim.initial_state(ps, params)
+    return sim, params, sim.initial_state(ps, params)
+
+
+def _workload(mods, n, cubes, steps, seed=0):
+    import jax
+    sim, params, s0 = _setup(mods, n, cubes, seed)
     s1 = jax.block_until_ready(sim.advance(s0, params, steps))  # compile; grow what overflows
     s1 = jax.block_until_ready(sim.advance(s1, params, steps))
     start = s1

@@ -1,0 +1,138 @@
+"""Kernels a step executes, counted in the optimized HLO of the compiled chunk (not a timed test).
+
+    python benchmarks/step_kernels.py [--tree PATH] [--cubes 300] [--spheres 1000]
+
+The chunk (``engine.run_chunk``: ``lax.scan`` of the step) of benchmarks/ab_engines.py's work, from source
+tree ``--tree`` (default: this one), is compiled for the CPU and its HLO text read: the scan's while
+body holds the step, ``cond(status == ok, advance, keep)``. Counted along the path of an ordinary step
+(the advance branch; in it every nested ``cond`` takes its false branch: no neighbour rebuild, no
+history remap, no support fallback; an inner loop whose trip count XLA knows, e.g. a fixed number of
+Newton iterations, that many times, one whose count depends on the data, e.g. the passes over flagged
+pairs, once):
+fusions (each one kernel launch on a GPU) and the other ops that are not free (sort, scatter, custom
+calls, ...; tuples, parameters, constants, bitcasts and get-tuple-element are left out). Also printed:
+the same counts over the whole program, every branch taken or not.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import sys
+
+sys.path.insert(0, os.path.dirname(__file__))
+
+FREE = {"parameter", "constant", "get-tuple-element", "tuple", "bitcast", "after-all", "opt-barrier",
+        "partition-id", "replica-id"}
+
+
+def _split_type(rest):
+    """(type, remainder) of an instruction's right-hand side."""
+    rest = rest.strip()
+    if rest.startswith("("):
+        depth = 0
+        for k, ch in enumerate(rest):
+            depth += ch == "("
+            depth -= ch == ")"
+            if depth == 0:
+                return rest[:k + 1], rest[k + 1:].strip()
+    head, _, tail = rest.partition(" ")
+    return head, tail.strip()
+
+
+def parse(text):
+    """{computation: [(opcode, attributes text)]} and the entry computation's name."""
+    comps, entry, current = {}, None, None
+    for line in text.splitlines():
+        if not line.strip() or line.lstrip().startswith("//"):
+            continue
+        if not line.startswith(" ") and line.rstrip().endswith("{"):
+            name = line.split()[1] if line.startswith("ENTRY") else line.split()[0]
+            current = name.lstrip("%")
+            comps[current] = []
+            if line.startswith("ENTRY"):
+                entry = current
+            continue
+        if line.startswith("}"):
+            current = None
+            continue
+        if current is None or "=" not in line:
+            continue
+        rhs = line.split("=", 1)[1]
+        _, rest = _split_type(rhs)
+        m = re.match(r"([\w-]+)\(", rest)
+        if m:
+            comps[current].append((m.group(1), rest))
+    return comps, entry
+
+
+def _ref(attrs, key):
+    m = re.search(key + r"=%?([\w.-]+)", attrs)
+    return m.group(1) if m else None
+
+
+def count(comps, name, path, depth=0, scan=True):
+    """(fusions, other kernels) executed by computation ``name``; path: True = the ordinary step's path
+    (first conditional in the chunk: its true branch, nested ones: false; a loop with a trip count known
+    to XLA that many times, another once), False = every branch once. scan: the first loop met is the
+    chunk's scan over steps, counted once (per step)."""
+    fusions = other = 0
+    for op, attrs in comps.get(name, []):
+        if op == "fusion":
+            fusions += 1
+        elif op == "while":
+            trips = re.search(r'known_trip_count":\{"n":"(\d+)"', attrs)
+            times = 1 if scan or not path or trips is None else int(trips.group(1))
+            for key in ("condition", "body"):
+                f, o = count(comps, _ref(attrs, key), path, depth, scan=False)
+                fusions, other = fusions + times * f, other + times * o
+        elif op == "conditional":
+            branches = re.findall(r"(?:true_computation|false_computation)=%?([\w.-]+)", attrs)
+            if not branches:
+                m = re.search(r"branch_computations=\{([^}]*)\}", attrs)
+                branches = [b.strip().lstrip("%") for b in m.group(1).split(",")] if m else []
+            if path and len(branches) == 2:
+                true_first = "true_computation" in attrs.split("false_computation")[0]
+                t, f_ = (branches if true_first else branches[::-1])
+                pick = [t] if depth == 0 else [f_]
+            elif path:
+                pick = branches[-1:]
+            else:
+                pick = branches
+            for b in pick:
+                f, o = count(comps, b, path, depth + 1, scan)
+                fusions, other = fusions + f, other + o
+            other += 1  # the branch decision itself
+        elif op == "call":
+            f, o = count(comps, _ref(attrs, "to_apply"), path, depth, scan)
+            fusions, other = fusions + f, other + o
+        elif op not in FREE:
+            other += 1
+    return fusions, other
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tree", default=os.path.join(os.path.dirname(__file__), ".."))
+    ap.add_argument("--cubes", type=int, default=300)
+    ap.add_argument("--spheres", type=int, default=1000)
+    args = ap.parse_args(argv)
+    import ab_engines
+    mods = ab_engines._load(args.tree)
+    out = {"tree": os.path.abspath(args.tree)}
+    for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
+        sim, params, s0 = ab_engines._setup(mods, n, kind == "cubes")
+        text = sim.run_chunk.lower(s0, params, 10).compile().as_text()
+        comps, entry = parse(text)
+        step_f, step_o = count(comps, entry, True)
+        all_f, all_o = count(comps, entry, False)
+        out[kind] = dict(particles=n, step_fusions=step_f, step_other_kernels=step_o, program_fusions=all_f,
+                         program_other_kernels=all_o,
+                         program_fusion_instructions=sum(op == "fusion" for c in comps.values() for op, _ in c))
+        print(kind, json.dumps(out[kind]), flush=True)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
