@@ -2,9 +2,10 @@
 # The device check, ready for a session that is lent a GPU (run it once, within the lease):
 #   bash benchmarks/gpu_check.sh            (on the device: `run` with command "bash benchmarks/gpu_check.sh")
 # Prints and writes to $OUT (default benchmarks/gpu_out): the JAX version and devices, then
-# bench_cubes.py (spheres and the paper's cubes, particle-steps/s, compile excluded) at SIZES.
+# bench_cubes.py (spheres and the paper's cubes, particle-steps/s, compile excluded) at SIZES, then
+# step_kernels.py (the fusions an ordinary step launches, counted in the GPU's compiled HLO).
 # Plain python only (the device has JAX, h5py, scipy, matplotlib; nothing is installed there).
-# Tested on the CPU with: SIZES="300" STEPS=4 REPEATS=1 bash benchmarks/gpu_check.sh
+# Tested on the CPU with: SIZES="300" STEPS=4 REPEATS=1 KERNEL_SPHERES=200 KERNEL_CUBES=100 bash benchmarks/gpu_check.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/gpu_out}
@@ -18,5 +19,7 @@ PY=${PYTHON:-python3}
   | tee "$OUT/devices.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>/dev/null | tee -a "$OUT/devices.txt" || true
 # shellcheck disable=SC2086
-timeout "${BENCH_TIMEOUT:-420}" "$PY" benchmarks/bench_cubes.py --sizes $SIZES --steps "$STEPS" --repeats "$REPEATS" \
+timeout "${BENCH_TIMEOUT:-330}" "$PY" benchmarks/bench_cubes.py --sizes $SIZES --steps "$STEPS" --repeats "$REPEATS" \
   | tee "$OUT/bench_cubes.txt"
+timeout "${KERNELS_TIMEOUT:-120}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
+  --cubes "${KERNEL_CUBES:-4000}" | tee "$OUT/step_kernels.txt" || echo "step_kernels.py did not finish"
