@@ -170,7 +170,7 @@ class SlabDecomposition:
     def _exchange(self, rows: Rows, send, caps):
         """The halo slots given their owners' kinematics of this step: position, velocity, orientation,
         angular velocity and surface motion bound packed in one (H, 14) block per face, one ``ppermute`` each."""
-        L, H = caps.owned, caps.halo
+        L = caps.owned
         p = rows.particles
         kin = jnp.concatenate([p.position, p.velocity, p.orientation, p.angular_velocity, rows.motion[:, None]],
                               axis=1)
@@ -255,8 +255,8 @@ class SlabDecomposition:
         new_p = kick_after(e.geometry, p, fr, dt)
         bad = non_finite(new_p, fr) & owned
         # one reduction per step for what every device must agree on: the overflows, a bad value, the overlap
-        local = jnp.stack([s.overflow[OVER_ROWS] | over_rows, nbrs.did_overflow, s.overflow[OVER_NEAR] | fr.near_overflow,
-                           jnp.any(bad)]).astype(jnp.float64)
+        local = jnp.stack([s.overflow[OVER_ROWS] | over_rows, nbrs.did_overflow,
+                           s.overflow[OVER_NEAR] | fr.near_overflow, jnp.any(bad)]).astype(jnp.float64)
         flags = jax.lax.pmax(jnp.concatenate([local, fr.max_overlap_ratio[None]]), SPACE)
         over, any_bad, ratio = flags[:3] > 0, flags[3] > 0, flags[4]
         status = step_status(jnp.any(over), any_bad, ratio, e.max_overlap_fraction)
@@ -294,7 +294,8 @@ class SlabDecomposition:
         nbrs = self._local_list(rows, ref, caps, nb.n_builds, n_global,
                                 reference_active=nb.reference_active[at] & real)
         old_key, new_key = pair_keys(nb.i, nb.j, n_global), self._keys(nbrs, rows.gid, n_global)
-        sim = replace(g, particles=rows.particles, neighbors=nbrs, tangential=remap_by_key(old_key, new_key, g.tangential),
+        sim = replace(g, particles=rows.particles, neighbors=nbrs,
+                      tangential=remap_by_key(old_key, new_key, g.tangential),
                       pair_state=remap_by_key(old_key, new_key, g.pair_state), wall_tangential=rows.wall_tangential)
         over = jax.lax.pmax(jnp.stack([o_owned | o_halo, nbrs.did_overflow, jnp.asarray(False)]), SPACE)
         return SlabState(sim=sim, gid=rows.gid, send=send, bounds=jnp.stack([lo, hi]), overflow=over,

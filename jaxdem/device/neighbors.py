@@ -188,7 +188,8 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
                 nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                 did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
 
-        do = any_over(needs_rebuild(position, active, nbrs.reference_position, nbrs.reference_active) | force, batch_axis)
+        moved = needs_rebuild(position, active, nbrs.reference_position, nbrs.reference_active)
+        do = any_over(moved | force, batch_axis)
         return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
 
     _count_cells = jax.jit(lambda p, a: _max_cell_occupancy(p, a))
