@@ -12,14 +12,20 @@ import math
 import os
 import sys
 
-from jaxdem.analysis.seed_statistics import claim_verdict, difference
+from jaxdem.analysis.packing_profile import profile_slope
+from jaxdem.analysis.seed_statistics import claim_verdict, difference, mean_sem
 from jaxdem.host.studies import STUDIES, load_study, project_root
 
 SEEDED = os.path.join(project_root(), "docs", "mini_results")
 STAT = "bed_packing_fraction_robust"  # comparisons use the robust bed measure (docs/physics.md)
-# The paper's claims read from seeded folders: (folder, claim, member A, member B, what the paper says);
-# members are named by their varied values (run.seed left out), B is compared with A.
+# The paper's claims read from seeded folders: (folder, claim, member A, member B, what the paper says[,
+# statistic]); members are named by their varied values (run.seed left out), B is compared with A; the
+# statistic is the robust bed phi unless a claim names another (SLOPE: the profile's slope in the bed).
+SLOPE = "bed_profile_slope_per_mm"
 CLAIMS = [
+    ("4_2_1_stream_vs_at_once_seeds", "lower", {"insertion.kind": "stream"}, {"insertion.kind": "at_once"},
+     "§4.2.1: at-once insertion gives a profile that declines with height, stream insertion a flat one "
+     "(slope of the bed's profile [1/mm])", SLOPE),
     ("4_2_4_seeds_high", "same", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
      "§4.2.4: JKR only at the equivalent 0.0105 J/m² gives the bed of JKR + vdW at 0.004"),
     ("4_2_4_seeds_intermediate", "same", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
@@ -104,11 +110,31 @@ def _member(stats, values):
     return found[0] if len(found) == 1 else None
 
 
+def _statistic(folder, stats, group, key):
+    """(mean, standard error) of ``key`` over a member's seeds: from sweep_stats.json, or for the profile
+    slope of results saved before it was a summary key, from each seed's analysis.json."""
+    if key in group["mean"]:
+        sem = group["sem"][key]
+        return group["mean"][key], (sem if sem is not None else float("nan"))
+    if key != SLOPE:
+        return float("nan"), float("nan")
+    _, records = _load_seeded(folder)
+    values = []
+    for r in records:
+        if {k: v for k, v in r["values"].items() if k != "run.seed"} != group["values"]:
+            continue
+        a = json.load(open(os.path.join(SEEDED, folder, r["member"], "analysis.json")))
+        values.append(1e-3 * profile_slope(a["profile_z_m"], a["profile_phi"], a["bed_height_robust_m"]))
+    m, sem = mean_sem(values)
+    return m, (sem if sem is not None else float("nan"))
+
+
 def claims_table(sigmas=2.0):
-    """Every claim of CLAIMS with the difference B - A of the robust bed φ, its combined standard
-    error and the verdict (``seed_statistics.claim_verdict``)."""
-    rows = ["| the paper's claim | B − A (robust bed φ) | combined s.e. | seeds | verdict |", "|---|---|---|---|---|"]
-    for folder, claim, a_values, b_values, text in CLAIMS:
+    """Every claim of CLAIMS with the difference B - A of its statistic (the robust bed φ unless it names
+    another), the combined standard error and the verdict (``seed_statistics.claim_verdict``)."""
+    rows = ["| the paper's claim | B − A | combined s.e. | seeds | verdict |", "|---|---|---|---|---|"]
+    for folder, claim, a_values, b_values, text, *stat in CLAIMS:
+        key = stat[0] if stat else STAT
         stats, _ = _load_seeded(folder)
         a = b = None
         if stats is not None:
@@ -116,9 +142,8 @@ def claims_table(sigmas=2.0):
         if a is None or b is None:
             rows.append(f"| {text} | – | – | – | not run with seeds yet |")
             continue
-        sem_a = a["sem"][STAT] if a["sem"][STAT] is not None else float("nan")
-        sem_b = b["sem"][STAT] if b["sem"][STAT] is not None else float("nan")
-        d, se = difference(a["mean"][STAT], sem_a, b["mean"][STAT], sem_b)
+        (ma, sa), (mb, sb) = _statistic(folder, stats, a, key), _statistic(folder, stats, b, key)
+        d, se = difference(ma, sa, mb, sb)
         rows.append(f"| {text} | {d:+.3f} | {se:.3f} | {a['n']} + {b['n']} | **{claim_verdict(claim, d, se, sigmas)}** |")
     return "\n".join(rows)
 

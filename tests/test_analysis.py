@@ -175,3 +175,39 @@ def test_seed_comparison_verdicts_follow_the_difference_against_two_standard_err
     assert claim_verdict("same", 0.0, mean_sem([0.3])[1]) == INCONCLUSIVE  # one seed: no standard error
     with pytest.raises(ValueError, match="claim 'equal' is not allowed: one of same, higher, lower"):
         claim_verdict("equal", 0.0, 1.0)
+
+
+def test_profile_slope_reads_a_graded_bed_and_leaves_out_the_partly_filled_top():
+    """A bed of sphere layers on a square lattice whose spacing grows with height (denser at the bottom)
+    has a negative slope; the uniform lattice a flat profile; the slope is that of the slabs wholly
+    inside the robust bed height, whatever the top slab holds."""
+    from jaxdem.analysis.packing_profile import profile_slope, robust_bed
+    a, layers, n_xy = 1.5e-6, 16, 8
+    box = n_xy * 2 * a
+
+    def bed(graded):
+        pos, z = [], a
+        for k in range(layers):
+            n = n_xy if not graded or k < layers // 2 else n_xy // 2  # half the spheres in the upper half
+            g = (np.arange(n) + 0.5) * box / n
+            X, Y = np.meshgrid(g, g, indexing="ij")
+            pos.append(np.column_stack([X.ravel(), Y.ravel(), np.full(n * n, z)]))
+            z += 2 * a
+        return np.vstack(pos)
+
+    slab = 6e-6
+    for graded in (False, True):
+        x = bed(graded)
+        z, phi = packing_profile(x, a, box, box, slab)
+        h, _ = robust_bed(x, np.full(len(x), a), box, box)
+        slope = profile_slope(z, phi, h)
+        if graded:
+            assert slope < 0 and slope * h < -0.1  # from ~0.52 at the bottom to ~0.13 at the top
+        else:
+            assert abs(slope * h) < 0.01
+    # exact on a linear profile, the top slab (beyond the height) ignored
+    centres = (np.arange(6) + 0.5) * slab
+    phi = 0.4 - 5e3 * centres
+    phi[-1] = 0.02  # the partly filled top
+    assert profile_slope(centres, phi, 5 * slab) == pytest.approx(-5e3, rel=1e-9)
+    assert math.isnan(profile_slope(centres, phi, 1.5 * slab))  # one slab inside: no slope

@@ -173,3 +173,18 @@ def robust_bed(position, radius, lx, ly, shape=None, orientation=None, z_bottom=
     if not hi > lo:
         return float("nan"), float("nan")
     return float((hi - lo) / share), float(share * total / (lx * ly * (hi - lo)))
+
+
+def profile_slope(centres, fraction, height, z_bottom=0.0):
+    """Least-squares slope d phi / dz [1/m] of the packing profile inside the bed: the slabs (centres
+    ``centres``, uniform width) lying wholly below ``height`` (the robust bed height), the partly filled
+    top left out. Negative: the bed is densest at the bottom (the at-once profile of the paper's §4.2.1);
+    about 0: a flat profile (its stream bed). nan with fewer than two such slabs."""
+    centres, fraction = np.asarray(centres, float), np.asarray(fraction, float)
+    if len(centres) < 2 or not np.isfinite(height):
+        return float("nan")
+    width = float(centres[1] - centres[0])
+    keep = centres + 0.5 * width <= z_bottom + height
+    if np.sum(keep) < 2:
+        return float("nan")
+    return float(np.polyfit(centres[keep], fraction[keep], 1)[0])

@@ -20,7 +20,7 @@ import numpy as np
 from jaxdem.analysis.bed import bed_mask
 from jaxdem.analysis.clusters import cluster_size_distribution, cluster_sizes, connected_components
 from jaxdem.analysis.coordination import coordination_histogram, touching_pairs
-from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile, robust_bed
+from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile, profile_slope, robust_bed
 from jaxdem.host.config import particle_radii
 
 COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
@@ -85,6 +85,7 @@ def bed_summary(bed) -> dict:
     return {"bed_particles": int(bed["mask"].sum()), "bed_height_m": bed["height"],
             "bed_packing_fraction": bed["average"], "bed_height_robust_m": bed["robust_height"],
             "bed_packing_fraction_robust": bed["robust_average"],
+            "bed_profile_slope_per_mm": 1e-3 * profile_slope(bed["z"], bed["phi"], bed["robust_height"]),
             "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
             else float("nan")}
 
@@ -142,6 +143,7 @@ def analyze_run(run_dir, write=True) -> dict:
         "bed_height_m": bed["height"], "bed_packing_fraction": bed["average"],
         "bed_height_robust_m": bed["robust_height"], "bed_packing_fraction_robust": bed["robust_average"],
         "profile_z_m": bed["z"].tolist(), "profile_phi": bed["phi"].tolist(),
+        "bed_profile_slope_per_mm": 1e-3 * profile_slope(bed["z"], bed["phi"], bed["robust_height"]),
         "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
         else float("nan"),
         "bed_coordination_histogram": coordination_histogram(bed["coordination"][bed["mask"]]).tolist(),

@@ -219,6 +219,7 @@ def seed_profiles_figure(records, out_dir):
 
 
 SEED_STATISTICS = ("bed_packing_fraction_robust", "bed_height_robust_m", "bed_packing_fraction", "bed_height_m",
+                   "bed_profile_slope_per_mm",
                    "bed_mean_coordination", "contacts_per_particle", "bed_particles", "kinetic_energy_J")
 
 
