@@ -72,3 +72,12 @@ def test_fit_recovers_a_synthetic_restitution_through_dem_runs(tmp_path, capsys)
     assert (tmp_path / "fit.png").is_file() and json.load(open(tmp_path / "fit.json"))["fitted"] == out["fitted"]
     # the simulated restitution falls with the input one: the fit had something to match
     assert all(0.2 < e < 0.35 for e in out["target"])
+
+
+@pytest.mark.slow
+def test_dynamic_equivalent_refuses_speeds_where_every_pair_is_captured():
+    """At 0.004 J/m^2 JKR + vdW captures paper-cube-sized spheres below 1 m/s: restitution 0 says nothing
+    about gamma, so the fit is refused with the gamma and the speeds named."""
+    from calibration.dynamic_equivalent import dynamic_equivalent
+    with pytest.raises(ValueError, match=r"gamma = 0.004 captures every pair at the speeds \[0.1, 0.5\]"):
+        dynamic_equivalent(0.004, [0.1, 0.5], steps=1200)
