@@ -144,7 +144,8 @@ def claims_table(sigmas=2.0):
             continue
         (ma, sa), (mb, sb) = _statistic(folder, stats, a, key), _statistic(folder, stats, b, key)
         d, se = difference(ma, sa, mb, sb)
-        rows.append(f"| {text} | {d:+.3f} | {se:.3f} | {a['n']} + {b['n']} | **{claim_verdict(claim, d, se, sigmas)}** |")
+        shown = f"{d:+.3f} | {se:.3f}" if math.isfinite(d) and math.isfinite(se) else "n/a (a seed lacks it) | n/a"
+        rows.append(f"| {text} | {shown} | {a['n']} + {b['n']} | **{claim_verdict(claim, d, se, sigmas)}** |")
     return "\n".join(rows)
 
 
