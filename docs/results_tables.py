@@ -30,6 +30,8 @@ CLAIMS = [
      "§4.2.4: JKR only at the equivalent 0.0105 J/m² gives the bed of JKR + vdW at 0.004"),
     ("4_2_4_seeds_intermediate", "same", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
      "§4.2.4: JKR only at the equivalent 0.00105 J/m² gives the bed of JKR + vdW at 0.0004"),
+    ("4_2_4_seeds_cohesionless", "same", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
+     "§4.2.4: with no surface energy, JKR only (Hertz) and JKR + vdW (vdW alone) give the same bed"),
     ("4_1_1_at_once_dense_seeds", "lower", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
      "§4.1.1: from a dense start, JKR + vdW packs looser than JKR only (vdW closes the gaps in the fall)"),
     ("4_2_2_velocity_fluctuation_seeds", "lower", {"insertion.v_vf": 0.0}, {"insertion.v_vf": 1.25},
