@@ -89,11 +89,14 @@ def pair_impact(material: Material, speeds, model="jkr", radius=1.82e-6, gap=2e-
         raise FitError(f"steps = {steps} is not allowed: a multiple of chunk = {chunk}, at least 4 chunks")
     dt = dt or 0.2 * rayleigh_time(radius, material.density, material.youngs_modulus, material.poisson_ratio)
     box = 40 * radius
-    domain = Domain(lx=box, ly=box, z_bottom=0.0, z_top=box, periodic_z=True)
+    # long enough in x that a rebounding pair (separating at most at the impact speed) cannot meet again
+    # through the periodic boundary within the run, which would read as a capture
+    lx = max(box, 8 * radius + 1.5 * float(np.max(speeds)) * steps * dt)
+    domain = Domain(lx=lx, ly=box, z_bottom=0.0, z_top=box, periodic_z=True)
     engine = make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius)
     params = make_params(material, dt=dt, gravity=(0.0, 0.0, 0.0))
     c = 0.5 * box
-    pos = np.array([[c - radius - gap / 2, c, c], [c + radius + gap / 2, c, c]])
+    pos = np.array([[0.5 * lx - radius - gap / 2, c, c], [0.5 * lx + radius + gap / 2, c, c]])
     states = []
     for v in speeds:
         ps = make_spheres(pos, radius, material.density, velocity=np.array([[v / 2, 0, 0], [-v / 2, 0, 0]]))

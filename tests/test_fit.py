@@ -81,3 +81,14 @@ def test_dynamic_equivalent_refuses_speeds_where_every_pair_is_captured():
     from calibration.dynamic_equivalent import dynamic_equivalent
     with pytest.raises(ValueError, match=r"gamma = 0.004 captures every pair at the speeds \[0.1, 0.5\]"):
         dynamic_equivalent(0.004, [0.1, 0.5], steps=1200)
+
+
+@pytest.mark.slow
+def test_a_fast_rebound_is_not_read_as_a_capture_after_crossing_the_periodic_box():
+    """Hertz pairs rebound with the material's restitution at any speed; at 3 m/s and e = 0.9 the two
+    spheres part by ~0.4 mm in the run, far more than the 40-radius box across: the run's box is made
+    long enough that they do not meet again through the periodic boundary (which read as e = 0)."""
+    from calibration.fit import pair_impact
+    from jaxdem.device.materials import Material
+    e = np.asarray(pair_impact(Material(restitution=0.9), [0.5, 3.0], model="hertz", steps=3000)({}))
+    assert e == pytest.approx([0.9, 0.9], rel=0.03)
