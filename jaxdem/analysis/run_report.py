@@ -139,13 +139,8 @@ def analyze_run(run_dir, write=True) -> dict:
     s, frac = cluster_size_distribution(fall_sizes) if len(fall_sizes) else (np.zeros(0), np.zeros(0))
     out = {
         "time_s": float(last["time"]), "particles_active": int(np.sum(last["active"])),
-        "bed_particles": int(bed["mask"].sum()), "falling_particles": int((~bed["mask"]).sum()),
-        "bed_height_m": bed["height"], "bed_packing_fraction": bed["average"],
-        "bed_height_robust_m": bed["robust_height"], "bed_packing_fraction_robust": bed["robust_average"],
+        "falling_particles": int((~bed["mask"]).sum()), **bed_summary(bed),
         "profile_z_m": bed["z"].tolist(), "profile_phi": bed["phi"].tolist(),
-        "bed_profile_slope_per_mm": 1e-3 * profile_slope(bed["z"], bed["phi"], bed["robust_height"]),
-        "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
-        else float("nan"),
         "bed_coordination_histogram": coordination_histogram(bed["coordination"][bed["mask"]]).tolist(),
         "falling_window_m": list(falling_window(case, bed["height"])),
         "falling_count": int(len(fall_z)),

@@ -126,6 +126,17 @@ def _shift(tree, up, n_devices):
     return jax.tree.map(lambda x: jax.lax.ppermute(x, SPACE, perm), tree)
 
 
+def _to_neighbours(owned: Rows, down, up, capacity, n_devices, n_global):
+    """The owned rows selected by the masks ``down`` / ``up`` sent to the device below / above (at most
+    ``capacity`` each): (indices sent down, indices sent up, rows from below, rows from above, overflow)."""
+    down_idx, o1 = _compact(down, capacity)
+    up_idx, o2 = _compact(up, capacity)
+    template = jax.tree.map(lambda x: x[:1], owned)
+    from_below = _received(_shift(_take(owned, up_idx, n_global), True, n_devices), template, n_global)
+    from_above = _received(_shift(_take(owned, down_idx, n_global), False, n_devices), template, n_global)
+    return down_idx, up_idx, from_below, from_above, o1 | o2
+
+
 def _received(rows: Rows, template: Rows, n_global):
     """Rows from a neighbour: where none came (zeros, inactive), a copy of a real row, made inactive."""
     act = rows.particles.active
@@ -160,12 +171,10 @@ class SlabDecomposition:
     def _with_halo(self, owned: Rows, lo, hi, caps, n_global):
         """The local rows (owned, halo from below, from above), the send lists and a halo overflow."""
         z, act = owned.particles.position[:, 2], owned.particles.active
-        down, o1 = _compact(act & (z < lo + self.halo_width), caps.halo)
-        up, o2 = _compact(act & (z >= hi - self.halo_width), caps.halo)
-        template = jax.tree.map(lambda x: x[:1], owned)
-        below = _received(_shift(_take(owned, up, n_global), True, self.n_devices), template, n_global)
-        above = _received(_shift(_take(owned, down, n_global), False, self.n_devices), template, n_global)
-        return _concat(owned, below, above), jnp.stack([down, up]), o1 | o2
+        down, up, below, above, over = _to_neighbours(owned, act & (z < lo + self.halo_width),
+                                                      act & (z >= hi - self.halo_width), caps.halo, self.n_devices,
+                                                      n_global)
+        return _concat(owned, below, above), jnp.stack([down, up]), over
 
     def _exchange(self, rows: Rows, send, caps):
         """The halo slots given their owners' kinematics of this step: position, velocity, orientation,
@@ -188,15 +197,12 @@ class SlabDecomposition:
         L, H = caps.owned, caps.halo
         owned = jax.tree.map(lambda x: x[:L], rows)
         z, act = owned.particles.position[:, 2], owned.particles.active
-        down, o1 = _compact(act & (z < lo), H)
-        up, o2 = _compact(act & (z >= hi), H)
-        template = jax.tree.map(lambda x: x[:1], owned)
-        from_above = _received(_shift(_take(owned, down, n_global), False, self.n_devices), template, n_global)
-        from_below = _received(_shift(_take(owned, up, n_global), True, self.n_devices), template, n_global)
+        *_, from_below, from_above, o_sent = _to_neighbours(owned, act & (z < lo), act & (z >= hi), H,
+                                                            self.n_devices, n_global)
         cand = _concat(_emptied(owned, (z >= lo) & (z < hi), n_global), from_below, from_above)
-        keep, o3 = _compact(cand.particles.active, L)
+        keep, o_kept = _compact(cand.particles.active, L)
         moved = jax.lax.psum(jnp.sum(act & ((z < lo) | (z >= hi))), SPACE)
-        return _take(cand, keep, n_global), o1 | o2 | o3, moved
+        return _take(cand, keep, n_global), o_sent | o_kept, moved
 
     def _local_list(self, rows: Rows, position, caps, n_builds, n_global, reference_active=None):
         """The local pair list (every pair among the local slots within cutoff + skin of ``position``),
@@ -243,7 +249,8 @@ class SlabDecomposition:
                     remap_by_key(old_key, new_key, sim.pair_state), o_mig | o_halo, n_moved)
 
         def keep(_):
-            return rows, s.send, nb, sim.tangential, sim.pair_state, jnp.asarray(False), jnp.zeros((), s.migrated.dtype)
+            none_moved = jnp.zeros((), s.migrated.dtype)
+            return rows, s.send, nb, sim.tangential, sim.pair_state, jnp.asarray(False), none_moved
 
         rows, send, nbrs, tang, pair_state, over_rows, n_moved = jax.lax.cond(need, rebuild, keep, None)
         p = rows.particles
@@ -302,8 +309,8 @@ class SlabDecomposition:
                          migrated=jnp.zeros((), jnp.int64))
 
     def _compose_local(self, s: SlabState, g: SimState, caps):
-        """The global state from every device's owned rows and reported pairs (replicated outputs but the
-        pair arrays, which stay split over the devices)."""
+        """The global state from every device's owned rows and reported pairs, replicated on every device
+        (and process)."""
         n_global = g.particles.position.shape[0]
         L = caps.owned
         sim = s.sim
@@ -355,10 +362,7 @@ class SlabDecomposition:
         elif kind == "compose":
             def slab_compose(s, g):
                 return self._compose_local(_unstacked(s), g, caps)
-            specs = {k: whole for k in ("particles", "wall_tangential", "reference_position", "reference_active",
-                                        "n_pairs", "n_builds", "scalars")}
-            specs.update({k: whole for k in ("i", "j", "tangential", "pair_state")})
-            f = jax.shard_map(slab_compose, mesh=mesh, in_specs=(split, whole), out_specs=specs, check_vma=False)
+            f = jax.shard_map(slab_compose, mesh=mesh, in_specs=(split, whole), out_specs=whole, check_vma=False)
         else:
             def one(c, prm):
                 return jax.lax.cond(c.sim.status == STATUS_OK, lambda c: self._slab_step(c, prm, caps, n_global),
@@ -422,8 +426,9 @@ class SlabDecomposition:
         faces = self.bounds(g.particles.position, g.particles.active)
         caps = caps or (self._caps[0] if self._caps else self._first_capacities(g, faces))
         n_global = g.particles.position.shape[0]
+        g, faces = self._replicated(g), self._replicated(jnp.asarray(faces))
         for _ in range(20):
-            s = self._program("decompose", caps, n_global)(self._replicated(g), self._replicated(jnp.asarray(faces)))
+            s = self._program("decompose", caps, n_global)(g, faces)
             over = _first(s.overflow)
             if not over.any():
                 return s, caps

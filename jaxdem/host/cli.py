@@ -80,15 +80,12 @@ def _run_over_processes(args, case, group):
     """`jaxdem run` shared by several processes: one slab per device of every process, process 0
     prepares the run directory and writes every file, the others run the same loop and write nothing."""
     import jax
-    from jaxdem.host.config import ConfigError
     from jaxdem.host.driver import run_batch
     from jaxdem.host.processes import barrier
     from jaxdem.host.run_dir import prepare_run_dir
     from jaxdem.host.runner import run_case
+    _check_devices(args.devices, group.count)
     n = args.devices or jax.device_count()
-    if not 1 <= n <= jax.device_count():
-        raise ConfigError(f"--devices {n} is not allowed: the {group.count} processes have {jax.device_count()} "
-                          f"device(s) together; give 1 to {jax.device_count()}")
     if group.leader:
         prepare_run_dir(args.out, resume=args.resume, force=args.force)
     barrier("jaxdem run: directory prepared", group)
@@ -194,16 +191,18 @@ def _print_run(out, summary):
     return 0
 
 
-def _check_devices(n):
-    """ConfigError unless --devices N names 1 to the number of local devices (checked before any work)."""
+def _check_devices(n, processes=1):
+    """ConfigError unless --devices N names 1 to the number of devices (this process's local ones, or
+    with several processes every process's together); checked before any work."""
     if n is None:
         return
     import jax
     from jaxdem.host.config import ConfigError
-    local = jax.local_devices()
-    if not 1 <= n <= len(local):
-        raise ConfigError(f"--devices {n} is not allowed: this process has {len(local)} local device(s) "
-                          f"({local[0].platform}); give 1 to {len(local)}")
+    pool = jax.local_devices() if processes == 1 else jax.devices()
+    where = "this process has" if processes == 1 else f"the {processes} processes have"
+    if not 1 <= n <= len(pool):
+        raise ConfigError(f"--devices {n} is not allowed: {where} {len(pool)} {'local ' * (processes == 1)}"
+                          f"device(s) ({pool[0].platform}); give 1 to {len(pool)}")
 
 
 def _resume_hint(args):
