@@ -173,29 +173,66 @@ def cmd_verify(args):
     return 0 if report["verdict"] == "equivalent" else 1
 
 
+def _observable(args, mat, r, model):
+    """The fit's observable for these arguments, the material ``mat`` and the force model ``model``."""
+    from calibration.observables import PAPER_CUBE, pair_impact, pressed_pair
+    cube = tuple(args.superquadric) if args.superquadric is not None else PAPER_CUBE
+    if args.observable in ("pair_impact", "pair-impact"):
+        return pair_impact(mat, args.speeds, model=model, radius=r, steps=args.steps, shape=args.shape,
+                           orientations=args.orientations, cube=cube, phases=args.phases)
+    return pressed_pair(mat, args.overlaps, model=model, radius=r, shape=args.shape, orientation=args.orientations[0],
+                        cube=cube, rate=args.rate)
+
+
+def _assignments(items, option, material_only=True):
+    """{'material.KEY' or 'force_model.model': value} from KEY=VALUE items (FitError names the bad one)."""
+    from calibration.fit import FitError, material_key
+    out = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep:
+            raise FitError(f"{option} {item!r} is not allowed: give KEY=VALUE with KEY a material field"
+                           + ("" if material_only else " or force_model.model"))
+        if not material_only and key.strip() == "force_model.model":
+            from jaxdem.device.contact.force_model import ForceModel
+            try:
+                ForceModel(val.strip())
+            except ValueError as exc:
+                raise FitError(f"{option} {item!r} is not allowed: {exc}") from None
+            out["force_model.model"] = val.strip()
+            continue
+        try:
+            out[material_key(key, option)] = float(val)
+        except ValueError as exc:
+            if "not allowed" in str(exc):
+                raise
+            raise FitError(f"{option} {item!r} is not allowed: the value must be a number") from None
+    return out
+
+
 def cmd_fit(args):
     import jax
     import dataclasses
     import math
-    from calibration.fit import FitError, fit, material_key, pair_impact, parse_vary, read_restitution_csv
+    from calibration.equivalent import material_with
+    from calibration.fit import FitError, fit, parse_vary, read_restitution_csv
     mat, r = _material_and_radius(args)
     parameters = [parse_vary(v, mat) for v in args.vary]
-    if (args.target_csv is None) == (not args.target_from):
-        raise FitError("give the target either as --target-csv FILE or as --target-from KEY=VALUE ...")
-    speeds = np.asarray(args.speeds, float)
+    given = [x for x in (args.target_csv, args.target_from, args.target_model) if x]
+    if len(given) != 1:
+        raise FitError("give the target as one of --target-csv FILE, --target-from KEY=VALUE ... or "
+                       "--target-model force_model.model=MODEL KEY=VALUE ...")
+    if args.observable == "pressed_pair" and args.target_csv:
+        raise FitError("--target-csv is not allowed with --observable pressed_pair: a measured CSV holds restitution "
+                       "(use --target-from or --target-model)")
     if args.target_csv:
-        speeds, target = read_restitution_csv(args.target_csv)
-    obs = pair_impact(mat, speeds, model=args.model, radius=r, steps=args.steps)
+        if args.shape != "sphere" and len(args.orientations) > 1:
+            raise FitError(f"--target-csv with --orientations {' '.join(args.orientations)} is not allowed: a "
+                           "restitution CSV has one value per speed; give one orientation")
+        args.speeds, target = read_restitution_csv(args.target_csv)
+    obs = _observable(args, mat, r, args.model)
     if args.target_from:
-        truth = {}
-        for item in args.target_from:
-            key, sep, val = item.partition("=")
-            if not sep:
-                raise FitError(f"--target-from {item!r} is not allowed: give KEY=VALUE with KEY a material field")
-            try:
-                truth[material_key(key, "--target-from")] = float(val)
-            except ValueError:
-                raise FitError(f"--target-from {item!r} is not allowed: the value must be a number") from None
+        truth = _assignments(args.target_from, "--target-from")
         # a synthetic check that starts at the truth finds nothing: without a given start, begin between
         # the truth and the upper bound (twice it when unbounded) and say so
         for k, (p, text) in enumerate(zip(parameters, args.vary)):
@@ -205,6 +242,10 @@ def cmd_fit(args):
                 print(f"note: {p.name} starts at the target value {truth[p.name]:g}; fitting from {start:g} "
                       f"instead (give {p.name}=START to choose)", file=sys.stderr)
         target = np.asarray(jax.jit(obs)(truth))
+    if args.target_model:
+        ref = _assignments(args.target_model, "--target-model", material_only=False)
+        model = ref.pop("force_model.model", args.model)
+        target = np.asarray(jax.jit(_observable(args, material_with(mat, **ref), r, model))({}))
 
     def progress(i, loss, values):
         if not args.json:
@@ -212,7 +253,12 @@ def cmd_fit(args):
                   file=sys.stderr, flush=True)
     res = fit(obs, target, parameters, max_iterations=args.max_iterations, progress=progress)
     out = res.as_json()
-    out["impact_speeds_m_s"] = speeds.tolist()
+    out["observable"] = args.observable.replace("-", "_")
+    out["labels"] = list(obs.labels)
+    if args.observable == "pressed_pair":
+        out["overlaps_m"] = list(map(float, obs.abscissa))
+    else:
+        out["impact_speeds_m_s"] = list(map(float, obs.abscissa))
     if args.out:
         os.makedirs(args.out, exist_ok=True)
         with open(os.path.join(args.out, "fit.json"), "w") as fh:
@@ -221,11 +267,22 @@ def cmd_fit(args):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
         fig, ax = plt.subplots(figsize=(4.5, 3.5))
-        ax.semilogx(speeds, res.target, "o", label="target")
-        ax.semilogx(speeds, res.observed, "-", label="fitted model")
-        ax.set_xlabel("impact speed [m/s]")
-        ax.set_ylabel("restitution [-]")
-        ax.legend()
+        x = np.asarray(obs.abscissa)
+        groups = [slice(k * (len(x) // 2), (k + 1) * (len(x) // 2)) for k in range(2)] \
+            if args.observable == "pressed_pair" else [slice(k * len(args.speeds), (k + 1) * len(args.speeds))
+                                                      for k in range(len(x) // len(args.speeds))]
+        for k, g in enumerate(groups):
+            name = obs.labels[g.start].rsplit(" ", 2)[0]
+            ax.plot(x[g], res.target[g], "o", color=f"C{k}", label=f"target {name}")
+            ax.plot(x[g], res.observed[g], "-", color=f"C{k}", label=f"fitted {name}")
+        if args.observable == "pressed_pair":
+            ax.set_xlabel("overlap [m]")
+            ax.set_ylabel("normal force [N]")
+        else:
+            ax.set_xscale("log")
+            ax.set_xlabel("impact speed [m/s]")
+            ax.set_ylabel("restitution [-]")
+        ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(os.path.join(args.out, "fit.png"), dpi=120)
         plt.close(fig)
@@ -278,15 +335,31 @@ def main(argv=None):
     v.add_argument("--jkr-surface-energy", type=float, default=None, metavar="GAMMA",
                    help="the JKR-only surface energy to check [J/m^2] (e.g. the dynamic equivalent); "
                         "default: the static equivalent of the pair potentials")
-    f = sub.add_parser("fit", help="fit material parameters to pair-impact restitution by gradients through DEM runs")
-    f.add_argument("--observable", default="pair_impact", choices=("pair_impact", "pair-impact"),
-                   help="what is matched: the restitution of head-on sphere pairs at the impact speeds")
+    f = sub.add_parser("fit", help="fit material parameters to pair impacts or a pressed pair by gradients "
+                                   "through DEM runs")
+    f.add_argument("--observable", default="pair_impact", choices=("pair_impact", "pair-impact", "pressed_pair"),
+                   help="what is matched: pair_impact, the restitution of head-on pairs at the --speeds; "
+                        "pressed_pair, the normal force of a pair pressed to the --overlaps and pulled back")
     f.add_argument("--vary", nargs="+", required=True, metavar="KEY[=START[:LO:HI]]",
                    help="material fields to fit, as KEY or material.KEY (e.g. material.restitution "
                         "surface_energy=0.002)")
     f.add_argument("--target-from", nargs="+", default=None, metavar="KEY=VALUE",
                    help="synthetic target: the same model at these values (an identifiability check)")
     f.add_argument("--target-csv", default=None, help="measured restitution: columns impact_speed_m_s,restitution")
+    f.add_argument("--target-model", nargs="+", default=None, metavar="KEY=VALUE",
+                   help="reference model: force_model.model=MODEL and material.KEY=VALUE overrides (e.g. "
+                        "force_model.model=jkr+vdw material.surface_energy=0.004)")
+    f.add_argument("--shape", default="sphere", choices=("sphere", "cube"),
+                   help="the bodies: spheres of --radius, or cubes (the paper's, or --superquadric)")
+    f.add_argument("--orientations", nargs="+", default=["face"], choices=("face", "edge", "corner", "tilted"),
+                   help="cube orientations (both bodies alike): face to face, edge to edge, corner to corner, or "
+                        "faces turned 20 degrees about z (an oblique contact)")
+    f.add_argument("--phases", type=int, default=1,
+                   help="runs per impact with the initial gap shifted across one time step, averaged (smooths "
+                        "the time-step staircase; costs that many runs)")
+    f.add_argument("--overlaps", type=float, nargs="+", default=[2e-9, 5e-9, 1e-8, 2e-8],
+                   help="pressed_pair: overlaps read on loading and unloading [m]")
+    f.add_argument("--rate", type=float, default=0.01, help="pressed_pair: relative approach speed [m/s]")
     f.add_argument("--speeds", type=float, nargs="+", default=[0.05, 0.1, 0.3, 1.0], help="impact speeds [m/s]")
     f.add_argument("--model", default="jkr", help="force model of the simulated pairs (e.g. jkr, jkr+vdw, hertz)")
     f.add_argument("--steps", type=int, default=3000, help="steps per impact run (the slowest pair must separate)")

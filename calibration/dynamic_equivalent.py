@@ -4,7 +4,7 @@
 
 The paper's equivalent surface energy (Table 3, ``calibration.equivalent``) matches the depth of the
 static pair potential. Here the match is of collisions instead: head-on impacts of two spheres of the
-paper cube's volume-equivalent radius (``calibration.fit.pair_impact``: restitution = separation speed
+paper cube's volume-equivalent radius (``calibration.observables.pair_impact``: restitution = separation speed
 over impact speed, 0 for a captured pair) at the given speeds, JKR + vdW at ``--gamma`` the target,
 JKR only fitted by gradients through the runs (``calibration.fit.fit``). The speeds must be ones where
 the target pair rebounds: where both models capture, restitution is 0 whatever gamma and says nothing.
@@ -21,11 +21,12 @@ import numpy as np
 
 import jaxdem  # noqa: F401  (float64)
 from calibration.equivalent import equivalent_surface_energy, material_with
-from calibration.fit import Parameter, fit, pair_impact
+from calibration.fit import Parameter, fit
+from calibration.observables import PAPER_CUBE, pair_impact
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes.superquadric import volume_equivalent_radius
 
-PAPER_CUBE = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
+
 
 
 def dynamic_equivalent(gamma, speeds, steps=3000, material=None, radius=None, scan=False, dt_fraction=0.2):

@@ -17,7 +17,8 @@ import os
 
 import numpy as np
 
-from calibration.fit import CSV_COLUMNS, pair_impact
+from calibration.fit import CSV_COLUMNS
+from calibration.observables import pair_impact
 from jaxdem.device.materials import Material
 
 TRUTH = {"surface_energy": 0.0004, "restitution": 0.3}

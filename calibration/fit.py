@@ -1,24 +1,19 @@
 """Gradient-based calibration through short DEM runs: fit material parameters so that a simulated
-observable matches targets, with gradients through the checkpointed rollout and an optax optimiser.
-
-Observable (this module so far): **pair impact** of two equal spheres, head-on, at a set of impact
-speeds v_k: the coefficient of restitution
-
-    e(v_k) = <(v_B - v_A) . x>_{last quarter} / v_k     [-]
-
-the relative normal velocity after the impact, averaged over the run's last quarter (at the ends of
-its chunks), over the impact speed. A captured pair (adhesion holds it) oscillates about zero
-relative velocity while its damping dies out, so the average is near 0 and goes on continuously into
-the rebounding side: the capture threshold is a steep but continuous place of e(v), not a jump.
+observable (``calibration.observables``: pair impact, pressed pair, cluster compaction) matches
+targets, with gradients through the runs and an optax optimiser.
 
 Parameters are any numeric fields of ``Material`` (surface_energy, restitution, youngs_modulus,
 poisson_ratio, friction, d_min, d_max, density). Each is optimised in an unbounded variable u:
 x = lo + (hi - lo) sigmoid(u) when both bounds are finite, x = lo + exp(u) (lo > 0 or lo = 0) when
 only the lower one is, so a bounded parameter never leaves its bounds. The loss is the mean squared
-residual r_k = e_sim(v_k) - e_target(v_k); optax's L-BFGS with its zoom line search minimises it
+residual r_k = (y_sim_k - y_target_k) / s_y, with s_y the observable's ``scale`` (1 for a restitution,
+a force scale for forces in newtons). optax's L-BFGS proposes each step, halved until the loss falls,
 until the loss falls below ``loss_tolerance`` or changes by less than ``step_tolerance`` (relative)
-between iterations. Standard errors at the optimum come from the Gauss-Newton Hessian:
-Cov = s^2 (J^T J)^-1 with J = dr/dx (forward mode) and s^2 = sum r^2 / (n - p).
+between iterations. The
+gradient is reverse mode through the checkpointed rollout, or forward mode (one tangent per parameter)
+where the observable says ``differentiation = "forward"`` (superquadric contacts). Standard errors at
+the optimum come from the Gauss-Newton Hessian: Cov = s^2 (J^T J)^-1 with J = dr/dx and
+s^2 = sum r^2 / (n - p).
 """
 from __future__ import annotations
 
@@ -29,19 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.device._pytree import replace
-from jaxdem.device.contact.force_model import ForceModel
-from jaxdem.device.domain import Domain
-from jaxdem.device.engine import make_engine
-from jaxdem.device.forces import make_params
-from jaxdem.device.materials import Material, rayleigh_time
-from jaxdem.device.state import make_spheres
-from jaxdem.device.step import rollout
+from calibration.observables import ObservableError
+from jaxdem.device.materials import Material
 
 FITTABLE = tuple(f.name for f in dataclasses.fields(Material))
 
 
-class FitError(ValueError):
+class FitError(ObservableError):
     """Bad fit input: names the key, the value and what is allowed."""
 
 
@@ -75,57 +64,6 @@ class Parameter:
         return self.lo + jnp.exp(u)
 
 
-def pair_impact(material: Material, speeds, model="jkr", radius=1.82e-6, gap=2e-8, steps=3000, chunk=100,
-                dt=None):
-    """``observe(values) -> e (K,)``: the restitution of a head-on impact of two equal spheres at each
-    impact speed in ``speeds`` [m/s], for the Material ``material`` with the fields in ``values`` (a
-    dict name -> scalar, traced) replaced. radius [m]; gap: initial surface gap [m]; steps: run
-    length (multiple of ``chunk``; long enough for the slowest pair to close its gap and separate);
-    dt: time step (default 0.2 of the Rayleigh time). The K impacts run as one vmapped batch."""
-    speeds = np.asarray(speeds, float)
-    if speeds.ndim != 1 or speeds.size == 0 or np.any(~np.isfinite(speeds)) or np.any(speeds <= 0):
-        raise FitError(f"impact speeds {speeds.tolist()} are not allowed: give positive, finite speeds [m/s]")
-    if steps % chunk or steps < 4 * chunk:
-        raise FitError(f"steps = {steps} is not allowed: a multiple of chunk = {chunk}, at least 4 chunks")
-    dt = dt or 0.2 * rayleigh_time(radius, material.density, material.youngs_modulus, material.poisson_ratio)
-    box = 40 * radius
-    # long enough in x that a rebounding pair (separating at most at the impact speed) cannot meet again
-    # through the periodic boundary within the run, which would read as a capture
-    lx = max(box, 8 * radius + 1.5 * float(np.max(speeds)) * steps * dt)
-    domain = Domain(lx=lx, ly=box, z_bottom=0.0, z_top=box, periodic_z=True)
-    engine = make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius)
-    params = make_params(material, dt=dt, gravity=(0.0, 0.0, 0.0))
-    c = 0.5 * box
-    pos = np.array([[0.5 * lx - radius - gap / 2, c, c], [0.5 * lx + radius + gap / 2, c, c]])
-    states = []
-    for v in speeds:
-        ps = make_spheres(pos, radius, material.density, velocity=np.array([[v / 2, 0, 0], [-v / 2, 0, 0]]))
-        states.append(engine.initial_state(ps, params, pair_capacity=8, cell_capacity=8))
-    batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
-    n_chunks = steps // chunk
-    tail = max(1, n_chunks // 4)
-    def one(state, prm, v):
-        state = rollout(engine.step, state, prm, n_chunks - tail, chunk)
-
-        def body(s, _):
-            s = rollout(engine.step, s, prm, 1, chunk)  # one chunk, under jax.checkpoint as every rollout chunk
-            vel = s.particles.velocity
-            return s, vel[1, 0] - vel[0, 0]
-        _, rel = jax.lax.scan(body, state, None, length=tail)
-        return jnp.mean(rel) / v
-
-    vs = jnp.asarray(speeds)
-
-    def observe(values):
-        prm = params
-        if values:
-            prm = replace(params, material=replace(params.material, **{
-                k: jnp.reshape(jnp.asarray(x, jnp.float64), (1,)) for k, x in values.items()}))
-        return jax.vmap(one, in_axes=(0, None, 0))(batch, prm, vs)
-
-    return observe
-
-
 @dataclasses.dataclass
 class FitResult:
     parameters: list
@@ -145,14 +83,18 @@ class FitResult:
 
 
 def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, step_tolerance=1e-10,
-        progress=None):
+        progress=None, se_step=1e-2):
     """Fit ``parameters`` (a list of Parameter) so that ``observe(values)`` matches ``target``.
 
-    Two compiled programs: the residuals (forward) and the loss with its gradient (forward and
-    reverse through the rollout). optax's L-BFGS proposes each step in the unbounded variables; a step
+    Two compiled programs: the residuals and the loss with its gradient (reverse mode through the
+    rollout, or forward mode with one tangent per parameter where ``observe.differentiation`` is
+    "forward"). Residuals are divided by ``observe.scale`` (default 1). optax's L-BFGS proposes each step in the unbounded variables; a step
     that does not lower the loss is halved (up to 30 times); where the L-BFGS direction does not
     descend at all its memory is reset and the step taken along the negative gradient. Returns a FitResult;
-    ``progress(iteration, loss, values)`` is called after every iteration."""
+    ``progress(iteration, loss, values)`` is called after every iteration. The standard errors take
+    J = dr/dx by central differences of +-``se_step`` in u (about +-1 % of a log-mapped parameter): a
+    secant wide enough to span the time-step stairs of an impact (``calibration.observables``), whose
+    slope inside a stair is not the observable's."""
     import optax
     target = jnp.asarray(target, jnp.float64)
     if not bool(jnp.all(jnp.isfinite(target))):
@@ -164,11 +106,21 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
     def values_of(u):
         return {p.name: p.from_unbounded(u[k]) for k, p in enumerate(parameters)}
 
+    scale = float(getattr(observe, "scale", 1.0))
+
     def residual_of(u):
-        return observe(values_of(u)) - target
+        return (observe(values_of(u)) - target) / scale
 
     residual = jax.jit(residual_of)
-    value_and_grad = jax.jit(jax.value_and_grad(lambda u: jnp.mean(residual_of(u) ** 2)))
+    if getattr(observe, "differentiation", "reverse") == "forward":
+        def loss_and_grad(u):
+            r, J = jax.jvp(residual_of, (u,), (jnp.ones_like(u),)) if u.shape[0] == 1 else (
+                residual_of(u), jax.jacfwd(residual_of)(u))
+            J = J.reshape(r.shape[0], -1)
+            return jnp.mean(r ** 2), 2.0 * (J.T @ r) / r.shape[0]
+        value_and_grad = jax.jit(loss_and_grad)
+    else:
+        value_and_grad = jax.jit(jax.value_and_grad(lambda u: jnp.mean(residual_of(u) ** 2)))
     u = jnp.asarray([float(p.to_unbounded(p.initial)) for p in parameters])
     opt = optax.lbfgs(learning_rate=1.0, linesearch=None)
     state = opt.init(u)
@@ -192,11 +144,12 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
             break
     x = np.asarray([float(v) for v in values_of(u).values()])
     r = np.asarray(residual(u))
-    # Gauss-Newton: J = dr/dx by central differences of the compiled residuals in u (no third program)
+    # Gauss-Newton: J = dr/dx by central differences of the compiled residuals in u (no third program), over
+    # +-se_step: the pathwise derivative inside a time-step stair is not the slope of the observable
     dxdu = np.asarray([float(jax.grad(p.from_unbounded)(u[k])) for k, p in enumerate(parameters)])
     cols = []
     for k in range(len(parameters)):
-        h = 1e-4
+        h = se_step
         e = np.zeros(len(parameters))
         e[k] = h
         cols.append((np.asarray(residual(u + e)) - np.asarray(residual(u - e))) / (2 * h) / dxdu[k])
@@ -210,7 +163,7 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
     return FitResult(parameters=names, fitted={k: float(v) for k, v in zip(names, x)},
                      standard_error={k: float(e) for k, e in zip(names, se)}, loss_initial=history[0],
                      loss_final=history[-1], iterations=iterations, loss_history=history,
-                     observed=r + np.asarray(target), target=np.asarray(target))
+                     observed=r * scale + np.asarray(target), target=np.asarray(target))
 
 
 def _descend(residual, u, direction, loss, halvings=30):

@@ -96,7 +96,7 @@ def test_a_fast_rebound_is_not_read_as_a_capture_after_crossing_the_periodic_box
     """Hertz pairs rebound with the material's restitution at any speed; at 3 m/s and e = 0.9 the two
     spheres part by ~0.4 mm in the run, far more than the 40-radius box across: the run's box is made
     long enough that they do not meet again through the periodic boundary (which read as e = 0)."""
-    from calibration.fit import pair_impact
+    from calibration.observables import pair_impact
     from jaxdem.device.materials import Material
     e = np.asarray(pair_impact(Material(restitution=0.9), [0.5, 3.0], model="hertz", steps=3000)({}))
     assert e == pytest.approx([0.9, 0.9], rel=0.03)
@@ -107,7 +107,8 @@ def test_fit_recovers_surface_energy_and_restitution_together():
     """Two parameters at once (issue 15): JKR impacts at 0.3, 1 and 3 m/s, where the slow impact carries
     the surface energy (near capture) and the fast one the restitution; the same model at (0.0004, 0.3)
     fitted back from (0.001, 0.5) within 1 % each."""
-    from calibration.fit import fit, pair_impact
+    from calibration.fit import fit
+    from calibration.observables import pair_impact
     observe = pair_impact(Material(), [0.3, 1.0, 3.0], model="jkr", radius=1.8228e-6, steps=3000)
     target = observe({"surface_energy": 0.0004, "restitution": 0.3})
     res = fit(observe, target, [Parameter("surface_energy", 0.001, 0.0, math.inf),

@@ -1,0 +1,185 @@
+"""Calibration observables (calibration/observables.py): physics of each against closed forms, their
+derivatives against central finite differences, their errors, and the fit through the new ones."""
+import json
+import math
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdem  # noqa: F401  (float64)
+from calibration.fit import Parameter, fit
+from calibration.observables import ObservableError, pair_impact, pressed_pair
+from jaxdem.device.contact.damping.tsuji import damping_coefficient, normal_stiffness
+from jaxdem.device.contact.normal.jkr import normal_force_jkr
+from jaxdem.device.contact.nonbonded.vdw import force_vdw
+from jaxdem.device.materials import Material, effective_youngs_modulus, rayleigh_time, sphere_mass
+
+R = 1.82e-6
+
+
+def _closed_form(m, overlaps, rate, model):
+    """Elastic-adhesive force (minus vdW) and damping force eta_n(delta) * rate of a sphere pair [N]."""
+    E = effective_youngs_modulus(m.youngs_modulus, m.poisson_ratio, m.youngs_modulus, m.poisson_ratio)
+    d = jnp.asarray(overlaps)
+    f = normal_force_jkr(d, R / 2, E, m.surface_energy)
+    if model == "jkr+vdw":
+        f = f - force_vdw(d, R / 2, m.surface_energy, m.d_min, m.d_max)
+    m_eff = 0.5 * float(sphere_mass(R, m.density))
+    eta = damping_coefficient(m.restitution, normal_stiffness(jnp.sqrt(R / 2 * jnp.maximum(d, 0.0)), E), m_eff)
+    return np.array(f), np.array(jnp.where(d > 0, eta * rate, 0.0))
+
+
+@pytest.mark.parametrize("model", ["jkr", "jkr+vdw"])
+def test_pressed_pair_is_the_contact_law_plus_its_damping(model):
+    """Loading and unloading at the same overlap differ only by the damping force, of opposite sign:
+    their mean is the elastic-adhesive law in closed form, their half difference eta_n(delta) * rate."""
+    m = Material(surface_energy=0.0004)
+    ov = np.array([-5e-9, 2e-9, 5e-9, 1e-8, 1.5e-8])
+    for rate in (0.01, 0.1):
+        obs = pressed_pair(m, ov, model=model, radius=R, rate=rate)
+        f = np.asarray(jax.jit(obs)({}))
+        k = len(ov)
+        read = obs.path_overlaps[:k]
+        assert np.allclose(obs.path_overlaps[k:], read, rtol=0, atol=1e-20)
+        elastic, damping = _closed_form(m, read, rate, model)
+        damping[read == read.max()] = 0.0  # the turning point: at rest
+        mean, half = 0.5 * (f[:k] + f[k:]), 0.5 * (f[:k] - f[k:])
+        assert np.allclose(mean, elastic, rtol=1e-9, atol=1e-9 * np.max(np.abs(elastic)))
+        assert np.allclose(half, damping, rtol=1e-9, atol=1e-12 * np.max(np.abs(elastic)))
+        assert np.all(half[(read > 0) & (read < read.max())] > 0)  # loading pushes harder than unloading
+    # the gap reading: no contact force; with vdW only the van der Waals attraction
+    assert (f[0] == 0.0) if model == "jkr" else (f[0] < 0 and f[k] == pytest.approx(f[0], rel=1e-12))
+
+
+def test_pressed_pair_gradients_match_central_differences():
+    m = Material(surface_energy=0.0004)
+    obs = pressed_pair(m, [2e-9, 1e-8], model="jkr+vdw", radius=R, rate=0.05)
+    x0 = {"surface_energy": 0.0004, "youngs_modulus": 5e6, "restitution": 0.3}
+    J = jax.jit(jax.jacrev(lambda x: obs(x) / obs.scale))(x0)
+    f = jax.jit(lambda x: obs(x) / obs.scale)
+    for k, v in x0.items():
+        h = 1e-4 * v
+        fd = (np.asarray(f({**x0, k: v + h})) - np.asarray(f({**x0, k: v - h}))) / (2 * h)
+        assert np.allclose(np.asarray(J[k]), fd, rtol=1e-5, atol=1e-6 * np.max(np.abs(fd))), k
+
+
+def test_pressed_pair_fit_recovers_surface_energy_and_modulus():
+    m = Material()
+    obs = pressed_pair(m, [2e-9, 5e-9, 1e-8, 2e-8], model="jkr", radius=R)
+    target = np.asarray(jax.jit(obs)({"surface_energy": 0.0004, "youngs_modulus": 5e6}))
+    res = fit(obs, target, [Parameter("surface_energy", 0.002), Parameter("youngs_modulus", 1e7)])
+    assert res.fitted["surface_energy"] == pytest.approx(0.0004, rel=1e-3)
+    assert res.fitted["youngs_modulus"] == pytest.approx(5e6, rel=1e-3)
+
+
+def test_phases_average_impacts_over_the_gap_across_one_step():
+    """phases = M runs each speed M times with the gap shifted across one step: the mean of those runs,
+    each the phases = 1 impact at its gap; and the time-step stair shrinks."""
+    m = Material(surface_energy=0.0004)
+    o2 = pair_impact(m, [1.0], model="jkr", radius=R, steps=1600, phases=2)
+    one = pair_impact(m, [1.0], model="jkr", radius=R, steps=1600)
+    dt = 0.2 * rayleigh_time(R, m.density, m.youngs_modulus, m.poisson_ratio)
+    shifted = pair_impact(m, [1.0], model="jkr", radius=R, steps=1600, gap=2e-8 + 0.5 * 1.0 * dt)
+    e2, e1, es = (float(o({})[0]) for o in (o2, one, shifted))
+    assert e2 == pytest.approx(0.5 * (e1 + es), rel=1e-12)
+    assert e1 != es  # the phase matters at this step
+
+
+@pytest.mark.slow
+def test_phase_averaging_shrinks_the_time_step_stair():
+    """At 0.2 Rayleigh times and 3 m/s JKR restitution jumps by ~0.012 between e_mat 0.302 and 0.303
+    (JKR's -(8/9) F_c switching at delta = 0 one step earlier); averaged over 8 phases no rise on that
+    grid exceeds a fifth of it (measured: 0.0117 -> 0.0019 on a grid of 0.0005)."""
+    m = Material(surface_energy=0.0004)
+    grid = np.arange(0.2975, 0.3075, 0.0005)
+    rises = []
+    for M in (1, 8):
+        obs = pair_impact(m, [3.0], model="jkr", radius=R, steps=3000, phases=M)
+        f = jax.jit(lambda e: obs({"restitution": e})[0])
+        rises.append(np.max(np.diff([float(f(e)) for e in grid])))
+    assert rises[0] > 0.008
+    assert rises[1] < rises[0] / 5
+
+
+def test_cube_impacts_face_edge_corner_alike_tilted_not():
+    """The contact law sees the overlap and R* of the volume-equivalent sphere (paper §2.2): a mirror-symmetric
+    head-on impact of two cubes gives the same restitution face to face, edge to edge and corner to corner;
+    faces turned 20 degrees make an oblique contact (friction, rotation) and another restitution."""
+    m = Material(surface_energy=0.0004)
+    obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("face", "edge", "corner", "tilted"),
+                      steps=1600)
+    e = np.asarray(jax.jit(obs)({}))
+    assert obs.labels == ["face 1 m/s", "edge 1 m/s", "corner 1 m/s", "tilted 1 m/s"]
+    assert 0.1 < e[0] < 0.35
+    assert e[1] == pytest.approx(e[0], abs=2e-4) and e[2] == pytest.approx(e[0], abs=2e-4)
+    assert abs(e[3] - e[0]) > 0.005
+
+
+@pytest.mark.slow
+def test_cube_impact_forward_derivatives_match_central_differences():
+    m = Material(surface_energy=0.0004)
+    obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("tilted",), steps=1600)
+    assert obs.differentiation == "forward"
+    f = jax.jit(lambda g, e: obs({"surface_energy": g, "restitution": e}))
+    J = jax.jit(jax.jacfwd(lambda x: obs({"surface_energy": x[0], "restitution": x[1]})))(jnp.array([0.0004, 0.3]))
+    for k, (x, h) in enumerate(((0.0004, 4e-8), (0.3, 1e-5))):
+        args = [0.0004, 0.3]
+        hi, lo = list(args), list(args)
+        hi[k] += h
+        lo[k] -= h
+        fd = (np.asarray(f(*hi)) - np.asarray(f(*lo))) / (2 * h)
+        assert np.asarray(J)[0, k] == pytest.approx(fd[0], rel=2e-3)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"shape": "cylinder"}, r"shape 'cylinder' is not allowed: one of sphere, cube"),
+    ({"shape": "cube", "orientations": ("sideways",)}, r"orientation 'sideways' is not allowed: one of face"),
+    ({"phases": 0}, r"phases = 0 is not allowed: a whole number >= 1"),
+    ({"speeds": [0.5, -1.0]}, r"impact speeds \[0.5, -1.0\] are not allowed"),
+    ({"steps": 250}, r"steps = 250 is not allowed: a multiple of chunk = 100"),
+])
+def test_impact_errors_name_the_argument_and_what_is_allowed(kwargs, message):
+    args = {"speeds": [1.0], **kwargs}
+    with pytest.raises(ObservableError, match=message):
+        pair_impact(Material(), args.pop("speeds"), **args)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"overlaps": [1e-8, float("nan")]}, r"overlaps \[1e-08, nan\] are not allowed: give finite overlaps"),
+    ({"overlaps": [-5e-8, 1e-8]}, r"each must exceed -start_gap"),
+    ({"overlaps": [-1e-9]}, r"the largest must be > 0"),
+    ({"overlaps": [1e-8], "rate": 0.0}, r"rate = 0.0 is not allowed: a positive speed"),
+])
+def test_pressed_pair_errors_name_the_argument_and_what_is_allowed(kwargs, message):
+    with pytest.raises(ObservableError, match=message):
+        pressed_pair(Material(), kwargs.pop("overlaps"), **kwargs)
+
+
+def test_cli_fits_a_pressed_pair_to_a_reference_model(capsys, tmp_path):
+    """--target-model: JKR only fitted to the force-displacement of JKR + vdW at 0.0004 J/m^2; the JSON keys."""
+    from calibration.cli import main
+    rc = main(["fit", "--observable", "pressed_pair", "--vary", "surface_energy=0.0008", "--target-model",
+               "force_model.model=jkr+vdw", "material.surface_energy=0.0004", "--overlaps", "1e-9", "5e-9", "1e-8",
+               "--json", "--out", str(tmp_path)])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"parameters", "fitted", "standard_error", "loss_initial", "loss_final", "iterations"}
+    assert out["observable"] == "pressed_pair" and len(out["overlaps_m"]) == 6
+    g = out["fitted"]["surface_energy"]
+    assert 0.0004 < g < 0.002 and math.isfinite(out["standard_error"]["surface_energy"])
+    assert out["loss_final"] < out["loss_initial"]
+    assert (tmp_path / "fit.png").exists()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--target-model", "force_model.model=magic"], r"--target-model 'force_model.model=magic' is not allowed"),
+    (["--target-model", "run.dt=1"], r"--target-model 'run.dt' is not allowed: only \[material\] keys"),
+    (["--target-from", "restitution=0.3", "--target-model", "force_model.model=jkr"], r"give the target as one of"),
+])
+def test_cli_target_errors(capsys, argv, message):
+    from calibration.cli import main
+    assert main(["fit", "--vary", "restitution", *argv]) == 2
+    assert re.search(message, capsys.readouterr().err)
