@@ -29,9 +29,12 @@ from jaxdem.device.shapes.superquadric import volume_equivalent_radius
 
 
 
-def dynamic_equivalent(gamma, speeds, steps=3000, material=None, radius=None, scan=False, dt_fraction=0.2):
+def dynamic_equivalent(gamma, speeds, steps=3000, material=None, radius=None, scan=False, dt_fraction=0.2,
+                       shape="sphere", orientations=("face",), phases=1):
     """{target, fitted, standard_error, static_equivalent, ...} for JKR + vdW at ``gamma`` [J/m^2];
-    dt_fraction: the impacts' time step as a fraction of the Rayleigh time (steps must grow as it falls)."""
+    dt_fraction: the impacts' time step as a fraction of the Rayleigh time (steps must grow as it falls);
+    shape "cube": the paper's cubes at ``orientations`` (``calibration.observables.ORIENTATIONS``);
+    phases: each impact averaged over that many gaps across one step."""
     material = material or Material()
     radius = radius or float(volume_equivalent_radius(*PAPER_CUBE))
     mat = material_with(material, surface_energy=gamma)
@@ -40,15 +43,18 @@ def dynamic_equivalent(gamma, speeds, steps=3000, material=None, radius=None, sc
                          "Rayleigh time")
     dt = dt_fraction * rayleigh_time(radius, mat.density, mat.youngs_modulus, mat.poisson_ratio)
     chunk = 100 * max(1, round(0.2 / dt_fraction))
-    target = np.asarray(pair_impact(mat, speeds, model="jkr+vdw", radius=radius, steps=steps, chunk=chunk, dt=dt)({}))
+    kw = dict(radius=radius, steps=steps, chunk=chunk, dt=dt, shape=shape, orientations=tuple(orientations),
+              phases=phases)
+    target = np.asarray(pair_impact(mat, speeds, model="jkr+vdw", **kw)({}))
     if not np.any(target > 0.01):
         raise ValueError(f"JKR + vdW at gamma = {gamma} captures every pair at the speeds {list(speeds)}: "
                          "restitution 0 there says nothing about gamma; give speeds where it rebounds")
-    observe = pair_impact(mat, speeds, model="jkr", radius=radius, steps=steps, chunk=chunk, dt=dt)
+    observe = pair_impact(mat, speeds, model="jkr", **kw)
     static = float(equivalent_surface_energy(gamma, mat, radius))
     res = fit(observe, target, [Parameter("surface_energy", static, 0.0, 0.1)], max_iterations=40)
     out = {"gamma": gamma, "radius_m": radius, "speeds_m_s": list(speeds), "steps": steps, "dt_s": dt,
-           "dt_fraction_of_rayleigh_time": dt_fraction,
+           "dt_fraction_of_rayleigh_time": dt_fraction, "shape": shape, "labels": observe.labels,
+           "phases": phases,
            "target_restitution": target.tolist(), "static_equivalent": static, **res.as_json()}
     if scan:
         out["scan"] = {g: np.asarray(observe({"surface_energy": g})).tolist()
@@ -63,10 +69,15 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--dt-fraction", type=float, default=0.2,
                     help="time step as a fraction of the Rayleigh time (smaller: give proportionally more --steps)")
+    ap.add_argument("--shape", default="sphere", choices=("sphere", "cube"),
+                    help="sphere pairs of the cube's volume-equivalent radius, or the paper's cubes")
+    ap.add_argument("--orientations", nargs="+", default=["face"], help="cube orientations (face edge corner tilted)")
+    ap.add_argument("--phases", type=int, default=1, help="runs per impact with the gap shifted across a step")
     ap.add_argument("--scan", action="store_true")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    out = dynamic_equivalent(args.gamma, args.speeds, args.steps, scan=args.scan, dt_fraction=args.dt_fraction)
+    out = dynamic_equivalent(args.gamma, args.speeds, args.steps, scan=args.scan, dt_fraction=args.dt_fraction,
+                             shape=args.shape, orientations=args.orientations, phases=args.phases)
     if args.json:
         print(json.dumps(out, indent=1))
     else:

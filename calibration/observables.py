@@ -276,3 +276,99 @@ def pressed_pair(material: Material, overlaps, model="jkr", radius=1.82e-6, shap
     observe.scale = max(4 / 3 * E_eff * math.sqrt(0.5 * r_eq) * deepest ** 1.5,
                         3 * math.pi * material.surface_energy * 0.5 * r_eq)
     return observe
+
+
+def _loose_cluster(count, radius, width, z_low, z_high, rng, tries=200000):
+    """``count`` non-overlapping sphere centres by random sequential addition in the periodic square of side
+    ``width`` and z in [z_low, z_high] [m] (gaps of at least 2 % of the radius)."""
+    pos = []
+    for _ in range(tries):
+        x = rng.uniform([0.0, 0.0, z_low], [width, width, z_high])
+        ok = True
+        for y in pos:
+            d = x - y
+            d[:2] -= width * np.round(d[:2] / width)
+            if d @ d < (2.04 * radius) ** 2:
+                ok = False
+                break
+        if ok:
+            pos.append(x)
+            if len(pos) == count:
+                return np.asarray(pos)
+    raise ObservableError(f"count = {count} spheres do not fit loosely in a {width:g} m square column "
+                          f"{z_high - z_low:g} m tall: give fewer or a wider column")
+
+
+def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6, seed=0, width=None, height=None,
+                       travel=None, steps=4000, chunk=100, readings=4, dt=None):
+    """``observe(values) -> F``: the force [N] a loose cluster of ``count`` spheres puts on a top plate
+    that moves down at constant speed and compacts it onto the (adhesive) bottom plate, averaged over
+    ``readings`` equal windows of the plate's travel (entries in travel order, ``observe.labels``).
+
+    The cluster: random sequential addition (``seed``) in a periodic square column of side ``width``
+    (default 6 radii) from z = radius to ``height`` (default: a solid fraction of 0.15); no gravity; at
+    rest. The top plate (contact only, no adhesion, as every top plate here) starts at ``height`` + a
+    radius and moves down by ``travel`` [m] (default: to the height of a solid fraction of 0.45) in
+    ``steps`` steps of ``dt`` (default 0.2 Rayleigh times). The plate force is read at the end of each
+    chunk of ``chunk`` steps. A granular rearrangement is chaotic: the pathwise derivative of a long run
+    follows one trajectory's rearrangements (docs/results.md measures its scatter over seeds against the
+    run length)."""
+    from jaxdem.device.forces import compute_forces
+    from jaxdem.device.step import make_step
+    _check_run(steps, chunk)
+    if int(count) != count or count < 2:
+        raise ObservableError(f"count = {count} is not allowed: a whole number >= 2")
+    n_chunks = steps // chunk
+    if int(readings) != readings or readings < 1 or n_chunks % readings:
+        raise ObservableError(f"readings = {readings} is not allowed: a whole number >= 1 that divides the "
+                              f"{n_chunks} chunks")
+    width = width or 6.0 * radius
+    volume = count * 4.0 / 3.0 * math.pi * radius ** 3
+    height = height or volume / (0.15 * width ** 2)
+    z0 = height + radius
+    travel = travel or z0 - volume / (0.45 * width ** 2)
+    if not 0 < travel < z0 - 2 * radius:
+        raise ObservableError(f"travel = {travel:g} m is not allowed: between 0 and the column's {z0 - 2 * radius:g} m")
+    pos = _loose_cluster(int(count), radius, width, radius * 1.02, height, np.random.default_rng(seed))
+    dt = dt or 0.2 * rayleigh_time(radius, material.density, material.youngs_modulus, material.poisson_ratio)
+    speed = travel / (steps * dt)
+    static = Domain(lx=width, ly=width, z_bottom=0.0, z_top=z0)
+    engine = make_engine(static, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius)
+    params = make_params(material, dt=dt, gravity=(0.0, 0.0, 0.0))
+    # room for every pair and every particle in one cell: a compacting cluster can never overflow its lists
+    state0 = engine.initial_state(make_spheres(pos, radius, material.density), params,
+                                  pair_capacity=int(count) * (int(count) - 1) // 2, cell_capacity=int(count))
+
+    def plate_at(sim, prm):  # the domain with the top plate where it is after sim.step steps
+        return Domain(lx=width, ly=width, z_bottom=0.0, z_top=z0 - speed * dt * sim.step)
+
+    def step(sim, prm):
+        return make_step(plate_at(sim, prm), engine.model, engine.geometry, engine.neighbor_fns,
+                         engine.max_overlap_fraction, reach=engine.reach)(sim, prm)
+
+    def plate_force(sim, prm):  # force of the particles on the top plate, + up [N]
+        nb = sim.neighbors
+        fr = compute_forces(plate_at(sim, prm), engine.model, engine.geometry, sim.particles, nb.i, nb.j,
+                            sim.tangential, sim.wall_tangential, prm, jnp.zeros_like(prm.dt), reach=engine.reach)
+        return -fr.wall_force[1]
+
+    chunk_run = jax.checkpoint(lambda s, prm: jax.lax.scan(lambda c, _: (step(c, prm), None), s, None,
+                                                           length=chunk)[0])
+
+    def observe(values):
+        prm = _with_values(params, values)
+        sim = engine.refresh_forces(state0, prm)
+
+        def body(s, _):
+            s = chunk_run(s, prm)
+            return s, plate_force(s, prm)
+        end, f = jax.lax.scan(body, sim, None, length=n_chunks)
+        f = jnp.mean(jnp.reshape(f, (readings, -1)), axis=1)
+        return jnp.where(end.status == 0, f, jnp.nan)  # a run that stopped (overlap beyond the limit) reads NaN
+
+    observe.differentiation = "reverse"
+    observe.labels = [f"plate travel {(k + 0.5) / readings * travel:.3g} m" for k in range(readings)]
+    observe.abscissa = (np.arange(readings) + 0.5) / readings * travel
+    observe.scale = 3 * math.pi * max(material.surface_energy, 1e-6) * 0.5 * radius  # the JKR pull-off force
+    observe.plate_speed = speed
+    return observe

@@ -47,6 +47,7 @@ class ForceResult:
     newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
     near_pairs: jnp.ndarray  # () pairs in the superquadric force buffer (bounding spheres in range, not retired)
     near_overflow: jnp.ndarray  # () bool, more of them than near_capacity
+    wall_force: jnp.ndarray  # (2,) z force of the bottom and the top plate on the particles [N] (0 without plates)
 
 
 def _pair_properties(a: Material, b: Material, r_i, r_j, m_i, m_j):
@@ -132,6 +133,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
 
     # plates: bottom (attracts) and top (contact only)
     n_wall = jnp.asarray(0)
+    plate_force = jnp.zeros(2)
     if not domain.periodic_z:
         wprops = _pair_properties(_material_of(params.material, p.material_id), params.wall, p.radius, jnp.inf,
                                   p.mass, jnp.inf)
@@ -141,6 +143,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
             v_rel = -_velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
             wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=attract)
             fw = jnp.where(p.active[:, None], wf.force_i, 0.0)
+            plate_force = plate_force.at[w].set(jnp.sum(fw[:, 2]))
             force = force + fw
             torque = torque + jnp.cross(wg.arm_i, fw)
             hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
@@ -156,7 +159,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
                        wall_tangential=wall_tangential, contacts=jnp.sum(count_pair), wall_contacts=n_wall,
                        max_overlap_ratio=max_ratio, max_overlap_particle=culprit, pair_state=pp.state,
                        newton_iterations=pp.iterations, newton_failures=pp.failures, newton_pairs=pp.solved,
-                       near_pairs=pp.near, near_overflow=pp.overflow)
+                       near_pairs=pp.near, near_overflow=pp.overflow, wall_force=plate_force)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:
