@@ -278,23 +278,18 @@ def pressed_pair(material: Material, overlaps, model="jkr", radius=1.82e-6, shap
     return observe
 
 
-def _loose_cluster(count, radius, width, z_low, z_high, rng, tries=200000):
+def _loose_cluster(count, radius, width, z_low, z_high, rng, tries_per_sphere=2000):
     """``count`` non-overlapping sphere centres by random sequential addition in the periodic square of side
     ``width`` and z in [z_low, z_high] [m] (gaps of at least 2 % of the radius)."""
-    pos = []
-    for _ in range(tries):
+    pos = np.empty((0, 3))
+    for _ in range(tries_per_sphere * count):
         x = rng.uniform([0.0, 0.0, z_low], [width, width, z_high])
-        ok = True
-        for y in pos:
-            d = x - y
-            d[:2] -= width * np.round(d[:2] / width)
-            if d @ d < (2.04 * radius) ** 2:
-                ok = False
-                break
-        if ok:
-            pos.append(x)
+        d = x - pos
+        d[:, :2] -= width * np.round(d[:, :2] / width)
+        if not np.any(np.einsum("ij,ij->i", d, d) < (2.04 * radius) ** 2):
+            pos = np.vstack([pos, x])
             if len(pos) == count:
-                return np.asarray(pos)
+                return pos
     raise ObservableError(f"count = {count} spheres do not fit loosely in a {width:g} m square column "
                           f"{z_high - z_low:g} m tall: give fewer or a wider column")
 

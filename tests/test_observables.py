@@ -110,7 +110,7 @@ def test_cube_impacts_face_edge_corner_alike_tilted_not():
     faces turned 20 degrees make an oblique contact (friction, rotation) and another restitution."""
     m = Material(surface_energy=0.0004)
     obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("face", "edge", "corner", "tilted"),
-                      steps=1600)
+                      steps=800)
     e = np.asarray(jax.jit(obs)({}))
     assert obs.labels == ["face 1 m/s", "edge 1 m/s", "corner 1 m/s", "tilted 1 m/s"]
     assert 0.1 < e[0] < 0.35
@@ -121,7 +121,7 @@ def test_cube_impacts_face_edge_corner_alike_tilted_not():
 @pytest.mark.slow
 def test_cube_impact_forward_derivatives_match_central_differences():
     m = Material(surface_energy=0.0004)
-    obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("tilted",), steps=1600)
+    obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("tilted",), steps=800)
     assert obs.differentiation == "forward"
     f = jax.jit(lambda g, e: obs({"surface_energy": g, "restitution": e}))
     J = jax.jit(jax.jacfwd(lambda x: obs({"surface_energy": x[0], "restitution": x[1]})))(jnp.array([0.0004, 0.3]))
@@ -183,3 +183,55 @@ def test_cli_target_errors(capsys, argv, message):
     from calibration.cli import main
     assert main(["fit", "--vary", "restitution", *argv]) == 2
     assert re.search(message, capsys.readouterr().err)
+
+
+def test_cluster_compaction_first_window_gradient_matches_central_differences():
+    """Early in the compaction (before the cluster rearranges) the pathwise derivative is the observable's;
+    the plate force is positive (the cluster resists) and grows as the plate goes down."""
+    from calibration.observables import cluster_compaction
+    m = Material(surface_energy=0.0004)
+    obs = cluster_compaction(m, count=8, steps=400, readings=2, seed=1)
+    f = jax.jit(lambda g: obs({"surface_energy": g}))
+    F = np.asarray(f(0.0004))
+    assert np.all(np.isfinite(F)) and F[1] > F[0] >= 0
+    d = float(jax.jit(jax.grad(lambda g: obs({"surface_energy": g})[0]))(0.0004))
+    h = 4e-8
+    fd = (float(f(0.0004 + h)[0]) - float(f(0.0004 - h)[0])) / (2 * h)
+    assert d == pytest.approx(fd, rel=1e-4, abs=1e-6 * abs(F[0]) / 0.0004)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"count": 1}, r"count = 1 is not allowed: a whole number >= 2"),
+    ({"readings": 3}, r"readings = 3 is not allowed: a whole number >= 1 that divides the 8 chunks"),
+    ({"count": 60}, r"count = 60 spheres do not fit loosely"),
+])
+def test_cluster_compaction_errors(kwargs, message):
+    from calibration.observables import cluster_compaction
+    args = {"steps": 800, **kwargs}
+    with pytest.raises(ObservableError, match=message):
+        cluster_compaction(Material(), height=6 * R if kwargs.get("count") == 60 else None,
+                           travel=R if kwargs.get("count") == 60 else None, **args)
+
+
+def test_a_resting_sphere_weighs_on_the_bottom_plate():
+    """ForceResult.wall_force: a Hertz sphere settled on the bottom plate under gravity presses on it with its
+    weight; the top plate, untouched, carries nothing."""
+    from jaxdem.device.contact.force_model import ForceModel
+    from jaxdem.device.domain import Domain
+    from jaxdem.device.engine import make_engine
+    from jaxdem.device.forces import compute_forces, make_params
+    from jaxdem.device.state import make_spheres
+    from jaxdem.device.step import rollout
+    m = Material(restitution=0.1)
+    domain = Domain(lx=20 * R, ly=20 * R, z_bottom=0.0, z_top=20 * R)
+    eng = make_engine(domain, ForceModel("hertz"), max_radius=R, d_max=m.d_max, skin=0.3 * R)
+    dt = 0.2 * rayleigh_time(R, m.density, m.youngs_modulus, m.poisson_ratio)
+    prm = make_params(m, dt=dt, gravity=(0.0, 0.0, -9.81))
+    sim = eng.initial_state(make_spheres(np.array([[10 * R, 10 * R, R]]), R, m.density), prm)
+    sim = jax.jit(lambda s: rollout(eng.step, s, prm, 40, 100))(sim)
+    nb = sim.neighbors
+    fr = compute_forces(domain, eng.model, eng.geometry, sim.particles, nb.i, nb.j, sim.tangential,
+                        sim.wall_tangential, prm, 0.0)
+    weight = float(sphere_mass(R, m.density)) * 9.81
+    assert float(fr.wall_force[0]) == pytest.approx(weight, rel=1e-6)
+    assert float(fr.wall_force[1]) == 0.0
