@@ -2,6 +2,7 @@
 import json
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -116,3 +117,17 @@ def test_fit_recovers_surface_energy_and_restitution_together():
     assert res.fitted["surface_energy"] == pytest.approx(0.0004, rel=0.01)
     assert res.fitted["restitution"] == pytest.approx(0.3, rel=0.01)
     assert res.loss_final < 1e-6 * res.loss_initial
+
+
+@pytest.mark.slow
+def test_fit_recovers_a_jkr_surface_energy_of_0_004_through_impacts():
+    """Issue 15's synthetic check of the surface energy: JKR at 0.004 J/m^2, impacts in its rebound regime
+    (2.5-3.5 m/s, below it every pair is captured and says nothing), started from 0.008; within 1 %."""
+    from calibration.fit import fit
+    from calibration.observables import pair_impact
+    observe = pair_impact(Material(), [2.5, 3.0, 3.5], model="jkr", radius=1.8228e-6, steps=3000)
+    target = np.asarray(jax.jit(observe)({"surface_energy": 0.004}))
+    assert np.all(target > 0.05)  # rebounds: the speeds see the surface energy
+    res = fit(observe, target, [Parameter("surface_energy", 0.008, 0.0, 0.1)])
+    assert res.fitted["surface_energy"] == pytest.approx(0.004, rel=0.01)
+    assert res.loss_final < 1e-3 * res.loss_initial
