@@ -84,9 +84,7 @@ def _check_run(steps, chunk):
 
 
 def _body(shape, orientation, cube):
-    """(radius for R*, bounding radius, half extent along x [m], quaternion or None, superquadric row or None)."""
-    if shape == "sphere":
-        return None
+    """(quaternion, half extent along x [m]) of a cube at a named orientation (both bodies of a pair alike)."""
     if shape != "cube":
         raise ObservableError(f"shape {shape!r} is not allowed: one of {', '.join(SHAPES)}")
     if orientation not in ORIENTATIONS:
