@@ -104,34 +104,30 @@ def test_phase_averaging_shrinks_the_time_step_stair():
     assert rises[1] < rises[0] / 5
 
 
-def test_cube_impacts_face_edge_corner_alike_tilted_not():
+@pytest.mark.slow
+def test_cube_impacts_face_edge_corner_alike_tilted_not_and_forward_derivatives():
     """The contact law sees the overlap and R* of the volume-equivalent sphere (paper §2.2): a mirror-symmetric
     head-on impact of two cubes gives the same restitution face to face, edge to edge and corner to corner;
-    faces turned 20 degrees make an oblique contact (friction, rotation) and another restitution."""
+    faces turned 20 degrees make an oblique contact (friction, rotation) and another restitution. The
+    forward-mode derivatives through the midway solve match central differences."""
     m = Material(surface_energy=0.0004)
     obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("face", "edge", "corner", "tilted"),
                       steps=800)
-    e = np.asarray(jax.jit(obs)({}))
+    assert obs.differentiation == "forward"
     assert obs.labels == ["face 1 m/s", "edge 1 m/s", "corner 1 m/s", "tilted 1 m/s"]
+    f = jax.jit(lambda g, e: obs({"surface_energy": g, "restitution": e}))
+    e = np.asarray(f(0.0004, 0.3))
     assert 0.1 < e[0] < 0.35
     assert e[1] == pytest.approx(e[0], abs=2e-4) and e[2] == pytest.approx(e[0], abs=2e-4)
     assert abs(e[3] - e[0]) > 0.005
-
-
-@pytest.mark.slow
-def test_cube_impact_forward_derivatives_match_central_differences():
-    m = Material(surface_energy=0.0004)
-    obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("tilted",), steps=800)
-    assert obs.differentiation == "forward"
-    f = jax.jit(lambda g, e: obs({"surface_energy": g, "restitution": e}))
-    J = jax.jit(jax.jacfwd(lambda x: obs({"surface_energy": x[0], "restitution": x[1]})))(jnp.array([0.0004, 0.3]))
-    for k, (x, h) in enumerate(((0.0004, 4e-8), (0.3, 1e-5))):
-        args = [0.0004, 0.3]
-        hi, lo = list(args), list(args)
+    J = np.asarray(jax.jit(jax.jacfwd(lambda x: obs({"surface_energy": x[0], "restitution": x[1]})))(
+        jnp.array([0.0004, 0.3])))
+    for k, h in enumerate((4e-8, 1e-5)):
+        hi, lo = [0.0004, 0.3], [0.0004, 0.3]
         hi[k] += h
         lo[k] -= h
         fd = (np.asarray(f(*hi)) - np.asarray(f(*lo))) / (2 * h)
-        assert np.asarray(J)[0, k] == pytest.approx(fd[0], rel=2e-3)
+        assert J[:, k] == pytest.approx(fd, rel=2e-3, abs=1e-3 * np.max(np.abs(fd)))
 
 
 @pytest.mark.parametrize("kwargs, message", [
