@@ -34,6 +34,8 @@ CLAIMS = [
      "§4.2.4: with no surface energy, JKR only (Hertz) and JKR + vdW (vdW alone) give the same bed"),
     ("4_1_1_at_once_dense_seeds", "lower", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
      "§4.1.1: from a dense start, JKR + vdW packs looser than JKR only (vdW closes the gaps in the fall)"),
+    ("4_1_1_tall_column_seeds", "lower", {"force_model.model": "jkr"}, {"force_model.model": "jkr+vdw"},
+     "§4.1.1 in a column 5 x taller (a 6 ms fall): JKR + vdW packs looser than JKR only"),
     ("4_1_2_at_once_sparse_seeds", "same", {"insertion.v_vf": 0.0, "force_model.model": "jkr"},
      {"insertion.v_vf": 0.0, "force_model.model": "jkr+vdw"},
      "§4.1.2: from a sparse start with no fluctuation the particles land one by one and the bed is dense "
