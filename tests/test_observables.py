@@ -88,6 +88,21 @@ def test_phases_average_impacts_over_the_gap_across_one_step():
     assert e1 != es  # the phase matters at this step
 
 
+def test_sphere_impact_reverse_gradients_match_central_differences():
+    """The pair-impact observable (phase-averaged) differentiated in reverse mode, against central differences
+    of small steps inside one stair (the pathwise derivative is the local one: physics.md)."""
+    m = Material(surface_energy=0.0004)
+    obs = pair_impact(m, [0.7, 2.0], model="jkr+vdw", radius=R, steps=1600, phases=2)
+    assert obs.differentiation == "reverse"
+    x0 = {"surface_energy": 0.0004, "restitution": 0.3, "youngs_modulus": 5e6}
+    J = jax.jit(jax.jacrev(obs))(x0)
+    f = jax.jit(obs)
+    for k, v in x0.items():
+        h = 1e-6 * v
+        fd = (np.asarray(f({**x0, k: v + h})) - np.asarray(f({**x0, k: v - h}))) / (2 * h)
+        assert np.allclose(np.asarray(J[k]), fd, rtol=1e-4, atol=1e-6 * np.max(np.abs(fd)) / v), k
+
+
 @pytest.mark.slow
 def test_phase_averaging_shrinks_the_time_step_stair():
     """At 0.2 Rayleigh times and 3 m/s JKR restitution jumps by ~0.012 between e_mat 0.302 and 0.303
