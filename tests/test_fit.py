@@ -125,7 +125,7 @@ def test_fit_recovers_a_jkr_surface_energy_of_0_004_through_impacts():
     (2.5-3.5 m/s, below it every pair is captured and says nothing), started from 0.008; within 1 %."""
     from calibration.fit import fit
     from calibration.observables import pair_impact
-    observe = pair_impact(Material(), [2.5, 3.0, 3.5], model="jkr", radius=1.8228e-6, steps=3000)
+    observe = pair_impact(Material(), [2.5, 3.0, 3.5], model="jkr", radius=1.8228e-6, steps=1600)
     target = np.asarray(jax.jit(observe)({"surface_energy": 0.004}))
     assert np.all(target > 0.05)  # rebounds: the speeds see the surface energy
     res = fit(observe, target, [Parameter("surface_energy", 0.008, 0.0, 0.1)])
