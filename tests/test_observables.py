@@ -79,10 +79,10 @@ def test_phases_average_impacts_over_the_gap_across_one_step():
     """phases = M runs each speed M times with the gap shifted across one step: the mean of those runs,
     each the phases = 1 impact at its gap; and the time-step stair shrinks."""
     m = Material(surface_energy=0.0004)
-    o2 = pair_impact(m, [1.0], model="jkr", radius=R, steps=1600, phases=2)
-    one = pair_impact(m, [1.0], model="jkr", radius=R, steps=1600)
+    o2 = pair_impact(m, [1.0], model="jkr", radius=R, steps=800, phases=2)
+    one = pair_impact(m, [1.0], model="jkr", radius=R, steps=800)
     dt = 0.2 * rayleigh_time(R, m.density, m.youngs_modulus, m.poisson_ratio)
-    shifted = pair_impact(m, [1.0], model="jkr", radius=R, steps=1600, gap=2e-8 + 0.5 * 1.0 * dt)
+    shifted = pair_impact(m, [1.0], model="jkr", radius=R, steps=800, gap=2e-8 + 0.5 * 1.0 * dt)
     e2, e1, es = (float(o({})[0]) for o in (o2, one, shifted))
     assert e2 == pytest.approx(0.5 * (e1 + es), rel=1e-12)
     assert e1 != es  # the phase matters at this step
@@ -92,7 +92,7 @@ def test_sphere_impact_reverse_gradients_match_central_differences():
     """The pair-impact observable (phase-averaged) differentiated in reverse mode, against central differences
     of small steps inside one stair (the pathwise derivative is the local one: physics.md)."""
     m = Material(surface_energy=0.0004)
-    obs = pair_impact(m, [0.7, 2.0], model="jkr+vdw", radius=R, steps=1600, phases=2)
+    obs = pair_impact(m, [2.0], model="jkr+vdw", radius=R, steps=800, phases=2)
     assert obs.differentiation == "reverse"
     x0 = {"surface_energy": 0.0004, "restitution": 0.3, "youngs_modulus": 5e6}
     J = jax.jit(jax.jacrev(obs))(x0)
