@@ -201,11 +201,10 @@ def _assignments(items, option, material_only=True):
                 raise FitError(f"{option} {item!r} is not allowed: {exc}") from None
             out["force_model.model"] = val.strip()
             continue
+        name = material_key(key, option)  # FitError for a key that is not a material field
         try:
-            out[material_key(key, option)] = float(val)
-        except ValueError as exc:
-            if "not allowed" in str(exc):
-                raise
+            out[name] = float(val)
+        except ValueError:
             raise FitError(f"{option} {item!r} is not allowed: the value must be a number") from None
     return out
 

@@ -113,10 +113,8 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
 
     residual = jax.jit(residual_of)
     if getattr(observe, "differentiation", "reverse") == "forward":
-        def loss_and_grad(u):
-            r, J = jax.jvp(residual_of, (u,), (jnp.ones_like(u),)) if u.shape[0] == 1 else (
-                residual_of(u), jax.jacfwd(residual_of)(u))
-            J = J.reshape(r.shape[0], -1)
+        def loss_and_grad(u):  # one tangent per parameter, the residuals computed once beside them
+            r, J = jax.vmap(lambda t: jax.jvp(residual_of, (u,), (t,)), out_axes=(None, 1))(jnp.eye(u.shape[0]))
             return jnp.mean(r ** 2), 2.0 * (J.T @ r) / r.shape[0]
         value_and_grad = jax.jit(loss_and_grad)
     else:

@@ -39,7 +39,7 @@ from jaxdem.device._pytree import replace
 from jaxdem.device.contact.force_model import ForceModel
 from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
-from jaxdem.device.engine import make_engine
+from jaxdem.device.engine import even_exponent, make_engine
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.quaternion import quaternion_to_matrix
@@ -107,9 +107,7 @@ def _engine_for(shape, model, material, radius, cube, domain, skin):
     if shape == "sphere":
         return make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=skin)
     return make_engine(domain, ForceModel(model), max_radius=float(bounding_radius(*cube)), d_max=material.d_max,
-                       skin=skin, geometry=pair_geometry("superquadric", shape_exponent=int(cube[3]))
-                       if cube[3] == cube[4] and cube[3] == int(cube[3]) and int(cube[3]) % 2 == 0
-                       else pair_geometry("superquadric"))
+                       skin=skin, geometry=pair_geometry("superquadric", shape_exponent=even_exponent(cube[3], cube[4])))
 
 
 def _pair_state(engine, params, shape, material, radius, cube, pos, vel, orientation):

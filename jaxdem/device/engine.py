@@ -211,12 +211,17 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
                   _build=jax.jit(nfns.build, static_argnums=(2, 3)), _forces=forces, member_sharding=sharding)
 
 
+def even_exponent(n1, n2):
+    """n when a superquadric has n1 = n2 = n, an even integer (the fast path of its shape function), else None."""
+    if n1 != n2 or n1 != int(n1) or int(n1) % 2:
+        return None
+    return int(n1)
+
+
 def shape_exponent_of(spec):
     """n when the case's superquadric has n1 = n2 = n, an even integer (the fast path), else None."""
     p = spec["particles"]
-    if p["shape"] != "superquadric" or p["n1"] != p["n2"] or p["n1"] != int(p["n1"]) or int(p["n1"]) % 2:
-        return None
-    return int(p["n1"])
+    return even_exponent(p["n1"], p["n2"]) if p["shape"] == "superquadric" else None
 
 
 def geometry_of(spec):
