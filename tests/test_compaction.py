@@ -4,10 +4,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxdem.device.compaction import BLOCK, flagged_first, prefix_count
+from jaxdem.device.compaction import BLOCK, TOP_BLOCKS, flagged_first, prefix_count
 
 
-@pytest.mark.parametrize("p", [1, BLOCK - 1, BLOCK, BLOCK + 1, 1117, 40 * BLOCK + 3])
+@pytest.mark.parametrize("p", [1, BLOCK - 1, BLOCK, BLOCK + 1, TOP_BLOCKS + 1, 1117, 40 * BLOCK + 3,
+                               TOP_BLOCKS * BLOCK + 1, 3 * TOP_BLOCKS * BLOCK + 7])
 @pytest.mark.parametrize("fraction", [0.0, 0.02, 0.5, 1.0])
 def test_flagged_first_equals_nonzero(p, fraction):
     flag = np.random.default_rng(p).random(p) < fraction
@@ -18,3 +19,15 @@ def test_flagged_first_equals_nonzero(p, fraction):
         idx = np.nonzero(flag)[0][:size]
         want[:idx.size] = idx
         np.testing.assert_array_equal(got, want)
+
+
+def test_a_pair_list_of_6e6_entries_counts_exactly_in_linear_memory():
+    """The pair list of ~4e5 cubes: the prefix count takes levels of small products (no blocks x blocks
+    matrix of 187 500^2 entries), exact to the last entry; the compiled program's memory is O(P)."""
+    p = 6_000_000
+    flag = np.random.default_rng(1).random(p) < 0.3
+    f = jax.jit(prefix_count)
+    mem = f.lower(jnp.asarray(flag)).compile().memory_analysis()
+    if mem is not None:
+        assert mem.temp_size_in_bytes + mem.generated_code_size_in_bytes < 40 * 8 * p  # a few P-sized buffers
+    np.testing.assert_array_equal(np.asarray(f(jnp.asarray(flag))), np.cumsum(flag))

@@ -2,24 +2,38 @@
 
 ``jnp.nonzero(flag, size=k)`` counts the flags before each entry with a prefix sum that XLA on the CPU
 lowers to a tree of about a dozen small kernels (pad, reduce-window and slice at each level); a sort
-of the mask is one kernel but several times slower here. ``prefix_count`` does the prefix sum in two
-levels of small products with triangular matrices of ones (blocks of ``BLOCK`` entries, then the blocks'
-totals): two matrix products, exact in float64 for any mask shorter than 2^53.
+of the mask is one kernel but several times slower here. ``prefix_count`` does the prefix sum with
+small products by triangular matrices of ones: inside blocks of ``BLOCK`` entries, then over the
+blocks' totals (one product by a ``blocks x blocks`` triangle while there are at most ``TOP_BLOCKS``
+blocks, e.g. the 4 200 listed pairs of 300 cubes: two products; beyond that the totals' prefix sum is
+taken the same way, level by level, so memory stays O(P): a 6e6-entry pair list needs four levels,
+not a 187 500^2 matrix). Exact in float64 for any mask shorter than 2^53.
 """
 import jax.numpy as jnp
 import numpy as np
 
 BLOCK = 32
+TOP_BLOCKS = 256  # largest triangle of ones over block totals: 256^2 doubles = 0.5 MiB
+
+
+def _inclusive_sum(x):
+    """(P,) float64 inclusive prefix sum of small non-negative integers (exact below 2^53)."""
+    p = x.shape[0]
+    if p <= TOP_BLOCKS:
+        return jnp.asarray(np.tril(np.ones((p, p)))) @ x
+    blocks = -(-p // BLOCK)
+    within = jnp.pad(x, (0, blocks * BLOCK - p)).reshape(blocks, BLOCK) @ jnp.asarray(np.triu(np.ones((BLOCK, BLOCK))))
+    totals = within[:, -1]
+    if blocks <= TOP_BLOCKS:  # the totals of the blocks before each block, by one product
+        before = jnp.asarray(np.tril(np.ones((blocks, blocks)), -1)) @ totals
+    else:  # by the same method, a level up
+        before = _inclusive_sum(totals) - totals
+    return (within + before[:, None]).reshape(-1)[:p]
 
 
 def prefix_count(flag):
     """(P,) int: the number of True entries of the 1-D mask at or before each index (an inclusive prefix sum)."""
-    p = flag.shape[0]
-    blocks = -(-p // BLOCK)
-    x = jnp.pad(flag.astype(jnp.float64), (0, blocks * BLOCK - p)).reshape(blocks, BLOCK)
-    within = x @ jnp.asarray(np.triu(np.ones((BLOCK, BLOCK))))  # inclusive sums inside each block
-    before = jnp.asarray(np.tril(np.ones((blocks, blocks)), -1)) @ within[:, -1]  # totals of the blocks before
-    return (within + before[:, None]).reshape(-1)[:p].astype(jnp.int32)
+    return _inclusive_sum(flag.astype(jnp.float64)).astype(jnp.int32)
 
 
 def flagged_first(flag, size):
