@@ -490,10 +490,14 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     near_capacity = 0: the buffer is the whole list. Pairs of two spheres take the sphere geometry.
     """
     npair = i.shape[0]
-    both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
+    # each particle's columns as one table, gathered once per end of the pair (few kernels: one per gather)
+    motion = jnp.zeros_like(p.bounding_radius) if motion is None else motion
+    screen = jnp.stack([p.bounding_radius, motion, (p.shape_id == 0).astype(d.dtype)], -1)
+    screen_i, screen_j = screen[i], screen[j]
+    both_spheres = (screen_i[:, 2] > 0) & (screen_j[:, 2] > 0)
     need = valid & ~both_spheres
-    clearance = midway[:, MID_CLEARANCE] - (0.0 if motion is None else motion[i] + motion[j])
-    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+    clearance = midway[:, MID_CLEARANCE] - (screen_i[:, 1] + screen_j[:, 1])
+    within = valid & (norm(d) < screen_i[:, 0] + screen_j[:, 0] + reach)
     retired = within & need & (clearance > reach)
     candidate = within & ~retired
     n_near = jnp.sum(candidate)
@@ -507,19 +511,24 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     ok = (sel < npair) & valid[k]
     solve = ok & candidate[k] & need[k]
     ik, jk = i[k], j[k]
+    body = jnp.concatenate([p.orientation, p.shape, p.bounding_radius[:, None], p.radius[:, None]], -1)  # (N, 11)
+    body_i, body_j = body[ik], body[jk]
+    pair_k = jnp.concatenate([d, midway], -1)[k]  # (near, 3 + MIDWAY_STATE)
+    d_k, mid_in = pair_k[:, :3], pair_k[:, 3:]
     gq, mid_k, conv_k, iters = superquadric_pair(
-        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
-        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
-        batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
-    geom = select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
+        d_k, body_i[:, :4], body_i[:, 4:9], body_i[:, 9], body_j[:, :4], body_j[:, 4:9], body_j[:, 9], reach, mid_in,
+        mask=solve, max_iterations=NEWTON_COLD_PER_STEP, batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
+    geom = select(both_spheres[k], sphere_sphere(d_k, body_i[:, 10], body_j[:, 10]), gq)
     # retired pairs keep their warm start; the others out of the buffer restart cold (lambda 0)
     kept = midway.at[:, MID_LAMBDA].set(jnp.where(retired, midway[:, MID_LAMBDA], 0.0))
     kept = kept.at[:, MID_CLEARANCE].set(clearance)
     mid_k = jnp.where(solve[:, None], mid_k, kept[k])
     midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
-    return PairPass(slot=k, ok=ok, geometry=geom, state=midway, iterations=jnp.sum(jnp.where(solve, iters, 0)),
-                    failures=jnp.sum(solve & ~conv_k), solved=jnp.sum(solve & (gq.overlap > 0.5 * FAR)),
-                    near=n_near, overflow=overflow)
+    # the pass's counts as one sum over the buffer (one reduction kernel, not three)
+    counts = jnp.sum(jnp.stack([jnp.where(solve, iters, 0), solve & ~conv_k, solve & (gq.overlap > 0.5 * FAR)],
+                               -1).astype(jnp.int64), axis=0)
+    return PairPass(slot=k, ok=ok, geometry=geom, state=midway, iterations=counts[0], failures=counts[1],
+                    solved=counts[2], near=n_near, overflow=overflow)
 
 
 @dataclasses.dataclass(frozen=True)
