@@ -10,6 +10,7 @@ of `--steps` steps from the same start state each repeat, compile excluded. Prin
 medians, the B/A ratio per pair (median, min, max) and whether the two trees' end states agree.
 
     python benchmarks/ab_engines.py --a /path/to/old/checkout --b . [--spheres 4000] [--cubes 300]
+        [--stragglers-a solve] [--stragglers-b next_step]  (the cube geometry's option, per tree)
 """
 from __future__ import annotations
 
@@ -54,8 +55,9 @@ def _load(tree):
     return mods
 
 
-def _setup(mods, n, cubes, seed=0):
-    """(engine, params, state at t = 0) of the work: N spheres or paper cubes in a periodic box."""
+def _setup(mods, n, cubes, seed=0, stragglers=None):
+    """(engine, params, state at t = 0) of the work: N spheres or paper cubes in a periodic box
+    (stragglers: the cube geometry's option, trees that have it; None: its default)."""
     M = mods
     mat = M["materials"].Material(surface_energy=0.004)
     cube = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
@@ -75,7 +77,8 @@ def _setup(mods, n, cubes, seed=0):
     else:
         ps = M["state"].make_spheres(pos, r_eq, mat.density, velocity=vel)
     if "geometry" in inspect.signature(M["make_engine"]).parameters:  # trees with pluggable pair geometries
-        shape = {"geometry": M["pair_geometry"]("superquadric", shape_exponent=8) if cubes else None}
+        option = {} if stragglers is None else {"stragglers": stragglers}
+        shape = {"geometry": M["pair_geometry"]("superquadric", shape_exponent=8, **option) if cubes else None}
     else:
         shape = {"superquadric": cubes, "shape_exponent": 8 if cubes else None}
     sim = M["make_engine"](dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
@@ -84,9 +87,9 @@ def _setup(mods, n, cubes, seed=0):
     return sim, params, sim.initial_state(ps, params)
 
 
-def _workload(mods, n, cubes, steps, seed=0):
+def _workload(mods, n, cubes, steps, seed=0, stragglers=None):
     import jax
-    sim, params, s0 = _setup(mods, n, cubes, seed)
+    sim, params, s0 = _setup(mods, n, cubes, seed, stragglers)
     s1 = jax.block_until_ready(sim.advance(s0, params, steps))  # compile; grow what overflows
     s1 = jax.block_until_ready(sim.advance(s1, params, steps))
     start = s1
@@ -106,13 +109,16 @@ def main():
     ap.add_argument("--cubes", type=int, default=300)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--stragglers-a", default=None, help="tree A's cube geometry option stragglers (default: its default)")
+    ap.add_argument("--stragglers-b", default=None, help="the same for tree B (e.g. next_step)")
     args = ap.parse_args()
     work = {}
-    for label, tree in (("A", args.a), ("B", args.b)):
+    for label, tree, option in (("A", args.a, args.stragglers_a), ("B", args.b, args.stragglers_b)):
         mods = _load(tree)
         work[label] = {"spheres": _workload(mods, args.spheres, False, args.steps),
-                       "cubes": _workload(mods, args.cubes, True, args.steps)}
-    print(f"A = {args.a}, B = {args.b}; {args.steps} steps a chunk, {args.repeats} interleaved repeats")
+                       "cubes": _workload(mods, args.cubes, True, args.steps, stragglers=option)}
+    print(f"A = {args.a} (stragglers {args.stragglers_a or 'default'}), B = {args.b} (stragglers "
+          f"{args.stragglers_b or 'default'}); {args.steps} steps a chunk, {args.repeats} interleaved repeats")
     for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
         ta, tb, ends = [], [], {}
         for _ in range(args.repeats):

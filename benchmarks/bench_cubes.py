@@ -42,7 +42,7 @@ DT = 0.2 * rayleigh_time(R_EQ, MAT.density, MAT.youngs_modulus, MAT.poisson_rati
 PHI = 0.15
 
 
-def run(n, cubes, steps, repeats, seed=0, shape_exponent=None):
+def run(n, cubes, steps, repeats, seed=0, shape_exponent=None, stragglers="solve"):
     L = (n * 4 / 3 * np.pi * R_EQ**3 / PHI) ** (1 / 3)
     dom = Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
     rng = np.random.default_rng(seed)
@@ -55,7 +55,8 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None):
     else:
         ps = make_spheres(pos, R_EQ, MAT.density, velocity=vel)
     sim = make_engine(dom, ForceModel("jkr+vdw"), R_B if cubes else R_EQ, MAT.d_max, skin=0.4 * R_EQ,
-                      geometry=pair_geometry("superquadric", shape_exponent=shape_exponent) if cubes else None)
+                      geometry=pair_geometry("superquadric", shape_exponent=shape_exponent, stragglers=stragglers)
+                      if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
     s = sim.initial_state(ps, params)
     for _ in range(2):  # compile, and let the buffers settle (a regrown buffer recompiles)
@@ -82,17 +83,18 @@ def main():
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
           f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
-    print("| N | spheres [p-steps/s] | cubes, n = 8 path [p-steps/s] | cube / sphere cost | cubes, any-n path "
-          "[p-steps/s] | any-n cube / sphere cost | Newton iterations per pair per step (last step) | contacts/particle "
-          "(cubes) | fallbacks | buffer regrowths while timed |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| N | spheres [p-steps/s] | cubes, n = 8 path [p-steps/s] | cube / sphere cost | cubes, n = 8, stragglers "
+          "next_step [p-steps/s] | cubes, any-n path [p-steps/s] | any-n cube / sphere cost | Newton iterations per "
+          "pair per step (last step) | contacts/particle (cubes) | fallbacks | buffer regrowths while timed |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         steps = args.steps if n <= 8000 else max(10, args.steps // 4)
         sph, _, _, _, g0 = run(n, False, steps, args.repeats)
         cub, iters, z, fails, g1 = run(n, True, steps, args.repeats, shape_exponent=8)
+        nxt, _, _, _, g3 = run(n, True, steps, args.repeats, shape_exponent=8, stragglers="next_step")
         gen, _, _, _, g2 = run(n, True, steps, args.repeats)
-        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {gen:.3g} | {sph / gen:.2f} | {iters:.2f} | {z:.2f} "
-              f"| {fails} | {g0} / {g1} / {g2} |", flush=True)
+        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {nxt:.3g} | {gen:.3g} | {sph / gen:.2f} | {iters:.2f} "
+              f"| {z:.2f} | {fails} | {g0} / {g1} / {g3} / {g2} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Kernels a step executes: counted in a profile of a running chunk, and in its optimized HLO (not a timed test).
 
     python benchmarks/step_kernels.py [--tree PATH] [--cubes 300] [--spheres 1000] [--steps 50]
+        [--stragglers solve|next_step] [--by-function]
 
 **Executed** (the measure that matters on a GPU, where every kernel is a launch): the work of
 benchmarks/ab_engines.py is advanced twice (capacities grown, warm starts in place), then one chunk of
@@ -8,7 +9,10 @@ benchmarks/ab_engines.py is advanced twice (capacities grown, warm starts in pla
 executes, so the profile holds each fusion and each other kernel as many times as it ran, loops' real
 trip counts and the steps that rebuilt the neighbour list included. Printed per step: fusions, other
 kernels (sort, scatter, gather, copy, ...) and their sum; control flow (while, conditional) is not a
-kernel and is left out.
+kernel and is left out. ``--stragglers``: the cube geometry's option (trees that have it).
+``--by-function``: also the executed kernels of the cube step by the function of the step they come from
+(each of a list of the step's functions traced under a ``jax.named_scope``; nested names joined by /,
+"(unscoped)": copies, the loop counters and what lies outside those functions).
 
 **In the HLO** (a static estimate, kept for comparison with earlier figures):
 
@@ -125,8 +129,58 @@ def count(comps, name, path, depth=0, scan=True):
 CONTROL = ("while", "conditional", "call")
 
 
-def executed(sim, params, s0, n_steps):
-    """(fusions, other kernels) per step executed by ``n_steps`` steps of the chunk, from a CPU profile."""
+SCOPED = {  # module -> functions traced under a named scope for --by-function (those a tree has)
+    "jaxdem.device.contact.geometry_superquadric": (
+        "superquadric_pairs", "superquadric_pair", "_newton", "_residual", "_surface_parameter",
+        "_fallback_where_needed", "_on_flagged", "obb_gap", "midway_gap_bound", "quaternion_to_matrix"),
+    "jaxdem.device.step": ("kick_drift", "kick_after", "non_finite", "compute_forces", "remap_pair_history"),
+    "jaxdem.device.forces": ("pair_force",),
+    "jaxdem.device.compaction": ("prefix_count",),
+}
+
+
+def scope_functions(sim):
+    """Trace the step's functions (``SCOPED`` and the neighbour update) under named scopes S_<name>."""
+    import functools
+    import importlib
+    import jax
+
+    def scoped(f, name):
+        @functools.wraps(f)
+        def g(*a, **k):
+            with jax.named_scope("S_" + name):
+                return f(*a, **k)
+        return g
+    for module, names in SCOPED.items():
+        try:
+            m = importlib.import_module(module)
+        except ModuleNotFoundError:
+            continue
+        for name in names:
+            if hasattr(m, name):
+                setattr(m, name, scoped(getattr(m, name), name))
+    object.__setattr__(sim.neighbor_fns, "update", scoped(sim.neighbor_fns.update, "neighbor_update"))
+
+
+def by_function(kernels, hlo_text, n_steps):
+    """{function path: kernels per step} from the profile's kernel counts and the HLO's op names."""
+    import collections
+    op_of = {}
+    for line in hlo_text.splitlines():
+        m = re.match(r"\s*(?:ROOT )?%?([\w.-]+) = ", line)
+        op = re.search(r'op_name="([^"]+)"', line)
+        if m and op:
+            op_of[m.group(1)] = op.group(1)
+    out = collections.Counter()
+    for k, v in kernels.items():
+        scopes = re.findall(r"S_(\w+)", op_of.get(k, ""))
+        out["/".join(scopes) or "(unscoped)"] += v / n_steps
+    return dict(out.most_common())
+
+
+def executed(sim, params, s0, n_steps, functions=False):
+    """(fusions, other kernels) per step executed by ``n_steps`` steps of the chunk, from a CPU profile
+    (and with ``functions``, the kernels per step by function, ``by_function``)."""
     import collections
     import glob
     import gzip
@@ -152,6 +206,9 @@ def executed(sim, params, s0, n_steps):
                and not k.startswith(CONTROL)}
     fusions = sum(v for k, v in kernels.items() if "fusion" in k or k.startswith("wrapped_"))
     other = sum(kernels.values()) - fusions
+    if functions:
+        text = chunk.lower(s1, params, n_steps).compile().as_text()
+        return fusions / n_steps, other / n_steps, by_function(kernels, text, n_steps)
     return fusions / n_steps, other / n_steps
 
 
@@ -161,21 +218,31 @@ def main(argv=None):
     ap.add_argument("--cubes", type=int, default=300)
     ap.add_argument("--spheres", type=int, default=1000)
     ap.add_argument("--steps", type=int, default=50, help="steps of the profiled chunk")
+    ap.add_argument("--stragglers", default=None, help="the cube geometry's option (default: its default)")
+    ap.add_argument("--by-function", action="store_true", help="the cube step's kernels by function")
     args = ap.parse_args(argv)
     import ab_engines
     mods = ab_engines._load(args.tree)
     out = {"tree": os.path.abspath(args.tree)}
+    out["stragglers"] = args.stragglers or "default"
     for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
-        sim, params, s0 = ab_engines._setup(mods, n, kind == "cubes")
+        sim, params, s0 = ab_engines._setup(mods, n, kind == "cubes", stragglers=args.stragglers if kind == "cubes"
+                                            else None)
         text = sim.run_chunk.lower(s0, params, 10).compile().as_text()
         comps, entry = parse(text)
         step_f, step_o = count(comps, entry, True)
         all_f, all_o = count(comps, entry, False)
-        ex_f, ex_o = executed(sim, params, s0, args.steps)
+        functions = args.by_function and kind == "cubes"
+        if functions:
+            scope_functions(sim)
+        ex = executed(sim, params, s0, args.steps, functions)
+        ex_f, ex_o = ex[:2]
         out[kind] = dict(particles=n, executed_fusions=round(ex_f, 1), executed_other_kernels=round(ex_o, 1),
                          executed_kernels=round(ex_f + ex_o, 1), step_fusions=step_f, step_other_kernels=step_o, program_fusions=all_f,
                          program_other_kernels=all_o,
                          program_fusion_instructions=sum(op == "fusion" for c in comps.values() for op, _ in c))
+        if functions:
+            out[kind]["executed_by_function"] = {k: round(v, 1) for k, v in ex[2].items()}
         print(kind, json.dumps(out[kind]), flush=True)
     print(json.dumps(out))
 

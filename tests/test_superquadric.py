@@ -247,11 +247,14 @@ def _pairs_at_distance(p, seed, lo, hi):
 def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
     """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted
     1/32 of the pairs at a time, in as many passes as they need) gives the geometry of the one-stage
-    solve when most pairs are warm and some are cold."""
+    solve when most pairs are warm and some are cold. With stragglers = "next_step" the pairs converged
+    within the 3 iterations have that geometry at once and the rest go on from their iterate at the next
+    calls (never more than 3 iterations a call), reaching the full solve's geometry."""
     p = 4000
     qa, qb, d, sh, rb = _pairs_at_distance(p, 7, 3.2e-6, 4.4e-6)
     args = (sh, rb)
-    solve = jax.jit(superquadric_pair, static_argnames=("max_iterations", "max_iterations_warm", "staged"))
+    solve = jax.jit(superquadric_pair,
+                    static_argnames=("max_iterations", "max_iterations_warm", "staged", "stragglers"))
     _, warm, conv, _ = solve(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=12,
                              max_iterations_warm=6)  # cold: 12 iterations, the time step's cap
     assert float(jnp.mean(conv)) > 0.99
@@ -268,6 +271,24 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
         np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(ref.overlap)[ok], rtol=0, atol=1e-15)
         np.testing.assert_array_equal(np.asarray(it_got), np.asarray(it_ref))
         assert np.asarray(it_ref)[::stride].mean() > 3  # the cold ones did need the second stage
+    # the stragglers left to the next step: the configuration held fixed, the warm state carried from call to call
+    full, _, conv_full, it_full = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=30,
+                                        max_iterations_warm=30)
+    ok = np.asarray(conv_full)
+    within = ok & (np.asarray(it_full) <= 3)
+    state = cold
+    for call in range(4):
+        got, state, conv_got, it_got = solve(moved, qa, sh, rb, qb, *args, 1e-6, state, max_iterations=12,
+                                             max_iterations_warm=6, staged=True, stragglers="next_step")
+        assert int(np.max(np.asarray(it_got))) <= 3
+        if call == 0:
+            assert (ok & ~within).sum() > 100  # pairs that need more than one call
+            np.testing.assert_allclose(np.asarray(got.overlap)[within], np.asarray(full.overlap)[within], rtol=0,
+                                       atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(conv_got)[ok], True)
+    np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(full.overlap)[ok], rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match=r"stragglers = 'later' is not allowed: one of solve, next_step"):
+        pair_geometry("superquadric", stragglers="later")
 
 
 def test_integer_power_path_equals_the_general_path():

@@ -227,7 +227,9 @@ def shape_exponent_of(spec):
 def geometry_of(spec):
     """The pair geometry of the case's ``[particles] shape`` (the integer-power path where it applies)."""
     shape = spec["particles"]["shape"]
-    return pair_geometry(shape, **({"shape_exponent": shape_exponent_of(spec)} if shape == "superquadric" else {}))
+    if shape != "superquadric":
+        return pair_geometry(shape)
+    return pair_geometry(shape, shape_exponent=shape_exponent_of(spec), stragglers=spec["particles"]["stragglers"])
 
 
 def domain_of(spec) -> Domain:

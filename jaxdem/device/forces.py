@@ -68,14 +68,6 @@ def _material_of(table: Material, material_id) -> Material:
     return jax.tree.map(lambda x: x[material_id], table)
 
 
-def _material_rows(table: Material, material_id) -> Material:
-    """``_material_of`` with the ids given as floats (exact small integers), the table's fields gathered as
-    one (K, F) array: one gather instead of one per field."""
-    leaves, treedef = jax.tree.flatten(table)
-    rows = jnp.stack(leaves, -1)[material_id.astype(jnp.int32)]
-    return jax.tree.unflatten(treedef, [rows[:, c] for c in range(len(leaves))])
-
-
 def _velocity_at(v, omega, arm):
     return v + jnp.cross(omega, arm)
 
@@ -119,14 +111,11 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     vm = ok[:, None]
     geom = type(geom)(overlap=jnp.where(ok, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
                       arm_i=jnp.where(vm, geom.arm_i, 0.0), arm_j=jnp.where(vm, geom.arm_j, 0.0))
-    # each end's columns (and its material's row) by one gather each: on the CPU every gather is a kernel
-    ends = jnp.concatenate([p.velocity, p.angular_velocity, p.radius[:, None], p.mass[:, None],
-                            p.material_id[:, None].astype(p.velocity.dtype)], -1)
-    end_i, end_j = ends[i], ends[j]
-    v_i = _velocity_at(end_i[:, :3], end_i[:, 3:6], geom.arm_i)
-    v_j = _velocity_at(end_j[:, :3], end_j[:, 3:6], geom.arm_j)
-    props = _pair_properties(_material_rows(params.material, end_i[:, 8]), _material_rows(params.material, end_j[:, 8]),
-                             end_i[:, 6], end_j[:, 6], end_i[:, 7], end_j[:, 7])
+    v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
+    v_j = _velocity_at(p.velocity[j], p.angular_velocity[j], geom.arm_j)
+    props = _pair_properties(_material_of(params.material, p.material_id[i]),
+                             _material_of(params.material, p.material_id[j]), p.radius[i], p.radius[j],
+                             p.mass[i], p.mass[j])
     pf = pair_force(model, geom, v_j - v_i, props, spring, dt)
     f = jnp.where(vm, pf.force_i, 0.0)
     load_i = jnp.concatenate([f, jnp.cross(geom.arm_i, f)], axis=1)

@@ -37,8 +37,8 @@ def tensor_body_to_lab(R, H):
 
 def quaternion_multiply(p, q):
     """Hamilton product p q of (w, x, y, z) quaternions."""
-    pw, px, py, pz = (p[..., k] for k in range(4))  # components, not a moved axis (a transpose kernel on the CPU)
-    qw, qx, qy, qz = (q[..., k] for k in range(4))
+    pw, px, py, pz = jnp.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = jnp.moveaxis(q, -1, 0)
     return jnp.stack([
         pw * qw - px * qx - py * qy - pz * qz,
         pw * qx + px * qw + py * qz - pz * qy,

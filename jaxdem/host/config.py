@@ -120,6 +120,10 @@ SCHEMA = {
         "c": Key(float, 1.5e-6, "superquadric half-axis along body z", _positive, "m"),
         "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4); n1 = n2 = an even integer runs the faster integer-power path", _in(2, 100, lo_open=False)),
         "n2": Key(float, 8.0, "superquadric blockiness n2 (x-y)", _in(2, 100, lo_open=False)),
+        "stragglers": Key(str, "solve", 'superquadric pairs whose midway solve is unconverged after a step\'s 3 Newton '
+                          'iterations: "solve" goes on with them that step, "next_step" leaves them to the next one '
+                          "(their iterate's or the support fallback's geometry meanwhile; fewer GPU kernels)",
+                          _one_of(("solve", "next_step"))),
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
     "domain": {
@@ -252,7 +256,7 @@ def _resolve(case) -> Resolved:
                     chunks=max(1, math.ceil(case["run"]["duration"] / (dt * case["run"]["chunk_steps"]))))
 
 
-SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2")}  # keys only one shape reads
+SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2", "stragglers")}  # keys only one shape reads
 
 
 def _check_shape_keys(case, given):

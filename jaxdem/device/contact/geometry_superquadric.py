@@ -45,7 +45,13 @@ MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on convergi
 TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
 ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
-FIRST_STAGE_ITERATIONS = 3  # iterations for every pair; the pairs still unconverged go on compacted
+FIRST_STAGE_ITERATIONS = 3  # iterations for every pair in a time step; then the stragglers (see STRAGGLERS)
+STRAGGLERS = ("solve", "next_step")  # what a time step does with the pairs unconverged after those iterations:
+# "solve": go on with them, compacted, up to their cap (the geometry of a full solve; the loop runs as long as
+# its slowest pair); "next_step": leave them to the next step's iterations (fewer kernels: no second loop) and
+# use their iterate's geometry meanwhile if its residual is below ACCEPT_NEXT_STEP, else the support fallback
+ACCEPT_NEXT_STEP = 0.1  # measured on a cube gas (benchmarks/stragglers_accuracy.py): such an iterate's contact
+# overlap was within 3.6 % of the converged one, where the support fallback for every unconverged pair gave 18 %
 SURFACE_ITERATIONS = 3
 FAR = -1.0
 NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
@@ -180,7 +186,10 @@ def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
         slope = dot(g, n)
         slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
         return t - (h - 1.0) / slope
-    return jax.lax.fori_loop(0, SURFACE_ITERATIONS, body, t0)
+    t = t0
+    for k in range(SURFACE_ITERATIONS):  # unrolled: XLA fuses across the iterations (fewer kernels than a loop)
+        t = body(k, t)
+    return t
 
 
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the entries of a symmetric 3 x 3 matrix
@@ -326,24 +335,32 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
     return y[..., :3], y[..., 3], y[..., 5].astype(iters.dtype)
 
 
-def _on_flagged(flag, size, compute, full, batch_axis=None):
+def _on_flagged(flag, size, compute, full, batch_axis=None, rarely=False):
     """``full`` (a tuple of (P, ...) arrays) with ``compute(k, real)`` put in at the flagged entries.
 
     The flagged entries are taken in index order, ``size`` at a time (k: their indices, padded with 0;
     real: the slots that hold one), in as many passes of one compiled body as they need: none when
     nothing is flagged, one for a few. In an ensemble every member makes the passes of the member
-    with the most flagged entries (its extra passes find nothing).
+    with the most flagged entries (its extra passes find nothing). rarely: the entries are flagged in few
+    calls (skip everything, the compaction included, when none is).
     """
     p = flag.shape[0]
-    order = flagged_first(flag, p + size)  # the flagged entries first, then p
     passes = (any_over(jnp.sum(flag), batch_axis) + size - 1) // size
 
-    def one_pass(k, out):
-        sel = jax.lax.dynamic_slice(order, (k * size,), (size,))
-        part = compute(jnp.where(sel < p, sel, 0), sel < p)
-        return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(out, part))
+    def flagged_passes():
+        order = flagged_first(flag, p + size)  # the flagged entries first, then p
 
-    return jax.lax.fori_loop(0, passes, one_pass, tuple(full))
+        def one_pass(k, out):
+            sel = jax.lax.dynamic_slice(order, (k * size,), (size,))
+            part = compute(jnp.where(sel < p, sel, 0), sel < p)
+            return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(out, part))
+        return jax.lax.fori_loop(0, passes, one_pass, tuple(full))
+
+    if not rarely:
+        return flagged_passes()
+    # nothing flagged, the usual step for the fallback: not even the compaction runs (for entries flagged in
+    # most steps the branch costs more than it saves: +5 % on the cube step, measured)
+    return jax.lax.cond(passes > 0, flagged_passes, lambda: tuple(full))
 
 
 def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
@@ -363,12 +380,12 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
     def compute(k, _):
         return _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
 
-    return _on_flagged(need, max(16, d.shape[0] // 32), compute, midway_geometry, batch_axis)
+    return _on_flagged(need, max(16, d.shape[0] // 32), compute, midway_geometry, batch_axis, rarely=True)
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
                       max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, batch_axis=None,
-                      staged=False, exponent=None):
+                      staged=False, exponent=None, stragglers="solve"):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
@@ -380,8 +397,10 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
     the next call's warm start and uses the support fallback meanwhile.
     batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
-    staged: run FIRST_STAGE_ITERATIONS on all pairs, then go on only with the unconverged
-    ones, compacted 1/32 of the pairs at a time (as many passes as they need; one compiled body);
+    staged: run FIRST_STAGE_ITERATIONS on all pairs (with 64 pairs or more), then, with
+    stragglers = "solve", go on only with the unconverged ones, compacted 1/32 of the pairs at a time
+    (as many passes as they need; one compiled body); with "next_step", leave them to the next call
+    (their iterate's geometry if its residual is below ACCEPT_NEXT_STEP, else the support fallback);
     for the time step, where nearly all pairs are warm.
     exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
     integer-power fast path of the shape function, shapes/superquadric.py).
@@ -414,7 +433,16 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     n_max = max(max_iterations, max_iterations_warm)
     geometry = (R_A, R_B, sA, sB, dB)
     x, lam, iters = x0, lam0, jnp.zeros(dist.shape, jnp.int32)
-    if staged and d.ndim == 2 and d.shape[0] >= 64 and n_max > FIRST_STAGE_ITERATIONS:
+    if stragglers not in STRAGGLERS:
+        raise ValueError(f"stragglers = {stragglers!r} is not allowed: one of {', '.join(STRAGGLERS)}")
+    accept = ACCEPT
+    staged = staged and d.ndim == 2 and d.shape[0] >= 64 and n_max > FIRST_STAGE_ITERATIONS
+    if staged and stragglers == "next_step":
+        x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
+                                FIRST_STAGE_ITERATIONS, exponent)
+        hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
+        accept = ACCEPT_NEXT_STEP
+    elif staged:
         # stage 1: every pair, a few iterations; stage 2: the pairs still unconverged, compacted
         # (the few cold or hard pairs no longer make every pair iterate)
         x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
@@ -436,6 +464,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
         hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
     converged = (err < ACCEPT) & all_finite(x) & (lam > 0)
+    usable = converged if accept == ACCEPT else (err < accept) & all_finite(x) & (lam > 0)
 
     n = gA / jnp.maximum(norm(gA), 1e-300)[..., None]
     t0A = (1.0 - hA) / dot(gA, n)
@@ -445,7 +474,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
                                                     shapes, jnp.concatenate([t0A, t0B]), exponent),))
     overlap = (tA - tB) * L
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
-    good = converged & jnp.isfinite(overlap) & all_finite(contact_point)
+    good = usable & jnp.isfinite(overlap) & all_finite(contact_point)
 
     fb_overlap, fb_n, fb_x = _fallback_where_needed(~good & near, d, R_A, shape_A, R_B, shape_B,
                                                      (overlap, n, contact_point), batch_axis)
@@ -455,7 +484,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     overlap = jnp.where(near, overlap, FAR)
     n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
     contact_point = jnp.where(near[..., None], contact_point, 0.0)
-    keep = near & all_finite(x) & (lam > 0) & (err < 1.0)  # worth continuing next step
+    keep = near & all_finite(x) & (lam > 0)  # worth continuing next step: every finite iterate when the solve
+    if accept == ACCEPT:  # is left to the next step (a cold restart would give the same 3 iterations again),
+        keep = keep & (err < 1.0)  # else one not far off
     mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
     clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
@@ -481,7 +512,7 @@ def superquadric_plate(position, q, shape, z_plate, facing_up):
 
 
 def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
-                       shape_exponent) -> PairPass:
+                       shape_exponent, stragglers="solve") -> PairPass:
     """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
 
     A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
@@ -490,14 +521,10 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     near_capacity = 0: the buffer is the whole list. Pairs of two spheres take the sphere geometry.
     """
     npair = i.shape[0]
-    # each particle's columns as one table, gathered once per end of the pair (few kernels: one per gather)
-    motion = jnp.zeros_like(p.bounding_radius) if motion is None else motion
-    screen = jnp.stack([p.bounding_radius, motion, (p.shape_id == 0).astype(d.dtype)], -1)
-    screen_i, screen_j = screen[i], screen[j]
-    both_spheres = (screen_i[:, 2] > 0) & (screen_j[:, 2] > 0)
+    both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
     need = valid & ~both_spheres
-    clearance = midway[:, MID_CLEARANCE] - (screen_i[:, 1] + screen_j[:, 1])
-    within = valid & (norm(d) < screen_i[:, 0] + screen_j[:, 0] + reach)
+    clearance = midway[:, MID_CLEARANCE] - (0.0 if motion is None else motion[i] + motion[j])
+    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
     retired = within & need & (clearance > reach)
     candidate = within & ~retired
     n_near = jnp.sum(candidate)
@@ -511,20 +538,17 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     ok = (sel < npair) & valid[k]
     solve = ok & candidate[k] & need[k]
     ik, jk = i[k], j[k]
-    body = jnp.concatenate([p.orientation, p.shape, p.bounding_radius[:, None], p.radius[:, None]], -1)  # (N, 11)
-    body_i, body_j = body[ik], body[jk]
-    pair_k = jnp.concatenate([d, midway], -1)[k]  # (near, 3 + MIDWAY_STATE)
-    d_k, mid_in = pair_k[:, :3], pair_k[:, 3:]
     gq, mid_k, conv_k, iters = superquadric_pair(
-        d_k, body_i[:, :4], body_i[:, 4:9], body_i[:, 9], body_j[:, :4], body_j[:, 4:9], body_j[:, 9], reach, mid_in,
-        mask=solve, max_iterations=NEWTON_COLD_PER_STEP, batch_axis=batch_axis, staged=staged, exponent=shape_exponent)
-    geom = select(both_spheres[k], sphere_sphere(d_k, body_i[:, 10], body_j[:, 10]), gq)
+        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
+        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
+        batch_axis=batch_axis, staged=staged, exponent=shape_exponent, stragglers=stragglers)
+    geom = select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
     # retired pairs keep their warm start; the others out of the buffer restart cold (lambda 0)
     kept = midway.at[:, MID_LAMBDA].set(jnp.where(retired, midway[:, MID_LAMBDA], 0.0))
     kept = kept.at[:, MID_CLEARANCE].set(clearance)
     mid_k = jnp.where(solve[:, None], mid_k, kept[k])
     midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
-    # the pass's counts as one sum over the buffer (one reduction kernel, not three)
+    # the pass's three counts as one sum over the buffer (one reduction, not three)
     counts = jnp.sum(jnp.stack([jnp.where(solve, iters, 0), solve & ~conv_k, solve & (gq.overlap > 0.5 * FAR)],
                                -1).astype(jnp.int64), axis=0)
     return PairPass(slot=k, ok=ok, geometry=geom, state=midway, iterations=counts[0], failures=counts[1],
@@ -535,19 +559,27 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
 class SuperquadricGeometry:
     """The superquadric family (spheres among them allowed): the midway-point geometry with a warm
     start and gap bound per pair, rigid-body rotation. shape_exponent: n when every superquadric has
-    n1 = n2 = n, an even integer (the integer-power fast path, about 2x faster); None for any shapes."""
+    n1 = n2 = n, an even integer (the integer-power fast path, about 2x faster); None for any shapes.
+    stragglers: what a time step does with the pairs its first FIRST_STAGE_ITERATIONS leave unconverged
+    (``STRAGGLERS``): "solve" (default) goes on with them in a compacted second solve; "next_step" leaves
+    them to the next step (about 30 % fewer kernels a cube step, for GPUs; see benchmarks/RESULTS.md)."""
 
     shape_exponent: int | None = None
+    stragglers: str = "solve"
     name: str = "superquadric"
     pair_state: int = MIDWAY_STATE
     rigid_rotation: bool = True
     tracks_motion: bool = True
     buffered: bool = True
 
+    def __post_init__(self):
+        if self.stragglers not in STRAGGLERS:
+            raise ValueError(f"stragglers = {self.stragglers!r} is not allowed: one of {', '.join(STRAGGLERS)}")
+
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
         return superquadric_pairs(particles, i, j, d, valid, state, motion, reach, near_capacity, batch_axis,
-                                  staged, self.shape_exponent)
+                                  staged, self.shape_exponent, self.stragglers)
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
         p = particles
