@@ -6,9 +6,12 @@
 # step_kernels.py (the kernels a running chunk executes, from a jax.profiler trace, and the fusions of the
 # compiled HLO; on a GPU the trace also holds host-side events: compare its names with the HLO's before
 # quoting the executed count), with the cube geometry's default stragglers = "solve" and with "next_step".
-# At most 250 + 2 x 100 s of timeouts (under 8 minutes with the start).
+# Then PAPER_STEPS (1000) steps of cases/paper/4_2_4_force_model_equivalence.toml at full width (180 um x
+# 180 um, capacity 360 000 cubes; `jaxdem run`, its summary.json: steps, particle-steps/s, compile seconds).
+# At most 200 + 2 x 80 + 100 s of timeouts (under 8 minutes with the start).
 # Plain python only (the device has JAX, h5py, scipy, matplotlib; nothing is installed there).
-# Tested on the CPU with: SIZES="300" STEPS=4 REPEATS=1 KERNEL_SPHERES=200 KERNEL_CUBES=100 bash benchmarks/gpu_check.sh
+# Tested on the CPU with: SIZES="300" STEPS=4 REPEATS=1 KERNEL_SPHERES=200 KERNEL_CUBES=100 PAPER_STEPS=20 \
+#   PAPER_COUNT=3000 bash benchmarks/gpu_check.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/gpu_out}
@@ -22,10 +25,17 @@ PY=${PYTHON:-python3}
   | tee "$OUT/devices.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv 2>/dev/null | tee -a "$OUT/devices.txt" || true
 # shellcheck disable=SC2086
-timeout "${BENCH_TIMEOUT:-250}" "$PY" benchmarks/bench_cubes.py --sizes $SIZES --steps "$STEPS" --repeats "$REPEATS" \
+timeout "${BENCH_TIMEOUT:-200}" "$PY" benchmarks/bench_cubes.py --sizes $SIZES --steps "$STEPS" --repeats "$REPEATS" \
   | tee "$OUT/bench_cubes.txt"
-timeout "${KERNELS_TIMEOUT:-100}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
+timeout "${KERNELS_TIMEOUT:-80}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
   --cubes "${KERNEL_CUBES:-4000}" | tee "$OUT/step_kernels.txt" || echo "step_kernels.py did not finish"
-timeout "${KERNELS_TIMEOUT:-100}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
+timeout "${KERNELS_TIMEOUT:-80}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
   --cubes "${KERNEL_CUBES:-4000}" --stragglers next_step | tee "$OUT/step_kernels_next_step.txt" \
   || echo "step_kernels.py --stragglers next_step did not finish"
+CASE=cases/paper/4_2_4_force_model_equivalence.toml
+DURATION=$("$PY" -c "from jaxdem.host.config import load_case; print(${PAPER_STEPS:-1000} * load_case('$CASE').resolved.dt)")
+rm -rf "$OUT/paper_4_2_4"
+timeout "${PAPER_TIMEOUT:-100}" "$PY" -m jaxdem.host.cli run "$CASE" --out "$OUT/paper_4_2_4" --no-progress \
+  --set run.duration="$DURATION" --set run.chunk_steps=$(( ${PAPER_STEPS:-1000} / 2 )) --set run.snapshots=0 \
+  ${PAPER_COUNT:+--set particles.count=$PAPER_COUNT} | tail -5 | tee "$OUT/paper_4_2_4.txt" \
+  || echo "the paper case did not finish"

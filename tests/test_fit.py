@@ -107,11 +107,11 @@ def test_a_fast_rebound_is_not_read_as_a_capture_after_crossing_the_periodic_box
 def test_fit_recovers_surface_energy_and_restitution_together():
     """Two parameters at once (issue 15): JKR impacts at 0.3, 1 and 3 m/s, where the slow impact carries
     the surface energy (near capture) and the fast one the restitution; the same model at (0.0004, 0.3)
-    fitted back from (0.001, 0.5) within 1 % each. 1 200 steps: every pair has separated by then (the
-    restitutions equal those of 3 000 steps to 1e-8)."""
+    fitted back from (0.001, 0.5) within 1 % each. 400 steps: every pair has separated by then (the
+    restitutions at the start and the target equal those of 3 000 steps to 1e-8)."""
     from calibration.fit import fit
     from calibration.observables import pair_impact
-    observe = pair_impact(Material(), [0.3, 1.0, 3.0], model="jkr", radius=1.8228e-6, steps=1200)
+    observe = pair_impact(Material(), [0.3, 1.0, 3.0], model="jkr", radius=1.8228e-6, steps=400)
     target = observe({"surface_energy": 0.0004, "restitution": 0.3})
     res = fit(observe, target, [Parameter("surface_energy", 0.001, 0.0, math.inf),
                                 Parameter("restitution", 0.5, 0.0, 1.0)])
@@ -126,7 +126,7 @@ def test_fit_recovers_a_jkr_surface_energy_of_0_004_through_impacts():
     (2.5-3.5 m/s, below it every pair is captured and says nothing), started from 0.008; within 1 %."""
     from calibration.fit import fit
     from calibration.observables import pair_impact
-    observe = pair_impact(Material(), [2.5, 3.0, 3.5], model="jkr", radius=1.8228e-6, steps=1600)
+    observe = pair_impact(Material(), [2.5, 3.0, 3.5], model="jkr", radius=1.8228e-6, steps=400)
     target = np.asarray(jax.jit(observe)({"surface_energy": 0.004}))
     assert np.all(target > 0.05)  # rebounds: the speeds see the surface energy
     res = fit(observe, target, [Parameter("surface_energy", 0.008, 0.0, 0.1)])

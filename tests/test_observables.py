@@ -127,7 +127,7 @@ def test_cube_impacts_face_edge_corner_alike_tilted_not_and_forward_derivatives(
     forward-mode derivatives through the midway solve match central differences."""
     m = Material(surface_energy=0.0004)
     obs = pair_impact(m, [1.0], model="jkr", shape="cube", orientations=("face", "edge", "corner", "tilted"),
-                      steps=800)
+                      steps=400)  # separated by then: the restitutions of 800 steps to every digit
     assert obs.differentiation == "forward"
     assert obs.labels == ["face 1 m/s", "edge 1 m/s", "corner 1 m/s", "tilted 1 m/s"]
     f = jax.jit(lambda g, e: obs({"surface_energy": g, "restitution": e}))

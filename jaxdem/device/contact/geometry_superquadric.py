@@ -484,9 +484,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     overlap = jnp.where(near, overlap, FAR)
     n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
     contact_point = jnp.where(near[..., None], contact_point, 0.0)
-    keep = near & all_finite(x) & (lam > 0)  # worth continuing next step: every finite iterate when the solve
-    if accept == ACCEPT:  # is left to the next step (a cold restart would give the same 3 iterations again),
-        keep = keep & (err < 1.0)  # else one not far off
+    keep = near & all_finite(x) & (lam > 0)  # worth continuing next step: one not far off (err < 1), or with
+    if accept == ACCEPT:  # "next_step" every finite iterate (a cold restart would repeat the same 3 iterations)
+        keep = keep & (err < 1.0)
     mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
     clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
