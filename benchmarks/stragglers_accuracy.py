@@ -63,8 +63,8 @@ def main(argv=None):
 
         rel, dn, unconverged = [], [], 0
         for _ in range(args.steps):
-            full, conv_full, got, conv, candidate = (np.asarray(a) if not hasattr(a, "overlap") else a
-                                                     for a in geometries(s))
+            full, conv_full, got, conv, candidate = geometries(s)
+            conv_full, conv, candidate = np.asarray(conv_full), np.asarray(conv), np.asarray(candidate)
             o_full, o = np.asarray(full.overlap), np.asarray(got.overlap)
             unconverged += int(np.sum(candidate & ~conv))
             contact = candidate & conv_full & (o_full > 0)

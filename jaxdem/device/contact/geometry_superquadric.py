@@ -65,6 +65,12 @@ MIDWAY_STATE = 8
 CLEARANCE_SAFETY = 0.99  # a positive gap bound is stored times this (the midway point is an iterate)
 
 
+def check_stragglers(stragglers):
+    """ValueError naming the value and the allowed ones unless ``stragglers`` is one of ``STRAGGLERS``."""
+    if stragglers not in STRAGGLERS:
+        raise ValueError(f"stragglers = {stragglers!r} is not allowed: one of {', '.join(STRAGGLERS)}")
+
+
 _mv, _mtv = body_to_lab, lab_to_body  # entry by entry: fused elementwise work, no batched 3 x 3 dots
 
 
@@ -433,21 +439,17 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     n_max = max(max_iterations, max_iterations_warm)
     geometry = (R_A, R_B, sA, sB, dB)
     x, lam, iters = x0, lam0, jnp.zeros(dist.shape, jnp.int32)
-    if stragglers not in STRAGGLERS:
-        raise ValueError(f"stragglers = {stragglers!r} is not allowed: one of {', '.join(STRAGGLERS)}")
-    accept = ACCEPT
+    check_stragglers(stragglers)
     staged = staged and d.ndim == 2 and d.shape[0] >= 64 and n_max > FIRST_STAGE_ITERATIONS
-    if staged and stragglers == "next_step":
-        x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
-                                FIRST_STAGE_ITERATIONS, exponent)
-        hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
-        accept = ACCEPT_NEXT_STEP
-    elif staged:
-        # stage 1: every pair, a few iterations; stage 2: the pairs still unconverged, compacted
+    deferring = staged and stragglers == "next_step"  # the unconverged pairs go on at the next call
+    if staged:
+        # stage 1: every pair, a few iterations; with "solve", stage 2: the pairs still unconverged, compacted
         # (the few cold or hard pairs no longer make every pair iterate)
         x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
                                 FIRST_STAGE_ITERATIONS, exponent)
         residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
+        hA, gA, hB, gB, err = residual
+    if staged and not deferring:
         left = near & (residual[-1] >= TOLERANCE) & (iters < cap)
         p = d.shape[0]
 
@@ -460,11 +462,11 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         # 1/32 of the pairs at a time: one pass in the usual step (a handful left), more after many new pairs
         x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, max(16, p // 32), go_on, (x, lam, iters) + residual,
                                                          batch_axis)
-    else:
+    if not staged:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
         hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
     converged = (err < ACCEPT) & all_finite(x) & (lam > 0)
-    usable = converged if accept == ACCEPT else (err < accept) & all_finite(x) & (lam > 0)
+    usable = (err < ACCEPT_NEXT_STEP) & all_finite(x) & (lam > 0) if deferring else converged
 
     n = gA / jnp.maximum(norm(gA), 1e-300)[..., None]
     t0A = (1.0 - hA) / dot(gA, n)
@@ -485,7 +487,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
     contact_point = jnp.where(near[..., None], contact_point, 0.0)
     keep = near & all_finite(x) & (lam > 0)  # worth continuing next step: one not far off (err < 1), or with
-    if accept == ACCEPT:  # "next_step" every finite iterate (a cold restart would repeat the same 3 iterations)
+    if not deferring:  # "next_step" every finite iterate (a cold restart would repeat the same 3 iterations)
         keep = keep & (err < 1.0)
     mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
@@ -573,8 +575,7 @@ class SuperquadricGeometry:
     buffered: bool = True
 
     def __post_init__(self):
-        if self.stragglers not in STRAGGLERS:
-            raise ValueError(f"stragglers = {self.stragglers!r} is not allowed: one of {', '.join(STRAGGLERS)}")
+        check_stragglers(self.stragglers)
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
