@@ -64,10 +64,11 @@ def test_restitution_csv_is_read_in_its_units(tmp_path):
 @pytest.mark.slow
 def test_fit_recovers_a_synthetic_restitution_through_dem_runs(tmp_path, capsys):
     """The restitution of the same model at e = 0.3 is fitted back within 1 %, by gradients through
-    1200-step pair impacts at two speeds; spelled as issue 15's command (material.KEY, no start: the
-    material's 0.3 is the target, so the fit starts halfway to the bound, at 0.65, and says so)."""
+    400-step pair impacts at two speeds (0.5 and 2 m/s: parted by then, the restitutions of 3 000 steps
+    to 1e-13); spelled as issue 15's command (material.KEY, no start: the material's 0.3 is the target,
+    so the fit starts halfway to the bound, at 0.65, and says so)."""
     rc = main(["fit", "--observable", "pair_impact", "--vary", "material.restitution", "--target-from",
-               "material.restitution=0.3", "--model", "hertz", "--speeds", "0.1", "0.5", "--steps", "1200",
+               "material.restitution=0.3", "--model", "hertz", "--speeds", "0.5", "2", "--steps", "400",
                "--out", str(tmp_path), "--json"])
     assert rc == 0
     captured = capsys.readouterr()

@@ -79,10 +79,10 @@ def test_phases_average_impacts_over_the_gap_across_one_step():
     """phases = M runs each speed M times with the gap shifted across one step: the mean of those runs,
     each the phases = 1 impact at its gap; and the time-step stair shrinks."""
     m = Material(surface_energy=0.0004)
-    o2 = pair_impact(m, [1.0], model="jkr", radius=R, steps=800, phases=2)
-    one = pair_impact(m, [1.0], model="jkr", radius=R, steps=800)
+    o2 = pair_impact(m, [1.0], model="jkr", radius=R, steps=400, phases=2)  # parted by then: 800 steps' values
+    one = pair_impact(m, [1.0], model="jkr", radius=R, steps=400)
     dt = 0.2 * rayleigh_time(R, m.density, m.youngs_modulus, m.poisson_ratio)
-    shifted = pair_impact(m, [1.0], model="jkr", radius=R, steps=800, gap=2e-8 + 0.5 * 1.0 * dt)
+    shifted = pair_impact(m, [1.0], model="jkr", radius=R, steps=400, gap=2e-8 + 0.5 * 1.0 * dt)
     e2, e1, es = (float(o({})[0]) for o in (o2, one, shifted))
     assert e2 == pytest.approx(0.5 * (e1 + es), rel=1e-12)
     assert e1 != es  # the phase matters at this step
@@ -92,15 +92,15 @@ def test_sphere_impact_reverse_gradients_match_central_differences():
     """The pair-impact observable (phase-averaged) differentiated in reverse mode, against central differences
     of small steps inside one stair (the pathwise derivative is the local one: physics.md)."""
     m = Material(surface_energy=0.0004)
-    obs = pair_impact(m, [2.0], model="jkr+vdw", radius=R, steps=800, phases=2)
+    obs = pair_impact(m, [2.0], model="jkr+vdw", radius=R, steps=400, phases=2)  # parted: 800 steps' to 1e-13
     assert obs.differentiation == "reverse"
     x0 = {"surface_energy": 0.0004, "restitution": 0.3, "youngs_modulus": 5e6}
-    J = jax.jit(jax.jacrev(obs))(x0)
-    f = jax.jit(obs)
+    value_and_grad = jax.jit(jax.value_and_grad(lambda x: obs(x)[0]))  # one program: the values and the gradient
+    _, J = value_and_grad(x0)
     for k, v in x0.items():
         h = 1e-6 * v
-        fd = (np.asarray(f({**x0, k: v + h})) - np.asarray(f({**x0, k: v - h}))) / (2 * h)
-        assert np.allclose(np.asarray(J[k]), fd, rtol=1e-4, atol=1e-6 * np.max(np.abs(fd)) / v), k
+        fd = (float(value_and_grad({**x0, k: v + h})[0]) - float(value_and_grad({**x0, k: v - h})[0])) / (2 * h)
+        assert np.allclose(float(J[k]), fd, rtol=1e-4, atol=1e-6 * abs(fd) / v), k
 
 
 @pytest.mark.slow
@@ -112,7 +112,7 @@ def test_phase_averaging_shrinks_the_time_step_stair():
     grid = np.arange(0.2975, 0.3075, 0.0005)
     rises = []
     for M in (1, 8):
-        obs = pair_impact(m, [3.0], model="jkr", radius=R, steps=3000, phases=M)
+        obs = pair_impact(m, [3.0], model="jkr", radius=R, steps=400, phases=M)  # parted: 3 000 steps' to 1e-13
         f = jax.jit(lambda e: obs({"restitution": e})[0])
         rises.append(np.max(np.diff([float(f(e)) for e in grid])))
     assert rises[0] > 0.008
@@ -130,19 +130,18 @@ def test_cube_impacts_face_edge_corner_alike_tilted_not_and_forward_derivatives(
                       steps=400)  # separated by then: the restitutions of 800 steps to every digit
     assert obs.differentiation == "forward"
     assert obs.labels == ["face 1 m/s", "edge 1 m/s", "corner 1 m/s", "tilted 1 m/s"]
-    f = jax.jit(lambda g, e: obs({"surface_energy": g, "restitution": e}))
-    e = np.asarray(f(0.0004, 0.3))
+    # one compiled program, the forward-mode product (value, dE/dx . t): the values and each column of the Jacobian
+    jvp = jax.jit(lambda x, t: jax.jvp(lambda y: obs({"surface_energy": y[0], "restitution": y[1]}), (x,), (t,)))
+    x0 = jnp.array([0.0004, 0.3])
+    e, _ = (np.asarray(a) for a in jvp(x0, jnp.zeros(2)))
     assert 0.1 < e[0] < 0.35
     assert e[1] == pytest.approx(e[0], abs=2e-4) and e[2] == pytest.approx(e[0], abs=2e-4)
     assert abs(e[3] - e[0]) > 0.005
-    J = np.asarray(jax.jit(jax.jacfwd(lambda x: obs({"surface_energy": x[0], "restitution": x[1]})))(
-        jnp.array([0.0004, 0.3])))
     for k, h in enumerate((4e-8, 1e-5)):
-        hi, lo = [0.0004, 0.3], [0.0004, 0.3]
-        hi[k] += h
-        lo[k] -= h
-        fd = (np.asarray(f(*hi)) - np.asarray(f(*lo))) / (2 * h)
-        assert J[:, k] == pytest.approx(fd, rel=2e-3, abs=1e-3 * np.max(np.abs(fd)))
+        column = np.asarray(jvp(x0, jnp.eye(2)[k])[1])
+        step = h * jnp.eye(2)[k]
+        fd = (np.asarray(jvp(x0 + step, jnp.zeros(2))[0]) - np.asarray(jvp(x0 - step, jnp.zeros(2))[0])) / (2 * h)
+        assert column == pytest.approx(fd, rel=2e-3, abs=1e-3 * np.max(np.abs(fd)))
 
 
 @pytest.mark.parametrize("kwargs, message", [
