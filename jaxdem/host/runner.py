@@ -84,7 +84,7 @@ def stream_of(case) -> StreamInsertion | None:
                            ins["v_ad"], ins["v_vf"])
 
 
-BED_FRACTION_FOR_CAPACITY = 0.3  # solid fraction of the bed the first stream allocation is sized for
+BED_FRACTION_FOR_CAPACITY = 0.3  # solid fraction of the bed the first allocation is sized for
 
 
 def pair_capacity_of(case):
@@ -106,10 +106,11 @@ def cell_capacity_of(case):
 
 
 def initial_state_of(case, engine, params):
-    """SimState at t = 0; a stream run allocates its capacities once for the full bed."""
+    """SimState at t = 0, its capacities allocated once for the bed of all ``count`` particles (or what
+    the initial positions need, if more). Sized for the start alone, an at-once pour of sparse particles
+    listed a few pairs and grew 1.5x at each overflow as its bed formed: 12-13 chunk recompiles
+    (400-570 s of compiling) in each mini 4_1_2 run."""
     particles = initial_particles(case)
-    if case["insertion"]["kind"] != "stream":
-        return engine.initial_state(particles, params)
     n = case["particles"]["count"]
     near = None if case["particles"]["shape"] == "sphere" else capacity_bucket(3 * n + 16)
     return engine.initial_state(particles, params, pair_capacity=pair_capacity_of(case),

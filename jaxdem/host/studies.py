@@ -6,7 +6,9 @@ every member's summary.json and analysis.json, figures) to
 ``docs/mini_results/<study>/``. The notebooks read those with ``load_study``;
 with ``tiny=True`` (the test suite) they re-run a study in seconds instead:
 spheres of the cube's volume-equivalent radius, 40 particles, 0.06 ms, two members
-that differ in v_vf only (one vmapped ensemble).
+that differ in v_vf only (one vmapped ensemble), all in one 24 x 24 x 90 um box: every study's
+tiny run then has the same shapes and compiles the same step, which the persistent cache compiles
+once for all of them.
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import os
 STUDIES = ("4_1_1_at_once_dense", "4_1_2_at_once_sparse", "4_2_1_stream_vs_at_once", "4_2_2_velocity_fluctuation",
            "4_2_3_domain_size", "4_2_4_force_model_equivalence")
 TINY_OVERRIDES = ('particles.shape="sphere"', "particles.count=40", "run.duration=6e-5", "run.chunk_steps=200",
-                  "run.snapshots=2", "run.progress=false")
+                  "run.snapshots=2", "run.progress=false", "domain.lx=24e-6", "domain.ly=24e-6", "domain.lz=90e-6")
 TINY_VARY = "insertion.v_vf=0,0.5"  # what a tiny re-run varies (the figures' code paths, not the study's keys)
 
 
