@@ -89,8 +89,9 @@ class Engine:
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
         n = particles.position.shape[0]
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
-                       pair_state=jnp.zeros((nbrs.capacity, self.geometry.pair_state)), newton_iterations=jnp.asarray(0),
-                       newton_failures=jnp.asarray(0), newton_pairs=jnp.asarray(0), near_pairs=jnp.asarray(0),
+                       pair_state=jnp.zeros((nbrs.capacity, self.geometry.pair_state)), newton_iterations=jnp.asarray(0, jnp.int64),
+                       newton_failures=jnp.asarray(0, jnp.int64), newton_pairs=jnp.asarray(0, jnp.int64),
+                       near_pairs=jnp.asarray(0, jnp.int64),  # typed as a chunk returns them: no retrace at chunk 2
                        wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),

@@ -59,7 +59,7 @@ class SphereGeometry:
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
         p = particles
-        zero = jnp.asarray(0)
+        zero = jnp.zeros((), jnp.int64)  # typed as the superquadric counts (a weak 0 retraced the slab chunk)
         return PairPass(slot=None, ok=valid, geometry=sphere_sphere(d, p.radius[i], p.radius[j]), state=state,
                         iterations=zero, failures=zero, solved=zero, near=zero, overflow=jnp.asarray(False))
 
