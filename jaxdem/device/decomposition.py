@@ -383,10 +383,11 @@ class SlabDecomposition:
     def _replicated(self, tree):
         """``tree`` as arrays replicated over the mesh. Over several processes (``jax.distributed``) each
         process holds the same values (every process runs the same deterministic host loop) and gives its
-        copy; in one process JAX places the arrays itself."""
-        if jax.process_count() == 1:
-            return tree
+        copy; in one process they are put on the mesh, where the composed state comes back (the same input
+        shardings from the first chunk on)."""
         whole = NamedSharding(self.mesh, P())
+        if jax.process_count() == 1:
+            return jax.device_put(tree, whole)
         return jax.tree.map(lambda x: x if isinstance(x, jax.Array) and x.sharding == whole else
                             jax.make_array_from_process_local_data(whole, np.asarray(x)), tree)
 
@@ -426,6 +427,7 @@ class SlabDecomposition:
         faces = self.bounds(g.particles.position, g.particles.active)
         caps = caps or (self._caps[0] if self._caps else self._first_capacities(g, faces))
         n_global = g.particles.position.shape[0]
+        g = _padded_list(g, self.n_devices * caps.pairs, n_global)
         g, faces = self._replicated(g), self._replicated(jnp.asarray(faces))
         for _ in range(20):
             s = self._program("decompose", caps, n_global)(g, faces)
@@ -436,6 +438,7 @@ class SlabDecomposition:
         raise RuntimeError("slab decomposition: capacities kept overflowing")
 
     def compose(self, s: SlabState, g: SimState, caps) -> SimState:
+        g = _padded_list(g, self.n_devices * caps.pairs, g.particles.position.shape[0])  # as decompose saw it
         out = self._program("compose", caps, g.particles.position.shape[0])(s, self._replicated(g))
         sc = out["scalars"]
         nbrs = NeighborList(i=out["i"], j=out["j"], n_pairs=out["n_pairs"],
@@ -471,6 +474,19 @@ _REDUCE = {"contacts": jax.lax.psum, "wall_contacts": jax.lax.psum, "newton_iter
            "newton_failures": jax.lax.psum, "newton_pairs": jax.lax.psum, "near_pairs": jax.lax.pmax}
 _SCALARS = ("newton_iterations", "newton_failures", "newton_pairs", "near_pairs", "step", "contacts", "wall_contacts",
             "max_overlap_ratio", "status", "failed_step", "failed_particle")
+
+
+def _padded_list(g: SimState, capacity, n_global):
+    """``g`` with its pair list (and pair history) padded with empty slots to ``capacity``, the size of
+    a composed list (every slab's pairs gathered): the first chunk's global state then has the shapes
+    every later one has, and decompose / compose compile once instead of again at the second chunk."""
+    nb = g.neighbors
+    extra = capacity - nb.capacity
+    if extra <= 0:
+        return g
+    pad = lambda x, fill: jnp.concatenate([x, jnp.full((extra,) + x.shape[1:], fill, x.dtype)])  # noqa: E731
+    nbrs = dataclasses.replace(nb, i=pad(nb.i, n_global), j=pad(nb.j, n_global), capacity=capacity)
+    return replace(g, neighbors=nbrs, tangential=pad(g.tangential, 0.0), pair_state=pad(g.pair_state, 0.0))
 
 
 def _first(x):
