@@ -423,30 +423,32 @@ class SlabDecomposition:
         return Capacities(owned=L, halo=H, pairs=pairs, cells=g.neighbors.cell_capacity, near=near)
 
     def decompose(self, g: SimState, caps=None):
-        """(stacked SlabState, capacities) of the global state ``g``; capacities grown until it fits."""
+        """(stacked SlabState, capacities, ``held``) of the global state ``g``, capacities grown until it fits;
+        ``held``: ``g`` as the programs take it (on the mesh, its pair list padded to the composed size), for
+        ``compose``."""
         faces = self.bounds(g.particles.position, g.particles.active)
         caps = caps or (self._caps[0] if self._caps else self._first_capacities(g, faces))
         n_global = g.particles.position.shape[0]
-        g = _padded_list(g, self.n_devices * caps.pairs, n_global)
-        g, faces = self._replicated(g), self._replicated(jnp.asarray(faces))
+        faces = self._replicated(jnp.asarray(faces))
         for _ in range(20):
-            s = self._program("decompose", caps, n_global)(g, faces)
+            held = self._replicated(_padded_list(g, self.n_devices * caps.pairs, n_global))
+            s = self._program("decompose", caps, n_global)(held, faces)
             over = _first(s.overflow)
             if not over.any():
-                return s, caps
+                return s, caps, held
             caps = caps.grown(over)
         raise RuntimeError("slab decomposition: capacities kept overflowing")
 
-    def compose(self, s: SlabState, g: SimState, caps) -> SimState:
-        g = _padded_list(g, self.n_devices * caps.pairs, g.particles.position.shape[0])  # as decompose saw it
-        out = self._program("compose", caps, g.particles.position.shape[0])(s, self._replicated(g))
+    def compose(self, s: SlabState, held: SimState, caps) -> SimState:
+        """The global state after the chunk ``s``, from ``held`` (``decompose``'s, with the same caps)."""
+        out = self._program("compose", caps, held.particles.position.shape[0])(s, held)
         sc = out["scalars"]
         nbrs = NeighborList(i=out["i"], j=out["j"], n_pairs=out["n_pairs"],
                             reference_position=out["reference_position"], reference_active=out["reference_active"],
                             did_overflow=jnp.asarray(False), n_builds=out["n_builds"],
-                            capacity=int(out["i"].shape[0]), cell_capacity=g.neighbors.cell_capacity,
-                            near_capacity=g.neighbors.near_capacity)
-        return replace(g, particles=out["particles"], neighbors=nbrs, tangential=out["tangential"],
+                            capacity=int(out["i"].shape[0]), cell_capacity=held.neighbors.cell_capacity,
+                            near_capacity=held.neighbors.near_capacity)
+        return replace(held, particles=out["particles"], neighbors=nbrs, tangential=out["tangential"],
                        pair_state=out["pair_state"], wall_tangential=out["wall_tangential"], **sc)
 
     def advance(self, states, params, n_steps):
@@ -456,13 +458,13 @@ class SlabDecomposition:
         (g,) = states
         caps = None
         for regrowths in range(MAX_REGROWTHS):
-            s, caps = self.decompose(g, caps)
+            s, caps, held = self.decompose(g, caps)
             out = self._program("chunk", caps, g.particles.position.shape[0], int(n_steps))(s, self._replicated(params))
             status = int(_first(out.sim.status))
             if status == STATUS_OK:
                 self._caps[:] = [caps]
                 self.last_chunk.update(migrated=int(_first(out.migrated)), capacities=caps)
-                return [self.compose(out, g, caps)], regrowths
+                return [self.compose(out, held, caps)], regrowths
             if status != STATUS_NEIGHBOR_OVERFLOW:
                 raise SimulationFailure(STATUS_TEXT[status], int(_first(out.sim.failed_step)),
                                         int(_first(out.sim.failed_particle)), g)
