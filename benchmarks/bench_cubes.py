@@ -30,6 +30,7 @@ from jaxdem.host.insertion import random_positions  # noqa: E402
 from jaxdem.device.materials import Material, rayleigh_time  # noqa: E402
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
 from jaxdem.device.contact.geometry import pair_geometry  # noqa: E402
+from jaxdem.device.contact.geometry_superquadric import DEFAULT_STRAGGLERS  # noqa: E402
 from jaxdem.device.engine import advance, make_engine  # noqa: E402
 from jaxdem.device.state import make_spheres, make_superquadrics, random_orientations  # noqa: E402
 
@@ -42,7 +43,7 @@ DT = 0.2 * rayleigh_time(R_EQ, MAT.density, MAT.youngs_modulus, MAT.poisson_rati
 PHI = 0.15
 
 
-def run(n, cubes, steps, repeats, seed=0, shape_exponent=None, stragglers="solve"):
+def run(n, cubes, steps, repeats, seed=0, shape_exponent=None, stragglers=DEFAULT_STRAGGLERS):
     L = (n * 4 / 3 * np.pi * R_EQ**3 / PHI) ** (1 / 3)
     dom = Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
     rng = np.random.default_rng(seed)
@@ -84,16 +85,16 @@ def main():
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
           f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
     print("| N | spheres [p-steps/s] | cubes, n = 8 path [p-steps/s] | cube / sphere cost | cubes, n = 8, stragglers "
-          "next_step [p-steps/s] | cubes, any-n path [p-steps/s] | any-n cube / sphere cost | Newton iterations per "
+          "solve [p-steps/s] | cubes, any-n path [p-steps/s] | any-n cube / sphere cost | Newton iterations per "
           "pair per step (last step) | contacts/particle (cubes) | fallbacks | buffer regrowths while timed |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         steps = args.steps if n <= 8000 else max(10, args.steps // 4)
         sph, _, _, _, g0 = run(n, False, steps, args.repeats)
         cub, iters, z, fails, g1 = run(n, True, steps, args.repeats, shape_exponent=8)
-        nxt, _, _, _, g3 = run(n, True, steps, args.repeats, shape_exponent=8, stragglers="next_step")
+        solve, _, _, _, g3 = run(n, True, steps, args.repeats, shape_exponent=8, stragglers="solve")
         gen, _, _, _, g2 = run(n, True, steps, args.repeats)
-        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {nxt:.3g} | {gen:.3g} | {sph / gen:.2f} | {iters:.2f} "
+        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {solve:.3g} | {gen:.3g} | {sph / gen:.2f} | {iters:.2f} "
               f"| {z:.2f} | {fails} | {g0} / {g1} / {g3} / {g2} |", flush=True)
 
 

@@ -5,7 +5,7 @@
 # bench_cubes.py (spheres and the paper's cubes, particle-steps/s, compile excluded) at SIZES, then
 # step_kernels.py (the kernels a running chunk executes, from a jax.profiler trace, and the fusions of the
 # compiled HLO; on a GPU the trace also holds host-side events: compare its names with the HLO's before
-# quoting the executed count), with the cube geometry's default stragglers = "solve" and with "next_step".
+# quoting the executed count), with the cube geometry's default stragglers = "next_step" and with "solve".
 # Then PAPER_STEPS (1000) steps of cases/paper/4_2_4_force_model_equivalence.toml at full width (180 um x
 # 180 um, capacity 360 000 cubes; `jaxdem run`, its summary.json: steps, particle-steps/s, compile seconds).
 # At most 200 + 2 x 80 + 100 s of timeouts (under 8 minutes with the start).
@@ -30,8 +30,8 @@ timeout "${BENCH_TIMEOUT:-200}" "$PY" benchmarks/bench_cubes.py --sizes $SIZES -
 timeout "${KERNELS_TIMEOUT:-80}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
   --cubes "${KERNEL_CUBES:-4000}" | tee "$OUT/step_kernels.txt" || echo "step_kernels.py did not finish"
 timeout "${KERNELS_TIMEOUT:-80}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
-  --cubes "${KERNEL_CUBES:-4000}" --stragglers next_step | tee "$OUT/step_kernels_next_step.txt" \
-  || echo "step_kernels.py --stragglers next_step did not finish"
+  --cubes "${KERNEL_CUBES:-4000}" --stragglers solve | tee "$OUT/step_kernels_solve.txt" \
+  || echo "step_kernels.py --stragglers solve did not finish"
 CASE=cases/paper/4_2_4_force_model_equivalence.toml
 DURATION=$("$PY" -c "from jaxdem.host.config import load_case; print(${PAPER_STEPS:-1000} * load_case('$CASE').resolved.dt)")
 rm -rf "$OUT/paper_4_2_4"

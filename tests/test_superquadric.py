@@ -264,7 +264,7 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
         ref, _, conv_ref, it_ref = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=12,
                                          max_iterations_warm=6)
         got, _, conv_got, it_got = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=12,
-                                         max_iterations_warm=6, staged=True)
+                                         max_iterations_warm=6, staged=True, stragglers="solve")
         np.testing.assert_array_equal(np.asarray(conv_got), np.asarray(conv_ref))
         assert float(jnp.mean(conv_ref)) > 0.99
         ok = np.asarray(conv_ref)

@@ -120,10 +120,12 @@ SCHEMA = {
         "c": Key(float, 1.5e-6, "superquadric half-axis along body z", _positive, "m"),
         "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4); n1 = n2 = an even integer runs the faster integer-power path", _in(2, 100, lo_open=False)),
         "n2": Key(float, 8.0, "superquadric blockiness n2 (x-y)", _in(2, 100, lo_open=False)),
-        "stragglers": Key(str, "solve", 'superquadric pairs whose midway solve is unconverged after a step\'s 3 Newton '
-                          'iterations: "solve" goes on with them that step, "next_step" leaves them to the next one '
-                          "(their iterate's or the support fallback's geometry meanwhile; fewer GPU kernels)",
-                          _one_of(("solve", "next_step"))),
+        "stragglers": Key(str, "next_step", 'superquadric pairs whose midway solve is unconverged after a step\'s 3 '
+                          'Newton iterations: "next_step" leaves them to the next one (their iterate\'s or the support '
+                          'fallback\'s geometry meanwhile; fewer GPU kernels), "solve" goes on with them that step '
+                          "(the geometry of a full solve; the default until session 15: runs made before store \"solve\", resume "
+                          "them with `--set particles.stragglers=solve`)",
+                          _one_of(("next_step", "solve"))),
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
     "domain": {

@@ -50,6 +50,8 @@ STRAGGLERS = ("solve", "next_step")  # what a time step does with the pairs unco
 # "solve": go on with them, compacted, up to their cap (the geometry of a full solve; the loop runs as long as
 # its slowest pair); "next_step": leave them to the next step's iterations (fewer kernels: no second loop) and
 # use their iterate's geometry meanwhile if its residual is below ACCEPT_NEXT_STEP, else the support fallback
+DEFAULT_STRAGGLERS = "next_step"  # (since session 15; "solve" before) a mini 4.1.2 pour over 6 seeds gave the same
+# bed with either, with ~30 % fewer kernels a cube step and no loss of speed on the CPU (benchmarks/RESULTS.md)
 ACCEPT_NEXT_STEP = 0.1  # measured on a cube gas (benchmarks/stragglers_accuracy.py): such an iterate's contact
 # overlap was within 3.6 % of the converged one, where the support fallback for every unconverged pair gave 18 %
 SURFACE_ITERATIONS = 3
@@ -391,7 +393,7 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
                       max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, batch_axis=None,
-                      staged=False, exponent=None, stragglers="solve"):
+                      staged=False, exponent=None, stragglers=DEFAULT_STRAGGLERS):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
@@ -514,7 +516,7 @@ def superquadric_plate(position, q, shape, z_plate, facing_up):
 
 
 def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
-                       shape_exponent, stragglers="solve") -> PairPass:
+                       shape_exponent, stragglers=DEFAULT_STRAGGLERS) -> PairPass:
     """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
 
     A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
@@ -563,11 +565,11 @@ class SuperquadricGeometry:
     start and gap bound per pair, rigid-body rotation. shape_exponent: n when every superquadric has
     n1 = n2 = n, an even integer (the integer-power fast path, about 2x faster); None for any shapes.
     stragglers: what a time step does with the pairs its first FIRST_STAGE_ITERATIONS leave unconverged
-    (``STRAGGLERS``): "solve" (default) goes on with them in a compacted second solve; "next_step" leaves
-    them to the next step (about 30 % fewer kernels a cube step, for GPUs; see benchmarks/RESULTS.md)."""
+    (``STRAGGLERS``): "next_step" (default) leaves them to the next step (about 30 % fewer kernels a cube
+    step, for GPUs); "solve" goes on with them in a compacted second solve (see benchmarks/RESULTS.md)."""
 
     shape_exponent: int | None = None
-    stragglers: str = "solve"
+    stragglers: str = DEFAULT_STRAGGLERS
     name: str = "superquadric"
     pair_state: int = MIDWAY_STATE
     rigid_rotation: bool = True
