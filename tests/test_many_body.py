@@ -1,4 +1,5 @@
 """Many-particle invariants: momentum, neighbour-list overflow recovery, rebuild frequency."""
+import jax
 import numpy as np
 import pytest
 
@@ -91,3 +92,19 @@ def test_tangential_history_survives_rebuilds():
     slot = lambda nb: int(np.argmax((np.asarray(nb.i) == 0) & (np.asarray(nb.j) == 1)))  # noqa: E731
     np.testing.assert_array_equal(np.asarray(s2.tangential)[slot(s2.neighbors)], xi[slot(s.neighbors)])
     assert np.abs(xi[slot(s.neighbors)]).max() > 0
+
+
+def test_a_failed_state_stays_frozen_for_the_rest_of_the_chunk():
+    """Once a step fails (here: an overlap beyond 1 % of the radius), every later step of the chunk
+    leaves the whole state as the failing step left it, so the host sees that step and particle."""
+    from helpers import head_on_pair
+    from jaxdem.device.step import STATUS_OVERLAP
+    sim, params, s = head_on_pair(2.0, model="jkr", material=Material(youngs_modulus=5e6), dt=2e-9,
+                                  max_overlap_fraction=0.01)
+    failed = sim.run_chunk(s, params, 100)
+    assert int(failed.status) == STATUS_OVERLAP
+    assert 0 < int(failed.failed_step) < 100 and int(failed.step) == int(failed.failed_step)
+    assert int(failed.failed_particle) in (0, 1)
+    again = sim.run_chunk(failed, params, 100)
+    for a, b in zip(jax.tree.leaves(failed), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -124,7 +124,11 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
 
     def step(sim: SimState, params: Params) -> SimState:
-        return jax.lax.cond(sim.status == STATUS_OK, advance, lambda s, _: s, sim, params)
+        # a failed state stays as it was: the step is computed and not taken (a select per array, fused into
+        # the arrays' last kernels; a cond around it copied its pass-through buffers: 8.5 kernels a sphere step)
+        new = advance(sim, params)
+        ok = sim.status == STATUS_OK
+        return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, sim)
 
     return step
 
