@@ -86,11 +86,26 @@ def _ref(attrs, key):
     return m.group(1) if m else None
 
 
-def count(comps, name, path, depth=0, scan=True):
+def size(comps, name, seen=None):
+    """Instructions of computation ``name`` with those of every computation it calls."""
+    seen = {} if seen is None else seen
+    if name not in seen:
+        seen[name] = 0
+        seen[name] = len(comps.get(name, [])) + sum(
+            size(comps, ref, seen) for _, attrs in comps.get(name, [])
+            for ref in re.findall(r"(?:condition|body|to_apply|calls|true_computation|false_computation)=%?([\w.-]+)",
+                                  attrs) + [b.strip().lstrip("%") for m in re.findall(r"branch_computations=\{([^}]*)\}",
+                                                                                      attrs) for b in m.split(",")])
+    return seen[name]
+
+
+def count(comps, name, path, depth=0, scan=True, step_size=None):
     """(fusions, other kernels) executed by computation ``name``; path: True = the ordinary step's path
-    (first conditional in the chunk: its true branch, nested ones: false; a loop with a trip count known
-    to XLA that many times, another once), False = every branch once. scan: the first loop met is the
-    chunk's scan over steps, counted once (per step)."""
+    (a conditional around the whole step, ``cond(status == ok, advance, keep)`` in trees before session 15:
+    its true branch; every other conditional: its false branch; a loop with a trip count known to XLA that
+    many times, another once), False = every branch once. scan: the first loop met is the chunk's scan
+    over steps, counted once (per step). The step's conditional is told from the others by its size: its
+    true branch holds most of the step's instructions."""
     fusions = other = 0
     for op, attrs in comps.get(name, []):
         if op == "fusion":
@@ -99,7 +114,9 @@ def count(comps, name, path, depth=0, scan=True):
             trips = re.search(r'known_trip_count":\{"n":"(\d+)"', attrs)
             times = 1 if scan or not path or trips is None else int(trips.group(1))
             for key in ("condition", "body"):
-                f, o = count(comps, _ref(attrs, key), path, depth, scan=False)
+                ref = _ref(attrs, key)
+                f, o = count(comps, ref, path, depth, scan=False,
+                             step_size=size(comps, ref) if scan and key == "body" else step_size)
                 fusions, other = fusions + times * f, other + times * o
         elif op == "conditional":
             branches = re.findall(r"(?:true_computation|false_computation)=%?([\w.-]+)", attrs)
@@ -109,17 +126,18 @@ def count(comps, name, path, depth=0, scan=True):
             if path and len(branches) == 2:
                 true_first = "true_computation" in attrs.split("false_computation")[0]
                 t, f_ = (branches if true_first else branches[::-1])
-                pick = [t] if depth == 0 else [f_]
+                whole_step = depth == 0 and step_size is not None and size(comps, t) > 0.5 * step_size
+                pick = [t] if whole_step else [f_]
             elif path:
                 pick = branches[-1:]
             else:
                 pick = branches
             for b in pick:
-                f, o = count(comps, b, path, depth + 1, scan)
+                f, o = count(comps, b, path, depth + 1, scan, step_size)
                 fusions, other = fusions + f, other + o
             other += 1  # the branch decision itself
         elif op == "call":
-            f, o = count(comps, _ref(attrs, "to_apply"), path, depth, scan)
+            f, o = count(comps, _ref(attrs, "to_apply"), path, depth, scan, step_size)
             fusions, other = fusions + f, other + o
         elif op not in FREE:
             other += 1
