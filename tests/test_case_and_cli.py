@@ -160,3 +160,15 @@ def test_readme_case_reference_is_the_schema():
     readme = open(os.path.join(os.path.dirname(__file__), "..", "README.md"), encoding="utf-8").read()
     missing = [line for line in reference_markdown().splitlines() if line.strip() and line not in readme]
     assert not missing, f"README.md lacks these lines of `jaxdem keys`: {missing}"
+
+
+def test_a_run_stored_with_the_former_stragglers_default_resumes_only_with_it_named():
+    """Runs made before "next_step" became the default store stragglers = "solve": a resume under the new
+    default is refused naming the key and both values (README, Resume), and goes on with it set."""
+    from jaxdem.host.config import check_resume, stored_case, to_toml
+    cubes = SMALL.replace("[particles]\n", '[particles]\nshape = "superquadric"\n')
+    assert load_case(cubes, is_text=True)["particles"]["stragglers"] == "next_step"
+    stored = stored_case(to_toml(load_case(cubes, ["particles.stragglers=solve"], is_text=True)))
+    with pytest.raises(ConfigError, match=r'\[particles\] stragglers = "solve" there, "next_step" now'):
+        check_resume(stored, load_case(cubes, is_text=True), "run.h5")
+    check_resume(stored, load_case(cubes, ["particles.stragglers=solve"], is_text=True), "run.h5")
