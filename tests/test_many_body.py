@@ -1,7 +1,6 @@
 """Many-particle invariants: momentum, neighbour-list overflow recovery, rebuild frequency."""
 import jax
 import numpy as np
-import pytest
 
 from helpers import R, build, run_until
 from jaxdem.device.domain import Domain
