@@ -1,4 +1,4 @@
-"""Many-particle invariants: momentum, neighbour-list overflow recovery, rebuild frequency."""
+"""Many-particle invariants: momentum, neighbour-list overflow recovery, rebuild frequency, a failed state kept."""
 import jax
 import numpy as np
 
