@@ -124,8 +124,8 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
 
     def step(sim: SimState, params: Params) -> SimState:
-        # a failed state stays as it was: the step is computed and not taken (a select per array, fused into
-        # the arrays' last kernels; a cond around it copied its pass-through buffers: 8.5 kernels a sphere step)
+        # a failed state stays as it was: the step is computed and not taken, a select per array (a cond around
+        # the step copied its pass-through buffers: 158.9 -> 150.4 kernels a 1000-sphere step, cubes alike)
         new = advance(sim, params)
         ok = sim.status == STATUS_OK
         return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, sim)
