@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxdem.host.cli import main
-from jaxdem.host.config import ConfigError, load_case
+from jaxdem.host.config import ConfigError, check_resume, load_case, stored_case, to_toml
 from jaxdem.host.io import load_run, read_checkpoint
 from jaxdem.host.runner import run_case
 from jaxdem.host.spec import replace
@@ -165,7 +165,6 @@ def test_readme_case_reference_is_the_schema():
 def test_a_run_stored_with_the_former_stragglers_default_resumes_only_with_it_named():
     """Runs made before "next_step" became the default store stragglers = "solve": a resume under the new
     default is refused naming the key and both values (README, Resume), and goes on with it set."""
-    from jaxdem.host.config import check_resume, stored_case, to_toml
     cubes = SMALL.replace("[particles]\n", '[particles]\nshape = "superquadric"\n')
     assert load_case(cubes, is_text=True)["particles"]["stragglers"] == "next_step"
     stored = stored_case(to_toml(load_case(cubes, ["particles.stragglers=solve"], is_text=True)))

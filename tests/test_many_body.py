@@ -2,10 +2,11 @@
 import jax
 import numpy as np
 
-from helpers import R, build, run_until
+from helpers import R, build, head_on_pair, run_until
 from jaxdem.device.domain import Domain
 from jaxdem.host.insertion import random_positions
 from jaxdem.device.materials import Material
+from jaxdem.device.step import STATUS_OVERLAP
 
 BOX = 30e-6
 
@@ -96,8 +97,6 @@ def test_tangential_history_survives_rebuilds():
 def test_a_failed_state_stays_frozen_for_the_rest_of_the_chunk():
     """Once a step fails (here: an overlap beyond 1 % of the radius), every later step of the chunk
     leaves the whole state as the failing step left it, so the host sees that step and particle."""
-    from helpers import head_on_pair
-    from jaxdem.device.step import STATUS_OVERLAP
     sim, params, s = head_on_pair(2.0, model="jkr", material=Material(youngs_modulus=5e6), dt=2e-9,
                                   max_overlap_fraction=0.01)
     failed = sim.run_chunk(s, params, 100)

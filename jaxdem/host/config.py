@@ -13,6 +13,7 @@ import tomllib
 from dataclasses import dataclass
 
 from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
+from jaxdem.device.contact.geometry_superquadric import DEFAULT_STRAGGLERS, STRAGGLERS
 from jaxdem.device.contact.registry import model_names, split_model
 from jaxdem.device.materials import Material
 from jaxdem.host.spec import CaseSpec, Resolved, freeze
@@ -120,12 +121,12 @@ SCHEMA = {
         "c": Key(float, 1.5e-6, "superquadric half-axis along body z", _positive, "m"),
         "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4); n1 = n2 = an even integer runs the faster integer-power path", _in(2, 100, lo_open=False)),
         "n2": Key(float, 8.0, "superquadric blockiness n2 (x-y)", _in(2, 100, lo_open=False)),
-        "stragglers": Key(str, "next_step", 'superquadric pairs whose midway solve is unconverged after a step\'s 3 '
+        "stragglers": Key(str, DEFAULT_STRAGGLERS, 'superquadric pairs whose midway solve is unconverged after a step\'s 3 '
                           'Newton iterations: "next_step" leaves them to the next one (their iterate\'s or the support '
                           'fallback\'s geometry meanwhile; fewer GPU kernels), "solve" goes on with them that step '
                           "(the geometry of a full solve; the default until session 15: runs made before store \"solve\", resume "
                           "them with `--set particles.stragglers=solve`)",
-                          _one_of(("next_step", "solve"))),
+                          _one_of(STRAGGLERS)),
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
     "domain": {
