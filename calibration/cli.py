@@ -24,21 +24,43 @@ def _material(path):
     raw = tomllib.loads(text)
     if "material" not in raw:
         raw = {"material": raw}
-    minimal = {"run": {"duration": 1.0}, "particles": {"count": 1, "radius": raw.get("particles", {}).get(
+    minimal = {"run": {"duration": 1e-12, "snapshots": 0}, "particles": {"count": 1, "radius": raw.get("particles", {}).get(
         "radius", 1.82e-6)}, "domain": {"lx": 1.0, "ly": 1.0, "lz": 1.0}, "material": raw["material"]}
     case = validate(minimal)
     return Material(**case["material"]), case["particles"]["radius"]
 
 
+def check_values(option, values, check, unit=""):
+    """ConfigError naming ``option``, the value and what is allowed unless every value is finite and
+    passes ``check`` (a case-file key's check from ``config.SCHEMA``: the calibration commands accept
+    what a case file accepts)."""
+    import math
+    from jaxdem.host.config import ConfigError
+    for v in values:
+        msg = "must be a finite number" if not math.isfinite(v) else check(v)
+        if msg:
+            raise ConfigError(f"{option} {v!r} is not allowed: {msg}" + (f" [{unit}]" if unit else ""))
+
+
+def _key_check(section, key):
+    from jaxdem.host.config import SCHEMA
+    spec = SCHEMA[section][key]
+    return spec.check, spec.unit
+
+
 def _material_and_radius(args):
     mat, r = _material(args.material)
+    if getattr(args, "gamma", None) is not None:
+        gammas = args.gamma if isinstance(args.gamma, list) else [args.gamma]
+        check_values("--gamma", gammas, *_key_check("material", "surface_energy"))
     if args.superquadric is not None:
         from jaxdem.device.shapes.superquadric import volume_equivalent_radius
+        for name, v in zip(("a", "b", "c", "n1", "n2"), args.superquadric):
+            check_values(f"--superquadric {name} =", [v], *_key_check("particles", name))
         r = float(volume_equivalent_radius(*args.superquadric))
     elif args.radius is not None:
+        check_values("--radius", [args.radius], *_key_check("particles", "radius"))
         r = args.radius
-    if not r > 0:
-        raise ValueError(f"radius = {r!r} is not allowed: must be > 0 m")
     return mat, r
 
 
@@ -136,6 +158,8 @@ def cmd_sweep(args):
               file=sys.stderr)
         return 2
     mat, r = _material_and_radius(args)
+    check_values(f"--values (of {param})", args.values,
+                 *_key_check("particles" if param == "radius" else "material", param))
     rat, sens = ratio_and_sensitivity(param, args.values, args.gamma, mat, r, args.source, args.target)
     os.makedirs(args.out, exist_ok=True)
     stem = os.path.join(args.out, f"sweep_{param}")
@@ -162,6 +186,9 @@ def cmd_sweep(args):
 
 def cmd_verify(args):
     from calibration.verify import verify_case
+    check_values("--sigmas", [args.sigmas], lambda v: None if v > 0 else "must be > 0 (standard errors)")
+    if args.jkr_surface_energy is not None:
+        check_values("--jkr-surface-energy", [args.jkr_surface_energy], *_key_check("material", "surface_energy"))
     report = verify_case(args.case, args.out, seeds=args.seeds, sigmas=args.sigmas, overrides=args.set,
                          force=args.force, jkr_surface_energy=args.jkr_surface_energy)
     print(json.dumps(report, indent=2, allow_nan=False))
@@ -216,6 +243,15 @@ def cmd_fit(args):
     from calibration.equivalent import material_with
     from calibration.fit import FitError, fit, parse_vary, read_restitution_csv
     mat, r = _material_and_radius(args)
+    positive = lambda v: None if v > 0 else "must be > 0"  # noqa: E731
+    check_values("--speeds", args.speeds, positive, "m/s")
+    check_values("--overlaps", args.overlaps, positive, "m")
+    check_values("--rate", [args.rate], positive, "m/s")
+    check_values("--steps", [args.steps], positive)
+    check_values("--phases", [args.phases], positive)
+    # the targets first: a misspelt model or key is the error to name, before any start value
+    truth = _assignments(args.target_from, "--target-from") if args.target_from else None
+    ref = _assignments(args.target_model, "--target-model", material_only=False) if args.target_model else None
     parameters = [parse_vary(v, mat) for v in args.vary]
     given = [x for x in (args.target_csv, args.target_from, args.target_model) if x]
     if len(given) != 1:
@@ -231,7 +267,6 @@ def cmd_fit(args):
         args.speeds, target = read_restitution_csv(args.target_csv)
     obs = _observable(args, mat, r, args.model)
     if args.target_from:
-        truth = _assignments(args.target_from, "--target-from")
         # a synthetic check that starts at the truth finds nothing: without a given start, begin between
         # the truth and the upper bound (twice it when unbounded) and say so
         for k, (p, text) in enumerate(zip(parameters, args.vary)):
@@ -242,7 +277,6 @@ def cmd_fit(args):
                       f"instead (give {p.name}=START to choose)", file=sys.stderr)
         target = np.asarray(jax.jit(obs)(truth))
     if args.target_model:
-        ref = _assignments(args.target_model, "--target-model", material_only=False)
         model = ref.pop("force_model.model", args.model)
         target = np.asarray(jax.jit(_observable(args, material_with(mat, **ref), r, model))({}))
 

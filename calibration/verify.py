@@ -42,10 +42,19 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
     means is within ``sigmas`` combined standard errors sqrt(se_a^2 + se_b^2), else "not
     equivalent"; with one seed there is no standard error and the verdict is "undecided".
     Runs already in out_dir are refused unless ``force`` (they are replaced)."""
-    from jaxdem.host.driver import run_batch
-    from jaxdem.host.run_dir import prepare_run_dir
+    from jaxdem.host.run_dir import writing
     if not (isinstance(seeds, int) and seeds >= 1):
         raise ValueError(f"seeds = {seeds!r} is not allowed: must be an integer >= 1")
+    if not (isinstance(sigmas, (int, float)) and np.isfinite(sigmas) and sigmas > 0):
+        raise ValueError(f"sigmas = {sigmas!r} is not allowed: a finite number > 0 (standard errors)")
+    with writing(out_dir):  # one writer: a second verify into out_dir is refused
+        return _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_surface_energy)
+
+
+def _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_surface_energy):
+    from jaxdem.host.driver import run_batch
+    from jaxdem.host.run_dir import prepare_run_dir
+    from jaxdem.host.runner import check_resources
     base = load_case(case_path or default_case_path(), list(overrides))
     gamma = base["material"]["surface_energy"]
     mat = material_of(base)
@@ -62,7 +71,9 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
             cases.append(replace(base, {"force_model.model": model, "material.surface_energy": g, "run.seed": k,
                                         "run.progress": bool(progress)}))
             dirs.append(os.path.join(out_dir, label.replace("+", "_"), f"seed={k}"))
-            prepare_run_dir(dirs[-1], force=force)
+        check_resources(cases)
+        for d in dirs:
+            prepare_run_dir(d, force=force)
         per_seed, zs = [], []
         for c, d, summ in zip(cases, dirs, run_batch(cases, dirs, progress=progress)):
             bed = final_bed(d, c)  # one bed per run: its summary and its coordination numbers

@@ -2,11 +2,24 @@
 
 Importing the package switches JAX to float64 (positions span 40 mm while
 overlaps are 1e-8 m). Units are SI throughout.
-"""
-import jax
 
-jax.config.update("jax_enable_x64", True)
+JAX itself is not imported here: if it is not imported yet, ``JAX_ENABLE_X64=1`` is set for it to
+read when it is (so ``jaxdem`` and ``jaxdem-calibrate`` start their interrupt handling before the
+second or two that importing JAX takes); if it is, float64 is switched on in its config.
+"""
+import os as _os
+import sys as _sys
+
+if "jax" in _sys.modules:
+    _sys.modules["jax"].config.update("jax_enable_x64", True)
+else:
+    _os.environ["JAX_ENABLE_X64"] = "1"
 
 __version__ = "0.1.0"
 
-from jaxdem.device.materials import Material, PAPER_MATERIAL  # noqa: E402,F401
+
+def __getattr__(name):
+    if name in ("Material", "PAPER_MATERIAL"):  # jaxdem.Material: the material properties (paper Table 1)
+        from jaxdem.device import materials
+        return getattr(materials, name)
+    raise AttributeError(f"module 'jaxdem' has no attribute {name!r}")

@@ -354,3 +354,332 @@ def test_calibration_gamma_zero_and_large_overlaps(capsys):
     assert calibrate(["equivalent", "--gamma", "1.0"]) == 0
     _, err = capsys.readouterr()
     assert "small-overlap contact theory" in err and "> 0.1 r" in err
+
+
+# -- sweeps resume only themselves -----------------------------------------------------------------------
+def _sweep_case(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text(SMALL)
+    return path
+
+
+@on_base_run
+@pytest.mark.slow
+def test_sweep_resume_with_other_members_is_refused_and_changes_nothing(base_run, tmp_path, capsys):
+    path = _sweep_case(tmp_path)
+    d = tmp_path / "sweep"
+    for member in ("surface_energy=0.001", "surface_energy=0.002"):  # a sweep killed in its first batch
+        shutil.copytree(base_run[1], d / member)
+    before = state_of(d)
+    rc, _, err = cli(capsys, "sweep", path, "--out", d, "--vary", "material.surface_energy=0.001,0.003", "--resume")
+    assert_clean_error(rc, err, 2, ["--resume", "surface_energy=0.002"])
+    assert state_of(d) == before
+
+
+def test_sweep_plan_is_compared_on_resume(tmp_path, capsys):
+    from jaxdem.host.sweep import plan, write_plan
+    path = _sweep_case(tmp_path)
+    d = tmp_path / "sweep"
+    d.mkdir()
+    write_plan(str(d), plan(str(path), ["material.surface_energy=0.001,0.002"])[0])
+    before = state_of(d)
+    for args, words in (
+            (["--vary", "material.surface_energy=0.001,0.003"], ["surface_energy=0.003", "surface_energy=0.002"]),
+            (["--vary", "material.surface_energy=0.001,0.002", "--set", "material.friction=0.3"],
+             ["[material] friction = 0.5 there, 0.3 now"]),
+            (["--vary", "material.surface_energy=0.001,0.002", "--set", "run.duration=1e-5"],
+             ["[run] duration", "only make it longer"])):
+        rc, _, err = cli(capsys, "sweep", path, "--out", d, "--resume", *args)
+        assert_clean_error(rc, err, 2, words)
+        assert state_of(d) == before
+
+
+def test_duplicate_sweep_members_are_refused(tmp_path, capsys):
+    path = _sweep_case(tmp_path)
+    out = tmp_path / "sweep"
+    rc, _, err = cli(capsys, "sweep", path, "--out", out, "--vary", "material.density=1000,1000")
+    assert_clean_error(rc, err, 2, ["material.density", "1000", "twice"])
+    rc, _, err = cli(capsys, "sweep", path, "--out", out, "--zip", "--vary", "material.density=1000,1000",
+                     "--vary", "material.friction=0.3,0.3")
+    assert_clean_error(rc, err, 2, ["twice"])
+    assert not out.exists()
+
+
+# -- one writer per directory ------------------------------------------------------------------------------
+HOLD = "import sys, time\nfrom jaxdem.host.run_dir import writing\nwith writing(sys.argv[1]):\n" \
+       "    print('held', flush=True)\n    time.sleep(600)\n"
+
+
+@on_base_run
+@pytest.mark.slow
+def test_a_second_writer_is_refused_and_a_killed_holder_releases(base_run, tmp_path, capsys):
+    path, _ = base_run
+    d = copy_run(base_run, tmp_path)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(d)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        before = state_of(d)
+        for args in (["run", path, "--out", d, "--resume", "--no-progress"], ["run", path, "--out", d, "--force"],
+                     ["sweep", path, "--out", d, "--vary", "material.friction=0.3,0.4", "--force"], ["analyze", d]):
+            rc, _, err = cli(capsys, *args)
+            assert_clean_error(rc, err, 2, [str(d), "in use", f"pid {holder.pid}"])
+            assert state_of(d) == before
+    finally:
+        holder.kill()
+        holder.wait()
+    assert (d / ".jaxdem.lock").exists()  # left by the killed holder: stale, taken over
+    rc, _, err = cli(capsys, "analyze", d)
+    assert rc == 0, err
+    assert not (d / ".jaxdem.lock").exists()
+
+
+# -- every run ends: bounded before it starts --------------------------------------------------------------
+@pytest.mark.parametrize("override, words", [
+    ("run.duration=1e300", ["[run] duration", "max_steps"]),
+    ("material.youngs_modulus=1e300", ["youngs_modulus = 1e+300", "max_steps"]),
+    ("run.chunk_steps=9223372036854775807", ["[run] chunk_steps", "[1, 1000000]"]),
+    ("particles.count=2000", ["[particles] count = 2000", "at most"]),
+    ("run.snapshots=5000", ["[run] snapshots = 5000", "at most 5"]),
+])
+def test_runs_that_cannot_end_or_start_are_refused(tmp_path, capsys, override, words):
+    path = _sweep_case(tmp_path)
+    out = tmp_path / "out"
+    for command in ("info", "run"):
+        rc, _, err = cli(capsys, command, path, "--set", override, *(["--out", out] if command == "run" else []))
+        assert_clean_error(rc, err, 2, words)
+    assert not out.exists()
+
+
+def test_memory_above_the_limit_is_refused_by_run_and_named_by_info(tmp_path, capsys):
+    path = _sweep_case(tmp_path)
+    out = tmp_path / "out"
+    rc, _, err = cli(capsys, "run", path, "--out", out, "--set", "run.max_memory_gb=1e-6")
+    assert_clean_error(rc, err, 2, ["[run] max_memory_gb = 1e-06", "GB"])
+    assert not out.exists()
+    rc, _, err = cli(capsys, "info", path, "--set", "run.max_memory_gb=1e-6")
+    assert rc == 0 and "warning:" in err and "max_memory_gb" in err
+    # a long run: warned of, not refused
+    rc, _, err = cli(capsys, "info", path, "--set", "run.duration=30.0", "--set", "run.chunk_steps=1000000")
+    assert rc == 0 and "warning:" in err and "days on 2 CPU cores" in err
+
+
+def test_info_never_raises_on_a_valid_case(tmp_path, capsys):
+    path = _sweep_case(tmp_path)
+    rc, out, err = cli(capsys, "info", path, "--set", "material.density=1e300", "--set", "run.snapshots=1", "--json")
+    assert rc == 0, err
+    q = json.loads(out)  # strict JSON: an overflowed quantity is null
+    assert q["steps"] == 1
+
+
+def test_the_duration_is_run_to_the_step_not_rounded_to_chunks(tmp_path):
+    from jaxdem.host.config import load_case
+    from jaxdem.host.runner import run_case
+    case = load_case(SMALL.replace("duration = 2.0e-5", "duration = 6.0e-6"), is_text=True)  # the base run's chunks
+    steps = case.resolved.steps
+    assert steps == int(np.ceil(6.0e-6 / case.resolved.dt)) and steps % 100  # the last chunk is a short one
+    summary = run_case(case, str(tmp_path / "run"), make_figures=False)
+    state, _ = read_checkpoint(str(tmp_path / "run" / "checkpoint.h5"))
+    assert int(state.step) == summary["steps"] == steps
+    assert 6.0e-6 <= summary["time_s"] < 6.0e-6 + case.resolved.dt
+
+
+# -- resume checks what it loads ---------------------------------------------------------------------------
+def _edit_checkpoint(d, dataset, edit):
+    with h5py.File(d / "checkpoint.h5", "a") as f:
+        a = f["state"][dataset][()]
+        edit(a)
+        f["state"][dataset][...] = a
+
+
+@on_base_run
+@pytest.mark.parametrize("dataset, edit, words", [
+    ("particles/position", lambda a: a.__setitem__((3, 0), np.nan), ["particles/position", "non-finite", "particle 3"]),
+    ("particles/position", lambda a: a.__setitem__((3, 2), 2.6e305), ["particles/position", "outside the domain"]),
+    ("particles/orientation", lambda a: a.__setitem__((5, 0), 3.0), ["particles/orientation", "unit quaternion"]),
+    ("particles/velocity", lambda a: a.__setitem__((2, 1), np.inf), ["particles/velocity", "non-finite"]),
+    ("neighbors/i", lambda a: a.__setitem__(0, 10 ** 6), ["neighbors/i", "outside"]),
+])
+@pytest.mark.slow
+def test_resume_refuses_a_damaged_state(base_run, tmp_path, capsys, dataset, edit, words):
+    path, _ = base_run
+    d = copy_run(base_run, tmp_path)
+    _edit_checkpoint(d, dataset, edit)
+    before = state_of(d)
+    rc, _, err = cli(capsys, "run", path, "--out", d, "--resume", "--no-progress", "--set", "run.duration=3e-5")
+    assert_clean_error(rc, err, 2, [str(d / "checkpoint.h5")] + words)
+    assert state_of(d) == before
+
+
+@on_base_run
+@pytest.mark.slow
+def test_a_failed_resume_leaves_the_stored_case_and_summary(base_run, tmp_path, capsys):
+    path, _ = base_run
+    d = copy_run(base_run, tmp_path)
+    _edit_checkpoint(d, "particles/velocity", lambda a: a.__setitem__((0, 2), -1e3))  # into the floor at once
+    keep = {f: state_of(d)[f] for f in ("checkpoint.h5", "summary.json")}
+    with h5py.File(d / "run.h5") as f:
+        case_before = f.attrs["case"]
+    rc, _, err = cli(capsys, "run", path, "--out", d, "--resume", "--no-progress", "--set", "run.duration=3e-5")
+    assert_clean_error(rc, err, 3, ["checkpoint_failure.h5", "--force"])
+    with h5py.File(d / "run.h5") as f:
+        assert f.attrs["case"] == case_before
+    assert {f: state_of(d)[f] for f in keep} == keep
+
+
+@on_base_run
+@pytest.mark.slow
+def test_resuming_a_finished_run_changes_nothing(base_run, tmp_path, capsys):
+    path, _ = base_run
+    d = copy_run(base_run, tmp_path)
+    before = state_of(d)
+    rc, _, err = cli(capsys, "run", path, "--out", d, "--resume", "--no-progress")
+    assert rc == 0, err
+    assert state_of(d) == before
+
+
+# -- no traceback without --debug ----------------------------------------------------------------------------
+def _damaging_offset(h5):
+    """An offset in ``h5`` where 64 bytes of 0xff make h5py raise RuntimeError on reading the groups."""
+    data = h5.read_bytes()
+    for off in range(0, min(len(data), 20000), 97):
+        probe = h5.parent / "probe.h5"
+        probe.write_bytes(data[:off] + b"\xff" * 64 + data[off + 64:])
+        try:
+            with h5py.File(probe, "r") as f:
+                for n in f["snapshots"]:
+                    [f["snapshots"][n][k][()] for k in f["snapshots"][n]]
+                [f["timeseries"][k][()] for k in f["timeseries"]]
+        except RuntimeError:
+            probe.unlink()
+            return off
+        except Exception:
+            pass
+        probe.unlink()
+    raise AssertionError("no offset found that damages the HDF5 internals")
+
+
+@on_base_run
+@pytest.mark.slow
+def test_damaged_hdf5_internals_are_clean_errors(base_run, tmp_path, capsys):
+    d = copy_run(base_run, tmp_path)
+    h5 = d / "run.h5"
+    off = _damaging_offset(h5)
+    data = h5.read_bytes()
+    h5.write_bytes(data[:off] + b"\xff" * 64 + data[off + 64:])
+    before = state_of(d)
+    for args in (["analyze", d], ["plot", d]):
+        rc, _, err = cli(capsys, *args)
+        assert_clean_error(rc, err, 2, [str(h5)])
+        assert state_of(d) == before
+
+
+@on_base_run
+@pytest.mark.slow
+def test_a_full_disk_is_a_clean_error_and_keeps_the_last_checkpoint(base_run, tmp_path, capsys, monkeypatch):
+    import errno
+    from jaxdem.host import io
+    path, _ = base_run
+    d = copy_run(base_run, tmp_path)
+    keep = state_of(d)["checkpoint.h5"]
+
+    def full(group, obj):
+        group.create_dataset("filler", data=np.zeros(1000))
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(io, "_save_tree", full)
+    rc, _, err = cli(capsys, "run", path, "--out", d, "--resume", "--no-progress", "--set", "run.duration=3e-5")
+    assert_clean_error(rc, err, 2, ["no space left", "checkpoint.h5", "MB"])
+    assert not (d / "checkpoint.h5.tmp").exists()
+    assert state_of(d)["checkpoint.h5"] == keep
+
+
+def _read_only_dir(tmp_path):
+    """A directory on a read-only file system (a tmpfs mounted read-only), or skip where none can be made."""
+    d = tmp_path / "ro"
+    d.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m,ro", "tmpfs", str(d)], capture_output=True).returncode:
+        pytest.skip("cannot mount a read-only file system here")
+    return d
+
+
+def test_a_read_only_out_is_named_as_such(tmp_path, capsys):
+    d = _read_only_dir(tmp_path)
+    try:
+        path = _sweep_case(tmp_path)
+        rc, _, err = cli(capsys, "run", path, "--out", d, "--no-progress")
+        assert_clean_error(rc, err, 2, [str(d), "read-only"])
+        assert "not a readable" not in err
+    finally:
+        subprocess.run(["umount", str(d)])
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_start_up_stops_with_130(tmp_path):
+    path = _sweep_case(tmp_path)
+    d = tmp_path / "run"
+    proc = _jaxdem("run", path, "--out", d, "--no-progress")
+    time.sleep(1.5)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "Exception ignored" not in err
+    if (d / "run.h5").exists():  # interrupted once the run was set up: a checkpoint to resume from
+        assert (d / "checkpoint.h5").exists() and "--resume" in err
+
+
+# -- the calibration commands validate like case files -------------------------------------------------------
+@pytest.mark.parametrize("args, words", [
+    (["sweep", "--param", "youngs_modulus", "--values", "-1", "0", "--out", "OUT"], ["--values", "-1.0", "> 0"]),
+    (["verify", "--sigmas", "-1", "--out", "OUT"], ["--sigmas", "-1.0"]),
+    (["verify", "--sigmas", "nan", "--out", "OUT"], ["--sigmas", "nan", "finite"]),
+    (["equivalent", "--gamma", "0.004", "--superquadric", "1e-6", "1e-6", "1e-6", "1", "1"], ["n1", "1.0", "[2, 100]"]),
+    (["equivalent", "--gamma", "-0.004"], ["--gamma", "-0.004", ">= 0"]),
+    (["fit", "--vary", "surface_energy", "--target-model", "force_model.model=jkr+vdv"], ["jkr+vdv"]),
+])
+def test_calibration_commands_refuse_values_a_case_would(tmp_path, capsys, args, words):
+    from calibration.cli import main as calibrate
+    out = tmp_path / "out"
+    rc = calibrate([str(out) if a == "OUT" else a for a in args])
+    _, err = capsys.readouterr()
+    assert_clean_error(rc, err, 2, words)
+    assert not out.exists()
+
+
+# -- a blown-up run says what to do --------------------------------------------------------------------------
+@pytest.mark.slow
+def test_a_blown_up_run_says_to_start_again_with_force(tmp_path, capsys):
+    path = _sweep_case(tmp_path)
+    d = tmp_path / "run"
+    sets = ["--set", "run.max_overlap_fraction=1e-9", "--set", "run.checkpoint_every=100"]
+    rc, _, err = cli(capsys, "run", path, "--out", d, "--no-progress", *sets)
+    assert_clean_error(rc, err, 3, ["checkpoint_failure.h5", "--force"])
+    assert not (d / "checkpoint.h5").exists()
+    for extra, words in (([], ["without a checkpoint", "--force"]), (["--resume"], ["checkpoint_failure.h5", "--force"])):
+        rc, _, err = cli(capsys, "run", path, "--out", d, "--no-progress", *sets, *extra)
+        assert_clean_error(rc, err, 2, words)
+        assert "continue it with --resume" not in err
+
+
+# -- small ones ------------------------------------------------------------------------------------------------
+def test_a_byte_order_mark_is_read_as_text(tmp_path, capsys):
+    path = tmp_path / "c.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + SMALL.encode())
+    rc, _, err = cli(capsys, "info", path)
+    assert rc == 0, err
+
+
+def test_resume_into_a_missing_directory_creates_nothing(tmp_path, capsys):
+    path = _sweep_case(tmp_path)
+    for command in ("run", "sweep"):
+        out = tmp_path / f"missing_{command}"
+        rc, _, err = cli(capsys, command, path, "--out", out, "--resume",
+                         *(["--vary", "material.friction=0.3,0.4"] if command == "sweep" else []))
+        assert_clean_error(rc, err, 2, [str(out), "does not exist"])
+        assert not out.exists()
+
+
+def test_a_text_key_takes_its_value_as_text(tmp_path, capsys):
+    from jaxdem.host.config import load_case
+    path = _sweep_case(tmp_path)
+    assert load_case(str(path), ["run.name=123"])["run"]["name"] == "123"
+    rc, _, err = cli(capsys, "info", path, "--set", "particles.shape=1")
+    assert_clean_error(rc, err, 2, ["[particles] shape = '1'", "one of"])

@@ -16,7 +16,7 @@ for s in $studies; do
   start=$(date +%s)
   args=(--out "runs/mini_$s" --set "sweep.seeds=${SEEDS:-1}")
   [ -n "${VARY:-}" ] && args+=(--vary "$VARY")
-  [ -f "runs/mini_$s/sweep.json" ] && args+=(--resume)
+  { [ -f "runs/mini_$s/sweep.json" ] || [ -f "runs/mini_$s/sweep_plan.json" ]; } && args+=(--resume)
   "$BIN/jaxdem" sweep "cases/mini/$s.toml" "${args[@]}"
   if [ "${SEEDS:-1}" -gt 1 ]; then dest=${DEST:-docs/mini_results/${s}_seeds}; else dest=${DEST:-docs/mini_results/$s}; fi
   mkdir -p "$dest"

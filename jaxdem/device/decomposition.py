@@ -47,7 +47,7 @@ from jaxdem.device._pytree import pytree_dataclass, replace
 from jaxdem.device.forces import compute_forces
 from jaxdem.device.neighbors import NeighborList, capacity_bucket, pair_keys, remap_by_key
 from jaxdem.device.step import (STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, kick_after, kick_drift,
-                                non_finite, step_status)
+                                non_finite, running, step_status)
 
 SPACE = "space"  # the mesh axis the slabs are spread over
 OVER_ROWS, OVER_LIST, OVER_NEAR = 0, 1, 2  # which capacity overflowed: owned/halo, local pairs/cells, buffer
@@ -365,7 +365,7 @@ class SlabDecomposition:
             f = jax.shard_map(slab_compose, mesh=mesh, in_specs=(split, whole), out_specs=whole, check_vma=False)
         else:
             def one(c, prm):
-                return jax.lax.cond(c.sim.status == STATUS_OK, lambda c: self._slab_step(c, prm, caps, n_global),
+                return jax.lax.cond(running(c.sim, prm), lambda c: self._slab_step(c, prm, caps, n_global),
                                     lambda c: c, c)
 
             def slab_chunk(s, prm):

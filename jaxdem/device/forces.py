@@ -29,6 +29,8 @@ class Params:
     wall: Material  # the plates' material (scalars)
     gravity: jnp.ndarray  # (3,) [m/s^2]
     dt: jnp.ndarray  # () [s]
+    end_step: jnp.ndarray  # () the run's last step: a state at it is not advanced (inf: none; a float, so
+    # that jax.grad over Params sees no integer leaf)
 
 
 @pytree_dataclass
@@ -162,12 +164,14 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
                        near_pairs=pp.near, near_overflow=pp.overflow, wall_force=plate_force)
 
 
-def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None) -> Params:
+def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None, end_step=None) -> Params:
     """Params from one Material or a list of them (index = material id); the plates
-    default to the first material."""
+    default to the first material. end_step: the step at which the state stops (the last of a run:
+    its last chunk then ends there without a chunk of another length to compile; None: never)."""
     mats = [materials] if isinstance(materials, Material) else list(materials)
     table = jax.tree.map(lambda *xs: jnp.asarray(xs, dtype=jnp.float64), *mats)
     wall = mats[0] if wall is None else wall
     wall = jax.tree.map(lambda x: jnp.asarray(x, dtype=jnp.float64), wall)
     return Params(material=table, wall=wall, gravity=jnp.asarray(gravity, dtype=jnp.float64),
-                  dt=jnp.asarray(dt, dtype=jnp.float64))
+                  dt=jnp.asarray(dt, dtype=jnp.float64),
+                  end_step=jnp.asarray(jnp.inf if end_step is None else float(end_step), dtype=jnp.float64))

@@ -90,6 +90,11 @@ def step_status(overflow, any_bad, max_ratio, max_overlap_fraction):
                                jnp.where(max_ratio > max_overlap_fraction, STATUS_OVERLAP, STATUS_OK)))
 
 
+def running(sim: SimState, params: Params):
+    """() bool: the state takes its next step (no failure, and the run's ``params.end_step`` not reached)."""
+    return (sim.status == STATUS_OK) & (sim.step < params.end_step)
+
+
 def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=0.0, batch_axis=None):
     """Return ``step(sim, params) -> sim`` for a domain, force model, pair geometry and neighbour functions.
 
@@ -124,10 +129,11 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
 
     def step(sim: SimState, params: Params) -> SimState:
-        # a failed state stays as it was: the step is computed and not taken, a select per array (a cond around
-        # the step copied its pass-through buffers: 158.9 -> 150.4 kernels a 1000-sphere step, cubes alike)
+        # a failed state, or one at the run's last step, stays as it was: the step is computed and not taken, a
+        # select per array (a cond around the step copied its pass-through buffers: 158.9 -> 150.4 kernels a
+        # 1000-sphere step, cubes alike)
         new = advance(sim, params)
-        ok = sim.status == STATUS_OK
+        ok = running(sim, params)
         return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, sim)
 
     return step

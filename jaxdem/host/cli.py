@@ -8,10 +8,15 @@ and exit code 130. ``--debug`` (or ``JAXDEM_DEBUG=1``) shows full tracebacks.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import json
+import math
 import os
 import sys
 from importlib import resources
+
+from jaxdem.host import interrupts  # no JAX import: main() defers Ctrl-C before JAX starts
 
 DEMO_NAME = "demo_stream_cubes"  # [run] name of the embedded demo case: `jaxdem demo` replaces only its own runs
 
@@ -84,15 +89,17 @@ def _run_over_processes(args, case, group):
     from jaxdem.host.processes import barrier
     from jaxdem.host.run_dir import prepare_run_dir
     from jaxdem.host.runner import run_case
+    from jaxdem.host.run_dir import writing
     _check_devices(args.devices, group.count)
     n = args.devices or jax.device_count()
-    if group.leader:
-        prepare_run_dir(args.out, resume=args.resume, force=args.force)
-    barrier("jaxdem run: directory prepared", group)
-    if group.leader:
-        return run_case(case, args.out, resume=args.resume, progress=False if args.no_progress else None,
-                        devices=n)
-    run_batch([case], [args.out], resume=args.resume, progress=False, devices=n, writes=False)
+    with writing(args.out, must_exist=args.resume) if group.leader else contextlib.nullcontext():
+        if group.leader:
+            prepare_run_dir(args.out, resume=args.resume, force=args.force)
+        barrier("jaxdem run: directory prepared", group)
+        if group.leader:
+            return run_case(case, args.out, resume=args.resume, progress=False if args.no_progress else None,
+                            devices=n)
+        run_batch([case], [args.out], resume=args.resume, progress=False, devices=n, writes=False)
     return None
 
 
@@ -123,14 +130,16 @@ def _command(args):
     if args.cmd == "keys":
         print(reference_markdown())
         return 0
-    if args.cmd == "plot":
-        from jaxdem.analysis.plots import run_figures
-        for path in run_figures(args.run_dir):
-            print(path)
-        return 0
-    if args.cmd == "analyze":
-        from jaxdem.analysis.run_report import analyze_run
-        res = analyze_run(args.run_dir)
+    if args.cmd in ("plot", "analyze"):
+        from jaxdem.host.run_dir import writing
+        with writing(args.run_dir) if os.path.isdir(args.run_dir) else contextlib.nullcontext():  # writes there
+            if args.cmd == "plot":
+                from jaxdem.analysis.plots import run_figures
+                for path in run_figures(args.run_dir):
+                    print(path)
+                return 0
+            from jaxdem.analysis.run_report import analyze_run
+            res = analyze_run(args.run_dir)
         print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=2))
         print(f"written: {os.path.join(args.run_dir, 'analysis.json')}")
         return 0
@@ -139,6 +148,7 @@ def _command(args):
         from jaxdem.host.sweep import run_sweep
         group = initialize(args.coordinator, args.num_processes, args.process_id)  # flags checked first
         _check_devices(args.devices)
+        interrupts.stop_if_requested()  # pressed during start-up: nothing has been written
         recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
                          zip_lists=args.zip, force=args.force, resume=args.resume, devices=args.devices,
                          processes=group)
@@ -151,34 +161,39 @@ def _command(args):
             print(f"written: {os.path.join(args.out, 'sweep.json')}")
         return 0
     if args.cmd == "info":
-        from jaxdem.host.runner import derived_quantities
-        q = derived_quantities(load_case(args.case, args.set))
+        from jaxdem.host.runner import derived_quantities, info_warnings
+        case = load_case(args.case, args.set)
+        q = derived_quantities(case)
         if args.json:
-            print(json.dumps(q, indent=2))
+            print(json.dumps({k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in q.items()},
+                             indent=2, allow_nan=False))  # standard JSON: an overflowed quantity is null
         else:
             width = max(len(k) for k in q)
             for k, v in q.items():
                 print(f"{k:<{width}}  {v:.6g}" if isinstance(v, float) else f"{k:<{width}}  {v}")
+        for w in info_warnings(case):
+            print(f"warning: {w}", file=sys.stderr)
         return 0
     from jaxdem.host.runner import run_case
     if args.cmd == "demo":
+        from jaxdem.host.run_dir import writing
         case = load_case(_demo_case_path())
-        _demo_out_ok(args.out)
-        out, resume, force, prog = args.out, False, True, None
-    else:
-        from jaxdem.host.processes import initialize
-        group = initialize(args.coordinator, args.num_processes, args.process_id)  # flags checked first
-        case, out, resume, force = load_case(args.case, args.set), args.out, args.resume, args.force
-        prog = False if args.no_progress else None
-        if group.count > 1:
-            summary = _run_over_processes(args, case, group)
-            if summary is None:
-                return 0
-            return _print_run(out, summary)
-        _check_devices(args.devices)
-    devices = getattr(args, "devices", None)
-    summary = run_case(case, out, resume=resume, progress=prog, force=force, devices=devices)
-    return _print_run(out, summary)
+        with writing(args.out):
+            _demo_out_ok(args.out)
+            return _print_run(args.out, run_case(case, args.out, force=True))
+    from jaxdem.host.processes import initialize
+    group = initialize(args.coordinator, args.num_processes, args.process_id)  # flags checked first
+    case = load_case(args.case, args.set)
+    prog = False if args.no_progress else None
+    interrupts.stop_if_requested()  # pressed during start-up: nothing has been written
+    if group.count > 1:
+        summary = _run_over_processes(args, case, group)
+        if summary is None:
+            return 0
+        return _print_run(args.out, summary)
+    _check_devices(args.devices)
+    summary = run_case(case, args.out, resume=args.resume, progress=prog, force=args.force, devices=args.devices)
+    return _print_run(args.out, summary)
 
 
 def _print_run(out, summary):
@@ -222,17 +237,38 @@ def _resume_hint(args):
     return "the demo starts afresh when run again"
 
 
+def _failure_hint(args, exc):
+    """What to do after a run blew up or could not insert (the failure checkpoint holds its last good state)."""
+    if args.cmd not in ("run", "sweep"):
+        return ""
+    where = f" (its last good state is in {exc.checkpoint})" if getattr(exc, "checkpoint", None) else ""
+    return (f". To start again: the same command with --force, after changing the case (e.g. a smaller "
+            f"run.dt_fraction, a lower insertion speed or mass flow rate){where}; a --resume from the last regular "
+            "checkpoint would meet the same failure")
+
+
 def main(argv=None):
     args = _parser().parse_args(argv)
-    from jaxdem.host.compilation import use_persistent_cache
-    use_persistent_cache()  # before anything compiles: a second identical run loads its compiled step
     debug = args.debug or os.environ.get("JAXDEM_DEBUG", "") not in ("", "0")
-    from jaxdem.host.config import ConfigError
-    from jaxdem.host.insertion import InsertionError
-    from jaxdem.host.io import RunFileError
-    from jaxdem.host.run_dir import RunDirectoryError
-    from jaxdem.host.driver import RunInterrupted
-    from jaxdem.device.engine import SimulationFailure
+    with interrupts.deferred() if args.cmd in ("run", "sweep", "demo") else contextlib.nullcontext():
+        return _main(args, debug)
+
+
+def _main(args, debug):
+    try:
+        from jaxdem.host.compilation import use_persistent_cache
+        use_persistent_cache()  # before anything compiles: a second identical run loads its compiled step
+        from jaxdem.host.config import ConfigError
+        from jaxdem.host.insertion import InsertionError
+        from jaxdem.host.io import RunFileError
+        from jaxdem.host.run_dir import RunDirectoryError
+        from jaxdem.host.driver import RunInterrupted
+        from jaxdem.device.engine import SimulationFailure
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(f"interrupted: jaxdem {args.cmd} stopped while starting; nothing was written", file=sys.stderr)
+        return 130
     try:
         return _command(args)
     except (ConfigError, RunDirectoryError, RunFileError, FileNotFoundError) as exc:
@@ -243,7 +279,7 @@ def main(argv=None):
     except (SimulationFailure, InsertionError) as exc:
         if debug:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {exc}{_failure_hint(args, exc)}", file=sys.stderr)
         return 3
     except RunInterrupted as exc:
         if debug:
@@ -255,6 +291,31 @@ def main(argv=None):
             raise
         print(f"interrupted: jaxdem {args.cmd} stopped before it had a state to checkpoint", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the output went to a reader that stopped (`| head`): nothing to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except OSError as exc:
+        if debug:
+            raise
+        print(f"error: {_os_error_text(exc)}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # a bug: one line, the traceback behind --debug
+        if debug:
+            raise
+        print(f"error: internal error ({type(exc).__name__}: {exc}); rerun with --debug for the traceback and "
+              "report it", file=sys.stderr)
+        return 1
+
+
+def _os_error_text(exc):
+    """One line for an operating-system error the commands did not foresee (a full disk, a read-only file)."""
+    from jaxdem.host.io import no_space, no_space_error
+    name = exc.filename or "a file"
+    if no_space(exc):
+        return str(no_space_error(str(exc.filename) if exc.filename else os.getcwd()))
+    if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return f"{name} cannot be written: {exc.strerror} (read-only file system or no permission)"
+    return f"{name}: {exc.strerror or exc}"
 
 
 if __name__ == "__main__":

@@ -24,6 +24,10 @@ class ConfigError(ValueError):
 
 
 REQUIRED = object()
+MAX_CHUNK_STEPS = 1_000_000  # steps of one compiled chunk: the host sees the run (progress, Ctrl-C) between chunks
+DEFAULT_MAX_STEPS = 1_000_000_000  # [run] max_steps: the paper's longest runs take ~1e7 steps
+RANDOM_PLACEMENT_LIMIT = 0.3841  # random sequential addition of spheres jams at this solid fraction (3D)
+DENSEST_PACKING = {"sphere": math.pi / math.sqrt(18.0), "superquadric": 1.0}  # a shape's densest packing (cubes tile)
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,10 @@ def _in(lo, hi, lo_open=True, hi_open=False):
         ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
         return None if ok else f"must be in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
     return f
+
+
+def _int_in(lo, hi):
+    return lambda v: None if lo <= v <= hi else f"must be an integer in [{lo}, {hi}]"
 
 
 def _one_of(options):
@@ -95,13 +103,22 @@ SCHEMA = {
         "duration": Key(float, REQUIRED, "simulated time", _positive, "s"),
         "dt": Key((str, float), "auto", 'time step; "auto" = dt_fraction x Rayleigh time', _dt, "s"),
         "dt_fraction": Key(float, 0.2, "fraction of the Rayleigh time used when dt = \"auto\"", _in(0, 0.5)),
-        "chunk_steps": Key(int, 1000, "steps per jitted lax.scan chunk", _positive),
-        "snapshots": Key(int, 10, "number of state snapshots written over the run", _non_negative),
+        "chunk_steps": Key(int, 1000, "steps per jitted lax.scan chunk (the last chunk of a run stops at its last "
+                           "step: the duration is run to the step, not rounded up to whole chunks)",
+                           _int_in(1, MAX_CHUNK_STEPS)),
+        "snapshots": Key(int, 10, "number of state snapshots written over the run (taken between chunks: at most "
+                         "the number of chunks)", _non_negative),
         "checkpoint_every": Key(int, 20, "chunks between checkpoints", _positive),
         "seed": Key(int, 0, "random seed of the insertion", _non_negative),
         "max_overlap_fraction": Key(float, 0.5, "stop when an overlap exceeds this fraction of the radius",
                                     _in(0, 1)),
         "progress": Key(bool, True, "show a progress bar"),
+        "max_steps": Key(int, DEFAULT_MAX_STEPS, "the most time steps (duration / dt) a run may take: a case that "
+                         "needs more is refused before it starts (a run that cannot end); raise it knowingly",
+                         _positive),
+        "max_memory_gb": Key((str, float), "machine", 'the most memory a run may be estimated to need, checked '
+                             'before it starts ("machine": the physical memory of the machine running it; a '
+                             "number to allow more, knowingly)", _word_or_number("machine"), "GB"),
     },
     "material": {
         "density": Key(float, _MATERIAL.density, "particle density", _positive, "kg/m^3"),
@@ -124,8 +141,8 @@ SCHEMA = {
         "stragglers": Key(str, DEFAULT_STRAGGLERS, 'superquadric pairs whose midway solve is unconverged after a step\'s 3 '
                           'Newton iterations: "next_step" leaves them to the next one (their iterate\'s or the support '
                           'fallback\'s geometry meanwhile; fewer GPU kernels), "solve" goes on with them that step '
-                          "(the geometry of a full solve; the default until session 15: runs made before store \"solve\", resume "
-                          "them with `--set particles.stragglers=solve`)",
+                          "(the geometry of a full solve; the former default: runs made with it store \"solve\" and resume with "
+                          "`--set particles.stragglers=solve`)",
                           _one_of(STRAGGLERS)),
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
@@ -199,8 +216,11 @@ def _type_name(kind):
                         list: "a list"}[k] for k in kinds)
 
 
-def validate(raw: dict) -> CaseSpec:
-    """Check a parsed case against SCHEMA; return it with defaults filled in, frozen, placeholders resolved."""
+def validate(raw: dict, stored: bool = False) -> CaseSpec:
+    """Check a parsed case against SCHEMA; return it with defaults filled in, frozen, placeholders resolved.
+
+    stored: the case of a run already made (``stored_case``): the checks added after runs were stored
+    that only concern starting a run (snapshots against chunks) are not made again."""
     if not isinstance(raw, dict):
         raise ConfigError("a case must be a TOML table")
     for section in raw:
@@ -239,6 +259,8 @@ def validate(raw: dict) -> CaseSpec:
         case[section] = out
     _check_shape_keys(case, raw.get("particles", {}))
     _cross_checks(case)
+    _check_run_length(case, stored)
+    _check_placement(case)
     return freeze(case, _resolve(case))
 
 
@@ -256,7 +278,7 @@ def _resolve(case) -> Resolved:
                     insertion_top=_insertion_top(case), factory=_factory(case) if stream else None,
                     stream_interval=interval[0], stream_interval_chunks=interval[1],
                     interaction_range=reach, list_reach=2 * r_b + reach + case["neighbors"]["skin"] * r_eq,
-                    chunks=max(1, math.ceil(case["run"]["duration"] / (dt * case["run"]["chunk_steps"]))))
+                    steps=_total_steps(case), chunks=-(-_total_steps(case) // case["run"]["chunk_steps"]))
 
 
 SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2", "stragglers")}  # keys only one shape reads
@@ -411,6 +433,56 @@ def _check_stream(case):
                           "use a shorter interval (or fewer chunk_steps), a taller factory or a lower mass flow rate")
 
 
+def _total_steps(case):
+    """Time steps that cover ``[run] duration``: duration / dt rounded up to a whole step (a duration
+    within 1e-9 of a step of a whole number of steps is that number), at least one."""
+    return max(1, math.ceil(case["run"]["duration"] / _time_step(case) - 1e-9))
+
+
+def _check_run_length(case, stored=False):
+    """A run must end: duration / dt at most ``[run] max_steps``; snapshots at most the chunks."""
+    run = case["run"]
+    dt = _time_step(case)
+    steps = run["duration"] / dt  # a float: 1e300 s or a dt of 1e-157 s must not become a huge integer first
+    if not steps <= run["max_steps"]:
+        why = ("" if run["dt"] != "auto" else
+               f" (dt = dt_fraction x Rayleigh time, {_rayleigh_time(case):.3g} s with [material] youngs_modulus = "
+               f"{case['material']['youngs_modulus']!r} Pa and density = {case['material']['density']!r} kg/m^3)")
+        raise ConfigError(f"[run] duration = {run['duration']!r} is not allowed: at dt = {dt:.4g} s it takes "
+                          f"{steps:.3g} steps{why}, more than [run] max_steps = {run['max_steps']} (a run this "
+                          "long would not end): shorten the duration, check the material, or raise max_steps "
+                          "knowingly")
+    chunks = -(-_total_steps(case) // run["chunk_steps"])
+    if not stored and run["snapshots"] > chunks:
+        raise ConfigError(f"[run] snapshots = {run['snapshots']!r} is not allowed: snapshots are taken between "
+                          f"chunks and the run has {chunks} chunk(s) of chunk_steps = {run['chunk_steps']} steps; "
+                          f"give at most {chunks} (or a smaller chunk_steps)")
+
+
+def _check_placement(case):
+    """Particles that cannot be placed are refused here, not at insertion: an at-once region filled beyond
+    what random placement reaches, or a stream whose particles' solid volume exceeds the densest packing
+    of the whole domain."""
+    p, d, ins = case["particles"], case["domain"], case["insertion"]
+    n, v = p["count"], _particle_volume(case)
+    if ins["kind"] == "at_once":
+        top = _insertion_top(case)
+        phi = n * v / (d["lx"] * d["ly"] * (top - ins["z_min"]))
+        if phi > RANDOM_PLACEMENT_LIMIT:
+            most = int(RANDOM_PLACEMENT_LIMIT * d["lx"] * d["ly"] * (top - ins["z_min"]) / v)
+            raise ConfigError(f"[particles] count = {n!r} is not allowed: {n} particles would fill {phi:.4g} of the "
+                              f"at-once insertion region (z in [{ins['z_min']:.4g}, {top:.4g}] m), and random "
+                              f"placement without overlap jams near {RANDOM_PLACEMENT_LIMIT}: at most ~{most} "
+                              "particles here (fewer, a taller region or a larger box)")
+        return
+    densest = DENSEST_PACKING[p["shape"]]
+    phi = n * v / (d["lx"] * d["ly"] * d["lz"])
+    if phi > densest:
+        raise ConfigError(f"[particles] count = {n!r} is not allowed: the solid volume of {n} particles would fill "
+                          f"{phi:.4g} of the whole domain, more than the densest packing of the shape "
+                          f"({densest:.3f}): fewer particles, a taller domain or a larger box")
+
+
 def _rayleigh_time(case):
     from jaxdem.device.materials import rayleigh_time
     m = case["material"]
@@ -446,7 +518,7 @@ def load_case(path_or_text, overrides=(), is_text=False) -> CaseSpec:
         except OSError as exc:
             raise ConfigError(f"cannot read case file {path_or_text!r}: {exc.strerror}") from None
         try:
-            text = data.decode("utf-8")
+            text = data.decode("utf-8-sig")  # a byte-order mark (some Windows editors write one) is not TOML
         except UnicodeDecodeError as exc:
             raise ConfigError(f"case file {path_or_text!r} is not a TOML text file: byte {data[exc.start]:#04x} at "
                               f"offset {exc.start} is not UTF-8") from None
@@ -456,6 +528,8 @@ def load_case(path_or_text, overrides=(), is_text=False) -> CaseSpec:
         raise ConfigError(f"case file {path_or_text if not is_text else '<text>'} is not valid TOML: {exc}") from None
     for o in overrides:
         section, key, v = parse_override(o)
+        if not isinstance(v, str) and getattr(SCHEMA.get(section, {}).get(key), "kind", None) is str:
+            v = o.split("=", 1)[1].strip()  # a text key takes the text as given: --set run.name=123 is "123"
         raw.setdefault(section, {})
         if not isinstance(raw[section], dict):
             raise ConfigError(f"--set {o!r}: [{section}] is not a table")
@@ -522,7 +596,7 @@ def stored_case(toml_text: str, source="stored case") -> dict:
             for k in keys:
                 particles.pop(k, None)
     try:
-        return validate(raw)
+        return validate(raw, stored=True)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
 

@@ -18,18 +18,21 @@ caller's.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
-import signal
-import sys
-import threading
 import time
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
+from jaxdem.host import interrupts
 from jaxdem.host.compilation import compile_log
 from jaxdem.host.config import check_resume, stored_case, stream_interval_of, to_toml
 from jaxdem.host.insertion import InsertionError
-from jaxdem.host.io import RunFileError, RunWriter, UnwrittenRun, read_checkpoint, write_checkpoint, write_summary
+from jaxdem.host.io import (RunFileError, RunWriter, UnwrittenRun, checkpoint_info, read_checkpoint, write_checkpoint,
+                           write_summary)
 from jaxdem.device.engine import SimulationFailure, advance, build, member_devices, stack
 from jaxdem.device.step import SimState
 
@@ -40,32 +43,6 @@ class RunInterrupted(RuntimeError):
     def __init__(self, checkpoint, step, time_s):
         self.checkpoint, self.step, self.time_s = checkpoint, step, time_s
         super().__init__(f"interrupted: the state after step {step} (t = {time_s:.6g} s) is in {checkpoint}")
-
-
-class _StopOnInterrupt:
-    """While the loop runs, the first SIGINT asks it to stop after the current chunk (a clean
-    checkpoint); a second one raises KeyboardInterrupt at once. Only in the main thread."""
-
-    def __init__(self):
-        self.requested = False
-        self._old = None
-
-    def _handler(self, signum, frame):
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        print("\ninterrupt: stopping after the current chunk (Ctrl-C again to stop at once)", file=sys.stderr,
-              flush=True)
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handler)
-        return self
-
-    def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
-        return False
 
 
 class _Batch:
@@ -80,14 +57,20 @@ class _Batch:
         params = list(params) + [params[-1]] * self.pad
         self.params = params[0] if engine.batch_size == 1 else stack(params, engine.member_sharding)
 
-    def advance(self, states):
-        """The member states one chunk later (``engine.advance``: overflow regrown, chunk redone)."""
+    def advance(self, states, end_step):
+        """The member states one chunk later, or at ``end_step`` if that comes first (``engine.advance``:
+        overflow regrown, chunk redone). Every chunk ends on a multiple of the chunk length or at the run's
+        last step, also the first one of a run resumed from a state between them, so a resumed run takes
+        its steps in the chunks of the run made in one go (bit for bit)."""
         padded = list(states) + [states[-1]] * self.pad
+        end = np.full(np.shape(self.params.end_step), float(end_step))
+        params = dataclasses.replace(self.params, end_step=jnp.asarray(end) if self.engine.member_sharding is None
+                                     else jax.device_put(end, self.engine.member_sharding))
         try:
             if self.slabs is None:
-                out, grown = advance(self.engine, padded, self.params, self.chunk)
+                out, grown = advance(self.engine, padded, params, self.chunk)
             else:
-                out, grown = self.slabs.advance(padded, self.params, self.chunk)
+                out, grown = self.slabs.advance(padded, params, self.chunk)
                 self.migrated += self.slabs.last_chunk["migrated"]
         except SimulationFailure as fail:
             fail.member = min(fail.member, self.members - 1)  # a pad copy fails as its original does
@@ -96,8 +79,80 @@ class _Batch:
         return out[:self.members]
 
 
+QUATERNION_TOLERANCE = 1e-6  # | |q| - 1 | of a loaded orientation (the integrator keeps ~1e-15)
+
+
+def check_loaded_state(state, case, path):
+    """RunFileError naming the dataset of ``path`` unless ``state`` is a state this case can continue:
+    finite positions, velocities, orientations and spins, unit quaternions, every active particle
+    inside the domain (x, y in the periodic box, z between the plates), array shapes consistent with
+    the case's particle count and the neighbour list's capacities."""
+    p, nb = state.particles, state.neighbors
+    n = case["particles"]["count"]
+    d = case["domain"]
+
+    def bad(dataset, why):
+        return RunFileError(f"{path}: state/{dataset} {why}: the checkpoint is damaged or not this run's; "
+                            "continue from an earlier copy, or start again with --force")
+
+    shapes = {"particles/position": (p.position, (n, 3)), "particles/velocity": (p.velocity, (n, 3)),
+              "particles/orientation": (p.orientation, (n, 4)), "particles/angular_velocity": (p.angular_velocity,
+                                                                                               (n, 3)),
+              "particles/active": (p.active, (n,)), "neighbors/i": (nb.i, (nb.capacity,)),
+              "neighbors/j": (nb.j, (nb.capacity,)), "tangential": (state.tangential, (nb.capacity, 3)),
+              "wall_tangential": (state.wall_tangential, (n, 2, 3))}
+    for name, (a, want) in shapes.items():
+        if tuple(np.shape(a)) != want:
+            raise bad(name, f"has shape {tuple(np.shape(a))}, the case and the neighbour capacities need {want}")
+    if np.shape(state.pair_state)[0] != nb.capacity:
+        raise bad("pair_state", f"has {np.shape(state.pair_state)[0]} rows for a neighbour capacity of {nb.capacity}")
+    for name, a in (("i", nb.i), ("j", nb.j)):
+        a = np.asarray(a)
+        if a.size and (a.min() < 0 or a.max() > n):
+            raise bad(f"neighbors/{name}", f"holds particle index {int(a.min() if a.min() < 0 else a.max())} "
+                      f"outside 0 .. {n}")
+    act = np.asarray(p.active, bool)
+    for name in ("position", "velocity", "orientation", "angular_velocity"):
+        a = np.asarray(getattr(p, name))[act]
+        wrong = ~np.all(np.isfinite(a), axis=1)
+        if np.any(wrong):
+            k = int(np.nonzero(act)[0][np.argmax(wrong)])
+            raise bad(f"particles/{name}", f"holds a non-finite value (particle {k}: {np.asarray(getattr(p, name))[k]})")
+    norm = np.linalg.norm(np.asarray(p.orientation)[act], axis=1)
+    off = np.abs(norm - 1.0) > QUATERNION_TOLERANCE
+    if np.any(off):
+        k = int(np.nonzero(act)[0][np.argmax(off)])
+        raise bad("particles/orientation", f"holds a quaternion of norm {norm[np.argmax(off)]:.9g} (particle {k}), "
+                  "not a unit quaternion")
+    x = np.asarray(p.position)[act]
+    slack = 1e-9 * max(d["lx"], d["ly"], d["lz"])
+    outside = ((x[:, 0] < -slack) | (x[:, 0] > d["lx"] + slack) | (x[:, 1] < -slack) | (x[:, 1] > d["ly"] + slack)
+               | (x[:, 2] < -slack) | (x[:, 2] > d["lz"] + slack))
+    if np.any(outside):
+        k = int(np.nonzero(act)[0][np.argmax(outside)])
+        raise bad("particles/position", f"puts particle {k} at {x[np.argmax(outside)]} m, outside the domain "
+                  f"[0, {d['lx']:g}] x [0, {d['ly']:g}] x [0, {d['lz']:g}] m")
+
+
+def finished_run(case, out_dir):
+    """The summary of the run in ``out_dir`` if its checkpoint is already at the case's last step (a
+    resume has nothing to run and changes nothing), else None; the case is checked against the
+    stored one as any resume's is."""
+    path = os.path.join(out_dir, "checkpoint.h5")
+    step, attrs = checkpoint_info(path)
+    check_resume(stored_case(str(attrs["case"]), source=path), case, path)
+    summary_path = os.path.join(out_dir, "summary.json")
+    if step < case.resolved.steps or not os.path.isfile(summary_path):
+        return None
+    try:
+        with open(summary_path) as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return None  # a damaged summary is made again by running (nothing is left to run)
+
+
 def _resumed_states(cases, out_dirs):
-    """Every member's checkpoint, checked against its case; all at one step."""
+    """Every member's checkpoint, checked against its case and for a sound state; all at one step."""
     states = []
     for case, d in zip(cases, out_dirs):
         path = os.path.join(d, "checkpoint.h5")
@@ -105,6 +160,7 @@ def _resumed_states(cases, out_dirs):
         check_resume(stored_case(str(attrs["case"]), source=path), case, path)
         if not isinstance(state, SimState):
             raise RunFileError(f"{path} holds no run state")
+        check_loaded_state(state, case, path)
         states.append(state)
     steps = {int(s.step) for s in states}
     if len(steps) > 1:
@@ -163,10 +219,11 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     checkpoints = [os.path.join(d, "checkpoint.h5") for d in out_dirs]
     saved = [start if resume else -1] * b
 
-    def save(members):
+    def save(members):  # the checkpoint and run.h5's stored case change together, once the case has run
         for m, s in enumerate(members if writes else []):
             if saved[m] != int(s.step):
                 write_checkpoint(checkpoints[m], s, tomls[m])
+                writers[m].store_case()
                 saved[m] = int(s.step)
 
     def failure_file(m, state, info):
@@ -175,17 +232,19 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
         return write_checkpoint(os.path.join(out_dirs[m], "checkpoint_failure.h5"), state, tomls[m], info)
 
     who = (lambda m: "") if b == 1 else (lambda m: f"batch member {m} ({out_dirs[m]}): ")
-    done = start // chunk
+    total = cases[0].resolved.steps
+    done = start // chunk if start < total else n_chunks  # a resume from a state between chunks finishes its chunk
     show = run["progress"] if progress is None else progress
     bar = None
     if show:
         from tqdm import tqdm
-        bar = tqdm(total=n_chunks * chunk, initial=done * chunk, unit="step", dynamic_ncols=True, mininterval=1.0)
+        bar = tqdm(total=total, initial=min(start, total), unit="step", dynamic_ncols=True, mininterval=1.0)
     t0 = time.perf_counter()
     steps_run = 0
     completed = states
     try:
-        with _StopOnInterrupt() as stop:
+        with interrupts.deferred():
+            interrupts.stop_if_requested()  # pressed while the run was set up: its first state is the checkpoint
             for k in range(done, n_chunks):
                 completed = states  # a chunk boundary: what a Ctrl-C saves (before this chunk's insertion)
                 if batch_chunks and k % batch_chunks == 0:
@@ -198,14 +257,14 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
                             raise InsertionError(f"{who(m)}{exc}; state before the batch written to {path}") from None
                     states = inserted
                 try:
-                    states = completed = batch.advance(states)
+                    states = completed = batch.advance(states, min((k + 1) * chunk, total))
                 except SimulationFailure as fail:
                     m = fail.member
                     path = failure_file(m, fail.state, {"failed_step": fail.step, "failed_particle": fail.particle,
                                                         "reason": fail.reason})
                     raise SimulationFailure(f"{who(m)}{fail.reason}", fail.step, fail.particle, fail.state,
                                             path) from None
-                steps_run += chunk
+                steps_run = int(states[0].step) - start
                 rows = [w.record(s, dt) for w, s in zip(writers, states)]
                 if snap_every and ((k + 1) % snap_every == 0 or k + 1 == n_chunks):
                     for w, s in zip(writers, states):
@@ -215,10 +274,10 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
                 if bar is not None:
                     wall = time.perf_counter() - t0
                     active = sum(r["n_active"] for r in rows)
-                    bar.update(chunk)
+                    bar.update(int(states[0].step) - bar.n)
                     bar.set_postfix(t=f"{rows[0]['time']:.3e}s", N=active, contacts=rows[0]["contacts"],
                                     rate=f"{active * steps_run / max(wall, 1e-9):.3g}p-st/s")
-                if stop.requested and k + 1 < n_chunks:
+                if interrupts.requested() and k + 1 < n_chunks:
                     raise KeyboardInterrupt
     except KeyboardInterrupt:
         if bar is not None:
@@ -234,6 +293,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     for m, s in enumerate(states if writes else []):
         if saved[m] != int(s.step) or steps_run == 0:  # nothing left to run: the checkpoint takes the case
             write_checkpoint(checkpoints[m], s, tomls[m])
+            writers[m].store_case()
     jax.block_until_ready(states)
     wall = time.perf_counter() - t0
     compiled = compiles.since(mark)  # this invocation's compilations (a batch's members share them)

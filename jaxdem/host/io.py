@@ -15,8 +15,10 @@ continues exactly as if it had not stopped.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import os
+import shutil
 
 import h5py
 import jax.numpy as jnp
@@ -39,9 +41,45 @@ class RunFileError(ValueError):
     """A run.h5 or checkpoint.h5 that cannot be read as one (missing, truncated, foreign), naming the file."""
 
 
+class NoSpaceError(RunFileError):
+    """A file that could not be written for want of space, naming it, the space it needs and the space free."""
+
+
 def _unreadable(path, exc, what):
     detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
     return RunFileError(f"{path} is not a readable {what} (truncated, or not written by jaxdem?): {detail}")
+
+
+def no_space(exc) -> bool:
+    """True for the error of a full file system (errno 28; HDF5 reports it in its message)."""
+    return getattr(exc, "errno", None) == errno.ENOSPC or "errno = 28" in str(exc) or "No space left" in str(exc)
+
+
+def no_space_error(path, needed=None):
+    """NoSpaceError for ``path``: the space it needs (bytes, if known) and what is free there."""
+    try:
+        free = shutil.disk_usage(os.path.dirname(os.path.abspath(path))).free
+        have = f"{free / 1e6:.3g} MB free there"
+    except OSError:
+        have = "the free space could not be read"
+    need = f"it needs about {needed / 1e6:.3g} MB, " if needed else ""
+    return NoSpaceError(f"no space left on the device for {path}: {need}{have}; free some space, then continue "
+                        "(the files written before are intact)")
+
+
+def _write_error(path, exc, what, needed=None):
+    """The clean error of a failed write to ``path``: no space, read-only, or an unreadable file."""
+    if no_space(exc):
+        return no_space_error(path, needed)
+    if getattr(exc, "errno", None) in (errno.EROFS, errno.EACCES, errno.EPERM) or "Read-only file system" in str(exc):
+        return RunFileError(f"{path} cannot be written: read-only file system or no permission")
+    return _unreadable(path, exc, what)
+
+
+def state_bytes(tree) -> int:
+    """Bytes of a pytree's arrays (the size of its checkpoint, before HDF5's few kB of structure)."""
+    import jax
+    return int(sum(np.asarray(x).nbytes for x in jax.tree.leaves(tree)))
 
 
 def timeseries_row(sim: SimState, dt) -> dict:
@@ -62,6 +100,9 @@ class UnwrittenRun:
     def snapshot(self, sim: SimState, dt):
         pass
 
+    def store_case(self):
+        pass
+
 
 class RunWriter:
     """Appends time series and snapshots to ``run.h5`` in a run directory.
@@ -73,13 +114,12 @@ class RunWriter:
     def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None):
         os.makedirs(out_dir, exist_ok=True)
         self.path = os.path.join(out_dir, "run.h5")
+        self.case_toml, self.dt = case_toml, dt
         mode = "a" if append and os.path.exists(self.path) else "w"
         try:
             with h5py.File(self.path, mode) as f:
-                f.attrs["case"] = case_toml
-                f.attrs["jaxdem_version"] = jaxdem.__version__
-                f.attrs["dt"] = dt
                 if mode == "w":
+                    self._store_case(f)
                     ts = f.create_group("timeseries")
                     for name in TIMESERIES:
                         ts.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8")
@@ -87,11 +127,28 @@ class RunWriter:
                 elif resume_step is not None:
                     for name in [n for n in f["snapshots"] if int(f["snapshots"][n].attrs["step"]) > resume_step]:
                         del f["snapshots"][name]
-        except (OSError, KeyError) as exc:
-            raise _unreadable(self.path, exc, "jaxdem run file") from None
+        except (OSError, KeyError, RuntimeError) as exc:
+            raise _write_error(self.path, exc, "jaxdem run file") from None
+
+    def _store_case(self, f):
+        f.attrs["case"] = self.case_toml
+        f.attrs["jaxdem_version"] = jaxdem.__version__
+        f.attrs["dt"] = self.dt
+
+    def store_case(self):
+        """Write the case into run.h5 (a resumed run: once its checkpoint holds it, not before)."""
+        with h5py.File(self.path, "a") as f:
+            self._store_case(f)
 
     def record(self, sim: SimState, dt):
         row = timeseries_row(sim, dt)
+        try:
+            self._append_row(row)
+        except (OSError, RuntimeError) as exc:
+            raise _write_error(self.path, exc, "jaxdem run file", 1e6) from None
+        return row
+
+    def _append_row(self, row):
         with h5py.File(self.path, "a") as f:
             ts = f["timeseries"]
             rows = min(ts[name].shape[0] for name in TIMESERIES)  # equal unless a write was cut short
@@ -102,9 +159,14 @@ class RunWriter:
                 d.resize((len(old) + 1,))
                 d[: len(old)] = old
                 d[len(old)] = row[name]
-        return row
 
     def snapshot(self, sim: SimState, dt):
+        try:
+            self._snapshot(sim, dt)
+        except (OSError, RuntimeError) as exc:
+            raise _write_error(self.path, exc, "jaxdem run file", state_bytes(sim.particles)) from None
+
+    def _snapshot(self, sim: SimState, dt):
         p = sim.particles
         with h5py.File(self.path, "a") as f:
             g = f["snapshots"]
@@ -149,15 +211,27 @@ def _load_tree(group):
 
 
 def write_checkpoint(path, sim: SimState, case_toml="", extra=None):
-    """Write the whole SimState (bit for bit) and the case to ``path``."""
+    """Write the whole SimState (bit for bit) and the case to ``path``: to ``path.tmp`` first, then
+    renamed over ``path``, so a checkpoint is whole or absent. A write that fails (a full disk,
+    Ctrl-C) leaves no temporary and the previous checkpoint as it was (``NoSpaceError`` names the
+    space needed)."""
     tmp = path + ".tmp"
-    with h5py.File(tmp, "w") as f:
-        f.attrs["case"] = case_toml
-        f.attrs["jaxdem_version"] = jaxdem.__version__
-        for k, v in (extra or {}).items():
-            f.attrs[k] = v
-        _save_tree(f.create_group("state"), sim)
-    os.replace(tmp, path)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["case"] = case_toml
+            f.attrs["jaxdem_version"] = jaxdem.__version__
+            for k, v in (extra or {}).items():
+                f.attrs[k] = v
+            _save_tree(f.create_group("state"), sim)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        try:
+            os.remove(tmp)
+        except OSError:
+            pass
+        if isinstance(exc, (OSError, RuntimeError)):
+            raise _write_error(path, exc, "jaxdem checkpoint", state_bytes(sim)) from None
+        raise
     return path
 
 
@@ -170,7 +244,7 @@ def _open_checkpoint(path, read):
             if f.get("state") is None or "case" not in f.attrs:
                 raise KeyError("no /state group or case attribute")
             return read(f)
-    except (OSError, KeyError, ValueError, TypeError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise _unreadable(path, exc, "jaxdem checkpoint") from None
 
 
@@ -254,8 +328,8 @@ def write_xdmf(run_dir) -> str:
                               f'     {_hdf_item(g[attr], dims)}', '    </Attribute>']
                 items.append("   </Grid>")
                 grids.append("\n".join(items))
-    except (OSError, KeyError) as exc:
-        raise _unreadable(h5, exc, "jaxdem run file") from None
+    except (OSError, KeyError, RuntimeError) as exc:
+        raise _write_error(h5, exc, "jaxdem run file") from None
     text = ('<?xml version="1.0" ?>\n<Xdmf Version="3.0">\n <Domain>\n'
             '  <Grid Name="particles" GridType="Collection" CollectionType="Temporal">\n'
             + "\n".join(grids) + "\n  </Grid>\n </Domain>\n</Xdmf>\n")
@@ -266,9 +340,18 @@ def write_xdmf(run_dir) -> str:
 
 
 def write_summary(out_dir, summary: dict):
+    """summary.json, written whole (a temporary renamed over it)."""
     path = os.path.join(out_dir, "summary.json")
-    with open(path, "w") as fh:
-        json.dump(summary, fh, indent=2, sort_keys=True)
+    try:
+        with open(path + ".tmp", "w") as fh:
+            json.dump(summary, fh, indent=2, sort_keys=True)
+        os.replace(path + ".tmp", path)
+    except OSError as exc:
+        try:
+            os.remove(path + ".tmp")
+        except OSError:
+            pass
+        raise _write_error(path, exc, "summary", 1e5) from None
     return path
 
 
@@ -293,7 +376,7 @@ class RunData:
                 out = {name: g[name][()] for name in g}
                 out["active"] = out["active"].astype(bool)
                 out["step"], out["time"] = int(g.attrs["step"]), float(g.attrs["time"])
-        except (OSError, KeyError, ValueError) as exc:
+        except (OSError, KeyError, ValueError, RuntimeError) as exc:
             raise _unreadable(self.path, exc, "jaxdem run file") from None
         return out
 
@@ -314,7 +397,7 @@ def load_run(run_dir) -> RunData:
             ts = {k: f["timeseries"][k][()] for k in f["timeseries"]}
             names = sorted(f["snapshots"].keys())
             case, dt = str(f.attrs["case"]), float(f.attrs["dt"])
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, RuntimeError) as exc:
         raise _unreadable(path, exc, "jaxdem run file") from None
     sp = os.path.join(run_dir, "summary.json")
     try:

@@ -7,11 +7,12 @@ summary.json and figures.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
 import jaxdem
-from jaxdem.host.config import (factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
+from jaxdem.host.config import (ConfigError, factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
                            stream_interval_of, time_step_of)
 from jaxdem.device.contact.normal.jkr import pull_off_force_jkr
 from jaxdem.device.forces import make_params
@@ -30,11 +31,14 @@ def material_of(case) -> Material:
 
 
 def params_of(case):
-    return make_params(material_of(case), dt=time_step_of(case), gravity=case["domain"]["gravity"])
+    """The case's Params; its run stops at its last step (``[run] duration`` / dt, rounded up to a step)."""
+    return make_params(material_of(case), dt=time_step_of(case), gravity=case["domain"]["gravity"],
+                       end_step=case.resolved.steps)
 
 
 def steps_of(case):
-    """(number of chunks, steps per chunk): whole chunks covering the duration."""
+    """(number of chunks, steps per chunk): the chunks covering the run's steps (the last one may stop
+    before its end: ``case.resolved.steps``)."""
     return case.resolved.chunks, case["run"]["chunk_steps"]
 
 
@@ -128,46 +132,126 @@ def insert_batch(state, stream, t, case):
     return replace(state, particles=particles)
 
 
+def memory_estimate(case) -> float:
+    """Bytes one run of the case is estimated to need: its pair list for a bed at a packing of 0.6
+    (half the neighbours within the list reach; 4 + 4 bytes of indices, 3 doubles of tangential
+    history and the shape family's pair state per slot) and ~40 doubles per particle."""
+    r = particle_radii(case)[0]
+    slots = 0.5 * 0.6 * (case.resolved.list_reach / r) ** 3 * case["neighbors"]["capacity_factor"]
+    return case["particles"]["count"] * (slots * (8 + (3 + geometry_of(case).pair_state) * 8) + 40 * 8)
+
+
+RATE_ON_TWO_CORES = {"sphere": 2.0e5, "superquadric": 1.5e4}  # particle-steps/s measured on 2 CPU cores
+# (benchmarks/RESULTS.md; the mini cube pours in docs/results.md)
+
+
+def run_time_estimate(case) -> float:
+    """Seconds one run of the case is estimated to take on 2 CPU cores."""
+    return case["particles"]["count"] * case.resolved.steps / RATE_ON_TWO_CORES[case["particles"]["shape"]]
+
+
+def machine_memory() -> float:
+    """This machine's physical memory [bytes] (inf where it cannot be read)."""
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return math.inf
+
+
+def memory_limit(case) -> float:
+    """``[run] max_memory_gb`` in bytes ("machine": ``machine_memory()``)."""
+    limit = case["run"]["max_memory_gb"]
+    return machine_memory() if limit == "machine" else float(limit) * 1e9
+
+
+def check_resources(cases):
+    """ConfigError, before anything is written, when the cases of one batch are estimated to need more
+    memory together than ``[run] max_memory_gb`` allows (default: this machine's)."""
+    need = sum(memory_estimate(c) for c in cases)
+    limit = memory_limit(cases[0])
+    if need > limit:
+        what = f"{len(cases)} members of one batch need" if len(cases) > 1 else "the run needs"
+        given = cases[0]["run"]["max_memory_gb"]
+        raise ConfigError(f"[run] max_memory_gb = {_shown(given)} is not enough: {what} an estimated {need / 1e9:.3g} GB "
+                          f"(particles.count = {cases[0]['particles']['count']}), more than "
+                          + ("this machine's" if given == "machine" else "the") + f" {limit / 1e9:.3g} GB: fewer "
+                          "particles (or members), or set [run] max_memory_gb higher to run it anyway")
+
+
+def _shown(v):
+    return f'"{v}"' if isinstance(v, str) else repr(v)
+
+
 def derived_quantities(case) -> dict:
-    """What `jaxdem info` prints: masses, reduced quantities, forces, time step, cost."""
+    """What `jaxdem info` prints: masses, reduced quantities, forces, time step, cost. Never raises on
+    a validated case: a quantity that overflows a float is inf."""
     m, p = case["material"], case["particles"]
     r, r_bound, _ = particle_radii(case)
-    mass = float(sphere_mass(r, m["density"]))  # the volume-equivalent sphere has the particle's volume
-    E_eff = float(effective_youngs_modulus(m["youngs_modulus"], m["poisson_ratio"], m["youngs_modulus"],
-                                           m["poisson_ratio"]))
+    with np.errstate(all="ignore"):
+        return _derived_quantities(case, m, p, r, r_bound)
+
+
+def _big(f, *args):
+    try:
+        return float(f(*args))
+    except (OverflowError, ZeroDivisionError, FloatingPointError):
+        return math.inf
+
+
+def _derived_quantities(case, m, p, r, r_bound):
+    mass = _big(sphere_mass, r, m["density"])  # the volume-equivalent sphere has the particle's volume
+    E_eff = _big(effective_youngs_modulus, m["youngs_modulus"], m["poisson_ratio"], m["youngs_modulus"],
+                 m["poisson_ratio"])
     r_eff = float(effective_radius(r, r))
     dt = time_step_of(case)
     n_chunks, chunk = steps_of(case)
     n = p["count"]
-    # pair list: half the neighbours within the list reach at a packing of 0.6 (4 + 4 bytes of indices,
-    # 3 doubles of tangential history and the shape family's pair state per slot) + ~40 doubles per particle
-    slots = 0.5 * 0.6 * (case.resolved.list_reach / r) ** 3 * case["neighbors"]["capacity_factor"]
-    mem = n * (slots * (8 + (3 + geometry_of(case).pair_state) * 8) + 40 * 8)
-    # particle-steps/s measured on 2 CPU cores (benchmarks/RESULTS.md; mini cube pours in docs/results.md)
-    rate = 2.0e5 if p["shape"] == "sphere" else 1.5e4
+    f_c = _big(pull_off_force_jkr, m["surface_energy"], r_eff)
     return {
         "particle mass [kg]": mass,
         "volume-equivalent radius [m]": r,
         "bounding radius [m]": r_bound,
         "R* particle-particle [m]": r_eff,
         "E* particle-particle [Pa]": E_eff,
-        "m* particle-particle [kg]": float(effective_mass(mass, mass)),
-        "JKR pull-off force F_c = 3 pi gamma R* [N]": float(pull_off_force_jkr(m["surface_energy"], r_eff)),
-        "largest JKR attraction (8/9) F_c [N]": 8 / 9 * float(pull_off_force_jkr(m["surface_energy"], r_eff)),
+        "m* particle-particle [kg]": _big(effective_mass, mass, mass),
+        "JKR pull-off force F_c = 3 pi gamma R* [N]": f_c,
+        "largest JKR attraction (8/9) F_c [N]": 8 / 9 * f_c,
         "vdW force at contact A_H R*/(6 D_min^2) [N]": 4 * math.pi * m["surface_energy"] * r_eff,
         "weight m g [N]": mass * float(np.linalg.norm(case["domain"]["gravity"])),
-        "Rayleigh time [s]": rayleigh_time(r, m["density"], m["youngs_modulus"], m["poisson_ratio"]),
-        "Hertz contact time at 1 m/s [s]": float(hertz_contact_time(mass / 2, r_eff, E_eff, 1.0)),
+        "Rayleigh time [s]": case.resolved.rayleigh_time,
+        "Hertz contact time at 1 m/s [s]": _big(hertz_contact_time, mass / 2, r_eff, E_eff, 1.0),
         "time step [s]": dt,
-        "steps": n_chunks * chunk,
-        "chunks x steps per chunk": f"{n_chunks} x {chunk}",
-        "simulated time [s]": n_chunks * chunk * dt,
+        "steps": case.resolved.steps,
+        "chunks x steps per chunk": f"{n_chunks} x {chunk}" + (
+            f" (the last chunk stops after {case.resolved.steps - (n_chunks - 1) * chunk} steps)"
+            if case.resolved.steps % chunk else ""),
+        "simulated time [s]": case.resolved.steps * dt,
         "particles": n,
         "neighbour list reach [m]": case.resolved.list_reach,
-        "estimated memory [MB]": mem / 1e6,
-        "estimated run time on 2 CPU cores [s]": n * n_chunks * chunk / rate,
+        "estimated memory [MB]": memory_estimate(case) / 1e6,
+        "estimated run time on 2 CPU cores [s]": run_time_estimate(case),
         **insertion_quantities(case),
     }
+
+
+DAY = 86400.0
+
+
+def info_warnings(case) -> list:
+    """What `jaxdem info` warns of (a case that validates but may not be what was meant): an estimated
+    memory above this machine's (or ``[run] max_memory_gb``; `jaxdem run` refuses it), a run time on
+    2 CPU cores above a day."""
+    out = []
+    need, limit = memory_estimate(case), memory_limit(case)
+    if need > limit:
+        out.append(f"the run is estimated to need {need / 1e9:.3g} GB, more than "
+                   + ("this machine's" if case["run"]["max_memory_gb"] == "machine" else "[run] max_memory_gb =")
+                   + f" {limit / 1e9:.3g} GB: `jaxdem run` refuses it unless [run] max_memory_gb allows it")
+    t = run_time_estimate(case)
+    if t > DAY:
+        out.append(f"the run is estimated to take {t / DAY:.3g} days on 2 CPU cores ({case.resolved.steps:.3g} steps "
+                   f"of {case['particles']['count']} particles)")
+    return out
 
 
 def insertion_quantities(case) -> dict:
@@ -196,19 +280,27 @@ def run_case(case, out_dir, resume=False, progress=None, make_figures=True, forc
     for a longer ``[run] duration`` (``config.check_resume``). Ctrl-C writes a
     checkpoint after the last completed chunk and raises ``driver.RunInterrupted``.
     The run itself is ``driver.run_batch`` with one member (``devices`` > 1: the column cut into
-    that many z-slabs, one per local device, ``device.decomposition``); then the figures.
+    that many z-slabs, one per local device, ``device.decomposition``); then the figures. The
+    directory is held (``run_dir.writing``) throughout: a second command writing there is refused.
+    Resuming a run that has nothing left to run changes nothing and returns its summary.
     """
-    from jaxdem.host.driver import run_batch
-    from jaxdem.host.run_dir import prepare_run_dir
-    prepare_run_dir(out_dir, resume=resume, force=force)
-    summary = run_batch([case], [out_dir], resume=resume, progress=progress, devices=devices)[0]
-    from jaxdem.analysis.run_report import add_bed_summary
-    summary = add_bed_summary(out_dir, case, summary)
-    if make_figures and case["run"]["snapshots"]:  # figures and run.xdmf are drawn from the snapshots
-        from jaxdem.analysis.plots import run_figures
-        summary["figures"] = run_figures(out_dir)
-        write_summary(out_dir, summary)
-    return summary
+    from jaxdem.host.driver import finished_run, run_batch
+    from jaxdem.host.run_dir import prepare_run_dir, writing
+    check_resources([case])
+    with writing(out_dir, must_exist=resume):
+        prepare_run_dir(out_dir, resume=resume, force=force)
+        if resume:
+            done = finished_run(case, out_dir)
+            if done is not None:  # nothing left to run: nothing is rewritten
+                return done
+        summary = run_batch([case], [out_dir], resume=resume, progress=progress, devices=devices)[0]
+        from jaxdem.analysis.run_report import add_bed_summary
+        summary = add_bed_summary(out_dir, case, summary)
+        if make_figures and case["run"]["snapshots"]:  # figures and run.xdmf are drawn from the snapshots
+            from jaxdem.analysis.plots import run_figures
+            summary["figures"] = run_figures(out_dir)
+            write_summary(out_dir, summary)
+        return summary
 
 
 def summarize(case, state, dt, wall, steps_run, regrowths=0) -> dict:

@@ -69,7 +69,8 @@ class Resolved:
     stream_interval_chunks: int | None
     interaction_range: float  # how far beyond touching surfaces interact (the force model's reach)
     list_reach: float  # neighbour-list reach: 2 x bounding radius + interaction range + skin
-    chunks: int  # whole chunks of run.chunk_steps covering run.duration
+    steps: int  # time steps covering run.duration (rounded up to a whole step)
+    chunks: int  # chunks of run.chunk_steps covering them (the last one stops at the last step)
 
 
 class CaseSpec(_Frozen):

@@ -9,13 +9,15 @@ paper Figs 17b, 18b).
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
 
 import numpy as np
 
-from jaxdem.host.config import ConfigError, load_case, parse_override
+from jaxdem.host.config import ConfigError, load_case, parse_override, to_toml
+from jaxdem.host.run_dir import SWEEP_PLAN
 from jaxdem.host.spec import replace
 
 
@@ -44,7 +46,15 @@ def expand(case_path, vary=(), overrides=(), zip_lists=None):
     """[(assignments [(key, value)], validated case)] for the product of the varied values
     (element by element with zip_lists). Without vary: the case's [sweep] vary and zip.
     ``[sweep] seeds = N`` > 1 runs every combination with run.seed = s, s + 1, ..., s + N - 1
-    (s the case's seed): a product axis, also when the others are zipped."""
+    (s the case's seed): a product axis, also when the others are zipped. A value given twice
+    (two members that would be one run) is refused."""
+    return plan(case_path, vary, overrides, zip_lists)[1]
+
+
+def plan(case_path, vary=(), overrides=(), zip_lists=None):
+    """(the sweep's plan, ``expand``'s members): the plan is what ``sweep_plan.json`` stores and a
+    ``--resume`` compares: the base case (TOML, after the overrides), the overrides, the varied keys
+    and values, zip or product, the seeds and every member's name and values."""
     base = load_case(case_path, overrides)
     if not vary:  # the case's own sweep, zipped as it says
         vary = base["sweep"]["vary"]
@@ -55,6 +65,13 @@ def expand(case_path, vary=(), overrides=(), zip_lists=None):
                           "[sweep] seeds")
     zip_lists = bool(zip_lists)
     axes = [parse_vary(v) for v in vary]
+    for name, vals in axes if not zip_lists else ():  # zipped lists may repeat a value: their pairs must differ
+        twice = [v for k, v in enumerate(vals) if v in vals[:k]]
+        if twice:
+            raise ConfigError(f"--vary {name} = {twice[0]!r} is given twice: two members would be one run (and count "
+                              "twice in the seed statistics); give each value once")
+    if len({name for name, _ in axes}) < len(axes):
+        raise ConfigError(f"--vary names a key twice ({[name for name, _ in axes]}): give each key once")
     if seeds > 1 and any(name == SEED for name, _ in axes):
         raise ConfigError(f"[sweep] seeds = {seeds} is not allowed together with a varied {SEED}: use one of them")
     if zip_lists and len({len(vals) for _, vals in axes}) > 1:
@@ -70,23 +87,81 @@ def expand(case_path, vary=(), overrides=(), zip_lists=None):
         assign = list(zip(names, combo))
         member = replace(base, {**dict(assign), "run.name": f"{base['run']['name']}__{member_name(assign)}"})
         out.append((assign, member))
-    return out
+    if len({member_name(a) for a, _ in out}) < len(out):
+        names_ = [member_name(a) for a, _ in out]
+        raise ConfigError(f"the sweep has the member {next(n for k, n in enumerate(names_) if n in names_[:k])!r} "
+                          "twice (zipped lists repeat a pair of values): give each combination once")
+    the_plan = {"base_case": to_toml(base), "overrides": list(overrides), "vary": list(vary), "zip": zip_lists,
+                "seeds": seeds, "members": [{"member": member_name(a), "values": dict(a)} for a, _ in out]}
+    return the_plan, out
+
+
+def check_plan(out_dir, the_plan, members):
+    """ConfigError unless a ``--resume`` of the sweep in ``out_dir`` continues the same sweep: the same
+    members (names and values, zip or product, seeds), the same base case (a longer ``[run] duration``
+    may continue it) and no run directory beside them of a member the plan does not have. Nothing in
+    ``out_dir`` is changed. A sweep written before plans were stored is checked by its member
+    directories and sweep.json only."""
+    from jaxdem.host.config import check_resume, stored_case
+    path = os.path.join(out_dir, SWEEP_PLAN)
+    names = [m["member"] for m in the_plan["members"]]
+    if os.path.isfile(path):
+        try:
+            with open(path) as fh:
+                old = json.load(fh)
+            old_members = {m["member"]: m["values"] for m in old["members"]}
+            old_base = old["base_case"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ConfigError(f"--resume: {path} is not a readable sweep plan ({exc}): start the sweep again with "
+                              "--force") from None
+        new_members = {m["member"]: m["values"] for m in the_plan["members"]}
+        gone = [m for m in old_members if m not in new_members]
+        added = [m for m in new_members if m not in old_members]
+        if gone or added:
+            raise ConfigError(f"--resume: the sweep in {out_dir!r} has other members: "
+                              + "; ".join(x for x in (f"started without {added}" if added else "",
+                                                      f"its {gone} are not in this one" if gone else "") if x)
+                              + f" (it was started with --vary {old.get('vary')}, zip = {old.get('zip')}, seeds = "
+                              f"{old.get('seeds')}, --set {old.get('overrides')}). Resume it with the same members, "
+                              "or start another sweep with --force or another --out")
+        check_resume(stored_case(old_base, source=path), stored_case(the_plan["base_case"], source="this sweep"),
+                     f"{path} (the sweep's base case)")
+        return
+    recorded = []
+    index = os.path.join(out_dir, "sweep.json")
+    if os.path.isfile(index):
+        try:
+            recorded = [r["member"] for r in json.load(open(index))]
+        except (OSError, ValueError, KeyError, TypeError):
+            recorded = []
+    others = sorted(set(recorded) - set(names)) + sorted(
+        d for d in os.listdir(out_dir) if d not in names and d not in recorded
+        and os.path.isfile(os.path.join(out_dir, d, "checkpoint.h5")))
+    if others:
+        raise ConfigError(f"--resume: {out_dir!r} holds members of another sweep ({others}), not members of this one: "
+                          "resume it with its own --vary values, or start another sweep with --force or another --out")
+
+
+def write_plan(out_dir, the_plan):
+    path = os.path.join(out_dir, SWEEP_PLAN)
+    with open(path + ".tmp", "w") as fh:
+        json.dump(the_plan, fh, indent=1, allow_nan=False)
+    os.replace(path + ".tmp", path)
+    return path
 
 
 def _group_state(cases, dirs):
     """'done' (every member finished its duration: summary.json and a checkpoint at the last step),
     'started' (every member has a checkpoint: resume them), or 'new'."""
     from jaxdem.host.io import RunFileError, checkpoint_info
-    from jaxdem.host.runner import steps_of
     ckpts = [os.path.join(d, "checkpoint.h5") for d in dirs]
     if not all(os.path.isfile(c) for c in ckpts):
         return "new"
-    n_chunks, chunk = steps_of(cases[0])
     try:
         steps = [checkpoint_info(c)[0] for c in ckpts]
     except RunFileError:
         return "started"  # the resume names the damaged file
-    finished = all(s >= n_chunks * chunk for s in steps) and all(
+    finished = all(s >= cases[0].resolved.steps for s in steps) and all(
         os.path.isfile(os.path.join(d, "summary.json")) for d in dirs)
     return "done" if finished else "started"
 
@@ -106,19 +181,34 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
     ``processes.ProcessGroup`` when several processes share the sweep (each runs its share of every
     batch; the leader prepares the directory and writes sweep.json once all have finished; the others
     return the records of their own members)."""
+    from jaxdem.host.processes import ONE_PROCESS
+    from jaxdem.host.run_dir import writing
+    processes = processes or ONE_PROCESS
+    the_plan, members = plan(case_path, vary, overrides, zip_lists)
+    hold = writing(out_dir, must_exist=resume) if processes.leader else contextlib.nullcontext()
+    with hold:
+        return _run_sweep(the_plan, members, out_dir, batch, progress, make_figures, force, resume, devices,
+                          processes)
+
+
+def _run_sweep(the_plan, members, out_dir, batch, progress, make_figures, force, resume, devices, processes):
     from jaxdem.host.driver import run_batch
     from jaxdem.host.ensemble import batch_key
-    from jaxdem.host.processes import ONE_PROCESS, barrier, share
+    from jaxdem.host.runner import check_resources
+    from jaxdem.host.processes import barrier, share
     from jaxdem.host.run_dir import clear_run, prepare_sweep_dir
-    processes = processes or ONE_PROCESS
-    members = expand(case_path, vary, overrides, zip_lists)
-    if processes.leader:
-        prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force,
-                          resume=resume)
-    barrier("jaxdem sweep: directory prepared", processes)
     groups = {}
     for m in members:
         groups.setdefault(batch_key(m[1]) if batch else id(m), []).append(m)
+    for whole in groups.values():
+        check_resources([c for _, c in whole])
+    if processes.leader:
+        if resume:
+            check_plan(out_dir, the_plan, members)
+        prepare_sweep_dir(out_dir, [os.path.join(out_dir, member_name(a)) for a, _ in members], force=force,
+                          resume=resume)
+        write_plan(out_dir, the_plan)
+    barrier("jaxdem sweep: directory prepared", processes)
     records = []
     for whole in groups.values():
         group = share(whole, processes)
