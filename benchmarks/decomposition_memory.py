@@ -32,7 +32,7 @@ from jaxdem.device.neighbors import NeighborList, capacity_bucket  # noqa: E402
 from jaxdem.device.state import ParticleState  # noqa: E402
 from jaxdem.device.step import SimState  # noqa: E402
 from jaxdem.host.config import load_case  # noqa: E402
-from jaxdem.host.runner import params_of  # noqa: E402
+from jaxdem.host.initial_state import params_of  # noqa: E402
 
 
 def abstract_sim(n, pairs, cells, near, pair_state, lead=(), sharding=None):

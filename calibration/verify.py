@@ -11,6 +11,7 @@ highly cohesive pair: a stream of cubes with v_ad = v_vf = 0.5 m/s.
 """
 from __future__ import annotations
 
+import json
 import os
 from importlib import resources
 
@@ -19,10 +20,12 @@ import numpy as np
 from calibration.equivalent import equivalent_surface_energy
 from jaxdem.analysis.coordination import coordination_histogram
 from jaxdem.analysis.seed_statistics import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, claim_verdict, difference, mean_sem
-from jaxdem.analysis.run_report import add_bed_summary, final_bed
-from jaxdem.host.config import load_case, particle_radii
-from jaxdem.host.spec import replace
-from jaxdem.host.runner import material_of
+from jaxdem.host.config import load_case, particle_radii, replace
+from jaxdem.host.driver import run_batch
+from jaxdem.host.estimates import check_resources
+from jaxdem.host.initial_state import material_of
+from jaxdem.host.report import report_run
+from jaxdem.host.run_dir import prepare_run_dir, writing
 
 
 def default_case_path():
@@ -42,7 +45,6 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
     means is within ``sigmas`` combined standard errors sqrt(se_a^2 + se_b^2), else "not
     equivalent"; with one seed there is no standard error and the verdict is "undecided".
     Runs already in out_dir are refused unless ``force`` (they are replaced)."""
-    from jaxdem.host.run_dir import writing
     if not (isinstance(seeds, int) and seeds >= 1):
         raise ValueError(f"seeds = {seeds!r} is not allowed: must be an integer >= 1")
     if not (isinstance(sigmas, (int, float)) and np.isfinite(sigmas) and sigmas > 0):
@@ -52,9 +54,6 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
 
 
 def _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_surface_energy):
-    from jaxdem.host.driver import run_batch
-    from jaxdem.host.run_dir import prepare_run_dir
-    from jaxdem.host.runner import check_resources
     base = load_case(case_path or default_case_path(), list(overrides))
     gamma = base["material"]["surface_energy"]
     mat = material_of(base)
@@ -76,8 +75,8 @@ def _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_s
             prepare_run_dir(d, force=force)
         per_seed, zs = [], []
         for c, d, summ in zip(cases, dirs, run_batch(cases, dirs, progress=progress)):
-            bed = final_bed(d, c)  # one bed per run: its summary and its coordination numbers
-            summ = add_bed_summary(d, c, summ, bed)
+            rep = report_run(d, c, summ)  # one bed per run: its summary and its coordination numbers
+            summ, bed = rep.summary, rep.bed
             z = bed["coordination"][bed["mask"]]  # touching bounding spheres
             zs.append(z)
             per_seed.append({"seed": c["run"]["seed"], "run_dir": d,
@@ -105,7 +104,6 @@ def _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_s
               "verdict": verdict}
     report = _finite_or_none(report)
     os.makedirs(out_dir, exist_ok=True)
-    import json
     with open(os.path.join(out_dir, "report.json"), "w") as fh:
         json.dump(report, fh, indent=2, allow_nan=False)
     return report

@@ -10,7 +10,7 @@ from jaxdem.host.cli import main
 from jaxdem.host.config import ConfigError, check_resume, load_case, stored_case, to_toml
 from jaxdem.host.io import load_run, read_checkpoint
 from jaxdem.host.runner import run_case
-from jaxdem.host.spec import replace
+from jaxdem.host.config import replace
 
 from helpers import SMALL_CASE as SMALL
 
@@ -171,3 +171,24 @@ def test_a_run_stored_with_the_former_stragglers_default_resumes_only_with_it_na
     with pytest.raises(ConfigError, match=r'\[particles\] stragglers = "solve" there, "next_step" now'):
         check_resume(stored, load_case(cubes, is_text=True), "run.h5")
     check_resume(stored, load_case(cubes, ["particles.stragglers=solve"], is_text=True), "run.h5")
+
+
+def test_a_run_computes_each_bed_once_and_writes_its_summary_once(tmp_path, monkeypatch):
+    """The post-run report (host/report.py): every snapshot's bed computed once, the final bed being the
+    last snapshot's (not recomputed from the checkpoint), summary.json and analysis.json written once."""
+    from jaxdem.analysis import run_analysis
+    from jaxdem.host import io, report
+    beds, writes = [], []
+    real_bed, real_summary = run_analysis.snapshot_bed, io.write_summary
+    monkeypatch.setattr(run_analysis, "snapshot_bed", lambda snap, c: beds.append(snap["step"]) or real_bed(snap, c))
+    monkeypatch.setattr(report, "final_state_bed", lambda *a: pytest.fail("the final bed is the last snapshot's"))
+    for module in (io, report):
+        monkeypatch.setattr(module, "write_summary", lambda d, s: writes.append(d) or real_summary(d, s))
+    out = tmp_path / "run"
+    summary = run_case(case(), str(out))
+    steps = [int(s) for s in load_run(str(out)).snapshot_names]
+    assert sorted(beds) == steps and len(set(beds)) == len(beds)  # one bed per snapshot, none twice
+    assert writes == [str(out)]
+    stored = json.load(open(out / "summary.json"))
+    assert set(stored) == set(summary) and stored["bed_particles"] == summary["bed_particles"]
+    assert summary["figures"] and json.load(open(out / "analysis.json"))["bed_particles"] == summary["bed_particles"]

@@ -302,7 +302,7 @@ def _jaxdem(*args, **kw):
 def test_ctrl_c_writes_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
     from jaxdem.host.config import load_case
     from jaxdem.host.runner import run_case
-    from jaxdem.host.runner import steps_of
+    from jaxdem.host.initial_state import steps_of
     text = SMALL.replace("duration = 2.0e-5", "duration = 2.5e-4").replace("chunk_steps = 100", "chunk_steps = 20") \
         .replace("checkpoint_every = 2", "checkpoint_every = 5") + "[neighbors]\ncapacity_factor = 4.0\n"  # 1 regrowth
     path = tmp_path / "c.toml"

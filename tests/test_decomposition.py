@@ -6,8 +6,8 @@ must be set before JAX starts), which prints one JSON line of measurements:
 - a falling column of 350 spheres, 4 chunks of 50 steps, on 1, 2 and 4 devices: the same neighbour pairs
   and contacts as the one-device run after every chunk, positions equal to 1e-9 of the radius, particles
   handed between devices and across the periodic seam on the way;
-- 128 paper cubes (n = 8) in the same way on 2 and 4 devices (one slab is the spheres' check): the same
-  contacts after every chunk.
+- 128 paper cubes (n = 8) in the same way on 2 devices (one and four slabs are the spheres' checks: the
+  exchange and migration code is the same for every shape): the same contacts after every chunk.
   Their positions are compared with what round-off does to the one-device run itself: the same run with
   every velocity multiplied by 1 + 1e-15 (a midway-solve decision taken one way or the other moves a cube
   by ~1e-4 of its radius within 100 steps; measured), so the decomposed run must stay within twice that;
@@ -106,20 +106,21 @@ SCRIPT = textwrap.dedent('''
                                              velocity=s0.particles.velocity * (1 + 1e-15))), 4, 50)
     out["cube_roundoff_dx"] = max(float(np.abs(np.asarray(a.particles.position) - np.asarray(b.particles.position)).max())
                                   for a, b in zip(ref, nudged))
-    out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (2, 4)}
+    out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (2,)}  # 4 slabs: the spheres' check
     out["cube_contacts"] = int(ref[-1].contacts)
 
     # the driver: a poured case on 2 devices
     from jaxdem.host.config import load_case
     from jaxdem.host.driver import run_batch
-    from jaxdem.analysis.run_report import bed_summary, final_bed
+    from jaxdem.analysis.run_analysis import bed_summary
+    from jaxdem.host.report import final_state_bed
     case = load_case(sys.argv[1], is_text=True)
     beds = {}
     for d in (1, 2):
         run = os.path.join(sys.argv[2], f"d{d}")
         os.makedirs(run)
         summary = run_batch([case], [run], progress=False, devices=d)[0]
-        beds[d] = dict(phi=bed_summary(final_bed(run, case))["bed_packing_fraction_robust"],
+        beds[d] = dict(phi=bed_summary(final_state_bed(run, case)[0])["bed_packing_fraction_robust"],
                        devices=summary.get("devices", 1), migrations=summary.get("migrations", 0),
                        steps=summary["steps"], contacts=summary["contacts"])
     out["driver"] = beds
@@ -152,7 +153,7 @@ def test_a_sphere_column_on_1_2_4_devices_is_the_one_device_run(measured):
         assert rec["seam"] > 0, (d, rec)  # and crossed the periodic seam
 
 
-def test_cubes_on_2_and_4_devices_stay_within_the_one_device_runs_round_off(measured):
+def test_cubes_on_2_devices_stay_within_the_one_device_runs_round_off(measured):
     assert measured["cube_contacts"] > 10
     scatter = measured["cube_roundoff_dx"]
     for d, rec in measured["cubes"].items():

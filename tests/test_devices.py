@@ -21,7 +21,7 @@ SCRIPT = textwrap.dedent('''
     from jaxdem.host.config import load_case
     from jaxdem.host.driver import run_batch
     from jaxdem.host.io import read_checkpoint
-    from jaxdem.host.spec import replace
+    from jaxdem.host.config import replace
     case_text, out = sys.argv[1], sys.argv[2]
     base = load_case(case_text, is_text=True)
     cases = [replace(base, {"insertion.v_vf": v, "run.name": f"v{v}"}) for v in (0.0, 0.5, 1.0)]

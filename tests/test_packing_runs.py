@@ -156,7 +156,7 @@ def test_one_particle_on_top_barely_moves_the_robust_bed_measure(stream_run):
     """A particle laid on the highest bed particle of a settled pour (a small bed: ~50 particles)
     changes the robust bed height and packing fraction by about its share of the bed's volume
     (< 3 / N_bed), the paper's highest-particle height by a diameter and its average by more."""
-    from jaxdem.analysis.run_report import snapshot_bed
+    from jaxdem.analysis.run_analysis import snapshot_bed
     case, out, _ = stream_run
     snap = load_run(out).snapshot(-1)
     before = snapshot_bed(snap, case)

@@ -144,14 +144,12 @@ def plot_snapshot_slice(snap, case, coordination, ax=None):
     return ax
 
 
-def run_figures(run_dir) -> list:
-    """Analyse the run (analysis.json), write its figures and run.xdmf; return the figure paths."""
-    from jaxdem.analysis.run_report import analyze_run, snapshot_bed
-    from jaxdem.host.io import load_run, write_xdmf
-    run = load_run(run_dir)
-    case = run.case
-    a = analyze_run(run_dir)
-    write_xdmf(run_dir)
+def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
+    """A run's figures into ``out_dir`` (profile, coordination, bed height, snapshot section, clusters,
+    time series) from its analysis ``a`` (``run_analysis.run_analysis``), its last snapshot ``snap`` and
+    that snapshot's ``bed``, and its time series ``ts``; returns the paths. The host's post-run report
+    (``jaxdem.host.report``) reads the run and calls this once."""
+    run_dir = out_dir
     name = case["run"]["name"]
     paths = []
 
@@ -184,8 +182,6 @@ def run_figures(run_dir) -> list:
     ax.set_ylabel("bed height [mm]")
     save(fig, "bed_height.png")
 
-    snap = run.snapshot(-1)
-    bed = snapshot_bed(snap, case)
     fig, ax = plt.subplots(figsize=(5, 6))
     plot_snapshot_slice(snap, case, bed["coordination"], ax)
     ax.set_title(f"t = {snap['time'] * 1e3:.3f} ms", fontsize=9)
@@ -198,7 +194,6 @@ def run_figures(run_dir) -> list:
         ax.set_ylabel("fraction of falling particles")
         save(fig, "clusters.png")
 
-    ts = run.timeseries
     fig, axes = plt.subplots(3, 1, figsize=(6, 7), sharex=True)
     t = ts["time"] * 1e3
     axes[0].semilogy(t, np.maximum(ts["kinetic_energy"], 1e-300))

@@ -134,11 +134,11 @@ def _command(args):
         from jaxdem.host.run_dir import writing
         with writing(args.run_dir) if os.path.isdir(args.run_dir) else contextlib.nullcontext():  # writes there
             if args.cmd == "plot":
-                from jaxdem.analysis.plots import run_figures
+                from jaxdem.host.report import run_figures
                 for path in run_figures(args.run_dir):
                     print(path)
                 return 0
-            from jaxdem.analysis.run_report import analyze_run
+            from jaxdem.host.report import analyze_run
             res = analyze_run(args.run_dir)
         print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=2))
         print(f"written: {os.path.join(args.run_dir, 'analysis.json')}")
@@ -161,7 +161,7 @@ def _command(args):
             print(f"written: {os.path.join(args.out, 'sweep.json')}")
         return 0
     if args.cmd == "info":
-        from jaxdem.host.runner import derived_quantities, info_warnings
+        from jaxdem.host.estimates import derived_quantities, info_warnings
         case = load_case(args.case, args.set)
         q = derived_quantities(case)
         if args.json:

@@ -494,6 +494,17 @@ def _time_step(case):
     return case["run"]["dt_fraction"] * _rayleigh_time(case) if dt == "auto" else float(dt)
 
 
+def replace(spec: CaseSpec, values: dict) -> CaseSpec:
+    """A new validated spec with ``{"section.key": value}`` changed (ConfigError naming a bad one)."""
+    raw = spec.as_dict()
+    for path, v in values.items():
+        section, _, key = path.partition(".")
+        if not key:
+            raise ConfigError(f"{path!r} is not a case key: use section.key")
+        raw.setdefault(section, {})[key] = list(v) if isinstance(v, tuple) else v
+    return validate(raw)
+
+
 def parse_override(text: str):
     """'section.key=value' -> (section, key, value); value parsed as TOML, else kept as a string."""
     if "=" not in text or "." not in text.split("=", 1)[0]:

@@ -13,7 +13,8 @@ to ``checkpoint_failure.h5`` (``failed_step``, ``failed_particle``, ``reason``)
 and raises ``SimulationFailure``; a stream batch that cannot be placed writes the
 state before it and raises ``InsertionError``; Ctrl-C writes every member's
 checkpoint at the last completed chunk and raises ``RunInterrupted``. The driver
-writes run.h5, checkpoints and summary.json; analysis and figures are the
+writes run.h5 and the checkpoints and returns the members' summaries; the post-run
+report (``report.report_run``: the bed, summary.json, analysis.json, figures) is the
 caller's.
 """
 from __future__ import annotations
@@ -27,14 +28,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import jaxdem
+from jaxdem.device.engine import SimulationFailure, advance, build, member_devices, stack
+from jaxdem.device.state import kinetic_energy
+from jaxdem.device.step import SimState
 from jaxdem.host import interrupts
 from jaxdem.host.compilation import compile_log
+from jaxdem.host.ensemble import batch_key
 from jaxdem.host.config import check_resume, stored_case, stream_interval_of, to_toml
+from jaxdem.host.initial_state import initial_state_of, insert_batch, params_of, steps_of, stream_of
 from jaxdem.host.insertion import InsertionError
-from jaxdem.host.io import (RunFileError, RunWriter, UnwrittenRun, checkpoint_info, read_checkpoint, write_checkpoint,
-                           write_summary)
-from jaxdem.device.engine import SimulationFailure, advance, build, member_devices, stack
-from jaxdem.device.step import SimState
+from jaxdem.host.io import RunFileError, RunWriter, UnwrittenRun, checkpoint_info, read_checkpoint, write_checkpoint
 
 
 class RunInterrupted(RuntimeError):
@@ -180,8 +184,6 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     that many z-slabs, one per local device (``device.decomposition``), the same physics as on one;
     under ``jax.distributed`` the first ``devices`` devices of all processes, every process running this
     loop and only the one with ``writes`` (process 0) writing files."""
-    from jaxdem.host.ensemble import batch_key
-    from jaxdem.host.runner import initial_state_of, insert_batch, params_of, steps_of, stream_of, summarize
     if len({batch_key(c) for c in cases}) != 1:
         raise ValueError("run_batch: the cases differ in shapes or compiled settings (see ensemble.batch_key); "
                          "run them separately")
@@ -306,7 +308,23 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
             summary["ensemble_size"] = b
             summary["ensemble_particle_steps_per_s"] = b * summary["particle_steps_per_s"]
             summary["devices"] = len(devs)
-        if writes:
-            write_summary(d, summary)
         summaries.append(summary)
     return summaries
+
+
+def summarize(case, state, dt, wall, steps_run, regrowths=0) -> dict:
+    """Summary of a finished run: counts, energies, neighbour work and speed (the bed is added by the
+    post-run report: ``report.report_run``)."""
+    p = state.particles
+    n = int(np.sum(np.asarray(p.active)))
+    return {
+        "name": case["run"]["name"], "jaxdem_version": jaxdem.__version__,
+        "steps": int(state.step), "time_s": int(state.step) * dt, "dt_s": dt, "particles": n,
+        "kinetic_energy_J": kinetic_energy(p), "contacts": int(state.contacts),
+        "contacts_per_particle": 2 * int(state.contacts) / max(n, 1),
+        "max_overlap_ratio": float(state.max_overlap_ratio),
+        "neighbour_builds": int(state.neighbors.n_builds),
+        "neighbour_reallocations": regrowths, "wall_time_s": wall,
+        "shape": case["particles"]["shape"], "insertion": case["insertion"]["kind"],
+        "particle_steps_per_s": n * steps_run / max(wall, 1e-9),
+    }

@@ -5,8 +5,8 @@ attributes or items (``spec.material.surface_energy`` or ``spec["material"]["sur
 nothing in it can be changed, and ``spec.resolved`` holds what the words and defaults stand for
 (time step, radii, the top of the at-once region, the factory, the stream interval, the reach),
 computed once when the case is validated. A variant of a case (a sweep member, a calibration run)
-is derived with ``replace(spec, {"material.surface_energy": 0.004})``, which validates the changed
-values again (no TOML text in between). The words ("top", "auto") stay in the sections, so a
+is derived with ``config.replace(spec, {"material.surface_energy": 0.004})``, which validates the
+changed values again (no TOML text in between). The words ("top", "auto") stay in the sections, so a
 stored case reads as it was written.
 """
 from __future__ import annotations
@@ -19,7 +19,7 @@ class _Frozen(dict):
 
     def _refuse(self, *args, **kwargs):
         raise TypeError("a validated case cannot be changed: derive a new one with "
-                        "jaxdem.host.spec.replace(case, {'section.key': value})")
+                        "jaxdem.host.config.replace(case, {'section.key': value})")
 
     __setitem__ = __delitem__ = clear = pop = popitem = setdefault = update = __ior__ = _refuse
 
@@ -88,15 +88,3 @@ def freeze(case: dict, resolved: Resolved) -> CaseSpec:
                      for s, kv in case.items()})
     spec.__dict__["resolved"] = resolved
     return spec
-
-
-def replace(spec: CaseSpec, values: dict) -> CaseSpec:
-    """A new validated spec with ``{"section.key": value}`` changed (ConfigError naming a bad one)."""
-    from jaxdem.host.config import ConfigError, validate
-    raw = spec.as_dict()
-    for path, v in values.items():
-        section, _, key = path.partition(".")
-        if not key:
-            raise ConfigError(f"{path!r} is not a case key: use section.key")
-        raw.setdefault(section, {})[key] = list(v) if isinstance(v, tuple) else v
-    return validate(raw)

@@ -87,7 +87,7 @@ def tiny_case_path(study):
 
 def run_study(study, out_dir, tiny=False, vary=()):
     """Run a study's sweep into out_dir (tiny: the seconds-long stand-in); records as ``load_study``."""
-    from jaxdem.analysis.run_report import analyze_run
+    from jaxdem.host.report import analyze_run
     from jaxdem.host.sweep import run_sweep
     overrides = TINY_OVERRIDES if tiny else ()
     if tiny and not vary:  # two members that share shapes: one vmapped ensemble, one compile per study
@@ -98,8 +98,9 @@ def run_study(study, out_dir, tiny=False, vary=()):
     finally:
         if tiny:
             os.remove(path)
-    for r in records:
-        r["analysis"] = analyze_run(r["dir"])
+    for r in records:  # the post-run report wrote each member's analysis.json
+        path = os.path.join(r["dir"], "analysis.json")
+        r["analysis"] = json.load(open(path)) if os.path.isfile(path) else analyze_run(r["dir"])
     return records
 
 

@@ -16,9 +16,14 @@ import os
 
 import numpy as np
 
-from jaxdem.host.config import ConfigError, load_case, parse_override, to_toml
-from jaxdem.host.run_dir import SWEEP_PLAN
-from jaxdem.host.spec import replace
+from jaxdem.host.config import ConfigError, check_resume, load_case, parse_override, replace, stored_case, to_toml
+from jaxdem.host.driver import run_batch
+from jaxdem.host.ensemble import batch_key
+from jaxdem.host.estimates import check_resources
+from jaxdem.host.io import RunFileError, checkpoint_info
+from jaxdem.host.processes import ONE_PROCESS, barrier, share
+from jaxdem.host.report import report_run
+from jaxdem.host.run_dir import SWEEP_PLAN, clear_run, prepare_sweep_dir, writing
 
 
 def parse_vary(text):
@@ -102,7 +107,6 @@ def check_plan(out_dir, the_plan, members):
     may continue it) and no run directory beside them of a member the plan does not have. Nothing in
     ``out_dir`` is changed. A sweep written before plans were stored is checked by its member
     directories and sweep.json only."""
-    from jaxdem.host.config import check_resume, stored_case
     path = os.path.join(out_dir, SWEEP_PLAN)
     names = [m["member"] for m in the_plan["members"]]
     if os.path.isfile(path):
@@ -153,7 +157,6 @@ def write_plan(out_dir, the_plan):
 def _group_state(cases, dirs):
     """'done' (every member finished its duration: summary.json and a checkpoint at the last step),
     'started' (every member has a checkpoint: resume them), or 'new'."""
-    from jaxdem.host.io import RunFileError, checkpoint_info
     ckpts = [os.path.join(d, "checkpoint.h5") for d in dirs]
     if not all(os.path.isfile(c) for c in ckpts):
         return "new"
@@ -181,8 +184,6 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
     ``processes.ProcessGroup`` when several processes share the sweep (each runs its share of every
     batch; the leader prepares the directory and writes sweep.json once all have finished; the others
     return the records of their own members)."""
-    from jaxdem.host.processes import ONE_PROCESS
-    from jaxdem.host.run_dir import writing
     processes = processes or ONE_PROCESS
     the_plan, members = plan(case_path, vary, overrides, zip_lists)
     hold = writing(out_dir, must_exist=resume) if processes.leader else contextlib.nullcontext()
@@ -192,11 +193,6 @@ def run_sweep(case_path, vary, out_dir, overrides=(), batch=True, progress=False
 
 
 def _run_sweep(the_plan, members, out_dir, batch, progress, make_figures, force, resume, devices, processes):
-    from jaxdem.host.driver import run_batch
-    from jaxdem.host.ensemble import batch_key
-    from jaxdem.host.runner import check_resources
-    from jaxdem.host.processes import barrier, share
-    from jaxdem.host.run_dir import clear_run, prepare_sweep_dir
     groups = {}
     for m in members:
         groups.setdefault(batch_key(m[1]) if batch else id(m), []).append(m)
@@ -219,20 +215,16 @@ def _run_sweep(the_plan, members, out_dir, batch, progress, make_figures, force,
         state = _group_state(cases, dirs) if resume else "new"
         if state == "done":
             summaries = [json.load(open(os.path.join(d, "summary.json"))) for d in dirs]
+            summaries = [report_run(d, c, s).summary if make_figures and c["run"]["snapshots"]
+                         and not os.path.isfile(os.path.join(d, "profile.png")) else s  # figures not drawn then
+                         for d, c, s in zip(dirs, cases, summaries)]
         else:
             if state == "new":
                 for d in dirs:
                     clear_run(d)
-            from jaxdem.analysis.run_report import add_bed_summary
             summaries = run_batch(cases, dirs, resume=state == "started", progress=progress, devices=devices)
-            summaries = [add_bed_summary(d, c, s) for d, c, s in zip(dirs, cases, summaries)]
+            summaries = [report_run(d, c, s, figures=make_figures).summary for d, c, s in zip(dirs, cases, summaries)]
         for (assign, _), d, s in zip(group, dirs, summaries):
-            drawn = os.path.isfile(os.path.join(d, "profile.png"))
-            if make_figures and cases[0]["run"]["snapshots"] and (state != "done" or not drawn):
-                from jaxdem.analysis.plots import run_figures
-                from jaxdem.host.io import write_summary
-                s["figures"] = run_figures(d)
-                write_summary(d, s)
             records.append(_record(assign, d, s, len(group)))
         if processes.count == 1:
             with open(os.path.join(out_dir, "sweep.json"), "w") as fh:

@@ -6,4 +6,8 @@ normal/dmt.py         DMT: Hertz with a constant adhesive pull
 damping/tsuji.py      viscous normal/tangential damping from e (Tsuji et al. 1992)
 tangential/spring_history.py   tangential spring with history and Coulomb limit (Eq. 7)
 nonbonded/vdw.py      non-bonded van der Waals force (Eqs. 8-9)
+geometry.py           ContactGeometry and the shape families by name; geometry_sphere.py and
+                      geometry_superquadric.py, one family each (registered when this package is imported)
 """
+import jaxdem.device.contact.geometry_sphere  # noqa: F401,E402  (each family file registers itself)
+import jaxdem.device.contact.geometry_superquadric  # noqa: F401,E402

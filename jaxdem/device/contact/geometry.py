@@ -73,9 +73,8 @@ def geometry_names():
 
 
 def pair_geometry(name: str, **options):
-    """The pair geometry of the shape family ``name`` (options: the family's, e.g. shape_exponent)."""
-    import jaxdem.device.contact.geometry_sphere  # noqa: F401  (each file registers its family)
-    import jaxdem.device.contact.geometry_superquadric  # noqa: F401
+    """The pair geometry of the shape family ``name`` (options: the family's, e.g. shape_exponent). The
+    families register themselves when ``jaxdem.device.contact`` is imported (its ``__init__``)."""
     if name not in _FAMILIES:
         raise ValueError(f"particle shape {name!r} is not a registered shape family; allowed: "
                          f"{', '.join(geometry_names())}")

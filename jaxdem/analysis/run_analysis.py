@@ -1,19 +1,17 @@
-"""Analysis of a saved run (``jaxdem analyze RUN_DIR``): what the paper measures on its beds.
+"""What the paper measures on a run's beds, from its snapshots (arrays in, numbers out; no files).
 
-For the last snapshot: the bed (``bed.bed_mask``), its packing-fraction profile
-over slabs of 2 x (2a) (paper §4.1.1), bed height and bed average with the top
-and bottom 10 % excluded (§4.2.2), the robust bed height and packing fraction
-that one particle on top cannot move (``packing_profile.robust_bed``: the core
-between 10 % and 90 % of the bed's solid volume), and the coordination histogram of the bed
-particles (Figs 17a, 21). Over all snapshots: the bed height against time
-(Fig. 15), and the coordination numbers and cluster sizes of falling
-particles (not in the bed) whose centre is in the falling window (Fig. 17a:
-1 to 2 mm; Fig. 16). Written to ``analysis.json`` in the run directory.
+For every snapshot: the bed (``bed.bed_mask``), its packing-fraction profile over slabs of 2 x (2a)
+(paper §4.1.1), bed height and bed average with the top and bottom 10 % excluded (§4.2.2), the robust
+bed height and packing fraction that one particle on top cannot move (``packing_profile.robust_bed``:
+the core between 10 % and 90 % of the bed's solid volume), and the coordination numbers. Over all
+snapshots (``run_analysis``): the bed height against time (Fig. 15), the coordination histogram of the
+final bed (Figs 17a, 21), and the coordination numbers and cluster sizes of falling particles (not in
+the bed) whose centre is in the falling window (Fig. 17a: 1 to 2 mm; Fig. 16). Reading the run and
+writing analysis.json is the host's (``jaxdem.host.report``).
+
+``case`` is a validated case (``jaxdem.host.config.load_case``): its sections and ``case.resolved``.
 """
 from __future__ import annotations
-
-import json
-import os
 
 import numpy as np
 
@@ -21,7 +19,6 @@ from jaxdem.analysis.bed import bed_mask
 from jaxdem.analysis.clusters import cluster_size_distribution, cluster_sizes, connected_components
 from jaxdem.analysis.coordination import coordination_histogram, touching_pairs
 from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile, profile_slope, robust_bed
-from jaxdem.host.config import particle_radii
 
 COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
 
@@ -29,13 +26,8 @@ COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): 
 def falling_window(case, bed_top):
     """(z_low, z_high) [m] of the falling-particle window: given, or the middle third between the
     bed top and the bottom of the insertion region."""
-    an, ins, d = case["analysis"], case["insertion"], case["domain"]
-    if ins["kind"] == "stream":
-        from jaxdem.host.config import factory_of
-        source = factory_of(case)[0]
-    else:
-        from jaxdem.host.config import insertion_top_of
-        source = insertion_top_of(case)
+    an = case["analysis"]
+    source = case.resolved.factory[0] if case["insertion"]["kind"] == "stream" else case.resolved.insertion_top
     lo = bed_top + (source - bed_top) / 3.0 if an["falling_z_min"] == "auto" else an["falling_z_min"]
     hi = bed_top + 2.0 * (source - bed_top) / 3.0 if an["falling_z_max"] == "auto" else an["falling_z_max"]
     return lo, hi
@@ -54,7 +46,7 @@ def snapshot_bed(snap, case):
     shape = np.asarray(snap["shape"])[act] if "shape" in snap else None
     q = np.asarray(snap["orientation"])[act]
     h = bed_height(x[in_bed], rb[in_bed])  # bounding-sphere tops: a conservative bed surface
-    slab = 4.0 * particle_radii(case)[2]  # 2 x 2a (paper §4.1.1)
+    slab = 4.0 * case.resolved.half_size  # 2 x 2a (paper §4.1.1)
     if np.any(in_bed):
         z, phi = packing_profile(x[in_bed], r[in_bed], d["lx"], d["ly"], slab, 0.0, max(h, slab),
                                  shape=None if shape is None else shape[in_bed], orientation=q[in_bed])
@@ -68,16 +60,6 @@ def snapshot_bed(snap, case):
             "bounding_radius": rb}
 
 
-def final_bed(run_dir, case):
-    """``snapshot_bed`` of the run's final state (its checkpoint.h5)."""
-    from jaxdem.host.io import read_checkpoint
-    state, _ = read_checkpoint(os.path.join(run_dir, "checkpoint.h5"))
-    p = state.particles
-    snap = {k: np.asarray(getattr(p, k)) for k in ("position", "radius", "bounding_radius", "shape", "orientation",
-                                                    "active")}
-    return snapshot_bed(snap, case)
-
-
 def bed_summary(bed) -> dict:
     """A settled bed (``snapshot_bed``) as summary.json reports it: bed_particles, the paper's bed height
     and average (bed_height_m, bed_packing_fraction), the robust ones (docs/physics.md) and the bed's
@@ -88,16 +70,6 @@ def bed_summary(bed) -> dict:
             "bed_profile_slope_per_mm": 1e-3 * profile_slope(bed["z"], bed["phi"], bed["robust_height"]),
             "bed_mean_coordination": float(np.mean(bed["coordination"][bed["mask"]])) if bed["mask"].any()
             else float("nan")}
-
-
-def add_bed_summary(run_dir, case, summary, bed=None) -> dict:
-    """``summary`` (a run's, from the driver) with the bed of the run's final state added (``bed``:
-    ``final_bed(run_dir, case)`` when not given); summary.json rewritten. The driver writes the run;
-    the bed is the analysis's."""
-    from jaxdem.host.io import write_summary
-    summary = {**summary, **bed_summary(final_bed(run_dir, case) if bed is None else bed)}
-    write_summary(run_dir, summary)
-    return summary
 
 
 def falling_statistics(case, bed, window):
@@ -117,28 +89,28 @@ def falling_statistics(case, bed, window):
     return bed["coordination"][inside], sizes, window_sizes
 
 
-def analyze_run(run_dir, write=True) -> dict:
-    """Analyse a run directory; returns (and writes ``analysis.json``) the bed and falling statistics."""
-    from jaxdem.host.io import load_run
-    run = load_run(run_dir)
-    case = run.case
-    last = run.snapshot(-1)
-    bed = snapshot_bed(last, case)
+def run_analysis(case, snapshots):
+    """(the analysis of a run, its last snapshot, that snapshot's bed) from ``snapshots``, an iterable of
+    snapshot dicts in time order (``RunData.snapshot``), each read and its bed computed once. The
+    analysis is what analysis.json holds: the final bed (``bed_summary``), its profile and coordination
+    histogram, the falling particles' coordination and clusters in their window over all snapshots,
+    and the bed height and packing fraction against time."""
     times, heights, averages, robust_heights, robust_averages = [], [], [], [], []
     fall_z, fall_sizes = [], []
-    for k in range(len(run.snapshot_names)):
-        snap = last if k == len(run.snapshot_names) - 1 else run.snapshot(k)
-        b = bed if snap is last else snapshot_bed(snap, case)
-        times.append(snap["time"]); heights.append(b["height"]); averages.append(b["average"])
-        robust_heights.append(b["robust_height"]); robust_averages.append(b["robust_average"])
-        window = falling_window(case, b["height"])
-        z, _, ws = falling_statistics(case, b, window)
+    snap = bed = None
+    for snap in snapshots:
+        bed = snapshot_bed(snap, case)
+        times.append(snap["time"]); heights.append(bed["height"]); averages.append(bed["average"])
+        robust_heights.append(bed["robust_height"]); robust_averages.append(bed["robust_average"])
+        z, _, ws = falling_statistics(case, bed, falling_window(case, bed["height"]))
         fall_z.append(z); fall_sizes.append(ws)
-    fall_z = np.concatenate(fall_z) if fall_z else np.zeros(0, int)
-    fall_sizes = np.concatenate(fall_sizes) if fall_sizes else np.zeros(0, int)
+    if snap is None:
+        raise ValueError("run_analysis: the run holds no snapshot (run.snapshots = 0?)")
+    fall_z = np.concatenate(fall_z)
+    fall_sizes = np.concatenate(fall_sizes)
     s, frac = cluster_size_distribution(fall_sizes) if len(fall_sizes) else (np.zeros(0), np.zeros(0))
     out = {
-        "time_s": float(last["time"]), "particles_active": int(np.sum(last["active"])),
+        "time_s": float(snap["time"]), "particles_active": int(np.sum(snap["active"])),
         "falling_particles": int((~bed["mask"]).sum()), **bed_summary(bed),
         "profile_z_m": bed["z"].tolist(), "profile_phi": bed["phi"].tolist(),
         "bed_coordination_histogram": coordination_histogram(bed["coordination"][bed["mask"]]).tolist(),
@@ -150,7 +122,4 @@ def analyze_run(run_dir, write=True) -> dict:
         "bed_height_time_s": times, "bed_height_series_m": heights, "bed_packing_series": averages,
         "bed_height_robust_series_m": robust_heights, "bed_packing_robust_series": robust_averages,
     }
-    if write:
-        with open(os.path.join(run_dir, "analysis.json"), "w") as fh:
-            json.dump(out, fh, indent=1)
-    return out
+    return out, snap, bed

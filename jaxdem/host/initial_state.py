@@ -1,0 +1,125 @@
+"""A case's starting point on the host: its Params, its particles at t = 0 (at-once placement or the
+stream's parked slots), the capacities its first neighbour list is allocated with, its stream insertion.
+
+case -> Material, Params (time step, gravity, last step) -> particles (insertion) -> engine.initial_state.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from jaxdem.device._pytree import replace
+from jaxdem.device.engine import domain_of
+from jaxdem.device.forces import make_params
+from jaxdem.device.materials import Material
+from jaxdem.device.neighbors import capacity_bucket
+from jaxdem.device.state import make_spheres, make_superquadrics
+from jaxdem.host.config import (factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
+                                stream_interval_of, time_step_of)
+from jaxdem.host.insertion import Body, StreamInsertion, initial_velocities, place_particles
+
+
+def material_of(case) -> Material:
+    return Material(**case["material"])
+
+
+def params_of(case):
+    """The case's Params; its run stops at its last step (``[run] duration`` / dt, rounded up to a step)."""
+    return make_params(material_of(case), dt=time_step_of(case), gravity=case["domain"]["gravity"],
+                       end_step=case.resolved.steps)
+
+
+def steps_of(case):
+    """(number of chunks, steps per chunk): the chunks covering the run's steps (the last one may stop
+    before its end: ``case.resolved.steps``)."""
+    return case.resolved.chunks, case["run"]["chunk_steps"]
+
+
+def body_of(case) -> Body:
+    """Placement geometry of the case's particle: bounding radius and, for superquadrics, the box."""
+    p = case["particles"]
+    r_bound = particle_radii(case)[1]
+    return Body(r_bound) if p["shape"] == "sphere" else Body(r_bound, (p["a"], p["b"], p["c"]))
+
+
+def _make_particles(case, pos, vel=None, orientation=None, active=None):
+    p = case["particles"]
+    rho = case["material"]["density"]
+    if p["shape"] == "sphere":
+        return make_spheres(pos, p["radius"], rho, velocity=vel, active=active)
+    return make_superquadrics(pos, [p["a"], p["b"], p["c"], p["n1"], p["n2"]], rho, velocity=vel,
+                              orientation=orientation, active=active)
+
+
+def initial_particles(case):
+    """The particle state at t = 0.
+
+    at_once: random overlap-free positions (true shape) in [z_min, z_max], random
+    orientations, Eq. 15 velocities. stream: all ``count`` slots allocated and
+    inactive (parked in the factory); ``stream_of`` activates them batch by batch.
+    """
+    rng = np.random.default_rng(case["run"]["seed"])
+    ins, n = case["insertion"], case["particles"]["count"]
+    dom = domain_of(case)
+    if ins["kind"] == "stream":
+        lo, hi = factory_of(case)
+        pos = np.column_stack([np.full(n, 0.5 * dom.lx), np.full(n, 0.5 * dom.ly), np.full(n, 0.5 * (lo + hi))])
+        return _make_particles(case, pos, active=np.zeros(n, bool))
+    pos, q = place_particles(dom, n, body_of(case), ins["z_min"], insertion_top_of(case), rng)
+    vel = initial_velocities(n, ins["v_ad"], ins["v_vf"], rng)
+    return _make_particles(case, pos, vel, q)
+
+
+def stream_of(case) -> StreamInsertion | None:
+    """The case's stream insertion (None for at-once insertion)."""
+    ins = case["insertion"]
+    if ins["kind"] != "stream":
+        return None
+    lo, hi = factory_of(case)
+    return StreamInsertion(domain_of(case), body_of(case), 0.5 * (lo + hi), hi - lo, ins["mass_flow_rate"],
+                           particle_mass_of(case), stream_interval_of(case)[0], case["particles"]["count"],
+                           ins["v_ad"], ins["v_vf"])
+
+
+BED_FRACTION_FOR_CAPACITY = 0.3  # solid fraction of the bed the first allocation is sized for
+
+
+def pair_capacity_of(case):
+    """Pair-list slots for a bed of all ``count`` particles at a solid fraction of 0.3 (a loose,
+    cohesive bed): half the neighbours within the list reach. Denser beds overflow the list,
+    which is then grown (and the step recompiled) a few times; every slot costs work each step,
+    so sizing for the densest bed would slow loose beds down."""
+    r = particle_radii(case)[0]
+    per_particle = 0.5 * BED_FRACTION_FOR_CAPACITY * (case.resolved.list_reach / r) ** 3
+    return capacity_bucket(int(math.ceil(case["particles"]["count"] * per_particle
+                                         * case["neighbors"]["capacity_factor"])) + 64)
+
+
+def cell_capacity_of(case):
+    """Particles per neighbour cell (edge = list reach) in a bed at a solid fraction of 0.8
+    (cells are few and cheap, so they are sized for the densest bed)."""
+    return capacity_bucket(int(math.ceil(0.8 * case.resolved.list_reach ** 3 / particle_volume_of(case)
+                                         * case["neighbors"]["capacity_factor"])) + 2)
+
+
+def initial_state_of(case, engine, params):
+    """SimState at t = 0, its capacities allocated once for the bed of all ``count`` particles (or what
+    the initial positions need, if more). Sized for the start alone, an at-once pour of sparse particles
+    listed a few pairs and grew 1.5x at each overflow as its bed formed: 12-13 chunk recompiles
+    (400-570 s of compiling) in each mini 4_1_2 run."""
+    particles = initial_particles(case)
+    n = case["particles"]["count"]
+    near = None if case["particles"]["shape"] == "sphere" else capacity_bucket(3 * n + 16)
+    return engine.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
+                                 cell_capacity=cell_capacity_of(case), near_capacity=near)
+
+
+def insert_batch(state, stream, t, case):
+    """Activate the stream's particles due at time t [s] (deterministic per batch and seed)."""
+    k = int(round(t / stream.interval))
+    rng = np.random.default_rng([case["run"]["seed"], 1, k])
+    particles, added = stream.insert(state.particles, t, rng, gravity=case["domain"]["gravity"])
+    if not added:
+        return state
+    return replace(state, particles=particles)
