@@ -9,6 +9,9 @@ import sys
 
 import numpy as np
 
+# The commands import JAX, the engine and the observables inside the functions: `--help` and a bad argument
+# are answered before the second or two those imports take.
+
 PARAMS = ("youngs_modulus", "poisson_ratio", "d_min", "d_max", "radius")
 ALIASES = {"E": "youngs_modulus", "nu": "poisson_ratio", "D_min": "d_min", "D_max": "d_max", "r": "radius"}
 

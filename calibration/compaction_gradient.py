@@ -17,15 +17,15 @@ import os
 import sys
 import time
 
+import jax
 import numpy as np
 
 import jaxdem  # noqa: F401  (float64)
+from calibration.observables import cluster_compaction
+from jaxdem.device.materials import Material
 
 
 def measure(seeds, gamma=0.0004, count=20, steps=4000, readings=8):
-    import jax
-    from calibration.observables import cluster_compaction
-    from jaxdem.device.materials import Material
     m = Material(surface_energy=gamma)
     out = []
     for seed in range(seeds):

@@ -17,12 +17,14 @@ s^2 = sum r^2 / (n - p).
 """
 from __future__ import annotations
 
+import csv
 import dataclasses
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from calibration.observables import ObservableError
 from jaxdem.device.materials import Material
@@ -95,7 +97,6 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
     J = dr/dx by central differences of +-``se_step`` in u (about +-1 % of a log-mapped parameter): a
     secant wide enough to span the time-step stairs of an impact (``calibration.observables``), whose
     slope inside a stair is not the observable's."""
-    import optax
     target = jnp.asarray(target, jnp.float64)
     if not bool(jnp.all(jnp.isfinite(target))):
         raise FitError(f"target {np.asarray(target).tolist()} is not allowed: every value must be finite")
@@ -223,7 +224,6 @@ def read_restitution_csv(path):
     """(impact speeds [m/s], restitution [-]) from a CSV with the header ``CSV_COLUMNS`` (any order);
     FitError names the file, the line and what is wrong (missing column, a unit other than m/s, not a
     number)."""
-    import csv
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
     if not rows:

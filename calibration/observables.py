@@ -40,12 +40,12 @@ from jaxdem.device.contact.force_model import ForceModel
 from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.engine import even_exponent, make_engine
-from jaxdem.device.forces import make_params
-from jaxdem.device.materials import Material, rayleigh_time
+from jaxdem.device.forces import compute_forces, make_params
+from jaxdem.device.materials import Material, effective_youngs_modulus, rayleigh_time
 from jaxdem.device.quaternion import quaternion_to_matrix
 from jaxdem.device.shapes.superquadric import bounding_radius, support_point, volume_equivalent_radius
 from jaxdem.device.state import make_spheres, make_superquadrics
-from jaxdem.device.step import rollout
+from jaxdem.device.step import make_step, rollout
 
 PAPER_CUBE = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)  # a, b, c [m], n1, n2 (paper Table 1)
 SHAPES = ("sphere", "cube")
@@ -265,7 +265,6 @@ def pressed_pair(material: Material, overlaps, model="jkr", radius=1.82e-6, shap
     observe.abscissa = np.concatenate([overlaps, overlaps])
     observe.path_overlaps = np.concatenate([path[load_k], path[unload_k]])  # the overlaps read (on the grid)
     # residual scale [N]: the Hertz force at the deepest overlap or the JKR pull-off force, the larger
-    from jaxdem.device.materials import effective_youngs_modulus
     r_eq = radius if shape == "sphere" else float(volume_equivalent_radius(*cube))
     E_eff = effective_youngs_modulus(material.youngs_modulus, material.poisson_ratio, material.youngs_modulus,
                                      material.poisson_ratio)
@@ -304,8 +303,6 @@ def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6
     chunk of ``chunk`` steps. A granular rearrangement is chaotic: the pathwise derivative of a long run
     follows one trajectory's rearrangements (docs/results.md measures its scatter over seeds against the
     run length)."""
-    from jaxdem.device.forces import compute_forces
-    from jaxdem.device.step import make_step
     _check_run(steps, chunk)
     if int(count) != count or count < 2:
         raise ObservableError(f"count = {count} is not allowed: a whole number >= 2")

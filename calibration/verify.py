@@ -19,7 +19,14 @@ import numpy as np
 
 from calibration.equivalent import equivalent_surface_energy
 from jaxdem.analysis.coordination import coordination_histogram
-from jaxdem.analysis.seed_statistics import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED, claim_verdict, difference, mean_sem
+from jaxdem.analysis.seed_statistics import (
+    INCONCLUSIVE,
+    NOT_REPRODUCED,
+    REPRODUCED,
+    claim_verdict,
+    difference,
+    mean_sem,
+)
 from jaxdem.host.config import load_case, particle_radii, replace
 from jaxdem.host.driver import run_batch
 from jaxdem.host.estimates import check_resources

@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxdem.device.quaternion import quaternion_to_matrix
+from jaxdem.device.shapes.superquadric import superquadric_volume
+
 QUADRATURE_POINTS = 10  # per body axis for superquadrics (10^3 cells, those inside the surface kept)
 
 
@@ -25,7 +28,6 @@ def superquadric_quadrature(shape, points=QUADRATURE_POINTS):
     Cells of a points^3 grid over the bounding box, kept where the shape function at the
     centre is <= 0; the weights are equal and sum to the closed-form volume.
     """
-    from jaxdem.device.shapes.superquadric import superquadric_volume
     a, b, c, n1, n2 = (float(v) for v in shape)
     u = (np.arange(points) + 0.5) / points * 2.0 - 1.0
     X, Y, Z = np.meshgrid(a * u, b * u, c * u, indexing="ij")
@@ -73,7 +75,6 @@ def volume_per_slab(position, radius, edges, shape=None, orientation=None):
         below = _sphere_volume_below(edges[None, :] - z[:, None], r[:, None])
         vol += np.sum(np.diff(below, axis=1), axis=0)
     if np.any(~sphere):
-        from jaxdem.device.quaternion import quaternion_to_matrix
         idx = np.nonzero(~sphere)[0]
         kinds, inverse = np.unique(shape[idx], axis=0, return_inverse=True)
         slab = float(edges[1] - edges[0])

@@ -14,6 +14,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import PatchCollection
+from matplotlib.patches import Polygon
+
+from jaxdem.device.quaternion import quaternion_to_matrix
+from jaxdem.device.shapes.superquadric import bounding_radius
 
 
 def plot_packing_profile(analysis, ax=None, label=None):
@@ -47,7 +52,6 @@ def plot_swept(values, fractions, name, ax=None, label=None):
 
 def _rotation_matrices(q):
     """(N, 3, 3) body -> lab rotations of quaternions (w, x, y, z), normalised first."""
-    from jaxdem.device.quaternion import quaternion_to_matrix
     q = np.asarray(q, float)
     return np.asarray(quaternion_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True)))
 
@@ -72,7 +76,6 @@ def particle_sections(position, orientation, shape, y0, n_angles=72, grid=24, it
     x = np.asarray(position, float)
     shape = np.asarray(shape, float)
     a, b, c, n1, n2 = shape.T
-    from jaxdem.device.shapes.superquadric import bounding_radius
     r_b = np.asarray(bounding_radius(a, b, c, n1, n2))
     cut = np.nonzero(np.abs(x[:, 1] - y0) < r_b)[0]
     if not len(cut):
@@ -112,8 +115,6 @@ def plot_snapshot_slice(snap, case, coordination, ax=None):
     """The particles' true cross-sections with the plane y = ly / 2 in the x-z plane (rounded
     squares for the paper's cubes, Figs 8, 11, 13, 15), coloured by coordination number;
     particles that straddle the periodic x boundary are drawn on both sides."""
-    from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Polygon
     ax = ax or plt.gca()
     act = np.asarray(snap["active"], bool)
     x = np.asarray(snap["position"])[act]

@@ -41,13 +41,24 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from jaxdem.device._pytree import pytree_dataclass, replace
+from jaxdem.device.engine import MAX_REGROWTHS, SimulationFailure
 from jaxdem.device.forces import compute_forces
 from jaxdem.device.neighbors import NeighborList, capacity_bucket, pair_keys, remap_by_key
-from jaxdem.device.step import (STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, kick_after, kick_drift,
-                                non_finite, running, step_status)
+from jaxdem.device.step import (
+    STATUS_NEIGHBOR_OVERFLOW,
+    STATUS_OK,
+    STATUS_TEXT,
+    SimState,
+    kick_after,
+    kick_drift,
+    non_finite,
+    running,
+    step_status,
+)
 
 SPACE = "space"  # the mesh axis the slabs are spread over
 OVER_ROWS, OVER_LIST, OVER_NEAR = 0, 1, 2  # which capacity overflowed: owned/halo, local pairs/cells, buffer
@@ -454,7 +465,6 @@ class SlabDecomposition:
     def advance(self, states, params, n_steps):
         """([the one member n_steps later], regrowths): decompose, the chunk, compose; a capacity that
         overflowed is grown and the chunk redone from the global state."""
-        from jaxdem.device.engine import MAX_REGROWTHS, SimulationFailure
         (g,) = states
         caps = None
         for regrowths in range(MAX_REGROWTHS):

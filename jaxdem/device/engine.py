@@ -24,6 +24,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxdem.device._pytree import replace
 from jaxdem.device.contact.force_model import ForceModel, interaction_range
@@ -203,7 +204,6 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
         if batch_size % len(devices):
             raise ValueError(f"batch_size = {batch_size} members do not split evenly over {len(devices)} devices "
                              "(pad the batch: the driver does)")
-        from jax.sharding import Mesh, NamedSharding, PartitionSpec
         sharding = NamedSharding(Mesh(np.asarray(devices), ("members",)), PartitionSpec("members"))
     return Engine(domain=domain, model=model, max_radius=max_radius, d_max=d_max, skin=skin,
                   max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor,

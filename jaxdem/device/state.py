@@ -11,6 +11,12 @@ import numpy as np
 from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.materials import sphere_mass, sphere_moment_of_inertia
 from jaxdem.device.quaternion import quaternion_to_matrix
+from jaxdem.device.shapes.superquadric import (
+    bounding_radius,
+    superquadric_inertia,
+    superquadric_volume,
+    volume_equivalent_radius,
+)
 
 SPHERE = 0
 SUPERQUADRIC = 1
@@ -72,8 +78,6 @@ def make_superquadrics(position, shape, density, velocity=None, orientation=None
     ``radius`` holds the volume-equivalent radius (used for R*, paper §2.2); mass and
     principal inertia come from the closed forms in shapes/superquadric.py.
     """
-    from jaxdem.device.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume,
-                                            volume_equivalent_radius)
     position = np.asarray(position, dtype=np.float64)
     n = position.shape[0]
     shape = np.broadcast_to(np.asarray(shape, dtype=np.float64), (n, 5)).copy()

@@ -18,6 +18,9 @@ from importlib import resources
 
 from jaxdem.host import interrupts  # no JAX import: main() defers Ctrl-C before JAX starts
 
+# The commands import what they use inside the functions: JAX and the engine take a second or two to import,
+# and the command must take Ctrl-C (interrupts.deferred) and answer --help before that.
+
 DEMO_NAME = "demo_stream_cubes"  # [run] name of the embedded demo case: `jaxdem demo` replaces only its own runs
 
 

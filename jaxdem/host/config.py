@@ -15,7 +15,9 @@ from dataclasses import dataclass
 from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
 from jaxdem.device.contact.geometry_superquadric import DEFAULT_STRAGGLERS, STRAGGLERS
 from jaxdem.device.contact.registry import model_names, split_model
-from jaxdem.device.materials import Material
+from jaxdem.device.materials import Material, rayleigh_time
+from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
+from jaxdem.host.insertion import default_interval
 from jaxdem.host.spec import CaseSpec, Resolved, freeze
 
 
@@ -351,7 +353,6 @@ def _radii(case):
     p = case["particles"]
     if p["shape"] == "sphere":
         return p["radius"], p["radius"], p["radius"]
-    from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
     args = (p["a"], p["b"], p["c"], p["n1"], p["n2"])
     return float(volume_equivalent_radius(*args)), float(bounding_radius(*args)), max(p["a"], p["b"], p["c"])
 
@@ -402,7 +403,6 @@ def _factory(case):
 
 
 def _stream_interval(case):
-    from jaxdem.host.insertion import default_interval
     ins = case["insertion"]
     lo, hi = _factory(case)
     want = default_interval(hi - lo, ins["v_ad"], abs(case["domain"]["gravity"][2]) or 9.81) \
@@ -484,7 +484,6 @@ def _check_placement(case):
 
 
 def _rayleigh_time(case):
-    from jaxdem.device.materials import rayleigh_time
     m = case["material"]
     return rayleigh_time(_radii(case)[0], m["density"], m["youngs_modulus"], m["poisson_ratio"])
 

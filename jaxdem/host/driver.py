@@ -27,15 +27,17 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm import tqdm
 
 import jaxdem
+from jaxdem.device.decomposition import slab_decomposition
 from jaxdem.device.engine import SimulationFailure, advance, build, member_devices, stack
 from jaxdem.device.state import kinetic_energy
 from jaxdem.device.step import SimState
 from jaxdem.host import interrupts
 from jaxdem.host.compilation import compile_log
-from jaxdem.host.ensemble import batch_key
 from jaxdem.host.config import check_resume, stored_case, stream_interval_of, to_toml
+from jaxdem.host.ensemble import batch_key
 from jaxdem.host.initial_state import initial_state_of, insert_batch, params_of, steps_of, stream_of
 from jaxdem.host.insertion import InsertionError
 from jaxdem.host.io import RunFileError, RunWriter, UnwrittenRun, checkpoint_info, read_checkpoint, write_checkpoint
@@ -196,7 +198,6 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     engine = build(cases[0], batch_size=padded, devices=devs)
     slabs = None
     if len(cases) == 1 and devices is not None and devices > 1:
-        from jaxdem.device.decomposition import slab_decomposition
         devs = member_devices(devices, devices) if jax.process_count() == 1 else jax.devices()[:devices]
         slabs = slab_decomposition(engine, devs)
     params = [params_of(c) for c in cases]
@@ -239,7 +240,6 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     show = run["progress"] if progress is None else progress
     bar = None
     if show:
-        from tqdm import tqdm
         bar = tqdm(total=total, initial=min(start, total), unit="step", dynamic_ncols=True, mininterval=1.0)
     t0 = time.perf_counter()
     steps_run = 0

@@ -10,10 +10,23 @@ import numpy as np
 
 from jaxdem.device.contact.normal.jkr import pull_off_force_jkr
 from jaxdem.device.engine import geometry_of
-from jaxdem.device.materials import effective_mass, effective_radius, effective_youngs_modulus, hertz_contact_time, \
-    sphere_mass
-from jaxdem.host.config import (ConfigError, factory_of, insertion_top_of, particle_mass_of, particle_radii,
-                                particle_volume_of, stream_interval_of, time_step_of)
+from jaxdem.device.materials import (
+    effective_mass,
+    effective_radius,
+    effective_youngs_modulus,
+    hertz_contact_time,
+    sphere_mass,
+)
+from jaxdem.host.config import (
+    ConfigError,
+    factory_of,
+    insertion_top_of,
+    particle_mass_of,
+    particle_radii,
+    particle_volume_of,
+    stream_interval_of,
+    time_step_of,
+)
 from jaxdem.host.initial_state import steps_of
 
 

@@ -15,8 +15,15 @@ from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material
 from jaxdem.device.neighbors import capacity_bucket
 from jaxdem.device.state import make_spheres, make_superquadrics
-from jaxdem.host.config import (factory_of, insertion_top_of, particle_mass_of, particle_radii, particle_volume_of,
-                                stream_interval_of, time_step_of)
+from jaxdem.host.config import (
+    factory_of,
+    insertion_top_of,
+    particle_mass_of,
+    particle_radii,
+    particle_volume_of,
+    stream_interval_of,
+    time_step_of,
+)
 from jaxdem.host.insertion import Body, StreamInsertion, initial_velocities, place_particles
 
 

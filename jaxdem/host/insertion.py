@@ -31,7 +31,11 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from jaxdem.device._pytree import replace
+from jaxdem.device.contact.geometry_superquadric import obb_overlap
 from jaxdem.device.domain import Domain
+from jaxdem.device.quaternion import quaternion_to_matrix
+from jaxdem.device.state import random_orientations
 
 NEIGHBOURS_CHECKED = 32  # bounding-sphere neighbours tested per candidate (more: rejected, conservative)
 
@@ -78,8 +82,6 @@ class _Tree:
 
 @jax.jit
 def _boxes_overlap_jit(d, q_a, q_b, half, clearance):
-    from jaxdem.device.contact.geometry_superquadric import obb_overlap
-    from jaxdem.device.quaternion import quaternion_to_matrix
     h = jnp.broadcast_to(half, d.shape)
     return obb_overlap(d, quaternion_to_matrix(q_a), h, quaternion_to_matrix(q_b), h, clearance)
 
@@ -107,7 +109,6 @@ def place_particles(domain: Domain, n: int, body: Body, z_min: float, z_max: flo
     existing_orientation: their (K, 4) quaternions (superquadrics).
     Raises InsertionError naming how many could not be placed and where.
     """
-    from jaxdem.device.state import random_orientations
     rb = float(body.bounding_radius)
     sphere = body.half_extents is None
     reach = 2.0 * rb + clearance
@@ -254,7 +255,6 @@ class StreamInsertion:
         factory, random orientations (non-spheres), Eq. 15 velocities, zero spin, and the
         force of gravity (the first half kick of velocity Verlet uses it).
         """
-        from jaxdem.device._pytree import replace
         active = np.asarray(particles.active)
         n_in = int(active.sum())
         need = self.due(t) - n_in

@@ -21,6 +21,7 @@ import os
 import shutil
 
 import h5py
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -28,6 +29,7 @@ import jaxdem
 from jaxdem.device.neighbors import NeighborList
 from jaxdem.device.state import ParticleState, kinetic_energy
 from jaxdem.device.step import SimState
+from jaxdem.host.config import stored_case
 
 TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "max_overlap_ratio", "n_active",
               "n_builds")
@@ -78,7 +80,6 @@ def _write_error(path, exc, what, needed=None):
 
 def state_bytes(tree) -> int:
     """Bytes of a pytree's arrays (the size of its checkpoint, before HDF5's few kB of structure)."""
-    import jax
     return int(sum(np.asarray(x).nbytes for x in jax.tree.leaves(tree)))
 
 
@@ -383,7 +384,6 @@ class RunData:
     @property
     def case(self) -> dict:
         """The validated case this run ran (defaults filled; ``config.stored_case``)."""
-        from jaxdem.host.config import stored_case
         return stored_case(self.case_toml, source=self.path)
 
 

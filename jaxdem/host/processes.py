@@ -14,6 +14,9 @@ from __future__ import annotations
 import dataclasses
 import os
 
+import jax
+from jax.experimental import multihost_utils
+
 from jaxdem.host.config import ConfigError
 
 
@@ -77,7 +80,6 @@ def initialize(coordinator=None, num_processes=None, process_id=None) -> Process
     checked = check_processes(coordinator, num_processes, process_id)
     if checked is None or checked[1] == 1:
         return ONE_PROCESS
-    import jax
     coordinator, num_processes, process_id = checked
     jax.config.update("jax_cpu_collectives_implementation", "gloo")  # collectives of CPU devices across processes
     jax.distributed.initialize(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
@@ -96,5 +98,4 @@ def share(items, group: ProcessGroup):
 def barrier(name: str, group: ProcessGroup) -> None:
     """Wait until every process of the group has reached the barrier ``name`` (no-op for one process)."""
     if group.count > 1:
-        from jax.experimental import multihost_utils
         multihost_utils.sync_global_devices(name)

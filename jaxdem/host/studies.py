@@ -14,6 +14,12 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
+import tomllib
+
+from jaxdem.host.config import SHAPE_KEYS
+from jaxdem.host.report import analyze_run
+from jaxdem.host.sweep import run_sweep
 
 STUDIES = ("4_1_1_at_once_dense", "4_1_2_at_once_sparse", "4_2_1_stream_vs_at_once", "4_2_2_velocity_fluctuation",
            "4_2_3_domain_size", "4_2_4_force_model_equivalence")
@@ -64,10 +70,7 @@ def seeded_records(folder, root=None):
 def tiny_case_path(study):
     """A temporary copy of the study's case without its superquadric keys (a, b, c, n1, n2), which
     do not apply to the spheres of a tiny re-run; the remaining changes are ``TINY_OVERRIDES``."""
-    import tempfile
-    import tomllib
 
-    from jaxdem.host.config import SHAPE_KEYS
     text = open(case_path(study)).read()
     raw = tomllib.loads(text)
     drop = set(SHAPE_KEYS["superquadric"]) & set(raw.get("particles", {}))
@@ -87,8 +90,6 @@ def tiny_case_path(study):
 
 def run_study(study, out_dir, tiny=False, vary=()):
     """Run a study's sweep into out_dir (tiny: the seconds-long stand-in); records as ``load_study``."""
-    from jaxdem.host.report import analyze_run
-    from jaxdem.host.sweep import run_sweep
     overrides = TINY_OVERRIDES if tiny else ()
     if tiny and not vary:  # two members that share shapes: one vmapped ensemble, one compile per study
         vary = [TINY_VARY]
@@ -108,7 +109,6 @@ def study_records(study, tiny=False, out_dir=None, run_missing=False):
     """What a notebook draws: a tiny re-run, else the saved mini results, else (run_missing)
     a full mini run; [] when the study has not been run and run_missing is False."""
     if tiny:
-        import tempfile
         return run_study(study, out_dir or tempfile.mkdtemp(prefix=f"tiny_{study}_"), tiny=True)
     saved = load_study(study)
     if saved is not None:
