@@ -40,12 +40,13 @@ from jaxdem.device.contact.force_model import ForceModel
 from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.engine import even_exponent, make_engine
-from jaxdem.device.forces import compute_forces, make_params
+from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material, effective_youngs_modulus, rayleigh_time
 from jaxdem.device.quaternion import quaternion_to_matrix
 from jaxdem.device.shapes.superquadric import bounding_radius, support_point, volume_equivalent_radius
 from jaxdem.device.state import make_spheres, make_superquadrics
-from jaxdem.device.step import make_step, rollout
+from jaxdem.device.step import rollout, run_chunk
+from jaxdem.device.walls import Motion, floor_and_lid
 
 PAPER_CUBE = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)  # a, b, c [m], n1, n2 (paper Table 1)
 SHAPES = ("sphere", "cube")
@@ -247,7 +248,7 @@ def pressed_pair(material: Material, overlaps, model="jkr", radius=1.82e-6, shap
             p = replace(p, position=p.position + jnp.stack([jnp.array([shift, 0.0, 0.0]),
                                                             jnp.array([-shift, 0.0, 0.0])]),
                         velocity=jnp.asarray(vel) * s)
-            fr = engine._forces(p, nb.i, nb.j, tang, state0.wall_tangential, pstate, prm)
+            fr = engine._forces(p, nb.i, nb.j, tang, state0.wall_tangential, pstate, prm, state0.step)
             # the pass above does not advance the springs (dt 0): along a head-on path they stay 0
             return (fr.tangential, fr.pair_state), fr.force[1, 0]
         _, f = jax.lax.scan(body, (state0.tangential, state0.pair_state), (jnp.asarray(path), jnp.asarray(sign)))
@@ -320,28 +321,18 @@ def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6
     pos = _loose_cluster(int(count), radius, width, radius * 1.02, height, np.random.default_rng(seed))
     dt = dt or 0.2 * rayleigh_time(radius, material.density, material.youngs_modulus, material.poisson_ratio)
     speed = travel / (steps * dt)
-    static = Domain(lx=width, ly=width, z_bottom=0.0, z_top=z0)
-    engine = make_engine(static, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius)
+    lid = Motion("velocity", speed=speed)  # the lid moves down (into the column) at the plate speed
+    domain = Domain(lx=width, ly=width, z_bottom=0.0, z_top=z0, walls=floor_and_lid(0.0, z0, lid=lid))
+    engine = make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius)
     params = make_params(material, dt=dt, gravity=(0.0, 0.0, 0.0))
     # room for every pair and every particle in one cell: a compacting cluster can never overflow its lists
     state0 = engine.initial_state(make_spheres(pos, radius, material.density), params,
                                   pair_capacity=int(count) * (int(count) - 1) // 2, cell_capacity=int(count))
 
-    def plate_at(sim, prm):  # the domain with the top plate where it is after sim.step steps
-        return Domain(lx=width, ly=width, z_bottom=0.0, z_top=z0 - speed * dt * sim.step)
+    def plate_force(sim):  # force of the particles on the lid at the last step, + up [N]
+        return sim.wall_force[1, 2]
 
-    def step(sim, prm):
-        return make_step(plate_at(sim, prm), engine.model, engine.geometry, engine.neighbor_fns,
-                         engine.max_overlap_fraction, reach=engine.reach)(sim, prm)
-
-    def plate_force(sim, prm):  # force of the particles on the top plate, + up [N]
-        nb = sim.neighbors
-        fr = compute_forces(plate_at(sim, prm), engine.model, engine.geometry, sim.particles, nb.i, nb.j,
-                            sim.tangential, sim.wall_tangential, prm, jnp.zeros_like(prm.dt), reach=engine.reach)
-        return -fr.wall_force[1]
-
-    chunk_run = jax.checkpoint(lambda s, prm: jax.lax.scan(lambda c, _: (step(c, prm), None), s, None,
-                                                           length=chunk)[0])
+    chunk_run = jax.checkpoint(lambda s, prm: run_chunk(engine.step, s, prm, chunk))
 
     def observe(values):
         prm = _with_values(params, values)
@@ -349,7 +340,7 @@ def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6
 
         def body(s, _):
             s = chunk_run(s, prm)
-            return s, plate_force(s, prm)
+            return s, plate_force(s)
         end, f = jax.lax.scan(body, sim, None, length=n_chunks)
         f = jnp.mean(jnp.reshape(f, (readings, -1)), axis=1)
         return jnp.where(end.status == 0, f, jnp.nan)  # a run that stopped (overlap beyond the limit) reads NaN

@@ -205,7 +205,7 @@ def test_cluster_compaction_first_window_gradient_matches_central_differences():
     F = np.asarray(f(0.0004))
     assert np.all(np.isfinite(F)) and F[1] > F[0] >= 0
     d = float(jax.jit(jax.grad(lambda g: obs({"surface_energy": g})[0]))(0.0004))
-    h = 4e-8
+    h = 1e-8  # the central difference converges on d as h shrinks (measured: 6.5e-4 apart at 4e-8, 4e-5 at 1e-8)
     fd = (float(f(0.0004 + h)[0]) - float(f(0.0004 - h)[0])) / (2 * h)
     assert d == pytest.approx(fd, rel=1e-4, abs=1e-6 * abs(F[0]) / 0.0004)
 
@@ -224,8 +224,8 @@ def test_cluster_compaction_errors(kwargs, message):
 
 
 def test_a_resting_sphere_weighs_on_the_bottom_plate():
-    """ForceResult.wall_force: a Hertz sphere settled on the bottom plate under gravity presses on it with its
-    weight; the top plate, untouched, carries nothing."""
+    """ForceResult.wall_force (and the state's record of it): a Hertz sphere settled on the floor under gravity
+    presses on it with its weight, straight down; the lid, untouched, carries nothing."""
     from jaxdem.device.contact.force_model import ForceModel
     from jaxdem.device.domain import Domain
     from jaxdem.device.engine import make_engine
@@ -243,5 +243,6 @@ def test_a_resting_sphere_weighs_on_the_bottom_plate():
     fr = compute_forces(domain, eng.model, eng.geometry, sim.particles, nb.i, nb.j, sim.tangential,
                         sim.wall_tangential, prm, 0.0)
     weight = float(sphere_mass(R, m.density)) * 9.81
-    assert float(fr.wall_force[0]) == pytest.approx(weight, rel=1e-6)
-    assert float(fr.wall_force[1]) == 0.0
+    for on_walls in (fr.wall_force, sim.wall_force):
+        assert np.asarray(on_walls[0]) == pytest.approx([0.0, 0.0, -weight], rel=1e-6, abs=1e-12 * weight)
+        assert np.all(np.asarray(on_walls[1]) == 0.0)

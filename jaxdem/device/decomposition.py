@@ -269,7 +269,8 @@ class SlabDecomposition:
         owned = jnp.arange(n_local) < L
         fr = compute_forces(e.domain, e.model, e.geometry, p, nbrs.i, nbrs.j, tang, rows.wall_tangential, params, dt,
                             pair_state=pair_state, reach=e.reach, near_capacity=nbrs.near_capacity,
-                            motion=rows.motion if motion is not None else None, counted=(nbrs.i < L, owned))
+                            motion=rows.motion if motion is not None else None, counted=(nbrs.i < L, owned),
+                            time=(sim.step + 1) * dt)
         new_p = kick_after(e.geometry, p, fr, dt)
         bad = non_finite(new_p, fr) & owned
         # one reduction per step for what every device must agree on: the overflows, a bad value, the overlap
@@ -289,7 +290,7 @@ class SlabDecomposition:
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
             wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
             newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
-            step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=ratio,
+            wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=ratio,
             status=status.astype(jnp.int32), failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=who)
         return SlabState(sim=out, gid=rows.gid, send=send, bounds=s.bounds, overflow=over,
                          migrated=s.migrated + n_moved)
@@ -483,9 +484,10 @@ class SlabDecomposition:
 
 
 _REDUCE = {"contacts": jax.lax.psum, "wall_contacts": jax.lax.psum, "newton_iterations": jax.lax.psum,
-           "newton_failures": jax.lax.psum, "newton_pairs": jax.lax.psum, "near_pairs": jax.lax.pmax}
+           "newton_failures": jax.lax.psum, "newton_pairs": jax.lax.psum, "near_pairs": jax.lax.pmax,
+           "wall_force": jax.lax.psum}
 _SCALARS = ("newton_iterations", "newton_failures", "newton_pairs", "near_pairs", "step", "contacts", "wall_contacts",
-            "max_overlap_ratio", "status", "failed_step", "failed_particle")
+            "max_overlap_ratio", "status", "failed_step", "failed_particle", "wall_force")
 
 
 def _padded_list(g: SimState, capacity, n_global):

@@ -1,14 +1,16 @@
-"""The simulation domain: periodic in x and y, flat plates at the bottom and the top.
+"""The simulation domain: periodic in x and y, walls as contact partners (``walls.Wall``).
 
-x in [0, Lx), y in [0, Ly) with minimum-image displacements; the plates sit at
-z = z_bottom and z = z_top. The bottom plate attracts (JKR, van der Waals); the
-top plate is contact only (paper §4.1.1).
+x in [0, Lx), y in [0, Ly) with minimum-image displacements. Its walls default to the paper's floor at
+z = z_bottom (adhesive: JKR and van der Waals) and lid at z = z_top (contact only, paper §4.1.1),
+fixed; ``walls`` gives others (moving ones: ``walls.Motion``). A fully periodic box has none.
 """
 from __future__ import annotations
 
 import dataclasses
 
 import jax.numpy as jnp
+
+from jaxdem.device.walls import floor_and_lid
 
 
 @dataclasses.dataclass(frozen=True)
@@ -19,7 +21,15 @@ class Domain:
     ly: float
     z_bottom: float = 0.0
     z_top: float = 1.0
-    periodic_z: bool = False  # True only for fully periodic test boxes (no plates)
+    periodic_z: bool = False  # True only for fully periodic test boxes (no walls)
+    walls: tuple | None = None  # the walls (``walls.Wall``); None: the fixed floor and lid at z_bottom, z_top
+
+    @property
+    def wall_list(self) -> tuple:
+        """The domain's walls: ``walls``, or the paper's fixed floor and lid (none when periodic in z)."""
+        if self.periodic_z:
+            return ()
+        return floor_and_lid(self.z_bottom, self.z_top) if self.walls is None else tuple(self.walls)
 
     @property
     def height(self):

@@ -32,6 +32,7 @@ from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.neighbors import NeighborFns, NeighborList, capacity_bucket, neighbor_list, remap_pair_history
+from jaxdem.device.walls import floor_and_lid
 from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
 
 AXIS = "ensemble"  # the member axis of a batched engine
@@ -93,7 +94,8 @@ class Engine:
                        pair_state=jnp.zeros((nbrs.capacity, self.geometry.pair_state)), newton_iterations=jnp.asarray(0, jnp.int64),
                        newton_failures=jnp.asarray(0, jnp.int64), newton_pairs=jnp.asarray(0, jnp.int64),
                        near_pairs=jnp.asarray(0, jnp.int64),  # typed as a chunk returns them: no retrace at chunk 2
-                       wall_tangential=jnp.zeros((n, 2, 3)), step=jnp.asarray(0, jnp.int64),
+                       wall_tangential=jnp.zeros((n, len(self.domain.wall_list), 3)),
+                       wall_force=jnp.zeros((len(self.domain.wall_list), 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
@@ -118,9 +120,10 @@ class Engine:
     def refresh_forces(self, sim: SimState, params: Params) -> SimState:
         """Forces and torques recomputed at the current state, the springs not advanced."""
         nb = sim.neighbors
-        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params)
+        fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params,
+                          sim.step)
         return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), pair_state=fr.pair_state,
-                       near_pairs=fr.near_pairs,
+                       near_pairs=fr.near_pairs, wall_force=fr.wall_force,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
     def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
@@ -195,9 +198,9 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
         def dem_chunk(s, prm, n):
             return run_chunk(step, s, prm, n)
     chunk = jax.jit(dem_chunk, static_argnums=2)  # a static count: a traced one ran ~5 % slower here
-    def force_pass(p, pi, pj, t, wt, state, prm):  # all listed pairs: measures the near count
+    def force_pass(p, pi, pj, t, wt, state, prm, step=0):  # all listed pairs (walls where they are at step)
         return compute_forces(domain, model, geometry, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt),
-                              pair_state=state, reach=reach, staged=False)
+                              pair_state=state, reach=reach, staged=False, time=step * prm.dt)
     forces = jax.jit(force_pass)
     sharding = None
     if batch_size > 1 and devices is not None and len(devices) > 1:
@@ -234,8 +237,12 @@ def geometry_of(spec):
 
 
 def domain_of(spec) -> Domain:
+    """The case's Domain: its box and its floor and lid with their motions ([floor], [lid]; fixed: the
+    paper's)."""
     d = spec["domain"]
-    return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"])
+    moving = {w: spec.resolved.wall_motions[w] for w in ("floor", "lid")}
+    walls = None if not any(m.moves for m in moving.values()) else floor_and_lid(0.0, d["lz"], **moving)
+    return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"], walls=walls)
 
 
 def build(spec, batch_size: int = 1, devices=None) -> Engine:

@@ -49,7 +49,7 @@ class ForceResult:
     newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
     near_pairs: jnp.ndarray  # () pairs in the superquadric force buffer (bounding spheres in range, not retired)
     near_overflow: jnp.ndarray  # () bool, more of them than near_capacity
-    wall_force: jnp.ndarray  # (2,) z force of the bottom and the top plate on the particles [N] (0 without plates)
+    wall_force: jnp.ndarray  # (W, 3) force of the particles on each wall of ``domain.wall_list`` [N]
 
 
 def _pair_properties(a: Material, b: Material, r_i, r_j, m_i, m_j):
@@ -76,7 +76,7 @@ def _velocity_at(v, omega, arm):
 
 def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_i, pair_j, tangential,
                    wall_tangential, params: Params, dt, pair_state=None, reach=0.0, near_capacity=0, batch_axis=None,
-                   staged=True, motion=None, counted=None) -> ForceResult:
+                   staged=True, motion=None, counted=None, time=0.0) -> ForceResult:
     """Forces [N] and torques [N m] on all particles; updated tangential histories and pair states.
 
     geometry (static): the shape family's pair geometry (``contact.geometry``: sphere, superquadric);
@@ -92,8 +92,12 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     evaluation [m] (``integrate.surface_motion_bound``; None: not moved). A superquadric pair
     whose stored gap bound less the two motions still exceeds ``reach`` is retired: no solve
     and no force this step (it is certainly out of range), its bound carried on.
-    counted: ((P,) pairs, (N,) particles) whose contacts ``contacts`` and ``wall_contacts`` count (None:
-    all; a device of a spatial decomposition counts the pairs and particles it reports).
+    counted: ((P,) pairs, (N,) particles) whose contacts ``contacts`` and ``wall_contacts`` (and the wall
+    forces) count (None: all; a device of a spatial decomposition counts the pairs and particles it reports).
+    time: the time of this evaluation [s], where the walls of ``domain.wall_list`` are (a moving wall's
+    position and velocity, ``walls.Motion``); each wall is a contact partner of infinite radius and mass
+    with the plates' material ``params.wall``, its own tangential spring per particle, and the non-bonded
+    laws only where it ``attracts``.
     """
     p = particles
     n = p.position.shape[0]
@@ -133,19 +137,25 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     k = jnp.argmax(ratio_pair)
     max_ratio, culprit = ratio_pair[k], i[k]
 
-    # plates: bottom (attracts) and top (contact only)
+    # walls: each a partner of infinite radius and mass (the floor attracts, the lid is contact only)
     n_wall = jnp.asarray(0)
-    plate_force = jnp.zeros(2)
-    if not domain.periodic_z:
+    walls = domain.wall_list
+    on_walls = []
+    if walls:
         wprops = _pair_properties(_material_of(params.material, p.material_id), params.wall, p.radius, jnp.inf,
                                   p.mass, jnp.inf)
         hist = []
-        for w, (z_plate, up, attract) in enumerate(((domain.z_bottom, True, True), (domain.z_top, False, False))):
-            wg = geometry.plate(p, z_plate, up)
-            v_rel = -_velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
-            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=attract)
+        for w, wall in enumerate(walls):
+            point, v_wall = wall.position_at(time)
+            if wall.z_facing is not None:  # horizontal: the closed form along z (a fixed one's height a constant)
+                wg = geometry.plate(p, point[2] if wall.motion.moves else wall.point[2], wall.z_facing > 0)
+            else:
+                wg = geometry.plane(p, point, jnp.asarray(wall.normal))
+            v_contact = _velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
+            v_rel = v_wall - v_contact if wall.motion.moves else -v_contact
+            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=wall.attracts)
             fw = jnp.where(p.active[:, None], wf.force_i, 0.0)
-            plate_force = plate_force.at[w].set(jnp.sum(fw[:, 2]))
+            on_walls.append(-jnp.sum(fw if counted is None else jnp.where(counted[1][:, None], fw, 0.0), axis=0))
             force = force + fw
             torque = torque + jnp.cross(wg.arm_i, fw)
             hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
@@ -156,12 +166,13 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
             culprit = jnp.where(ratio_w[kw] > max_ratio, kw, culprit)
             max_ratio = jnp.maximum(max_ratio, ratio_w[kw])
         wall_tangential = jnp.stack(hist, axis=1)
+    wall_force = jnp.stack(on_walls) if on_walls else jnp.zeros((0, 3))
     force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
     return ForceResult(force=force, torque=torque, tangential=spring,
                        wall_tangential=wall_tangential, contacts=jnp.sum(count_pair), wall_contacts=n_wall,
                        max_overlap_ratio=max_ratio, max_overlap_particle=culprit, pair_state=pp.state,
                        newton_iterations=pp.iterations, newton_failures=pp.failures, newton_pairs=pp.solved,
-                       near_pairs=pp.near, near_overflow=pp.overflow, wall_force=plate_force)
+                       near_pairs=pp.near, near_overflow=pp.overflow, wall_force=wall_force)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None, end_step=None) -> Params:

@@ -33,7 +33,7 @@ class SimState:
     tangential: jnp.ndarray  # (P, 3) tangential spring of each listed pair [m]
     pair_state: jnp.ndarray  # (P, geometry.pair_state) each listed pair's geometry state (superquadrics: midway
     # warm start and gap bound; spheres: none)
-    wall_tangential: jnp.ndarray  # (N, 2, 3) springs against bottom, top plate [m]
+    wall_tangential: jnp.ndarray  # (N, W, 3) springs against each wall of the domain [m]
     step: jnp.ndarray  # () int64, steps done
     contacts: jnp.ndarray  # () pair contacts at the last step
     wall_contacts: jnp.ndarray  # ()
@@ -45,6 +45,7 @@ class SimState:
     newton_failures: jnp.ndarray  # () pairs whose midway solve fell back, last step
     newton_pairs: jnp.ndarray  # () pairs that went through the midway solve, last step
     near_pairs: jnp.ndarray  # () superquadric pairs through the midway solve buffer (in range, not retired), last step
+    wall_force: jnp.ndarray  # (W, 3) force of the particles on each wall at the last step [N]
 
 
 def kick_drift(domain, geometry, p, dt):
@@ -113,7 +114,7 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
             lambda: (sim.tangential, sim.pair_state))
         fr = compute_forces(domain, model, geometry, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
                             pair_state=pair_state, reach=reach, near_capacity=nbrs.near_capacity,
-                            batch_axis=batch_axis, motion=motion)
+                            batch_axis=batch_axis, motion=motion, time=(sim.step + 1) * dt)
         new_p = kick_after(geometry, moved, fr, dt)
         bad = non_finite(new_p, fr)
         max_ratio = fr.max_overlap_ratio
@@ -124,7 +125,7 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
             wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
             newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
-            step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
+            wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
             max_overlap_ratio=max_ratio, status=status.astype(jnp.int32),
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
 

@@ -17,6 +17,7 @@ from jaxdem.device.contact.geometry_superquadric import DEFAULT_STRAGGLERS, STRA
 from jaxdem.device.contact.registry import model_names, split_model
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
+from jaxdem.device.walls import MOTIONS, Motion
 from jaxdem.host.insertion import default_interval
 from jaxdem.host.spec import CaseSpec, Resolved, freeze
 
@@ -88,6 +89,35 @@ def _word_or_number(word, positive=True):
 
 
 _dt = _word_or_number("auto")
+
+
+def _finite(v):
+    return None
+
+
+def _wall_keys(which):
+    """The keys of the [floor] or [lid] section: the wall's prescribed motion (``walls.Motion``)."""
+    return {
+        "motion": Key(str, "fixed", f"how the {which} moves along its normal (+ into the domain; the floor may "
+                      'not go below z = 0): "fixed", "velocity" (at `speed`), "sinusoid" (from rest up to '
+                      "`amplitude` and back, `frequency` times a second) or \"taps\" (`taps` lifts by `amplitude` "
+                      "over `lift_time`, each dropped in free fall under gravity, `frequency` taps a second)",
+                      _one_of(MOTIONS)),
+        "speed": Key(float, 0.0, f"velocity: the {which}'s speed along its normal (+ into the domain)", _finite, "m/s"),
+        "amplitude": Key(float, 0.0, "sinusoid: peak displacement; taps: lift height", _non_negative, "m"),
+        "frequency": Key(float, 0.0, "sinusoid: oscillations per second; taps: taps per second", _non_negative,
+                         "1/s"),
+        "start": Key(float, 0.0, "when the motion starts", _non_negative, "s"),
+        "stop": Key((str, float), "never", 'velocity, sinusoid: when the motion ends ("never"); the wall stays '
+                    "where it got to", _word_or_number("never"), "s"),
+        "lift_time": Key(float, 0.0, "taps: duration of each lift (constant speed)", _non_negative, "s"),
+        "taps": Key(int, 0, "taps: how many", _non_negative),
+    }
+
+
+MOTION_KEYS = {"fixed": (), "velocity": ("speed", "start", "stop"),
+               "sinusoid": ("amplitude", "frequency", "start", "stop"),
+               "taps": ("amplitude", "frequency", "start", "lift_time", "taps")}  # the keys each motion reads
 _MATERIAL = Material()  # the material defaults are the Material dataclass's (the paper's Table 1)
 
 
@@ -193,6 +223,8 @@ SCHEMA = {
                      "one vmapped batch where shapes agree); sweep_stats.json: mean, std, standard error",
                      _positive),
     },
+    "floor": _wall_keys("floor"),
+    "lid": _wall_keys("lid"),
     "neighbors": {
         "skin": Key(float, 0.4, "Verlet skin as a fraction of the radius", _positive),
         "capacity_factor": Key(float, 1.25, "margin on measured neighbour capacities", _in(1, 10, lo_open=False)),
@@ -260,7 +292,10 @@ def validate(raw: dict, stored: bool = False) -> CaseSpec:
             out[k] = v
         case[section] = out
     _check_shape_keys(case, raw.get("particles", {}))
+    for wall in ("floor", "lid"):
+        _check_motion_keys(case, wall, raw.get(wall, {}))
     _cross_checks(case)
+    _check_walls(case)
     _check_run_length(case, stored)
     _check_placement(case)
     return freeze(case, _resolve(case))
@@ -280,7 +315,8 @@ def _resolve(case) -> Resolved:
                     insertion_top=_insertion_top(case), factory=_factory(case) if stream else None,
                     stream_interval=interval[0], stream_interval_chunks=interval[1],
                     interaction_range=reach, list_reach=2 * r_b + reach + case["neighbors"]["skin"] * r_eq,
-                    steps=_total_steps(case), chunks=-(-_total_steps(case) // case["run"]["chunk_steps"]))
+                    steps=_total_steps(case), chunks=-(-_total_steps(case) // case["run"]["chunk_steps"]),
+                    wall_motions={w: motion_of(case, w) for w in ("floor", "lid")})
 
 
 SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2", "stragglers")}  # keys only one shape reads
@@ -298,6 +334,69 @@ def _check_shape_keys(case, given):
                 raise ConfigError(f"[particles] {k} = {given[k]!r} does not apply to shape = {shape!r}: remove it "
                                   f"({shape} particles read {', '.join(SHAPE_KEYS[shape])}; {k} is a {other} key)")
             del case["particles"][k]
+
+
+def _check_motion_keys(case, wall, given):
+    """A [floor] or [lid] key its motion does not read is an error; the validated case keeps its motion's keys."""
+    motion = case[wall]["motion"]
+    for k in list(case[wall]):
+        if k == "motion" or k in MOTION_KEYS[motion]:
+            continue
+        if k in given:
+            raise ConfigError(f"[{wall}] {k} = {given[k]!r} does not apply to motion = {motion!r}: remove it "
+                              f"({motion} reads {', '.join(MOTION_KEYS[motion]) or 'no other key'})")
+        del case[wall][k]
+
+
+def motion_of(case, wall) -> Motion:
+    """The ``walls.Motion`` of the case's [floor] or [lid] (a tap's drop falls under the case's gravity)."""
+    w = case[wall]
+    kw = {k: (math.inf if v == "never" else v) for k, v in w.items() if k != "motion"}
+    return Motion(kind=w["motion"], drop_gravity=abs(case["domain"]["gravity"][2]), **kw)
+
+
+def _reach_into(motion: Motion, duration):
+    """The farthest a wall's motion takes it into the domain within the run [m] (velocity: either way)."""
+    if motion.kind == "velocity":
+        t = max(0.0, min(motion.stop, duration) - motion.start)
+        return motion.speed * t
+    return motion.amplitude if motion.moves else 0.0
+
+
+def _check_walls(case):
+    """A moving wall's numbers make a motion (a tap's lift and drop fit in its period), the floor stays at or
+    above z = 0, and the floor and lid stay a particle apart over the run."""
+    d, duration = case["domain"], case["run"]["duration"]
+    reach = {}
+    for wall in ("floor", "lid"):
+        w = case[wall]
+        m = w["motion"]
+        need = {"velocity": ("speed",), "sinusoid": ("amplitude", "frequency"),
+                "taps": ("amplitude", "frequency", "lift_time", "taps")}.get(m, ())
+        for k in need:
+            if not w[k]:
+                raise ConfigError(f"[{wall}] {k} = {w[k]!r} is not allowed: motion = {m!r} needs {k} != 0")
+        if m == "taps":
+            g = abs(d["gravity"][2])
+            if g == 0:
+                raise ConfigError(f"[{wall}] motion = \"taps\" is not allowed without gravity along z: a tap drops "
+                                  "the wall in free fall")
+            cycle = w["lift_time"] + math.sqrt(2.0 * w["amplitude"] / g)
+            if cycle > 1.0 / w["frequency"]:
+                raise ConfigError(f"[{wall}] frequency = {w['frequency']!r} is not allowed: a tap (lift {w['lift_time']:g} "
+                                  f"s and free fall from {w['amplitude']:g} m) takes {cycle:.4g} s, more than its period "
+                                  f"1 / frequency = {1.0 / w['frequency']:.4g} s")
+        stop = w.get("stop", "never")
+        if stop != "never" and stop < w.get("start", 0.0):
+            raise ConfigError(f"[{wall}] stop = {stop!r} is not allowed: before start = {w['start']!r}")
+        reach[wall] = _reach_into(motion_of(case, wall), duration)
+    if reach["floor"] < 0:
+        raise ConfigError(f"[floor] speed = {case['floor']['speed']!r} is not allowed: the floor would go below z = 0 "
+                          "(only up, into the domain)")
+    gap = d["lz"] - reach["floor"] - max(reach["lid"], 0.0)
+    if gap < 2 * _radii(case)[1]:
+        raise ConfigError(f"[floor], [lid]: the motions are not allowed: within the run the floor and the lid would "
+                          f"come {gap:.4g} m apart, less than a particle (2 r = {2 * _radii(case)[1]:.4g} m)")
 
 
 def insertion_top_of(spec):

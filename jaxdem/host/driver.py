@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 import jaxdem
 from jaxdem.device.decomposition import slab_decomposition
-from jaxdem.device.engine import SimulationFailure, advance, build, member_devices, stack
+from jaxdem.device.engine import SimulationFailure, advance, build, domain_of, member_devices, stack
 from jaxdem.device.state import kinetic_energy
 from jaxdem.device.step import SimState
 from jaxdem.host import interrupts
@@ -96,6 +96,7 @@ def check_loaded_state(state, case, path):
     p, nb = state.particles, state.neighbors
     n = case["particles"]["count"]
     d = case["domain"]
+    domain = domain_of(case)
 
     def bad(dataset, why):
         return RunFileError(f"{path}: state/{dataset} {why}: the checkpoint is damaged or not this run's; "
@@ -106,7 +107,7 @@ def check_loaded_state(state, case, path):
                                                                                                (n, 3)),
               "particles/active": (p.active, (n,)), "neighbors/i": (nb.i, (nb.capacity,)),
               "neighbors/j": (nb.j, (nb.capacity,)), "tangential": (state.tangential, (nb.capacity, 3)),
-              "wall_tangential": (state.wall_tangential, (n, 2, 3))}
+              "wall_tangential": (state.wall_tangential, (n, len(domain.wall_list), 3))}
     for name, (a, want) in shapes.items():
         if tuple(np.shape(a)) != want:
             raise bad(name, f"has shape {tuple(np.shape(a))}, the case and the neighbour capacities need {want}")
@@ -132,12 +133,15 @@ def check_loaded_state(state, case, path):
                   "not a unit quaternion")
     x = np.asarray(p.position)[act]
     slack = 1e-9 * max(d["lx"], d["ly"], d["lz"])
+    t = int(state.step) * case.resolved.dt  # between the walls where they are now
+    heights = {w.name: float(w.position_at(t)[0][2]) for w in domain.wall_list}
+    lo, hi = min(0.0, heights.get("floor", 0.0)), max(d["lz"], heights.get("lid", d["lz"]))
     outside = ((x[:, 0] < -slack) | (x[:, 0] > d["lx"] + slack) | (x[:, 1] < -slack) | (x[:, 1] > d["ly"] + slack)
-               | (x[:, 2] < -slack) | (x[:, 2] > d["lz"] + slack))
+               | (x[:, 2] < lo - slack) | (x[:, 2] > hi + slack))
     if np.any(outside):
         k = int(np.nonzero(act)[0][np.argmax(outside)])
         raise bad("particles/position", f"puts particle {k} at {x[np.argmax(outside)]} m, outside the domain "
-                  f"[0, {d['lx']:g}] x [0, {d['ly']:g}] x [0, {d['lz']:g}] m")
+                  f"[0, {d['lx']:g}] x [0, {d['ly']:g}] x [{lo:g}, {hi:g}] m")
 
 
 def finished_run(case, out_dir):
@@ -209,8 +213,9 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     batch = _Batch(engine, params, chunk, len(cases), slabs)
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
-    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None) if writes else UnwrittenRun()
-               for d, t in zip(out_dirs, tomls)]
+    walls = engine.domain.wall_list
+    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None, walls=walls) if writes
+               else UnwrittenRun(walls) for d, t in zip(out_dirs, tomls)]
     snap_every = max(1, n_chunks // run["snapshots"]) if run["snapshots"] else None
     if not resume:
         for w, s in zip(writers, states):

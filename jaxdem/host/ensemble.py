@@ -4,7 +4,7 @@ Members may differ in anything that is an array of the same shape: the
 material (surface energy, friction, restitution, ...), the gravity, the seed
 and the insertion velocities (v_ad, v_vf); they must agree on what fixes shapes
 and compiled code (particle count and shape, domain, force model, neighbour
-settings, time step and chunking, insertion kind and factory). ``batch_key``
+settings, time step and chunking, insertion kind and factory, the walls' motions). ``batch_key``
 says which; ``driver.run_batch`` runs such a batch (one ``jax.vmap`` of the
 chunk with the neighbour rebuild decision shared across members, shared
 neighbour capacities: the largest member's) with per-member output directories
@@ -19,7 +19,7 @@ from jaxdem.host.config import stream_interval_of, time_step_of
 
 def batch_key(case) -> str:
     """A string equal for cases that can share one vmapped run."""
-    fixed = {s: case[s] for s in ("particles", "domain", "force_model", "neighbors")}
+    fixed = {s: case[s] for s in ("particles", "domain", "force_model", "neighbors", "floor", "lid")}
     fixed["run"] = {k: case["run"][k] for k in ("duration", "chunk_steps", "max_overlap_fraction")}
     fixed["dt"] = time_step_of(case)
     fixed["d_max"] = case["material"]["d_max"]

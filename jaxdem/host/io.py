@@ -32,7 +32,9 @@ from jaxdem.device.step import SimState
 from jaxdem.host.config import stored_case
 
 TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "max_overlap_ratio", "n_active",
-              "n_builds")
+              "n_builds", "floor_z", "lid_z", "floor_force", "lid_force")
+# floor_z, lid_z: the walls' heights [m]; floor_force, lid_force: the normal force of the particles on each [N]
+# (+ pressing on it); NaN in the rows of files written before they were recorded
 SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "bounding_radius", "shape",
                    "active")
 _CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList)}
@@ -83,20 +85,32 @@ def state_bytes(tree) -> int:
     return int(sum(np.asarray(x).nbytes for x in jax.tree.leaves(tree)))
 
 
-def timeseries_row(sim: SimState, dt) -> dict:
-    """One row of run.h5's time series (TIMESERIES) at the state ``sim``."""
+def timeseries_row(sim: SimState, dt, walls=()) -> dict:
+    """One row of run.h5's time series (TIMESERIES) at the state ``sim``; walls: the domain's
+    (``Domain.wall_list``), whose floor and lid heights and loads the row holds (NaN without them)."""
     p = sim.particles
-    return {"step": int(sim.step), "time": int(sim.step) * dt, "kinetic_energy": kinetic_energy(p),
-            "contacts": int(sim.contacts), "wall_contacts": int(sim.wall_contacts),
-            "max_overlap_ratio": float(sim.max_overlap_ratio), "n_active": int(np.sum(np.asarray(p.active))),
-            "n_builds": int(sim.neighbors.n_builds)}
+    t = int(sim.step) * dt
+    row = {"step": int(sim.step), "time": t, "kinetic_energy": kinetic_energy(p),
+           "contacts": int(sim.contacts), "wall_contacts": int(sim.wall_contacts),
+           "max_overlap_ratio": float(sim.max_overlap_ratio), "n_active": int(np.sum(np.asarray(p.active))),
+           "n_builds": int(sim.neighbors.n_builds), "floor_z": np.nan, "lid_z": np.nan, "floor_force": np.nan,
+           "lid_force": np.nan}
+    force = np.asarray(sim.wall_force)
+    for w, wall in enumerate(walls):
+        if wall.name in ("floor", "lid"):
+            row[f"{wall.name}_z"] = float(wall.position_at(t)[0][2])
+            row[f"{wall.name}_force"] = -float(np.dot(force[w], wall.normal))
+    return row
 
 
 class UnwrittenRun:
     """A RunWriter that writes nothing (the processes other than 0 of a run over several processes)."""
 
+    def __init__(self, walls=()):
+        self.walls = walls
+
     def record(self, sim: SimState, dt):
-        return timeseries_row(sim, dt)
+        return timeseries_row(sim, dt, self.walls)
 
     def snapshot(self, sim: SimState, dt):
         pass
@@ -112,10 +126,10 @@ class RunWriter:
     time-series rows and snapshots belong to the interrupted continuation and are
     dropped; the stored case is replaced by the resumed one (it may run longer)."""
 
-    def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None):
+    def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None, walls=()):
         os.makedirs(out_dir, exist_ok=True)
         self.path = os.path.join(out_dir, "run.h5")
-        self.case_toml, self.dt = case_toml, dt
+        self.case_toml, self.dt, self.walls = case_toml, dt, walls
         mode = "a" if append and os.path.exists(self.path) else "w"
         try:
             with h5py.File(self.path, mode) as f:
@@ -125,7 +139,12 @@ class RunWriter:
                     for name in TIMESERIES:
                         ts.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8")
                     f.create_group("snapshots")
-                elif resume_step is not None:
+                else:
+                    ts = f["timeseries"]
+                    for name in TIMESERIES:  # a file written before a series was recorded: NaN in its rows
+                        if name not in ts:
+                            ts.create_dataset(name, data=np.full(ts["step"].shape, np.nan), maxshape=(None,))
+                if mode == "a" and resume_step is not None:
                     for name in [n for n in f["snapshots"] if int(f["snapshots"][n].attrs["step"]) > resume_step]:
                         del f["snapshots"][name]
         except (OSError, KeyError, RuntimeError) as exc:
@@ -142,7 +161,7 @@ class RunWriter:
             self._store_case(f)
 
     def record(self, sim: SimState, dt):
-        row = timeseries_row(sim, dt)
+        row = timeseries_row(sim, dt, self.walls)
         try:
             self._append_row(row)
         except (OSError, RuntimeError) as exc:
@@ -196,6 +215,8 @@ def _save_tree(group, obj):
 
 
 _FORMER_NAMES = {"pair_state": "midway"}  # field -> its name in checkpoints written before it was renamed
+# field -> its value in checkpoints written before it existed, from the fields read so far
+_ADDED_FIELDS = {"wall_force": lambda kw: jnp.zeros((kw["wall_tangential"].shape[1], 3))}
 
 
 def _load_tree(group):
@@ -203,7 +224,9 @@ def _load_tree(group):
     kw = {}
     for f in dataclasses.fields(cls):
         name = f.name if f.name in group or f.name in group.attrs else _FORMER_NAMES.get(f.name, f.name)
-        if name in group:
+        if name not in group and name not in group.attrs and name in _ADDED_FIELDS:
+            kw[f.name] = _ADDED_FIELDS[name](kw)
+        elif name in group:
             item = group[name]
             kw[f.name] = _load_tree(item) if isinstance(item, h5py.Group) else jnp.asarray(item[()])
         else:

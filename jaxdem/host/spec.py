@@ -71,6 +71,7 @@ class Resolved:
     list_reach: float  # neighbour-list reach: 2 x bounding radius + interaction range + skin
     steps: int  # time steps covering run.duration (rounded up to a whole step)
     chunks: int  # chunks of run.chunk_steps covering them (the last one stops at the last step)
+    wall_motions: dict  # "floor", "lid" -> walls.Motion of the [floor] and [lid] sections
 
 
 class CaseSpec(_Frozen):

@@ -46,6 +46,14 @@ def sphere_plate(z, r, z_plate, facing_up):
     return ContactGeometry(overlap=overlap, normal=normal, arm_i=arm_i, arm_j=jnp.zeros_like(arm_i))
 
 
+def sphere_plane(x, r, point, normal):
+    """Sphere against a plane through ``point`` with the unit ``normal`` pointing to the sphere's side."""
+    overlap = r - dot(x - point, normal)
+    n = jnp.broadcast_to(-normal, x.shape)  # from the sphere towards the plane
+    arm_i = (r - 0.5 * overlap)[..., None] * n
+    return ContactGeometry(overlap=overlap, normal=n, arm_i=arm_i, arm_j=jnp.zeros_like(arm_i))
+
+
 @dataclasses.dataclass(frozen=True)
 class SphereGeometry:
     """The sphere family: every listed pair by its centre distance, no pair state."""
@@ -65,6 +73,9 @@ class SphereGeometry:
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
         return sphere_plate(particles.position[:, 2], particles.radius, z_plate, facing_up)
+
+    def plane(self, particles, point, normal) -> ContactGeometry:
+        return sphere_plane(particles.position, particles.radius, point, normal)
 
     def unsupported(self, shape_id, shape):
         """Why these particles do not fit this family (None: they do)."""

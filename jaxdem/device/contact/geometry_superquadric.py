@@ -35,7 +35,7 @@ import numpy as np
 from jaxdem.device._batch import any_over
 from jaxdem.device.compaction import flagged_first
 from jaxdem.device.contact.geometry import ContactGeometry, PairPass, register_geometry, select
-from jaxdem.device.contact.geometry_sphere import sphere_plate, sphere_sphere
+from jaxdem.device.contact.geometry_sphere import sphere_plane, sphere_plate, sphere_sphere
 from jaxdem.device.quaternion import body_to_lab, lab_to_body, quaternion_to_matrix, tensor_body_to_lab
 from jaxdem.device.shapes.superquadric import inside_outside_derivatives, inside_outside_value_and_gradient, support_point
 from jaxdem.device.small_vectors import all_finite, dot, norm
@@ -515,6 +515,17 @@ def superquadric_plate(position, q, shape, z_plate, facing_up):
     return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))
 
 
+def superquadric_plane(position, q, shape, point, normal):
+    """A superquadric against a plane through ``point`` with the unit ``normal`` pointing to its side
+    (the deepest point: the support point along -normal)."""
+    R = quaternion_to_matrix(q)
+    n_lab = jnp.broadcast_to(-normal, position.shape)
+    tip = _mv_dot(R, support_point(_mtv_dot(R, n_lab), shape))  # farthest surface point towards the plane
+    overlap = -dot(position + tip - point, normal)
+    arm = tip - (0.5 * overlap)[..., None] * n_lab
+    return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))
+
+
 def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
                        shape_exponent, stragglers=DEFAULT_STRAGGLERS) -> PairPass:
     """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
@@ -588,6 +599,11 @@ class SuperquadricGeometry:
         p = particles
         return select(p.shape_id == 0, sphere_plate(p.position[:, 2], p.radius, z_plate, facing_up),
                       superquadric_plate(p.position, p.orientation, p.shape, z_plate, facing_up))
+
+    def plane(self, particles, point, normal) -> ContactGeometry:
+        p = particles
+        return select(p.shape_id == 0, sphere_plane(p.position, p.radius, point, normal),
+                      superquadric_plane(p.position, p.orientation, p.shape, point, normal))
 
     def unsupported(self, shape_id, shape):
         """Why these particles do not fit this geometry (None: they do)."""
