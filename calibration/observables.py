@@ -105,10 +105,13 @@ def _with_values(params, values):
 
 
 def _engine_for(shape, model, material, radius, cube, domain, skin):
+    """The engine of a pair of bodies: every pair listed (``neighbors.all_pairs_list``), no cell search."""
     if shape == "sphere":
-        return make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=skin)
+        return make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=skin,
+                           all_pairs=True)
     return make_engine(domain, ForceModel(model), max_radius=float(bounding_radius(*cube)), d_max=material.d_max,
-                       skin=skin, geometry=pair_geometry("superquadric", shape_exponent=even_exponent(cube[3], cube[4])))
+                       skin=skin, geometry=pair_geometry("superquadric", shape_exponent=even_exponent(cube[3], cube[4])),
+                       all_pairs=True)
 
 
 def _pair_state(engine, params, shape, material, radius, cube, pos, vel, orientation):
@@ -323,11 +326,10 @@ def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6
     speed = travel / (steps * dt)
     lid = Motion("velocity", speed=speed)  # the lid moves down (into the column) at the plate speed
     domain = Domain(lx=width, ly=width, z_bottom=0.0, z_top=z0, walls=floor_and_lid(0.0, z0, lid=lid))
-    engine = make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius)
+    engine = make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius,
+                         all_pairs=True)  # every pair listed: a compacting cluster can never overflow its list
     params = make_params(material, dt=dt, gravity=(0.0, 0.0, 0.0))
-    # room for every pair and every particle in one cell: a compacting cluster can never overflow its lists
-    state0 = engine.initial_state(make_spheres(pos, radius, material.density), params,
-                                  pair_capacity=int(count) * (int(count) - 1) // 2, cell_capacity=int(count))
+    state0 = engine.initial_state(make_spheres(pos, radius, material.density), params)
 
     def plate_force(sim):  # force of the particles on the lid at the last step, + up [N]
         return sim.wall_force[1, 2]

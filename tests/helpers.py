@@ -38,12 +38,17 @@ RHO = 2730.0
 
 def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravity=(0, 0, 0),
           box=(40e-6, 40e-6, 40e-6), periodic_z=False, radius=R, skin=None, capacity_factor=1.25,
-          max_overlap_fraction=0.5, damping_stiffness="overlap", capacities=(None, None)):
+          max_overlap_fraction=0.5, damping_stiffness="overlap", capacities=(None, None), all_pairs=None):
+    """(engine, params, state) of spheres; all_pairs (default: for 4 spheres or fewer, given no capacities):
+    every pair listed, no cell search (``neighbors.all_pairs_list``)."""
     material = material or Material()
+    positions = np.asarray(positions, float)
+    if all_pairs is None:
+        all_pairs = len(positions) <= 4 and capacities == (None, None)
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
     sim = make_engine(dom, ForceModel(model, damping_stiffness), max_radius=float(np.max(radius)),
                      d_max=material.d_max, skin=skin if skin is not None else 0.3 * float(np.max(radius)),
-                     max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor)
+                     max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor, all_pairs=all_pairs)
     params = make_params(material, dt=dt, gravity=gravity)
     ps = make_spheres(np.asarray(positions, float), radius, material.density, velocity=np.asarray(velocities, float))
     return sim, params, sim.initial_state(ps, params, *capacities)

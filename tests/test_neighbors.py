@@ -114,3 +114,24 @@ def test_list_equals_jax_md_partition(box):
     i, j = np.asarray(md.idx)
     theirs = {(min(a, b), max(a, b)) for a, b in zip(i.tolist(), j.tolist()) if a < n and b < n}
     assert len(ours) > 200 and ours == theirs
+
+
+def test_the_all_pairs_list_gives_the_cell_lists_run():
+    """A few bodies with every pair listed (no cell search, nothing rebuilt) move as with the cell list:
+    a cluster of 4 adhesive spheres colliding, 300 steps, positions equal to round-off."""
+    from helpers import R, build, run_until
+    rng = np.random.default_rng(3)
+    pos = np.array([[20e-6, 20e-6, 20e-6], [20e-6 + 2.05 * R, 20e-6, 20e-6], [20e-6, 20e-6 + 2.05 * R, 20e-6],
+                    [20e-6 + 1.0 * R, 20e-6 + 1.0 * R, 20e-6 + 1.9 * R]])
+    vel = rng.normal(0.0, 0.5, pos.shape)
+    ends = []
+    for all_pairs in (False, True):
+        sim, params, s = build(pos, vel, all_pairs=all_pairs)
+        assert (sim.neighbor_fns.build.__qualname__.startswith("all_pairs_list")) == all_pairs
+        ends.append(run_until(sim, params, s, 300, chunk=100))
+    a, b = ends
+    assert int(a.contacts) == int(b.contacts) > 0
+    np.testing.assert_allclose(np.asarray(b.particles.position), np.asarray(a.particles.position), rtol=0,
+                               atol=1e-12 * R)
+    np.testing.assert_allclose(np.asarray(b.particles.velocity), np.asarray(a.particles.velocity), rtol=1e-9,
+                               atol=1e-12)

@@ -31,7 +31,8 @@ from jaxdem.device.contact.force_model import ForceModel, interaction_range
 from jaxdem.device.contact.geometry import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
-from jaxdem.device.neighbors import NeighborFns, NeighborList, capacity_bucket, neighbor_list, remap_pair_history
+from jaxdem.device.neighbors import (NeighborFns, NeighborList, all_pairs_list, capacity_bucket, neighbor_list,
+                                     remap_pair_history)
 from jaxdem.device.walls import floor_and_lid
 from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
 
@@ -178,17 +179,18 @@ def member_devices(batch_size: int, devices=None):
 
 def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: float, skin: float,
                 max_overlap_fraction: float = 0.5, capacity_factor: float = 1.25, geometry=None,
-                batch_size: int = 1, devices=None) -> Engine:
+                batch_size: int = 1, devices=None, all_pairs: bool = False) -> Engine:
     """An Engine for these settings. max_radius: the largest bounding radius [m]; d_max: the
     van der Waals cut-off [m] (the reach of the force model's non-bonded laws); geometry: the shape
     family's pair geometry (``pair_geometry("superquadric", shape_exponent=8)``; None: spheres); batch_size: members
     advanced together (B > 1: the step vmapped over AXIS). devices (B > 1): a list of devices to
     spread the member axis over (a 1-D mesh, members split evenly; B must be a multiple of their
-    number); None or one device: all members on the default device."""
+    number); None or one device: all members on the default device. all_pairs: list every pair of the
+    few bodies instead of searching cells (``neighbors.all_pairs_list``: a pair impact, a small cluster)."""
     geometry = pair_geometry("sphere") if geometry is None else geometry
     reach = interaction_range(model, d_max)
     cutoff = 2.0 * max_radius + reach
-    nfns = neighbor_list(domain, cutoff, skin)
+    nfns = (all_pairs_list if all_pairs else neighbor_list)(domain, cutoff, skin)
     axis = AXIS if batch_size > 1 else None
     step = make_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
     if batch_size > 1:

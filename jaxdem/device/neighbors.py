@@ -227,6 +227,46 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
                        skin=skin)
 
 
+def all_pairs_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
+    """The neighbour functions of a few bodies (a colliding pair, a small cluster): every pair i < j of
+    the N slots listed in a fixed slot, N (N - 1) / 2 in all, a pair with an inactive member padded with
+    i = j = N. Nothing is ever rebuilt (a pair keeps its slot, so its history needs no remap), and the
+    compiled step holds no cell search, sort or rebuild branch: what makes a differentiated rollout of
+    two bodies compile in a fraction of the time. The forces are those of the cell list's (it lists a
+    subset of these pairs; the others are beyond every law's range)."""
+
+    def build(position, active, capacity, cell_capacity):
+        n = position.shape[0]
+        a, b = np.triu_indices(n, 1)
+        if not len(a):  # one body: one empty slot (a list is never empty)
+            a, b = np.array([n]), np.array([n])
+            return jnp.asarray(a, jnp.int32), jnp.asarray(b, jnp.int32), jnp.asarray(0), jnp.asarray(False)
+        both = active[a] & active[b]
+        pi = jnp.where(both, jnp.asarray(a, jnp.int32), n).astype(jnp.int32)
+        pj = jnp.where(both, jnp.asarray(b, jnp.int32), n).astype(jnp.int32)
+        return pi, pj, jnp.sum(both), jnp.asarray(False)
+
+    def needs_rebuild(position, active, reference_position, reference_active):
+        return jnp.asarray(False)
+
+    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None):
+        pi, pj, n_pairs, _ = build(position, active, nbrs.capacity, nbrs.cell_capacity)
+        return dataclasses.replace(nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_active=active), jnp.asarray(False)
+
+    def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
+                 cell_capacity=None):
+        position = jnp.asarray(position)
+        active = jnp.asarray(active, dtype=bool)
+        n = position.shape[0]
+        pi, pj, n_pairs, overflow = build(position, active, 0, 0)
+        return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
+                            did_overflow=overflow, n_builds=jnp.asarray(1), capacity=max(1, n * (n - 1) // 2),
+                            cell_capacity=1)
+
+    return NeighborFns(allocate=allocate, update=update, build=build, needs_rebuild=needs_rebuild, cutoff=cutoff,
+                       skin=skin)
+
+
 def remap_pair_history(old: NeighborList, new: NeighborList, history, fill=0.0):
     """Carry per-pair history (P_old, ...) over to a new list's slots (P_new, ...).
 
