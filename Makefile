@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(BIN)/jaxdem-calibrate equivalent --gamma 0.0004 0.004
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow" $(FAST_TESTS)

@@ -1,4 +1,4 @@
-"""Cost of the paper's cubes against spheres of the same volume-equivalent radius (issue 4).
+"""Cost of the paper's cubes against spheres of the same volume-equivalent radius.
 
 Work: N superquadric cubes (a = b = c = 1.5 um, n1 = n2 = 8) or N spheres (r = 1.8228 um,
 the cubes' volume-equivalent radius), JKR + vdW, gamma = 0.004 J/m^2, the same centres

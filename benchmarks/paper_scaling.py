@@ -4,11 +4,11 @@
 
 Columns (the paper's cubes, 3 um edge): N = 60 (§4.2.4: 3.6e5 cubes, 4.29e6 steps, `jaxdem info
 cases/paper/4_2_4_force_model_equivalence.toml`) and N = 100 (§4.2.3's widest: ~1e6 cubes over ~1.7e6 steps,
-the figure of issue 14). Assumptions, each a flag:
+the paper-scale target). Assumptions, each a flag:
 - slab faces lie in the bed at packing fraction ``--phi``: a face's halo is (N a)^2 x halo width x phi / a^3
   (the halo width cutoff + 3 skin of the paper cube, ``decomposition.halo_width_of``);
 - a device's step costs (owned + halo) / rate, ``--rate`` the one-device rate in particle-steps per second
-  (default: this CPU's measured cube rate; 4e8 is issue 14's GPU goal);
+  (default: this CPU's measured cube rate; 4e8 is the GPU goal for one H100);
 - each step exchanges the halo kinematics (14 doubles per particle and face, both ways) and does three small
   reductions (rebuild decision, health flags, the culprit only on failure: counted as two), each costing
   ``--latency-us`` plus bytes over ``--bandwidth-gbs``;

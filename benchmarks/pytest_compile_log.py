@@ -6,7 +6,7 @@ makes the suite slow).
 
 One JSON line per test: wall seconds (setup + call + teardown), backend compile seconds and count (as
 ``jax.monitoring`` reports them in the test's own process; compilations in subprocesses are not seen),
-trace seconds. Session 9 found 54 % of the suite's test time in compilation this way.
+trace seconds: how much of the suite's test time is compilation.
 """
 import collections
 import json

@@ -101,7 +101,7 @@ def size(comps, name, seen=None):
 
 def count(comps, name, path, depth=0, scan=True, step_size=None):
     """(fusions, other kernels) executed by computation ``name``; path: True = the ordinary step's path
-    (a conditional around the whole step, ``cond(status == ok, advance, keep)`` in trees before session 15:
+    (a conditional around the whole step, ``cond(status == ok, advance, keep)`` in earlier trees:
     its true branch; every other conditional: its false branch; a loop with a trip count known to XLA that
     many times, another once), False = every branch once. scan: the first loop met is the chunk's scan
     over steps, counted once (per step). The step's conditional is told from the others by its size: its

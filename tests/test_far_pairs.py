@@ -1,4 +1,4 @@
-"""Gap bounds of superquadric pairs and the retirement of pairs certainly out of range (issue 4)."""
+"""Gap bounds of superquadric pairs and the retirement of pairs certainly out of range."""
 import math
 
 import jax

@@ -65,7 +65,7 @@ def test_restitution_csv_is_read_in_its_units(tmp_path):
 def test_fit_recovers_a_synthetic_restitution_through_dem_runs(tmp_path, capsys):
     """The restitution of the same model at e = 0.3 is fitted back within 1 %, by gradients through
     400-step pair impacts at two speeds (0.5 and 2 m/s: parted by then, the restitutions of 3 000 steps
-    to 1e-13); spelled as issue 15's command (material.KEY, no start: the material's 0.3 is the target,
+    to 1e-13); spelled as a user would (material.KEY, no start: the material's 0.3 is the target,
     so the fit starts halfway to the bound, at 0.65, and says so)."""
     rc = main(["fit", "--observable", "pair_impact", "--vary", "material.restitution", "--target-from",
                "material.restitution=0.3", "--model", "hertz", "--speeds", "0.5", "2", "--steps", "400",
@@ -106,7 +106,7 @@ def test_a_fast_rebound_is_not_read_as_a_capture_after_crossing_the_periodic_box
 
 @pytest.mark.slow
 def test_fit_recovers_surface_energy_and_restitution_together():
-    """Two parameters at once (issue 15): JKR impacts at 0.3, 1 and 3 m/s, where the slow impact carries
+    """Two parameters at once: JKR impacts at 0.3, 1 and 3 m/s, where the slow impact carries
     the surface energy (near capture) and the fast one the restitution; the same model at (0.0004, 0.3)
     fitted back from (0.001, 0.5) within 1 % each. 400 steps: every pair has separated by then (the
     restitutions at the start and the target equal those of 3 000 steps to 1e-8)."""
@@ -123,7 +123,7 @@ def test_fit_recovers_surface_energy_and_restitution_together():
 
 @pytest.mark.slow
 def test_fit_recovers_a_jkr_surface_energy_of_0_004_through_impacts():
-    """Issue 15's synthetic check of the surface energy: JKR at 0.004 J/m^2, impacts in its rebound regime
+    """A synthetic check of the surface energy: JKR at 0.004 J/m^2, impacts in its rebound regime
     (2.5-3.5 m/s, below it every pair is captured and says nothing), started from 0.008; within 1 %."""
     from calibration.fit import fit
     from calibration.observables import pair_impact

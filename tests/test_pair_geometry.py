@@ -1,4 +1,4 @@
-"""Particle geometry as a pluggable pair (issue 13 item 5): shape families by name, each owning its
+"""Particle geometry as a pluggable pair: shape families by name, each owning its
 per-pair state, and a mixed sphere-cube run."""
 import math
 

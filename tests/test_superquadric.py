@@ -1,4 +1,4 @@
-"""Superquadric shape, midway-point contact, rigid-body rotation (issue 4)."""
+"""Superquadric shape, midway-point contact, rigid-body rotation."""
 import math
 
 import jax

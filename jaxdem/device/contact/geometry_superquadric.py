@@ -50,7 +50,7 @@ STRAGGLERS = ("solve", "next_step")  # what a time step does with the pairs unco
 # "solve": go on with them, compacted, up to their cap (the geometry of a full solve; the loop runs as long as
 # its slowest pair); "next_step": leave them to the next step's iterations (fewer kernels: no second loop) and
 # use their iterate's geometry meanwhile if its residual is below ACCEPT_NEXT_STEP, else the support fallback
-DEFAULT_STRAGGLERS = "next_step"  # (since session 15; "solve" before) a mini 4.1.2 pour over 6 seeds gave the same
+DEFAULT_STRAGGLERS = "next_step"  # ("solve" formerly) a mini 4.1.2 pour over 6 seeds gave the same
 # bed with either, with ~30 % fewer kernels a cube step and no loss of speed on the CPU (benchmarks/RESULTS.md)
 ACCEPT_NEXT_STEP = 0.1  # measured on a cube gas (benchmarks/stragglers_accuracy.py): such an iterate's contact
 # overlap was within 3.6 % of the converged one, where the support fallback for every unconverged pair gave 18 %
