@@ -70,9 +70,9 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None, stragglers=DEFAUL
         s = jax.block_until_ready(s)
         grown += k
         times.append(time.perf_counter() - t)
-        its.append(int(s.newton_iterations))
-        pairs.append(max(int(s.newton_pairs), 1))
-    return (n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n, int(s.newton_failures),
+        its.append(int(s.pair_stats.iterations))
+        pairs.append(max(int(s.pair_stats.solved), 1))
+    return (n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n, int(s.pair_stats.failures),
             grown)
 
 

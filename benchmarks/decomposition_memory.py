@@ -26,6 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jax.sharding import NamedSharding, PartitionSpec as P  # noqa: E402
 
+from jaxdem.device.contact.geometry_superquadric import MidwayStats  # noqa: E402
 from jaxdem.device.decomposition import SPACE, Capacities, SlabState, halo_width_of, slab_decomposition  # noqa: E402
 from jaxdem.device.engine import build  # noqa: E402
 from jaxdem.device.neighbors import NeighborList, capacity_bucket  # noqa: E402
@@ -52,7 +53,8 @@ def abstract_sim(n, pairs, cells, near, pair_state, lead=(), sharding=None):
     return SimState(particles=p, neighbors=nb, tangential=a((pairs, 3), f), pair_state=a((pairs, pair_state), f),
                     wall_tangential=a((n, 2, 3), f), step=scalar, contacts=scalar, wall_contacts=scalar,
                     max_overlap_ratio=a((), f), status=a((), i32), failed_step=scalar, failed_particle=scalar,
-                    newton_iterations=scalar, newton_failures=scalar, newton_pairs=scalar, near_pairs=scalar)
+                    wall_force=a((2, 3), f), pair_stats=MidwayStats(iterations=scalar, failures=scalar, solved=scalar,
+                                                                     near=scalar))
 
 
 def measured_density(case_path, bed):

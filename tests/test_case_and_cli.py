@@ -105,7 +105,7 @@ def test_superquadric_case_runs_a_cube_pour(tmp_path):
     np.testing.assert_allclose(np.asarray(p.shape)[:, 3:], 8.0)
     assert np.all(np.abs(np.linalg.norm(np.asarray(p.orientation), axis=1) - 1) < 1e-12)
     assert float(np.asarray(p.radius)[0]) == pytest.approx(1.8228e-6, rel=1e-4)  # volume-equivalent
-    assert int(state.newton_failures) == 0
+    assert int(state.pair_stats.failures) == 0
 
 
 def test_superquadric_keys_are_validated():

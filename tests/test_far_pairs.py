@@ -133,7 +133,7 @@ def test_retired_pairs_are_out_of_range_and_the_forces_are_those_of_solving_ever
 
     fr = forces(s.pair_state)
     full = forces(s.pair_state.at[:, MID_CLEARANCE].set(0.0))  # nothing retired: every pair in range solved
-    assert int(fr.near_pairs) < int(full.near_pairs) == int(within.sum())
+    assert int(fr.pair_stats.near) < int(full.pair_stats.near) == int(within.sum())
     scale = float(jnp.max(jnp.abs(full.force)))
     np.testing.assert_allclose(np.asarray(fr.force), np.asarray(full.force), rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(np.asarray(fr.torque), np.asarray(full.torque), rtol=0,

@@ -75,7 +75,7 @@ def test_sphere_shaped_superquadric_equals_sphere_path():
             dom, ForceModel("jkr+vdw"), pair_geometry(family), p, jnp.asarray(i), jnp.asarray(j),
             jnp.zeros((len(i), 3)), jnp.zeros((n, 2, 3)), params, params.dt, reach=1e-6))(p)
         out.append(fr)
-    assert int(out[0].contacts) > 3 and int(out[1].newton_failures) == 0
+    assert int(out[0].contacts) > 3 and int(out[1].pair_stats.failures) == 0
     scale = float(jnp.max(jnp.abs(out[0].force)))
     np.testing.assert_allclose(out[1].force, out[0].force, rtol=1e-8, atol=1e-8 * scale)
     np.testing.assert_allclose(out[1].torque, out[0].torque, rtol=1e-8, atol=1e-8 * scale * r)

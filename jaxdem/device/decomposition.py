@@ -288,9 +288,7 @@ class SlabDecomposition:
         who = jax.lax.cond(failed, culprit, lambda: jnp.asarray(-1, jnp.int64))
         out = SimState(  # the counters are this device's (its reported pairs, owned particles); compose sums them
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
-            wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
-            newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
-            wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=ratio,
+            wall_tangential=fr.wall_tangential, pair_stats=fr.pair_stats, wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=ratio,
             status=status.astype(jnp.int32), failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=who)
         return SlabState(sim=out, gid=rows.gid, send=send, bounds=s.bounds, overflow=over,
                          migrated=s.migrated + n_moved)
@@ -359,7 +357,8 @@ class SlabDecomposition:
                     n_pairs=jax.lax.psum(jnp.sum(reported), SPACE), n_builds=nb.n_builds,
                     **{k: jax.lax.all_gather(v, SPACE, tiled=True)  # every device (and process) gets the list
                        for k, v in dict(i=gi, j=gj, tangential=tang, pair_state=pstate).items()},
-                    scalars={k: _REDUCE.get(k, lambda x, _: x)(getattr(sim, k), SPACE) for k in _SCALARS})
+                    scalars={**{k: _REDUCE.get(k, lambda x, _: x)(getattr(sim, k), SPACE) for k in _SCALARS},
+                             "pair_stats": self.engine.geometry.reduce_stats(sim.pair_stats, SPACE)})
 
     # ---- compiled programs ---------------------------------------------------------------------------
     def _program(self, kind, caps, n_global, n_steps=0):
@@ -483,11 +482,9 @@ class SlabDecomposition:
         raise RuntimeError(f"slab decomposition: capacities kept overflowing after {MAX_REGROWTHS} regrowths")
 
 
-_REDUCE = {"contacts": jax.lax.psum, "wall_contacts": jax.lax.psum, "newton_iterations": jax.lax.psum,
-           "newton_failures": jax.lax.psum, "newton_pairs": jax.lax.psum, "near_pairs": jax.lax.pmax,
-           "wall_force": jax.lax.psum}
-_SCALARS = ("newton_iterations", "newton_failures", "newton_pairs", "near_pairs", "step", "contacts", "wall_contacts",
-            "max_overlap_ratio", "status", "failed_step", "failed_particle", "wall_force")
+_REDUCE = {"contacts": jax.lax.psum, "wall_contacts": jax.lax.psum, "wall_force": jax.lax.psum}
+_SCALARS = ("step", "contacts", "wall_contacts", "max_overlap_ratio", "status", "failed_step", "failed_particle",
+            "wall_force")
 
 
 def _padded_list(g: SimState, capacity, n_global):

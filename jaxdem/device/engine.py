@@ -92,9 +92,8 @@ class Engine:
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
         n = particles.position.shape[0]
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
-                       pair_state=jnp.zeros((nbrs.capacity, self.geometry.pair_state)), newton_iterations=jnp.asarray(0, jnp.int64),
-                       newton_failures=jnp.asarray(0, jnp.int64), newton_pairs=jnp.asarray(0, jnp.int64),
-                       near_pairs=jnp.asarray(0, jnp.int64),  # typed as a chunk returns them: no retrace at chunk 2
+                       pair_state=jnp.zeros((nbrs.capacity, self.geometry.pair_state)),
+                       pair_stats=self.geometry.empty_stats(),
                        wall_tangential=jnp.zeros((n, len(self.domain.wall_list), 3)),
                        wall_force=jnp.zeros((len(self.domain.wall_list), 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
@@ -107,7 +106,7 @@ class Engine:
             # the first evaluation solves every pair in range and leaves each its gap bound; a second
             # one counts the pairs not retired by it, which sizes the midway-solve buffer
             sim = self.refresh_forces(sim, params)
-            q = int(math.ceil(int(sim.near_pairs) * self.capacity_factor * 1.25)) + 16
+            q = int(math.ceil(self.geometry.buffer_need(sim.pair_stats) * self.capacity_factor * 1.25)) + 16
             q = q if near_capacity is None else max(q, int(near_capacity))
             sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
         return sim
@@ -124,7 +123,7 @@ class Engine:
         fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params,
                           sim.step)
         return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), pair_state=fr.pair_state,
-                       near_pairs=fr.near_pairs, wall_force=fr.wall_force,
+                       pair_stats=fr.pair_stats, wall_force=fr.wall_force,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
 
     def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
@@ -144,7 +143,8 @@ class Engine:
         c = capacity_bucket(max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * list_grow)), at_least[1]))
         pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
         near = 0 if not old.near_capacity else capacity_bucket(max(
-            int(math.ceil(old.near_capacity * near_grow)), int(math.ceil(int(sim.near_pairs) * 1.25)) + 16, at_least[2]))
+            int(math.ceil(old.near_capacity * near_grow)),
+            int(math.ceil(self.geometry.buffer_need(sim.pair_stats) * 1.25)) + 16, at_least[2]))
         nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
                             did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
                             near_capacity=near)

@@ -44,11 +44,8 @@ class ForceResult:
     max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
     max_overlap_particle: jnp.ndarray  # () a particle of that contact
     pair_state: jnp.ndarray  # (P, geometry.pair_state) e.g. superquadric midway warm starts and gap bounds
-    newton_iterations: jnp.ndarray  # () midway-point Newton iterations summed over pairs
-    newton_failures: jnp.ndarray  # () pairs near contact whose solve fell back
-    newton_pairs: jnp.ndarray  # () pairs that went through the midway-point solve
-    near_pairs: jnp.ndarray  # () pairs in the superquadric force buffer (bounding spheres in range, not retired)
-    near_overflow: jnp.ndarray  # () bool, more of them than near_capacity
+    pair_stats: object  # the shape family's statistics of the pair pass (``PairPass.stats``)
+    near_overflow: jnp.ndarray  # () bool, the family's pair buffer (near_capacity) was too small
     wall_force: jnp.ndarray  # (W, 3) force of the particles on each wall of ``domain.wall_list`` [N]
 
 
@@ -171,8 +168,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     return ForceResult(force=force, torque=torque, tangential=spring,
                        wall_tangential=wall_tangential, contacts=jnp.sum(count_pair), wall_contacts=n_wall,
                        max_overlap_ratio=max_ratio, max_overlap_particle=culprit, pair_state=pp.state,
-                       newton_iterations=pp.iterations, newton_failures=pp.failures, newton_pairs=pp.solved,
-                       near_pairs=pp.near, near_overflow=pp.overflow, wall_force=wall_force)
+                       pair_stats=pp.stats, near_overflow=pp.overflow, wall_force=wall_force)
 
 
 def make_params(materials, dt, gravity=(0.0, 0.0, -9.81), wall=None, end_step=None) -> Params:

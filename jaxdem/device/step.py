@@ -41,10 +41,8 @@ class SimState:
     status: jnp.ndarray  # () int32, STATUS_*
     failed_step: jnp.ndarray  # () int64, -1 if none
     failed_particle: jnp.ndarray  # () int64, -1 if none
-    newton_iterations: jnp.ndarray  # () midway-point iterations summed over pairs, last step
-    newton_failures: jnp.ndarray  # () pairs whose midway solve fell back, last step
-    newton_pairs: jnp.ndarray  # () pairs that went through the midway solve, last step
-    near_pairs: jnp.ndarray  # () superquadric pairs through the midway solve buffer (in range, not retired), last step
+    pair_stats: object  # the shape family's statistics of the last step's pair pass (``PairPass.stats``: none for
+    # spheres; the midway solve's iterations, failures, pairs solved and pairs in its buffer for superquadrics)
     wall_force: jnp.ndarray  # (W, 3) force of the particles on each wall at the last step [N]
 
 
@@ -123,9 +121,7 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
         failed = status != STATUS_OK
         return SimState(
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
-            wall_tangential=fr.wall_tangential, newton_iterations=fr.newton_iterations,
-            newton_failures=fr.newton_failures, newton_pairs=fr.newton_pairs, near_pairs=fr.near_pairs,
-            wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
+            wall_tangential=fr.wall_tangential, pair_stats=fr.pair_stats, wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
             max_overlap_ratio=max_ratio, status=status.astype(jnp.int32),
             failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
 

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 import jaxdem
 from jaxdem.device.decomposition import slab_decomposition
-from jaxdem.device.engine import SimulationFailure, advance, build, domain_of, member_devices, stack
+from jaxdem.device.engine import SimulationFailure, advance, build, domain_of, geometry_of, member_devices, stack
 from jaxdem.device.state import kinetic_energy
 from jaxdem.device.step import SimState
 from jaxdem.host import interrupts
@@ -171,6 +171,9 @@ def _resumed_states(cases, out_dirs):
         if not isinstance(state, SimState):
             raise RunFileError(f"{path} holds no run state")
         check_loaded_state(state, case, path)
+        empty = geometry_of(case).empty_stats()
+        if type(state.pair_stats) is not type(empty):  # a checkpoint of the former state layout
+            state = dataclasses.replace(state, pair_stats=empty)
         states.append(state)
     steps = {int(s.step) for s in states}
     if len(steps) > 1:

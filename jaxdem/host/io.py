@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxdem
+from jaxdem.device.contact.geometry import NoStats
+from jaxdem.device.contact.geometry_superquadric import MidwayStats
 from jaxdem.device.neighbors import NeighborList
 from jaxdem.device.state import ParticleState, kinetic_energy
 from jaxdem.device.step import SimState
@@ -37,7 +39,7 @@ TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "ma
 # (+ pressing on it); NaN in the rows of files written before they were recorded
 SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "bounding_radius", "shape",
                    "active")
-_CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList)}
+_CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList, NoStats, MidwayStats)}
 
 
 
@@ -215,8 +217,19 @@ def _save_tree(group, obj):
 
 
 _FORMER_NAMES = {"pair_state": "midway"}  # field -> its name in checkpoints written before it was renamed
-# field -> its value in checkpoints written before it existed, from the fields read so far
-_ADDED_FIELDS = {"wall_force": lambda kw: jnp.zeros((kw["wall_tangential"].shape[1], 3))}
+def _former_pair_stats(kw, group):
+    """A checkpoint written when the midway counters were fields of the state: its MidwayStats (a sphere
+    run's zeros; ``driver`` gives a state the statistics of its engine's family)."""
+    if "newton_iterations" not in group:
+        return NoStats()
+    return MidwayStats(**{new: jnp.asarray(group[old][()], jnp.int64) for new, old in (
+        ("iterations", "newton_iterations"), ("failures", "newton_failures"), ("solved", "newton_pairs"),
+        ("near", "near_pairs"))})
+
+
+# field -> its value in checkpoints written before it existed, from the fields read so far and the group
+_ADDED_FIELDS = {"wall_force": lambda kw, group: jnp.zeros((kw["wall_tangential"].shape[1], 3)),
+                 "pair_stats": _former_pair_stats}
 
 
 def _load_tree(group):
@@ -225,7 +238,7 @@ def _load_tree(group):
     for f in dataclasses.fields(cls):
         name = f.name if f.name in group or f.name in group.attrs else _FORMER_NAMES.get(f.name, f.name)
         if name not in group and name not in group.attrs and name in _ADDED_FIELDS:
-            kw[f.name] = _ADDED_FIELDS[name](kw)
+            kw[f.name] = _ADDED_FIELDS[name](kw, group)
         elif name in group:
             item = group[name]
             kw[f.name] = _load_tree(item) if isinstance(item, h5py.Group) else jnp.asarray(item[()])

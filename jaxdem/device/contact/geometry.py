@@ -11,9 +11,11 @@ is a frozen, hashable object: part of the compiled settings, like the force mode
     tracks_motion   True: the pair pass wants each body's surface motion bound of this step
     buffered        True: the pass compacts the pairs in range into a buffer of ``near_capacity`` slots
 
-and provides ``pairs(...) -> PairPass`` (the geometry of the listed pairs that may interact) and
-``plate(particles, z_plate, facing_up) -> ContactGeometry``. A family may hold particles of other
-families (the superquadric family also takes spheres: mixed runs).
+and provides ``pairs(...) -> PairPass`` (the geometry of the listed pairs that may interact),
+``plate(particles, z_plate, facing_up)`` and ``plane(particles, point, normal) -> ContactGeometry``
+(a wall), ``empty_stats()`` (its statistics pytree at t = 0), ``reduce_stats(stats, axis)`` (over the
+devices of a decomposition) and, when buffered, ``buffer_need(stats)`` (the pairs its buffer must hold).
+A family may hold particles of other families (the superquadric family also takes spheres: mixed runs).
 """
 from __future__ import annotations
 
@@ -44,18 +46,21 @@ class PairPass(NamedTuple):
 
     slot: (Q,) indices into the pair list of the pairs computed (None: the whole list, in order);
     ok: (Q,) real pairs among them; geometry: their ContactGeometry; state: every listed pair's new
-    pair state (P, pair_state); the midway-solve counters (zeros for spheres): iterations, failures,
-    solved (pairs through the solve), near (pairs in the buffer), overflow (the buffer was too small).
+    pair state (P, pair_state); stats: the family's statistics of the pass (its own pytree, kept in the
+    state as ``SimState.pair_stats``: ``NoStats`` for spheres, the midway solve's counters for
+    superquadrics); overflow: the family's pair buffer was too small (False for unbuffered families).
     """
     slot: object
     ok: jnp.ndarray
     geometry: ContactGeometry
     state: jnp.ndarray
-    iterations: jnp.ndarray
-    failures: jnp.ndarray
-    solved: jnp.ndarray
-    near: jnp.ndarray
+    stats: object
     overflow: jnp.ndarray
+
+
+@pytree_dataclass
+class NoStats:
+    """The statistics of a family that keeps none (no leaves)."""
 
 
 _FAMILIES = {}

@@ -13,7 +13,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.device.contact.geometry import ContactGeometry, PairPass, register_geometry
+from jaxdem.device.contact.geometry import ContactGeometry, NoStats, PairPass, register_geometry
 from jaxdem.device.small_vectors import dot
 
 
@@ -67,9 +67,14 @@ class SphereGeometry:
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
         p = particles
-        zero = jnp.zeros((), jnp.int64)  # typed as the superquadric counts (a weak 0 retraced the slab chunk)
         return PairPass(slot=None, ok=valid, geometry=sphere_sphere(d, p.radius[i], p.radius[j]), state=state,
-                        iterations=zero, failures=zero, solved=zero, near=zero, overflow=jnp.asarray(False))
+                        stats=NoStats(), overflow=jnp.asarray(False))
+
+    def empty_stats(self):
+        return NoStats()
+
+    def reduce_stats(self, stats, axis):
+        return stats
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
         return sphere_plate(particles.position[:, 2], particles.radius, z_plate, facing_up)

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem.device._batch import any_over
+from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.compaction import flagged_first
 from jaxdem.device.contact.geometry import ContactGeometry, PairPass, register_geometry, select
 from jaxdem.device.contact.geometry_sphere import sphere_plane, sphere_plate, sphere_sphere
@@ -566,8 +567,19 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     # the pass's three counts as one sum over the buffer (one reduction, not three)
     counts = jnp.sum(jnp.stack([jnp.where(solve, iters, 0), solve & ~conv_k, solve & (gq.overlap > 0.5 * FAR)],
                                -1).astype(jnp.int64), axis=0)
-    return PairPass(slot=k, ok=ok, geometry=geom, state=midway, iterations=counts[0], failures=counts[1],
-                    solved=counts[2], near=n_near, overflow=overflow)
+    return PairPass(slot=k, ok=ok, geometry=geom, state=midway, overflow=overflow,
+                    stats=MidwayStats(iterations=counts[0], failures=counts[1], solved=counts[2],
+                                      near=n_near.astype(jnp.int64)))
+
+
+@pytree_dataclass
+class MidwayStats:
+    """The superquadric family's statistics of a step's pair pass (each () int64)."""
+
+    iterations: jnp.ndarray  # midway-point Newton iterations summed over the pairs solved
+    failures: jnp.ndarray  # pairs near contact whose solve fell back (unconverged)
+    solved: jnp.ndarray  # pairs that went through the midway-point solve
+    near: jnp.ndarray  # pairs in the force buffer (bounding spheres in range, not retired): sizes the buffer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -594,6 +606,19 @@ class SuperquadricGeometry:
               staged=True) -> PairPass:
         return superquadric_pairs(particles, i, j, d, valid, state, motion, reach, near_capacity, batch_axis,
                                   staged, self.shape_exponent, self.stragglers)
+
+    def empty_stats(self):
+        zero = jnp.zeros((), jnp.int64)  # typed as a chunk returns them: no retrace at chunk 2
+        return MidwayStats(iterations=zero, failures=zero, solved=zero, near=zero)
+
+    def reduce_stats(self, stats, axis):
+        """Over the devices of a decomposition: counts summed, the buffer's need the largest device's."""
+        return MidwayStats(iterations=jax.lax.psum(stats.iterations, axis), failures=jax.lax.psum(stats.failures, axis),
+                           solved=jax.lax.psum(stats.solved, axis), near=jax.lax.pmax(stats.near, axis))
+
+    def buffer_need(self, stats) -> int:
+        """Pairs the midway-solve buffer must hold (those in range and not retired at the last pass)."""
+        return int(stats.near)
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
         p = particles
