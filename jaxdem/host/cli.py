@@ -272,42 +272,29 @@ def _main(args, debug):
             raise
         print(f"interrupted: jaxdem {args.cmd} stopped while starting; nothing was written", file=sys.stderr)
         return 130
+    answers = (  # (what was raised, exit code, the one line said); the first that matches answers
+        ((ConfigError, RunDirectoryError, RunFileError, FileNotFoundError), 2, lambda e: f"error: {e}"),
+        ((SimulationFailure, InsertionError), 3, lambda e: f"error: {e}{_failure_hint(args, e)}"),
+        ((RunInterrupted,), 130, lambda e: f"{e}; {_resume_hint(args)}"),
+        ((KeyboardInterrupt,), 130, lambda e: f"interrupted: jaxdem {args.cmd} stopped before it had a state to "
+                                              "checkpoint"),
+        ((OSError,), 2, lambda e: f"error: {_os_error_text(e)}"),
+        ((Exception,), 1, lambda e: f"error: internal error ({type(e).__name__}: {e}); rerun with --debug for the "
+                                    "traceback and report it"),  # a bug: one line, the traceback behind --debug
+    )
     try:
         return _command(args)
-    except (ConfigError, RunDirectoryError, RunFileError, FileNotFoundError) as exc:
-        if debug:
-            raise
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except (SimulationFailure, InsertionError) as exc:
-        if debug:
-            raise
-        print(f"error: {exc}{_failure_hint(args, exc)}", file=sys.stderr)
-        return 3
-    except RunInterrupted as exc:
-        if debug:
-            raise
-        print(f"{exc}; {_resume_hint(args)}", file=sys.stderr)
-        return 130
-    except KeyboardInterrupt:
-        if debug:
-            raise
-        print(f"interrupted: jaxdem {args.cmd} stopped before it had a state to checkpoint", file=sys.stderr)
-        return 130
     except BrokenPipeError:  # the output went to a reader that stopped (`| head`): nothing to say
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except OSError as exc:
-        if debug:
-            raise
-        print(f"error: {_os_error_text(exc)}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # a bug: one line, the traceback behind --debug
-        if debug:
-            raise
-        print(f"error: internal error ({type(exc).__name__}: {exc}); rerun with --debug for the traceback and "
-              "report it", file=sys.stderr)
-        return 1
+    except BaseException as exc:
+        for kinds, code, line in answers:
+            if isinstance(exc, kinds):
+                if debug:
+                    raise
+                print(line(exc), file=sys.stderr)
+                return code
+        raise
 
 
 def _os_error_text(exc):
