@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxdem.device._pytree import pytree_dataclass
-from jaxdem.device.contact.force_model import ForceModel, PairProperties, pair_force
+from jaxdem.device.contact.force_model import ForceModel, PairProperties, pair_force, rolling_torque
 from jaxdem.device.domain import Domain
 from jaxdem.device.materials import (Material, effective_mass, effective_radius, effective_shear_modulus,
                               effective_youngs_modulus)
@@ -59,12 +59,18 @@ def _pair_properties(a: Material, b: Material, r_i, r_j, m_i, m_j):
         E_eff=effective_youngs_modulus(a.youngs_modulus, a.poisson_ratio, b.youngs_modulus, b.poisson_ratio),
         G_eff=effective_shear_modulus(a.youngs_modulus, a.poisson_ratio, b.youngs_modulus, b.poisson_ratio),
         gamma=jnp.sqrt(a.surface_energy * b.surface_energy), restitution=0.5 * (a.restitution + b.restitution),
-        friction=0.5 * (a.friction + b.friction), d_min=0.5 * (a.d_min + b.d_min), d_max=0.5 * (a.d_max + b.d_max))
+        friction=0.5 * (a.friction + b.friction), d_min=0.5 * (a.d_min + b.d_min), d_max=0.5 * (a.d_max + b.d_max),
+        rolling_friction=0.5 * (a.rolling_friction + b.rolling_friction))
 
 
 def _material_of(table: Material, material_id) -> Material:
     """Each particle's (or pair end's) material from the table over material ids."""
     return jax.tree.map(lambda x: x[material_id], table)
+
+
+def _inverse_inertia(p, k):
+    """1 / I of particles k: the mean of the principal moments (the rolling law's stop limit) [1/(kg m^2)]."""
+    return 1.0 / jnp.mean(p.inertia[k], axis=-1)
 
 
 def _velocity_at(v, omega, arm):
@@ -121,8 +127,13 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
                              p.mass[i], p.mass[j])
     pf = pair_force(model, geom, v_j - v_i, props, spring, dt)
     f = jnp.where(vm, pf.force_i, 0.0)
-    load_i = jnp.concatenate([f, jnp.cross(geom.arm_i, f)], axis=1)
-    load_j = jnp.concatenate([-f, jnp.cross(geom.arm_j, -f)], axis=1)
+    m_i, m_j = jnp.cross(geom.arm_i, f), jnp.cross(geom.arm_j, -f)
+    roll = rolling_torque(model, geom, p.angular_velocity[i] - p.angular_velocity[j], props, pf.load,
+                          _inverse_inertia(p, i) + _inverse_inertia(p, j), dt, pf.in_contact & ok)
+    if roll is not None:
+        m_i, m_j = m_i + roll, m_j - roll
+    load_i = jnp.concatenate([f, m_i], axis=1)
+    load_j = jnp.concatenate([-f, m_j], axis=1)
     load = jax.ops.segment_sum(jnp.concatenate([load_i, load_j]), jnp.concatenate([i, j]), num_segments=n)
     force, torque = load[:, :3], load[:, 3:]
     spring = jnp.where(vm, pf.history, 0.0)
@@ -155,6 +166,10 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
             on_walls.append(-jnp.sum(fw if counted is None else jnp.where(counted[1][:, None], fw, 0.0), axis=0))
             force = force + fw
             torque = torque + jnp.cross(wg.arm_i, fw)
+            roll = rolling_torque(model, wg, p.angular_velocity, wprops, wf.load, _inverse_inertia(p, slice(None)),
+                                  dt, wf.in_contact & p.active)
+            if roll is not None:  # a wall does not turn
+                torque = torque + roll
             hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
             cw = wf.in_contact & p.active
             n_wall = n_wall + jnp.sum(cw if counted is None else cw & counted[1])

@@ -24,7 +24,8 @@ class Material:
     density [kg/m^3], youngs_modulus E [Pa], poisson_ratio nu [-],
     friction mu_s [-] (sliding), restitution e in (0, 1] [-],
     surface_energy gamma [J/m^2] (one surface), d_min, d_max [m]
-    (van der Waals cut-offs, paper Eqs. 8-9).
+    (van der Waals cut-offs, paper Eqs. 8-9), rolling_friction mu_r [-] (the rolling
+    resistance's torque mu_r R* F_N, when the force model has a rolling law).
     """
 
     density: float = 2730.0
@@ -35,6 +36,7 @@ class Material:
     surface_energy: float = 0.0
     d_min: float = 1.65e-10
     d_max: float = 1.0e-6
+    rolling_friction: float = 0.0
 
 
 #: The paper's Table 1 (Washino et al. 2025), with gamma = 0 (set it per study).

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
 from jaxdem.device.contact.geometry_superquadric import DEFAULT_STRAGGLERS, STRAGGLERS
-from jaxdem.device.contact.registry import model_names, split_model
+from jaxdem.device.contact.registry import model_names, rolling_names, split_model
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
 from jaxdem.device.walls import MOTIONS, Motion
@@ -161,6 +161,8 @@ SCHEMA = {
         "surface_energy": Key(float, _MATERIAL.surface_energy, "surface energy density gamma of one surface", _non_negative, "J/m^2"),
         "d_min": Key(float, _MATERIAL.d_min, "van der Waals minimum distance D_min", _positive, "m"),
         "d_max": Key(float, _MATERIAL.d_max, "van der Waals cut-off distance D_max", _positive, "m"),
+        "rolling_friction": Key(float, _MATERIAL.rolling_friction, "coefficient of rolling friction mu_r: the "
+                                "rolling resistance's torque mu_r R* F_N (with [force_model] rolling)", _non_negative),
     },
     "particles": {
         "shape": Key(str, "sphere", "particle shape", _one_of(("sphere", "superquadric"))),
@@ -189,6 +191,8 @@ SCHEMA = {
                      f"one of {model_names()}", _force_model_name),
         "damping_stiffness": Key(str, "overlap", "stiffness in the damping: sqrt(R* delta) or the JKR a",
                                  _one_of(DAMPING_STIFFNESS)),
+        "rolling": Key(str, "none", 'rolling resistance: "none", or a registered law ("constant_torque": mu_r R* F_N '
+                       "against the relative rolling, docs/physics.md)", _one_of(rolling_names())),
     },
     "insertion": {
         "kind": Key(str, "at_once", "insertion method: all particles at t = 0 in [z_min, z_max], or a stream "

@@ -30,11 +30,12 @@ import jax.numpy as jnp
 
 import jaxdem.device.contact.nonbonded  # noqa: F401  (registers the non-bonded laws)
 import jaxdem.device.contact.normal  # noqa: F401  (registers the normal laws)
+import jaxdem.device.contact.rolling  # noqa: F401  (registers the rolling laws)
 from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.contact._safe import safe_sqrt
 from jaxdem.device.contact.damping.tsuji import damping_coefficient, normal_stiffness, tangential_stiffness
 from jaxdem.device.contact.geometry import ContactGeometry
-from jaxdem.device.contact.registry import NonBondedLaw, NormalLaw, split_model
+from jaxdem.device.contact.registry import NO_ROLLING, ROLLING_LAWS, NonBondedLaw, NormalLaw, rolling_names, split_model
 from jaxdem.device.contact.tangential.spring_history import tangential_force
 from jaxdem.device.small_vectors import dot
 
@@ -53,12 +54,20 @@ class ForceModel:
 
     name: str = "jkr+vdw"
     damping_stiffness: str = "overlap"
+    rolling: str = NO_ROLLING  # the rolling-resistance law (registry.ROLLING_LAWS), "none": not resisted
 
     def __post_init__(self):
         split_model(self.name)  # ValueError naming what is allowed
         if self.damping_stiffness not in DAMPING_STIFFNESS:
             raise ValueError(f"force_model.damping_stiffness = {self.damping_stiffness!r} is not allowed; "
                              f"choose one of {DAMPING_STIFFNESS}")
+        if self.rolling not in rolling_names():
+            raise ValueError(f"force_model.rolling = {self.rolling!r} is not allowed; choose one of {rolling_names()}")
+
+    @property
+    def rolling_law(self):
+        """The RollingLaw, or None when rolling is not resisted."""
+        return None if self.rolling == NO_ROLLING else ROLLING_LAWS[self.rolling]
 
     @property
     def normal(self) -> NormalLaw:
@@ -87,6 +96,7 @@ class PairProperties:
     friction: jnp.ndarray
     d_min: jnp.ndarray
     d_max: jnp.ndarray
+    rolling_friction: jnp.ndarray = 0.0  # [-] (0: rolling not resisted)
 
 
 @pytree_dataclass
@@ -95,6 +105,7 @@ class PairForce:
     history: jnp.ndarray  # (P, 3) [m] updated tangential spring
     in_contact: jnp.ndarray  # (P,) bool, delta > 0
     normal_force: jnp.ndarray  # (P,) [N] scalar F_n, positive = repulsive
+    load: jnp.ndarray  # (P,) [N] the normal load of the Coulomb limit, |F_el + 2 F_c| (and of rolling friction)
 
 
 def elastic_normal_force(model: ForceModel, overlap, props: PairProperties):
@@ -134,10 +145,20 @@ def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairPrope
     k_t = tangential_stiffness(a_overlap, props.G_eff)
     eta_t = damping_coefficient(props.restitution, k_t, props.m_eff)
     f_c = model.normal.pull_off(props)
-    limit = props.friction * jnp.abs(f_el + 2.0 * f_c)
+    load = jnp.abs(f_el + 2.0 * f_c)
+    limit = props.friction * load
     f_t, history = tangential_force(history, v_t, n, k_t, eta_t, limit, in_contact, dt)
     force_i = -f_n[..., None] * n + f_t
-    return PairForce(force_i=force_i, history=history, in_contact=in_contact, normal_force=f_n)
+    return PairForce(force_i=force_i, history=history, in_contact=in_contact, normal_force=f_n, load=load)
+
+
+def rolling_torque(model: ForceModel, geom: ContactGeometry, omega_rel, props: PairProperties, load, inv_inertia, dt,
+                   in_contact):
+    """The model's rolling-resistance torque on i [N m] (None when rolling is not resisted)."""
+    law = model.rolling_law
+    if law is None:
+        return None
+    return law.torque(omega_rel, geom.normal, props.r_eff, load, props.rolling_friction, inv_inertia, dt, in_contact)
 
 
 def interaction_range(model: ForceModel, d_max):

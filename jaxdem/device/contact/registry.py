@@ -51,14 +51,30 @@ class NonBondedLaw:
     doc: str
 
 
+@dataclasses.dataclass(frozen=True)
+class RollingLaw:
+    """A torque resisting the relative rolling of two bodies in contact.
+
+    torque(omega_rel, n, r_eff, load, mu_r, inv_inertia, dt, in_contact) -> (P, 3) torque on i [N m]
+    (on j: the negative): omega_rel = omega_i - omega_j [rad/s], n the contact normal, load the normal
+    load of the Coulomb limit [N], mu_r the rolling friction coefficient [-], inv_inertia = 1/I_i + 1/I_j.
+    """
+
+    name: str
+    torque: Callable
+    doc: str
+
+
 NORMAL_LAWS: dict[str, NormalLaw] = {}
 NONBONDED_LAWS: dict[str, NonBondedLaw] = {}
+ROLLING_LAWS: dict[str, RollingLaw] = {}
+NO_ROLLING = "none"  # the force model's rolling law when rolling is not resisted
 
 
 def register(law):
-    """Add a NormalLaw or NonBondedLaw under its name (a name may be registered once)."""
-    table = NORMAL_LAWS if isinstance(law, NormalLaw) else NONBONDED_LAWS
-    if law.name in NORMAL_LAWS or law.name in NONBONDED_LAWS:
+    """Add a NormalLaw, NonBondedLaw or RollingLaw under its name (a name may be registered once)."""
+    table = {NormalLaw: NORMAL_LAWS, NonBondedLaw: NONBONDED_LAWS, RollingLaw: ROLLING_LAWS}[type(law)]
+    if law.name in NORMAL_LAWS or law.name in NONBONDED_LAWS or law.name in ROLLING_LAWS or law.name == NO_ROLLING:
         raise ValueError(f"a contact law named {law.name!r} is already registered")
     if "+" in law.name:
         raise ValueError(f"a contact law's name may not contain '+': {law.name!r}")
@@ -81,6 +97,11 @@ def split_model(name: str) -> tuple[NormalLaw, tuple[NonBondedLaw, ...]]:
     if len(set(rest)) != len(rest):
         raise ValueError(f"force_model.model = {name!r} names a non-bonded law twice")
     return NORMAL_LAWS[head], tuple(NONBONDED_LAWS[r] for r in rest)
+
+
+def rolling_names() -> list[str]:
+    """The rolling laws a force model may name ("none": rolling not resisted)."""
+    return [NO_ROLLING] + sorted(ROLLING_LAWS)
 
 
 def model_names() -> list[str]:
