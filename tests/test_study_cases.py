@@ -67,7 +67,7 @@ def test_sweep_tables_are_checked(tmp_path):
 
 def test_case_files_in_the_package_and_cases_all_validate():
     paths = glob.glob(os.path.join(ROOT, "jaxdem", "cases", "*.toml")) + glob.glob(
-        os.path.join(ROOT, "calibration", "cases", "*.toml"))
-    assert len(paths) >= 3
+        os.path.join(ROOT, "calibration", "cases", "*.toml")) + glob.glob(os.path.join(ROOT, "cases", "*", "*.toml"))
+    assert len(paths) >= 3 + 13
     for p in paths:
         load_case(p)
