@@ -1,7 +1,5 @@
 """Rolling resistance (jaxdem/device/contact/rolling/): the constant directional torque against closed forms."""
-import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -13,7 +11,7 @@ from jaxdem.device.contact.registry import ROLLING_LAWS, rolling_names
 from jaxdem.device.domain import Domain
 from jaxdem.device.engine import make_engine
 from jaxdem.device.forces import make_params
-from jaxdem.device.materials import Material, rayleigh_time, sphere_mass, sphere_moment_of_inertia
+from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.state import kinetic_energy, make_spheres
 from jaxdem.host.config import ConfigError, load_case
 
