@@ -29,10 +29,12 @@ from jaxdem.device.forces import make_params  # noqa: E402
 from jaxdem.host.insertion import random_positions  # noqa: E402
 from jaxdem.device.materials import Material, rayleigh_time  # noqa: E402
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
-from jaxdem.device.contact.geometry import pair_geometry  # noqa: E402
-from jaxdem.device.contact.geometry_superquadric import DEFAULT_STRAGGLERS  # noqa: E402
+from jaxdem.device.shapes import pair_geometry  # noqa: E402
+from jaxdem.device.shapes.superquadric import DEFAULT_STRAGGLERS  # noqa: E402
 from jaxdem.device.engine import advance, make_engine  # noqa: E402
-from jaxdem.device.state import make_spheres, make_superquadrics, random_orientations  # noqa: E402
+from jaxdem.device.shapes.sphere import make_spheres  # noqa: E402
+from jaxdem.device.shapes.superquadric import make_superquadrics  # noqa: E402
+from jaxdem.device.state import random_orientations  # noqa: E402
 
 A = 1.5e-6
 CUBE = (A, A, A, 8.0, 8.0)

@@ -34,7 +34,7 @@ from jaxdem.device.forces import make_params  # noqa: E402
 from jaxdem.host.insertion import random_positions  # noqa: E402
 from jaxdem.device.materials import Material, rayleigh_time  # noqa: E402
 from jaxdem.device.engine import make_engine  # noqa: E402
-from jaxdem.device.state import make_spheres  # noqa: E402
+from jaxdem.device.shapes.sphere import make_spheres  # noqa: E402
 
 R = 1.82e-6
 MAT = Material(surface_energy=0.004)

@@ -26,7 +26,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from jax.sharding import NamedSharding, PartitionSpec as P  # noqa: E402
 
-from jaxdem.device.contact.geometry_superquadric import MidwayStats  # noqa: E402
+from jaxdem.device.shapes.superquadric import MidwayStats  # noqa: E402
 from jaxdem.device.decomposition import SPACE, Capacities, SlabState, halo_width_of, slab_decomposition  # noqa: E402
 from jaxdem.device.engine import build  # noqa: E402
 from jaxdem.device.neighbors import NeighborList, capacity_bucket  # noqa: E402

@@ -148,7 +148,7 @@ CONTROL = ("while", "conditional", "call")
 
 
 SCOPED = {  # module -> functions traced under a named scope for --by-function (those a tree has)
-    "jaxdem.device.contact.geometry_superquadric": (
+    "jaxdem.device.shapes.superquadric": (
         "superquadric_pairs", "superquadric_pair", "_newton", "_residual", "_surface_parameter",
         "_fallback_where_needed", "_on_flagged", "obb_gap", "midway_gap_bound", "quaternion_to_matrix"),
     "jaxdem.device.step": ("kick_drift", "kick_after", "non_finite", "compute_forces", "remap_pair_history"),

@@ -32,7 +32,7 @@ def main(argv=None):
     mods = ab_engines._load(os.path.join(os.path.dirname(__file__), ".."))
     import jax
     import jax.numpy as jnp
-    import jaxdem.device.contact.geometry_superquadric as G
+    import jaxdem.device.shapes.superquadric as G
     from jaxdem.device.step import kick_drift
 
     result = {"cubes": args.cubes, "steps": args.steps, "jax": jax.__version__}

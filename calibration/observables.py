@@ -37,14 +37,15 @@ import numpy as np
 
 from jaxdem.device._pytree import replace
 from jaxdem.device.contact.force_model import ForceModel
-from jaxdem.device.contact.geometry import pair_geometry
+from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.engine import even_exponent, make_engine
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material, effective_youngs_modulus, rayleigh_time
 from jaxdem.device.quaternion import quaternion_to_matrix
 from jaxdem.device.shapes.superquadric import bounding_radius, support_point, volume_equivalent_radius
-from jaxdem.device.state import make_spheres, make_superquadrics
+from jaxdem.device.shapes.sphere import make_spheres
+from jaxdem.device.shapes.superquadric import make_superquadrics
 from jaxdem.device.step import rollout, run_chunk
 from jaxdem.device.walls import Motion, floor_and_lid
 

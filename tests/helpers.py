@@ -7,9 +7,9 @@ from jaxdem.device.contact.force_model import ForceModel
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material
-from jaxdem.device.contact.geometry import pair_geometry
+from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.engine import make_engine
-from jaxdem.device.state import make_spheres
+from jaxdem.device.shapes.sphere import make_spheres
 
 R = 1.82e-6  # the paper cube's volume-equivalent radius [m]
 
@@ -84,7 +84,7 @@ def jax_tree_close(a, b, rtol):
 def build_superquadrics(positions, shape, orientations=None, velocities=None, model="jkr+vdw", material=None,
                         dt=2e-9, gravity=(0, 0, 0), box=(40e-6, 40e-6, 40e-6), periodic_z=False, skin=0.5e-6,
                         shape_exponent=None, angular_velocities=None, near_capacity=None):
-    from jaxdem.device.state import make_superquadrics
+    from jaxdem.device.shapes.superquadric import make_superquadrics
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
     ps = make_superquadrics(np.asarray(positions, float), shape, material.density, velocity=velocities,

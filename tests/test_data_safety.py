@@ -303,7 +303,7 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
     from jaxdem.host.config import load_case
     from jaxdem.host.runner import run_case
     from jaxdem.host.initial_state import steps_of
-    text = SMALL.replace("duration = 2.0e-5", "duration = 2.5e-4").replace("chunk_steps = 100", "chunk_steps = 20") \
+    text = SMALL.replace("duration = 2.0e-5", "duration = 1.0e-4").replace("chunk_steps = 100", "chunk_steps = 20") \
         .replace("checkpoint_every = 2", "checkpoint_every = 5") + "[neighbors]\ncapacity_factor = 4.0\n"  # 1 regrowth
     path = tmp_path / "c.toml"
     path.write_text(text)

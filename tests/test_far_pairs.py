@@ -7,7 +7,7 @@ import numpy as np
 
 from helpers import build_superquadrics
 from jaxdem.device.contact.force_model import interaction_range
-from jaxdem.device.contact.geometry_superquadric import (CLEARANCE_SAFETY, MID_CLEARANCE, MIDWAY_STATE, obb_gap, quaternion_to_matrix,
+from jaxdem.device.shapes.superquadric import (CLEARANCE_SAFETY, MID_CLEARANCE, MIDWAY_STATE, obb_gap, quaternion_to_matrix,
                                                   superquadric_pair)
 from jaxdem.device.domain import Domain
 from jaxdem.host.insertion import random_positions

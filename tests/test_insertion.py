@@ -5,11 +5,11 @@ import pytest
 
 import jaxdem  # noqa: F401
 from jaxdem.host.config import ConfigError
-from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE, superquadric_pair
+from jaxdem.device.shapes.superquadric import MIDWAY_STATE, superquadric_pair
 from jaxdem.device.domain import Domain
 from jaxdem.host.insertion import Body, InsertionError, StreamInsertion, initial_velocities, place_particles
 from jaxdem.device.shapes.superquadric import bounding_radius, superquadric_volume
-from jaxdem.device.state import make_spheres
+from jaxdem.device.shapes.sphere import make_spheres
 
 CUBE = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
 R_B = float(bounding_radius(*CUBE))

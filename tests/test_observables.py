@@ -230,7 +230,7 @@ def test_a_resting_sphere_weighs_on_the_bottom_plate():
     from jaxdem.device.domain import Domain
     from jaxdem.device.engine import make_engine
     from jaxdem.device.forces import compute_forces, make_params
-    from jaxdem.device.state import make_spheres
+    from jaxdem.device.shapes.sphere import make_spheres
     from jaxdem.device.step import rollout
     m = Material(restitution=0.1)
     domain = Domain(lx=20 * R, ly=20 * R, z_bottom=0.0, z_top=20 * R)

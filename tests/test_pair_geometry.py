@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from helpers import build, build_superquadrics, run_until
-from jaxdem.device.contact.geometry import geometry_names, pair_geometry
-from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE
+from jaxdem.device.shapes import geometry_names, pair_geometry
+from jaxdem.device.shapes.superquadric import MIDWAY_STATE
 from jaxdem.device.engine import make_engine
 from jaxdem.device.materials import Material
-from jaxdem.device.state import make_spheres, make_superquadrics
+from jaxdem.device.shapes.sphere import make_spheres
+from jaxdem.device.shapes.superquadric import make_superquadrics
 from jaxdem.host.io import read_checkpoint, write_checkpoint
 
 A = 1.5e-6

@@ -12,7 +12,8 @@ from jaxdem.device.domain import Domain
 from jaxdem.device.engine import make_engine
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material, rayleigh_time
-from jaxdem.device.state import kinetic_energy, make_spheres
+from jaxdem.device.shapes.sphere import make_spheres
+from jaxdem.device.state import kinetic_energy
 from jaxdem.host.config import ConfigError, load_case
 
 from helpers import R, SMALL_CASE

@@ -9,15 +9,17 @@ import pytest
 from helpers import build, build_superquadrics, kinetic_energy, run_until
 from jaxdem.device._pytree import replace
 from jaxdem.device.contact.force_model import ForceModel
-from jaxdem.device.contact.geometry_superquadric import MIDWAY_STATE, quaternion_to_matrix, superquadric_pair
+from jaxdem.device.shapes.superquadric import MIDWAY_STATE, quaternion_to_matrix, superquadric_pair
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import compute_forces, make_params
 from jaxdem.device.materials import Material
-from jaxdem.device.contact.geometry import pair_geometry
+from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.engine import make_engine
 from jaxdem.device.shapes.superquadric import (bounding_radius, superquadric_inertia, superquadric_volume, support_point,
                                         volume_equivalent_radius)
-from jaxdem.device.state import make_spheres, make_superquadrics, random_orientations
+from jaxdem.device.shapes.sphere import make_spheres
+from jaxdem.device.shapes.superquadric import make_superquadrics
+from jaxdem.device.state import random_orientations
 
 A = 1.5e-6
 CUBE = jnp.array([A, A, A, 8.0, 8.0])
@@ -155,7 +157,7 @@ def test_fallback_of_an_unconverged_solve_stays_close_to_the_converged_overlap()
     # a pair cut off by its iteration cap uses the fallback for that step; its overlap must stay
     # near the true one (the centre-line support estimate was up to 100x too deep for cubes seen
     # along a diagonal: a one-step force spike that pumped energy into cohesive clusters)
-    from jaxdem.device.contact.geometry_superquadric import _support_fallback
+    from jaxdem.device.shapes.superquadric import _support_fallback
     p = 4000
     qa, qb, sh, Ra, Rb, d = _pairs_near_contact(p, 3, 0.0, 0.1 * A)
     rb = jnp.full(p, RB)
@@ -323,7 +325,7 @@ def test_integer_power_path_equals_the_general_path():
 
 def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
     """The compacted passes (none, one, several) give the direct fallback at the pairs that need it."""
-    from jaxdem.device.contact.geometry_superquadric import _fallback_where_needed, _support_fallback
+    from jaxdem.device.shapes.superquadric import _fallback_where_needed, _support_fallback
     rng = np.random.default_rng(4)
     p = 640
     qa, qb = jnp.asarray(random_orientations(p, rng)), jnp.asarray(random_orientations(p, rng))
@@ -346,7 +348,7 @@ def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
 def test_batched_even_derivatives_equal_the_shape_module():
     """The midway solve's closed-form h, grad h and lab Hessian for n1 = n2 = 8 (one batch for both
     bodies) equal the shape module's functions rotated to the lab frame, to round-off."""
-    from jaxdem.device.contact.geometry_superquadric import _derivatives, _derivatives_even
+    from jaxdem.device.shapes.superquadric import _derivatives, _derivatives_even
     rng = np.random.default_rng(11)
     p = 200
     R = quaternion_to_matrix(jnp.asarray(random_orientations(p, rng)))

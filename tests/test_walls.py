@@ -13,7 +13,7 @@ from jaxdem.device.domain import Domain
 from jaxdem.device.engine import make_engine
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material, sphere_mass
-from jaxdem.device.state import make_spheres
+from jaxdem.device.shapes.sphere import make_spheres
 from jaxdem.device.walls import Motion, floor_and_lid
 from jaxdem.host.config import ConfigError, load_case
 from jaxdem.host.io import load_run

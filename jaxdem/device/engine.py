@@ -28,7 +28,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxdem.device._pytree import replace
 from jaxdem.device.contact.force_model import ForceModel, interaction_range
-from jaxdem.device.contact.geometry import pair_geometry
+from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.neighbors import (NeighborFns, NeighborList, all_pairs_list, capacity_bucket, neighbor_list,
@@ -91,10 +91,10 @@ class Engine:
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
                                           capacity=pair_capacity, cell_capacity=cell_capacity)
         n = particles.position.shape[0]
-        sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3)),
-                       pair_state=jnp.zeros((nbrs.capacity, self.geometry.pair_state)),
-                       pair_stats=self.geometry.empty_stats(),
-                       wall_tangential=jnp.zeros((n, len(self.domain.wall_list), 3)),
+        g = self.geometry
+        sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3 * g.contacts_per_pair)),
+                       pair_state=jnp.zeros((nbrs.capacity, g.pair_state)), pair_stats=g.empty_stats(),
+                       wall_tangential=jnp.zeros((n, len(self.domain.wall_list), 3 * g.contacts_per_body)),
                        wall_force=jnp.zeros((len(self.domain.wall_list), 3)), step=jnp.asarray(0, jnp.int64),
                        contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
                        max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),

@@ -37,8 +37,8 @@ class Params:
 class ForceResult:
     force: jnp.ndarray  # (N, 3)
     torque: jnp.ndarray  # (N, 3)
-    tangential: jnp.ndarray  # (P, 3)
-    wall_tangential: jnp.ndarray  # (N, 2, 3)
+    tangential: jnp.ndarray  # (P, 3 C) each listed pair's springs (C = geometry.contacts_per_pair)
+    wall_tangential: jnp.ndarray  # (N, W, 3 C_w) springs against each wall (C_w = geometry.contacts_per_body)
     contacts: jnp.ndarray  # () number of pair contacts (delta > 0)
     wall_contacts: jnp.ndarray  # ()
     max_overlap_ratio: jnp.ndarray  # () largest delta / r (pairs and plates)
@@ -113,18 +113,24 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     pp = geometry.pairs(p, i, j, d, valid, pair_state, motion=motion, reach=reach, near_capacity=near_capacity,
                         batch_axis=batch_axis, staged=staged)
     ok, geom = pp.ok, pp.geometry
-    if pp.slot is None:  # the pass computed the whole list, in order
-        spring = tangential
+    per_pair = geometry.contacts_per_pair
+    pair_of = None  # the listed pair of each contact (None: contact k is pair k)
+    if pp.slot is None:  # the pass computed the whole list, in order (per_pair contacts a pair)
+        spring = tangential if per_pair == 1 else tangential.reshape(-1, 3)
+        if per_pair > 1:
+            pair_of = jnp.repeat(jnp.arange(pair_i.shape[0]), per_pair)
+            i, j = i[pair_of], j[pair_of]
     else:  # the pass computed a buffer of the list's slots
+        pair_of = pp.slot
         i, j, spring = i[pp.slot], j[pp.slot], tangential[pp.slot]
+    r_i, r_j = (p.radius[i], p.radius[j]) if pp.radius is None else pp.radius
     vm = ok[:, None]
     geom = type(geom)(overlap=jnp.where(ok, geom.overlap, FAR), normal=jnp.where(vm, geom.normal, 0.0),
                       arm_i=jnp.where(vm, geom.arm_i, 0.0), arm_j=jnp.where(vm, geom.arm_j, 0.0))
     v_i = _velocity_at(p.velocity[i], p.angular_velocity[i], geom.arm_i)
     v_j = _velocity_at(p.velocity[j], p.angular_velocity[j], geom.arm_j)
     props = _pair_properties(_material_of(params.material, p.material_id[i]),
-                             _material_of(params.material, p.material_id[j]), p.radius[i], p.radius[j],
-                             p.mass[i], p.mass[j])
+                             _material_of(params.material, p.material_id[j]), r_i, r_j, p.mass[i], p.mass[j])
     pf = pair_force(model, geom, v_j - v_i, props, spring, dt)
     f = jnp.where(vm, pf.force_i, 0.0)
     m_i, m_j = jnp.cross(geom.arm_i, f), jnp.cross(geom.arm_j, -f)
@@ -139,9 +145,11 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     spring = jnp.where(vm, pf.history, 0.0)
     if pp.slot is not None:  # slots outside the buffer are out of contact: no spring
         spring = jnp.zeros_like(tangential).at[jnp.where(ok, pp.slot, tangential.shape[0])].set(spring, mode="drop")
+    elif per_pair > 1:
+        spring = spring.reshape(tangential.shape)
     contact = pf.in_contact & ok
-    count_pair = contact if counted is None else contact & (counted[0] if pp.slot is None else counted[0][pp.slot])
-    ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(p.radius[i], p.radius[j]), 0.0)
+    count_pair = contact if counted is None else contact & (counted[0] if pair_of is None else counted[0][pair_of])
+    ratio_pair = jnp.where(contact, geom.overlap / jnp.minimum(r_i, r_j), 0.0)
     k = jnp.argmax(ratio_pair)
     max_ratio, culprit = ratio_pair[k], i[k]
 
@@ -150,8 +158,13 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     walls = domain.wall_list
     on_walls = []
     if walls:
-        wprops = _pair_properties(_material_of(params.material, p.material_id), params.wall, p.radius, jnp.inf,
-                                  p.mass, jnp.inf)
+        per_body = geometry.contacts_per_body  # contacts of a body with a wall (particle-major)
+        body = slice(None) if per_body == 1 else jnp.repeat(jnp.arange(n), per_body)  # each contact's body
+        pb = p if per_body == 1 else jax.tree.map(lambda x: x[body], p)
+        def per_particle(x):  # (N per_body, ...) contact values summed per body
+            return x if per_body == 1 else x.reshape((n, per_body) + x.shape[1:]).sum(axis=1)
+        wprops = _pair_properties(_material_of(params.material, pb.material_id), params.wall, geometry.wall_radius(p),
+                                  jnp.inf, pb.mass, jnp.inf)
         hist = []
         for w, wall in enumerate(walls):
             point, v_wall = wall.position_at(time)
@@ -159,23 +172,25 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
                 wg = geometry.plate(p, point[2] if wall.motion.moves else wall.point[2], wall.z_facing > 0)
             else:
                 wg = geometry.plane(p, point, jnp.asarray(wall.normal))
-            v_contact = _velocity_at(p.velocity, p.angular_velocity, wg.arm_i)
+            v_contact = _velocity_at(pb.velocity, pb.angular_velocity, wg.arm_i)
             v_rel = v_wall - v_contact if wall.motion.moves else -v_contact
-            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w], dt, attraction=wall.attracts)
-            fw = jnp.where(p.active[:, None], wf.force_i, 0.0)
-            on_walls.append(-jnp.sum(fw if counted is None else jnp.where(counted[1][:, None], fw, 0.0), axis=0))
-            force = force + fw
-            torque = torque + jnp.cross(wg.arm_i, fw)
-            roll = rolling_torque(model, wg, p.angular_velocity, wprops, wf.load, _inverse_inertia(p, slice(None)),
-                                  dt, wf.in_contact & p.active)
+            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w].reshape(-1, 3), dt, attraction=wall.attracts)
+            fw = jnp.where(pb.active[:, None], wf.force_i, 0.0)
+            fw_body = per_particle(fw)
+            on_walls.append(-jnp.sum(fw_body if counted is None else jnp.where(counted[1][:, None], fw_body, 0.0),
+                                     axis=0))
+            force = force + fw_body
+            torque = torque + per_particle(jnp.cross(wg.arm_i, fw))
+            roll = rolling_torque(model, wg, pb.angular_velocity, wprops, wf.load, _inverse_inertia(p, body),
+                                  dt, wf.in_contact & pb.active)
             if roll is not None:  # a wall does not turn
-                torque = torque + roll
-            hist.append(jnp.where(p.active[:, None], wf.history, 0.0))
-            cw = wf.in_contact & p.active
-            n_wall = n_wall + jnp.sum(cw if counted is None else cw & counted[1])
-            ratio_w = jnp.where(cw, wg.overlap / p.radius, 0.0)
+                torque = torque + per_particle(roll)
+            hist.append(jnp.where(pb.active[:, None], wf.history, 0.0).reshape(n, -1))
+            cw = wf.in_contact & pb.active
+            n_wall = n_wall + jnp.sum(cw if counted is None else cw & counted[1][body])
+            ratio_w = jnp.where(cw, wg.overlap / wprops.r_eff, 0.0)
             kw = jnp.argmax(ratio_w)
-            culprit = jnp.where(ratio_w[kw] > max_ratio, kw, culprit)
+            culprit = jnp.where(ratio_w[kw] > max_ratio, kw if per_body == 1 else kw // per_body, culprit)
             max_ratio = jnp.maximum(max_ratio, ratio_w[kw])
         wall_tangential = jnp.stack(hist, axis=1)
     wall_force = jnp.stack(on_walls) if on_walls else jnp.zeros((0, 3))

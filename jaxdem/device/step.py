@@ -30,10 +30,11 @@ STATUS_TEXT = {STATUS_OK: "ok", STATUS_NEIGHBOR_OVERFLOW: "neighbour list overfl
 class SimState:
     particles: object  # ParticleState
     neighbors: NeighborList
-    tangential: jnp.ndarray  # (P, 3) tangential spring of each listed pair [m]
+    tangential: jnp.ndarray  # (P, 3 C) tangential springs of each listed pair's C contacts [m] (C: the family's
+    # contacts_per_pair, 1 but for clumps)
     pair_state: jnp.ndarray  # (P, geometry.pair_state) each listed pair's geometry state (superquadrics: midway
     # warm start and gap bound; spheres: none)
-    wall_tangential: jnp.ndarray  # (N, W, 3) springs against each wall of the domain [m]
+    wall_tangential: jnp.ndarray  # (N, W, 3 C_w) springs against each wall of the domain [m] (C_w: contacts_per_body)
     step: jnp.ndarray  # () int64, steps done
     contacts: jnp.ndarray  # () pair contacts at the last step
     wall_contacts: jnp.ndarray  # ()

@@ -13,7 +13,7 @@ import tomllib
 from dataclasses import dataclass
 
 from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
-from jaxdem.device.contact.geometry_superquadric import DEFAULT_STRAGGLERS, STRAGGLERS
+from jaxdem.device.shapes.superquadric import DEFAULT_STRAGGLERS, STRAGGLERS
 from jaxdem.device.contact.registry import model_names, rolling_names, split_model
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius

@@ -14,7 +14,8 @@ from jaxdem.device.engine import domain_of
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material
 from jaxdem.device.neighbors import capacity_bucket
-from jaxdem.device.state import make_spheres, make_superquadrics
+from jaxdem.device.shapes.sphere import make_spheres
+from jaxdem.device.shapes.superquadric import make_superquadrics
 from jaxdem.host.config import (
     factory_of,
     insertion_top_of,

@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from jaxdem.device._pytree import replace
-from jaxdem.device.contact.geometry_superquadric import obb_overlap
+from jaxdem.device.shapes.superquadric import obb_overlap
 from jaxdem.device.domain import Domain
 from jaxdem.device.quaternion import quaternion_to_matrix
 from jaxdem.device.state import random_orientations

@@ -27,7 +27,7 @@ import numpy as np
 
 import jaxdem
 from jaxdem.device.contact.geometry import NoStats
-from jaxdem.device.contact.geometry_superquadric import MidwayStats
+from jaxdem.device.shapes.superquadric import MidwayStats
 from jaxdem.device.neighbors import NeighborList
 from jaxdem.device.state import ParticleState, kinetic_energy
 from jaxdem.device.step import SimState

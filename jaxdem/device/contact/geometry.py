@@ -1,8 +1,10 @@
-"""Contact geometry as a pluggable pair: the ContactGeometry every shape returns, the pair pass a
-shape family runs over the neighbour list, and the registry of shape families by name.
+"""What a shape family hands the force pass: the ContactGeometry of each contact and the PairPass over
+the neighbour list. The families themselves live one file each under ``jaxdem/device/shapes/``
+(registered by name in ``shapes/registry.py``).
 
-A shape family (``geometry_sphere.SphereGeometry``, ``geometry_superquadric.SuperquadricGeometry``)
-is a frozen, hashable object: part of the compiled settings, like the force model. It declares
+A shape family (``shapes.sphere.SphereGeometry``, ``shapes.superquadric.SuperquadricGeometry``,
+``shapes.clump.ClumpGeometry``) is a frozen, hashable object: part of the compiled settings, like the
+force model. It declares
 
     name            the ``[particles] shape`` it serves
     pair_state      doubles of state each listed pair carries across steps and neighbour rebuilds
@@ -10,12 +12,18 @@ is a frozen, hashable object: part of the compiled settings, like the force mode
     rigid_rotation  True: bodies need the rigid-body rotation with a general inertia tensor
     tracks_motion   True: the pair pass wants each body's surface motion bound of this step
     buffered        True: the pass compacts the pairs in range into a buffer of ``near_capacity`` slots
+    contacts_per_pair  contacts of one listed pair (1; K^2 for clumps of K spheres): each has its own
+                    tangential spring, the pair's springs a row of 3 contacts_per_pair doubles
+    contacts_per_body  contacts of one body with one wall (1; K for clumps)
 
 and provides ``pairs(...) -> PairPass`` (the geometry of the listed pairs that may interact),
 ``plate(particles, z_plate, facing_up)`` and ``plane(particles, point, normal) -> ContactGeometry``
-(a wall), ``empty_stats()`` (its statistics pytree at t = 0), ``reduce_stats(stats, axis)`` (over the
-devices of a decomposition) and, when buffered, ``buffer_need(stats)`` (the pairs its buffer must hold).
-A family may hold particles of other families (the superquadric family also takes spheres: mixed runs).
+(a wall: contacts_per_body per particle, particle-major), ``wall_radius(particles)`` (the radius
+each wall contact's R* is made of), ``empty_stats()`` (its statistics pytree at t = 0),
+``reduce_stats(stats, axis)`` (over the devices of a decomposition), ``unsupported(shape_id, shape)``
+(why particles do not fit it) and, when buffered, ``buffer_need(stats)`` (the pairs its buffer must
+hold). A family may hold particles of other families (the superquadric family also takes spheres:
+mixed runs).
 """
 from __future__ import annotations
 
@@ -48,7 +56,10 @@ class PairPass(NamedTuple):
     ok: (Q,) real pairs among them; geometry: their ContactGeometry; state: every listed pair's new
     pair state (P, pair_state); stats: the family's statistics of the pass (its own pytree, kept in the
     state as ``SimState.pair_stats``: ``NoStats`` for spheres, the midway solve's counters for
-    superquadrics); overflow: the family's pair buffer was too small (False for unbuffered families).
+    superquadrics); overflow: the family's pair buffer was too small (False for unbuffered families);
+    radius: (r_i, r_j) of each contact for its R* (None: the particles' ``radius``; a clump's contacts
+    are those of its spheres). With ``contacts_per_pair`` C > 1 the pass returns C contacts per listed
+    pair, pair-major, and slot None.
     """
     slot: object
     ok: jnp.ndarray
@@ -56,31 +67,9 @@ class PairPass(NamedTuple):
     state: jnp.ndarray
     stats: object
     overflow: jnp.ndarray
+    radius: object = None
 
 
 @pytree_dataclass
 class NoStats:
     """The statistics of a family that keeps none (no leaves)."""
-
-
-_FAMILIES = {}
-
-
-def register_geometry(name: str, family) -> None:
-    """Make a shape family (a class whose instances are pair geometries) known as ``name``."""
-    if name in _FAMILIES:
-        raise ValueError(f"a shape family named {name!r} is registered already")
-    _FAMILIES[name] = family
-
-
-def geometry_names():
-    return tuple(sorted(_FAMILIES))
-
-
-def pair_geometry(name: str, **options):
-    """The pair geometry of the shape family ``name`` (options: the family's, e.g. shape_exponent). The
-    families register themselves when ``jaxdem.device.contact`` is imported (its ``__init__``)."""
-    if name not in _FAMILIES:
-        raise ValueError(f"particle shape {name!r} is not a registered shape family; allowed: "
-                         f"{', '.join(geometry_names())}")
-    return _FAMILIES[name](**options)

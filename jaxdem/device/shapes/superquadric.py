@@ -1,4 +1,9 @@
-"""Superquadric particles (paper Eq. 4):
+"""The superquadric family: the shape (paper Eq. 4), its mass properties, its particles, and its contact
+geometry by the midway-point method.
+
+## The shape
+
+Superquadric particles (paper Eq. 4):
 
     f(X) = (|X/a|^n2 + |Y/b|^n2)^(n1/n2) + |Z/c|^n1 - 1      (body frame, surface f = 0)
 
@@ -14,10 +19,53 @@ eps1 = 2/n1 (z), eps2 = 2/n2 (x-y), B the beta function:
                                     + 4 c^2 B(eps2/2, eps2/2+1) B(3eps1/2, eps1+1))
     I_yy = the same with a^2 for b^2
     I_zz = rho a b c eps1 eps2 / 2 (a^2 + b^2) B(3eps2/2, eps2/2) B(eps1/2, 2eps1+1)
+
+## Contact geometry
+
+Contact geometry of superquadrics: the midway-point method (Podlozhnyuk, Pirker & Kloss 2017).
+
+For a pair A, B (centres c_A, c_B = c_A + d, rotations R_A, R_B) we look for the
+midway point x where both inside-outside functions are equal and their gradients
+anti-parallel:
+
+    grad h_A(x) + lambda grad h_B(x) = 0,    h_A(x) - h_B(x) = 0,    lambda > 0,
+
+with h(X) = (f(X) + 1)^(1/n1) (above). Newton's method on
+these four equations (lengths scaled by the mean radius), warm-started from the
+pair's previous midway point, with a step limit and an iteration cap (a few
+iterations per step once warm: the solve goes on converging over the steps). The normal
+is n = grad h_A / |grad h_A| (from A towards B). The surface points of A and B on
+the line x + t n are found by 1-D Newton on h(x + t n) = 1; the overlap is
+t_A - t_B (> 0 in contact, < 0 apart, as needed for the van der Waals force),
+the contact point (or midway point when apart) is their mean.
+
+Tests before Newton: bounding spheres, then oriented bounding boxes (separating
+axes), both against the interaction range. A pair that fails to converge within its cap falls
+back to the least projection overlap over a few candidate normals (its current
+iterate's normal, the centre line, the body axes), which is finite for every input.
+
+Each pair also leaves a clearance: a lower bound of its surface gap (bounding spheres, boxes,
+or the midway point's level t* > 1). The force pass lowers it by how far the two bodies'
+surfaces can have moved since, and skips the solve while it exceeds the range.
 """
+from __future__ import annotations
+
+import dataclasses
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.special import gammaln
+
+from jaxdem.device._batch import any_over
+from jaxdem.device._pytree import pytree_dataclass
+from jaxdem.device.compaction import flagged_first
+from jaxdem.device.contact.geometry import ContactGeometry, PairPass, select
+from jaxdem.device.quaternion import body_to_lab, lab_to_body, quaternion_to_matrix, tensor_body_to_lab
+from jaxdem.device.shapes.registry import register_geometry
+from jaxdem.device.shapes.sphere import sphere_plane, sphere_plate, sphere_sphere
+from jaxdem.device.small_vectors import all_finite, dot, norm
+from jaxdem.device.state import SUPERQUADRIC, ParticleState
 
 TINY = 1e-100  # floor for |x| in powers |x|^(n-2): finite values and derivatives at x = 0
 
@@ -55,6 +103,36 @@ def bounding_radius(a, b, c, n1, n2):
     t = (2.0 ** (n1 / n2) + 1.0) ** (-1.0 / n1)  # X = Y = Z = t a on the surface
     equal = jnp.sqrt(3.0) * t * a
     return jnp.where((a == b) & (b == c), equal, jnp.sqrt(a**2 + b**2 + c**2))
+
+
+def make_superquadrics(position, shape, density, velocity=None, orientation=None, active=None, material_id=None):
+    """A ParticleState of superquadrics; shape = (a, b, c, n1, n2), one row or (N, 5).
+
+    ``radius`` holds the volume-equivalent radius (used for R*, paper §2.2); mass and
+    principal inertia come from the closed forms above.
+    """
+    position = np.asarray(position, dtype=np.float64)
+    n = position.shape[0]
+    shape = np.broadcast_to(np.asarray(shape, dtype=np.float64), (n, 5)).copy()
+    a, b, c, n1, n2 = shape.T
+    if np.any(shape[:, 3:] < 2.0):
+        raise ValueError(f"superquadric blockiness n1, n2 = {shape[:, 3:].min()} is not allowed: must be >= 2 "
+                         "(convex shapes)")
+    mass = density * np.asarray(superquadric_volume(a, b, c, n1, n2))
+    inertia = np.asarray(superquadric_inertia(a, b, c, n1, n2, density))
+    velocity = np.zeros((n, 3)) if velocity is None else np.asarray(velocity, dtype=np.float64)
+    if orientation is None:
+        orientation = np.zeros((n, 4)); orientation[:, 0] = 1.0
+    active = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
+    material_id = np.zeros(n, np.int32) if material_id is None else np.asarray(material_id, np.int32)
+    return ParticleState(
+        position=jnp.asarray(position), velocity=jnp.asarray(velocity),
+        orientation=jnp.asarray(np.asarray(orientation, dtype=np.float64)), angular_velocity=jnp.zeros((n, 3)),
+        force=jnp.zeros((n, 3)), torque=jnp.zeros((n, 3)),
+        radius=jnp.asarray(np.asarray(volume_equivalent_radius(a, b, c, n1, n2))), mass=jnp.asarray(mass),
+        inertia=jnp.asarray(inertia), material_id=jnp.asarray(material_id),
+        shape_id=jnp.full((n,), SUPERQUADRIC, jnp.int32), shape=jnp.asarray(shape),
+        bounding_radius=jnp.asarray(np.asarray(bounding_radius(a, b, c, n1, n2))), active=jnp.asarray(active))
 
 
 def _safe_abs(x):
@@ -178,3 +256,614 @@ def support_point(d, shape):
     y = jnp.sign(d[..., 1]) * b * by ** (1.0 / (n2 - 1.0)) * q
     z = jnp.sign(d[..., 2]) * c * q * Z ** (1.0 / (n1 - 1.0))
     return jnp.stack([x, y, z], axis=-1)
+
+
+MAX_ITERATIONS = 30  # for a pair without a warm start
+MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on converging next step
+TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
+ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
+MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
+FIRST_STAGE_ITERATIONS = 3  # iterations for every pair in a time step; then the stragglers (see STRAGGLERS)
+STRAGGLERS = ("solve", "next_step")  # what a time step does with the pairs unconverged after those iterations:
+# "solve": go on with them, compacted, up to their cap (the geometry of a full solve; the loop runs as long as
+# its slowest pair); "next_step": leave them to the next step's iterations (fewer kernels: no second loop) and
+# use their iterate's geometry meanwhile if its residual is below ACCEPT_NEXT_STEP, else the support fallback
+DEFAULT_STRAGGLERS = "next_step"  # ("solve" formerly) a mini 4.1.2 pour over 6 seeds gave the same
+# bed with either, with ~30 % fewer kernels a cube step and no loss of speed on the CPU (benchmarks/RESULTS.md)
+ACCEPT_NEXT_STEP = 0.1  # measured on a cube gas (benchmarks/stragglers_accuracy.py): such an iterate's contact
+# overlap was within 3.6 % of the converged one, where the support fallback for every unconverged pair gave 18 %
+SURFACE_ITERATIONS = 3
+FAR = -1.0
+NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
+# near-contact cube pairs converge within 12, tests)
+# The pair state of a superquadric pair (MIDWAY_STATE doubles per listed pair), by column:
+MID_POINT = slice(0, 3)  # the midway point relative to A, in A's body frame [m]
+MID_LAMBDA = 3  # lambda of that point (<= 0: no warm start)
+MID_D = slice(4, 7)  # the centre-to-centre vector d it was found for [m]
+MID_CLEARANCE = 7  # a lower bound of the pair's surface gap [m] (<= 0: in contact or unresolved)
+MIDWAY_STATE = 8
+CLEARANCE_SAFETY = 0.99  # a positive gap bound is stored times this (the midway point is an iterate)
+
+
+def check_stragglers(stragglers):
+    """ValueError naming the value and the allowed ones unless ``stragglers`` is one of ``STRAGGLERS``."""
+    if stragglers not in STRAGGLERS:
+        raise ValueError(f"stragglers = {stragglers!r} is not allowed: one of {', '.join(STRAGGLERS)}")
+
+
+_mv, _mtv = body_to_lab, lab_to_body  # entry by entry: fused elementwise work, no batched 3 x 3 dots
+
+
+# Around ``support_point`` (fractional powers, near-flat faces) the rotations stay dot products:
+# fused into one elementwise kernel with them, XLA CPU gave support points up to 0.4 % off the
+# surface for directions close to a face normal (eager evaluation and these agree to round-off).
+def _mv_dot(R, v):
+    return jnp.einsum("...ij,...j->...i", R, v)
+
+
+def _mtv_dot(R, v):
+    return jnp.einsum("...ji,...j->...i", R, v)
+
+
+def _hg(x, centre, R, shape, exponent=None):
+    """(h, grad h) at lab points x, the gradient in the lab frame (one evaluation of the powers)."""
+    h, g = inside_outside_value_and_gradient(_mtv(R, x - centre), shape, exponent)
+    return h, _mv(R, g)
+
+
+def obb_gap(d, R_A, half_A, R_B, half_B):
+    """Lower bound of the distance between two oriented boxes (centres 0 and d, rotations R_A,
+    R_B, half extents half_A, half_B) [same units as d]: the largest separation along the 15
+    axes of the separating-axis test (3 + 3 face normals, 9 edge cross products), <= 0 where
+    the boxes overlap. Along a unit axis u the separation is |d.u| - r_A(u) - r_B(u) with
+    r(u) = sum_k half_k |u . axis_k|; everything in A's frame with C = R_A^T R_B
+    (Gottschalk, Lin & Manocha 1996), scalar by scalar. A cross axis of nearly parallel
+    edges (|a_i x b_j| < 1e-6) is left out (the face axes cover that case)."""
+    # as (..., 3) and (..., 3, 3) arrays (rows i, columns j) rather than 9 scalars: few kernels on the CPU
+    C = sum(R_A[..., k, :, None] * R_B[..., k, None, :] for k in range(3))  # C_ij = a_i . b_j
+    A = jnp.abs(C)
+    T = _mtv(R_A, d)  # d in A's frame
+    a, b = half_A, half_B
+    face_A = jnp.abs(T) - a - dot(A, b[..., None, :])  # (..., 3) along a_i
+    face_B = jnp.abs(dot(T[..., None, :], jnp.swapaxes(C, -1, -2))) - dot(jnp.swapaxes(A, -1, -2), a[..., None, :]) - b
+    up, down = [1, 2, 0], [2, 0, 1]  # i1 = i + 1, i2 = i + 2 (mod 3), the same for j
+    C1, C2, A1, A2 = C[..., up, :], C[..., down, :], A[..., up, :], A[..., down, :]  # rows i1, i2
+    proj = T[..., down, None] * C1 - T[..., up, None] * C2  # (d . (a_i x b_j)) for each i (rows), j (columns)
+    r = (a[..., up, None] * A2 + a[..., down, None] * A1 + b[..., None, up] * A[..., :, down]
+         + b[..., None, down] * A[..., :, up])
+    length = jnp.sqrt(jnp.maximum(1.0 - C**2, 0.0))
+    ok = length > 1e-6
+    edge = jnp.where(ok, (jnp.abs(proj) - r) / jnp.where(ok, length, 1.0), -jnp.inf)
+    gap = jnp.maximum(jnp.maximum(face_A[..., 0], face_A[..., 1]), face_A[..., 2])
+    for j in range(3):
+        gap = jnp.maximum(gap, face_B[..., j])
+        for i in range(3):
+            gap = jnp.maximum(gap, edge[..., i, j])
+    return gap
+
+
+def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
+    """True where two oriented boxes (centres 0 and d) are not separated by more than margin
+    along any axis of the separating-axis test (``obb_gap`` <= margin)."""
+    return obb_gap(d, R_A, half_A, R_B, half_B) <= margin
+
+
+def _support_lower_bound(u, shape):
+    """Lower bound of the support extent e(u) = max over the body of X.u for a unit body-frame
+    direction u: the body holds its axis points (a, 0, 0), (0, b, 0), (0, 0, c) and the box of
+    corners (k a, k b, k c) on its surface, k = (2^(n1/n2) + 1)^(-1/n1) (n1, n2 >= 2: convex), so
+    e(u) >= max(a|u_x|, b|u_y|, c|u_z|, k (a|u_x| + b|u_y| + c|u_z|))."""
+    p = [shape[..., k] * jnp.abs(u[..., k]) for k in range(3)]
+    k = (2.0 ** (shape[..., 3] / shape[..., 4]) + 1.0) ** (-1.0 / shape[..., 3])
+    return jnp.maximum(jnp.maximum(jnp.maximum(p[0], p[1]), p[2]), k * (p[0] + p[1] + p[2]))
+
+
+def midway_gap_bound(t_star, n, R_A, shape_A, R_B, shape_B):
+    """Lower bound of the distance between two separated bodies from their midway point [units
+    of the shapes]: with h of degree one, {h_A <= t*} is body A scaled by t* about its centre,
+    and the plane through the midway point with normal n separates the two scaled bodies, so
+    the gap is at least (t* - 1) (e_A(n) + e_B(-n)) >= (t* - 1) (lower bounds of e). Valid where
+    the midway equations hold and t* > 1 (else returns -inf)."""
+    e = _support_lower_bound(_mtv(R_A, n), shape_A) + _support_lower_bound(_mtv(R_B, n), shape_B)
+    return jnp.where(t_star > 1.0, (t_star - 1.0) * e, -jnp.inf)
+
+
+def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
+    """Overlap, normal and contact point of a pair whose midway solve did not converge
+    (finite for every input).
+
+    The least projection overlap over a few candidate normals: along a unit lab direction u (A towards
+    B) the overlap of the two bodies' projections is s(u) = e_A(u) + e_B(-u) - d.u with the support
+    extents e (through the support points of A and B); for convex bodies s(u) >= the penetration depth.
+    The candidates:
+    the unconverged iterate's normal n_guess, the centre line and the three body axes of
+    each particle, each turned towards B. s(u) bounds the penetration depth from above and
+    is exact along the true contact normal, so the least candidate is a close estimate for a
+    face contact (a body axis) and near convergence (n_guess); the centre line alone can be
+    several times the true overlap (a cube seen along a diagonal). The contact point is the
+    midpoint of the two support points.
+    """
+    dist = norm(d)
+    centre_line = d / jnp.maximum(dist, 1e-300)[..., None]
+    good_guess = all_finite(n_guess) & (norm(n_guess) > 0.5)
+    candidates = [jnp.where(good_guess[..., None], n_guess, centre_line), centre_line]
+    candidates += [R[..., :, k] for R in (R_A, R_B) for k in range(3)]
+    u = jnp.stack(candidates)  # (K, ..., 3): every candidate and both bodies in one batch (few kernels)
+    u = u * jnp.where(dot(u, d) < 0, -1.0, 1.0)[..., None]
+    k = u.shape[0]
+    R_AB = jnp.concatenate([jnp.broadcast_to(R_A, (k,) + R_A.shape), jnp.broadcast_to(R_B, (k,) + R_B.shape)])
+    shapes = jnp.concatenate([jnp.broadcast_to(shape_A, (k,) + shape_A.shape),
+                              jnp.broadcast_to(shape_B, (k,) + shape_B.shape)])
+    directions = jnp.concatenate([u, -u])
+    points = _mv_dot(R_AB, support_point(_mtv_dot(R_AB, directions), shapes))
+    p_A, p_B = points[:k], d + points[k:]
+    s = dot(p_A - p_B, u)  # (K, ...) s(u) of each candidate
+    best = jnp.argmin(s, axis=0)  # the first least candidate
+
+    def pick(v):
+        return jnp.take_along_axis(v, best.reshape((1,) + best.shape + (1,) * (v.ndim - 1 - best.ndim)), axis=0)[0]
+    return pick(s), pick(u), pick(0.5 * (p_A + p_B))
+
+
+def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
+    """t with h(x + t n) = 1 by 1-D Newton from t0."""
+    def body(_, t):
+        h, g = _hg(x + t[..., None] * n, centre, R, shape, exponent)
+        slope = dot(g, n)
+        slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
+        return t - (h - 1.0) / slope
+    t = t0
+    for k in range(SURFACE_ITERATIONS):  # unrolled: XLA fuses across the iterations (fewer kernels than a loop)
+        t = body(k, t)
+    return t
+
+
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the entries of a symmetric 3 x 3 matrix
+
+
+def _derivatives_even(x, centre, R, inverse_axes, n):
+    """``_derivatives`` for n1 = n2 = n even (static), given 1 / (a, b, c) (fixed over a solve): with
+    X = R^T (x - centre), xi = X / (a, b, c), w = sum xi^n, s = w^(1/n - 1), u = xi^(n-1) / (a, b, c) and
+    U = R u: h = s w, grad h = s U, H = (n - 1) [R diag(s xi^(n-2) / (a, b, c)^2) R^T - (s / w) U U^T].
+    As (..., 3) arrays with the scalars broadcast: each costly value (the power, s / w) reaches the
+    results by one path, so XLA keeps them in few kernels."""
+    xi = _mtv(R, x - centre) * inverse_axes
+    q = xi ** (n - 2)
+    w = jnp.maximum(dot(q * xi, xi), 1e-300)
+    s = w ** (1.0 / n - 1.0)
+    U = _mv(R, xi * q * inverse_axes)
+    D = (n - 1.0) * s[..., None] * q * inverse_axes**2
+    s_w = (n - 1.0) * s / w
+    RD = R * D[..., None, :]  # R_rk D_k
+    H = (sum(RD[..., :, k, None] * R[..., None, :, k] for k in range(3))
+         - s_w[..., None, None] * U[..., :, None] * U[..., None, :])
+    return s * w, s[..., None] * U, {(r, c): H[..., r, c] for r, c in _UPPER}
+
+
+def _derivatives(x, centre, R, shape, exponent=None):
+    """(h, grad h, Hessian of h) at lab points x, the last two in the lab frame; the (symmetric)
+    Hessian as a dict {(r, c): (...,) array} of its entries with r <= c. (R H R^T is formed whole:
+    written as the six entries, XLA CPU fused it with the step's solve into slower code.)"""
+    h, g, H = inside_outside_derivatives(_mtv(R, x - centre), shape, exponent)
+    H = tensor_body_to_lab(R, H)
+    return h, _mv(R, g), {(r, c): H[..., r, c] for r, c in _UPPER}
+
+
+def _equations(hA, gA, hB, gB, lam):
+    """Midway-point equations r1 = g_A + lambda g_B, r2 = h_A - h_B and the scaled residual norm."""
+    r1 = gA + lam[..., None] * gB
+    r2 = hA - hB
+    return r1, r2, jnp.sqrt(dot(r1, r1) / jnp.maximum(dot(gA, gA), 1e-300) + r2**2)
+
+
+def _both_bodies(geometry):
+    """(centres, rotations, shapes) of A and B stacked along the pair axis (A's P pairs, then B's):
+    both bodies' shape functions are then evaluated as one batch, half the kernels of two."""
+    R_A, R_B, sA, sB, dB = geometry
+    return (jnp.concatenate([jnp.zeros_like(dB), dB]), jnp.concatenate([R_A, R_B]), jnp.concatenate([sA, sB]))
+
+
+def _split_bodies(values):
+    """Each array (or dict of arrays) of a stacked evaluation (``_both_bodies``) as (A's part, B's part)."""
+    def split(v):
+        if isinstance(v, dict):
+            return {k: split(a) for k, a in v.items()}
+        p = v.shape[0] // 2
+        return v[:p], v[p:]
+    return tuple(split(v) for v in values)
+
+
+def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
+    """Midway-point equations g_A + lambda g_B = 0, h_A = h_B at x: (h_A, g_A, h_B, g_B, scaled residual norm)."""
+    centres, R, shapes = _both_bodies((R_A, R_B, sA, sB, dB))
+    (hA, hB), (gA, gB) = _split_bodies(_hg(jnp.concatenate([x, x]), centres, R, shapes, exponent))
+    return hA, gA, hB, gB, _equations(hA, gA, hB, gB, lam)[2]
+
+
+def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
+    """(dx, dlambda) of one Newton step on the midway equations: the bordered system
+
+        [H + eps I   g_B] [dx]        [r1]
+        [c^T         eps] [dlambda] = -[r2],    H = H_A + lambda H_B (symmetric), c = g_A - g_B,
+
+    for a batch, entry by entry (H a dict of upper entries, vectors (..., 3)). H alone is singular
+    when the midway point lies on the centre line (h has degree one: H_A X_A = 0), so the second row
+    times mu c (mu = 1 / |c|^2) is added to the first: H' = H + eps I + mu c c^T is then invertible
+    (c . X_A ~ h_A > 0) and H' dx = -(r1 + mu r2 c) - dlambda (g_B + mu eps c). Solved with the
+    adjugate of H' (cofactors, no pivoting), then dlambda from the second row. Same solution as the
+    4 x 4 system; several times cheaper than eliminating it with pivoting."""
+    cc = dot(c, c)
+    mu = 1.0 / jnp.maximum(cc, 1e-300)
+    Hp = {(r, k): H[r, k] + mu * c[..., r] * c[..., k] + (eps if r == k else 0.0) for r, k in _UPPER}
+    a, b, e, d, f, q = (Hp[rk] for rk in _UPPER)  # [[a, b, e], [b, d, f], [e, f, q]]
+    adj = {(0, 0): d * q - f * f, (0, 1): e * f - b * q, (0, 2): b * f - e * d,
+           (1, 1): a * q - e * e, (1, 2): b * e - a * f, (2, 2): a * d - b * b}
+    det = a * adj[0, 0] + b * adj[0, 1] + e * adj[0, 2]
+
+    def adj_times(v):
+        return [sum(adj[min(r, k), max(r, k)] * v[..., k] for k in range(3)) for r in range(3)]
+
+    U = jnp.stack(adj_times(r1 + (mu * r2)[..., None] * c), -1)  # det H'^-1 (r1 + mu r2 c)
+    W = jnp.stack(adj_times(g_B + (mu * eps)[..., None] * c), -1)  # det H'^-1 (g_B + mu eps c)
+    # second row: c . dx + eps dlambda = -r2 with dx = -(U + dlambda W) / det
+    den = eps * det - dot(c, W)
+    dl = (dot(c, U) - r2 * det) / jnp.where(jnp.abs(den) > 1e-300, den, 1e-300)
+    det = jnp.where(jnp.abs(det) > 1e-300, det, 1e-300)
+    # as (P, 3) arrays with dl and det broadcast: each divided value reaches dx by one path (fewer kernels)
+    dx = -(U + dl[..., None] * W) / det[..., None]
+    return dx, dl
+
+
+def _lambda_start(gA, gB):
+    """lambda = |g_A| / |g_B|: the multiplier that balances the two gradients' lengths (a cold start)."""
+    return norm(gA) / jnp.maximum(norm(gB), 1e-300)
+
+
+def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
+    """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
+    midway-point equations, with a step limit; returns (x, lambda, iterations). A pair with
+    lambda <= 0 (no warm start) starts from ``_lambda_start`` at x."""
+    both = _both_bodies(geometry)
+    inverse_axes = 1.0 / both[2][..., :3]  # fixed over the iterations
+
+    # The carry is one (P, 6) array, columns x, lambda, done, iterations (as floats): each array a loop
+    # body returns is a kernel of its own on the CPU.
+    def cond(c):
+        y, it = c
+        return (it < n_iterations) & jnp.any(y[..., 4] == 0.0)
+
+    def body(c):
+        y, it = c
+        x, lam, done, iters = y[..., :3], y[..., 3], y[..., 4] > 0.0, y[..., 5]
+        xx = jnp.concatenate([x, x])
+        terms = (_derivatives(xx, *both, exponent) if exponent is None else
+                 _derivatives_even(xx, both[0], both[1], inverse_axes, exponent))
+        (hA, hB), (gA, gB), H = _split_bodies(terms)
+        HA, HB = {rc: h[0] for rc, h in H.items()}, {rc: h[1] for rc, h in H.items()}
+        lam = jnp.where(lam > 0, lam, _lambda_start(gA, gB))
+        r1, r2, err = _equations(hA, gA, hB, gB, lam)
+        now = done | (err < TOLERANCE) | ~active | (iters >= cap)
+        # Jacobian in (x, lambda): [[H_A + lambda H_B, g_B], [g_A - g_B, 0]] (+1e-14 on the diagonal)
+        dx, dl = _newton_step({rc: HA[rc] + lam * HB[rc] for rc in _UPPER}, gB, gA - gB, r1, r2)
+        size = norm(dx)
+        scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
+        ok = all_finite(dx) & jnp.isfinite(dl) & ~now
+        x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
+        lam_new = lam + scale * dl
+        lam_new = jnp.where(lam_new > 0, lam_new, 0.5 * lam)
+        lam_new = jnp.where(ok, lam_new, lam)
+        rest = jnp.stack([lam_new, now.astype(y.dtype), iters + (~now).astype(y.dtype)], -1)
+        return jnp.concatenate([x_new, rest], -1), it + 1
+
+    init = jnp.concatenate([x, jnp.stack([lam, (~active | (iters >= cap)).astype(x.dtype), iters.astype(x.dtype)],
+                                         -1)], -1)
+    y, _ = jax.lax.while_loop(cond, body, (init, jnp.asarray(0)))
+    return y[..., :3], y[..., 3], y[..., 5].astype(iters.dtype)
+
+
+def _on_flagged(flag, size, compute, full, batch_axis=None, rarely=False):
+    """``full`` (a tuple of (P, ...) arrays) with ``compute(k, real)`` put in at the flagged entries.
+
+    The flagged entries are taken in index order, ``size`` at a time (k: their indices, padded with 0;
+    real: the slots that hold one), in as many passes of one compiled body as they need: none when
+    nothing is flagged, one for a few. In an ensemble every member makes the passes of the member
+    with the most flagged entries (its extra passes find nothing). rarely: the entries are flagged in few
+    calls (skip everything, the compaction included, when none is).
+    """
+    p = flag.shape[0]
+    passes = (any_over(jnp.sum(flag), batch_axis) + size - 1) // size
+
+    def flagged_passes():
+        order = flagged_first(flag, p + size)  # the flagged entries first, then p
+
+        def one_pass(k, out):
+            sel = jax.lax.dynamic_slice(order, (k * size,), (size,))
+            part = compute(jnp.where(sel < p, sel, 0), sel < p)
+            return tuple(a.at[sel].set(v, mode="drop") for a, v in zip(out, part))
+        return jax.lax.fori_loop(0, passes, one_pass, tuple(full))
+
+    if not rarely:
+        return flagged_passes()
+    # nothing flagged, the usual step for the fallback: not even the compaction runs (for entries flagged in
+    # most steps the branch costs more than it saves: +5 % on the cube step, measured)
+    return jax.lax.cond(passes > 0, flagged_passes, lambda: tuple(full))
+
+
+def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
+    """(overlap, normal, contact point) of ``_support_fallback`` where ``need``, else the midway values.
+
+    Rare: nothing is computed when no pair needs it; the pairs that do are compacted, 1/32 of the
+    pairs at a time (at least 16), since the fallback costs about as much as the midway solve of
+    all pairs. In an ensemble the passes follow the member with the most such pairs.
+    """
+    if d.ndim != 2 or d.shape[0] < 64:
+        def everywhere():
+            fb = _support_fallback(d, R_A, shape_A, R_B, shape_B, midway_geometry[1])
+            return tuple(jnp.where(need.reshape(need.shape + (1,) * (f.ndim - need.ndim)), f, m)
+                         for f, m in zip(fb, midway_geometry))
+        return jax.lax.cond(any_over(jnp.any(need), batch_axis), everywhere, lambda: midway_geometry)
+
+    def compute(k, _):
+        return _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
+
+    return _on_flagged(need, max(16, d.shape[0] // 32), compute, midway_geometry, batch_axis, rarely=True)
+
+
+def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
+                      max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, batch_axis=None,
+                      staged=False, exponent=None, stragglers=DEFAULT_STRAGGLERS):
+    """Geometry of pairs of superquadrics.
+
+    d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
+    (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
+    contact [m] (D_max with vdW); warm: (P, MIDWAY_STATE) previous midway point relative to A in
+    A's body frame [m], lambda (<= 0: no warm start), the d it was found for, and a clearance
+    (read by ``superquadric_pairs``); columns MID_POINT, MID_LAMBDA, MID_D, MID_CLEARANCE;
+    mask: pairs to consider (others FAR). max_iterations(_warm): Newton iterations allowed
+    this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
+    the next call's warm start and uses the support fallback meanwhile.
+    batch_axis: vmap axis name of an ensemble (the fallback branch is then shared).
+    staged: run FIRST_STAGE_ITERATIONS on all pairs (with 64 pairs or more), then, with
+    stragglers = "solve", go on only with the unconverged ones, compacted 1/32 of the pairs at a time
+    (as many passes as they need; one compiled body); with "next_step", leave them to the next call
+    (their iterate's geometry if its residual is below ACCEPT_NEXT_STEP, else the support fallback);
+    for the time step, where nearly all pairs are warm.
+    exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
+    integer-power fast path of the shape function, shapes/superquadric.py).
+    Returns (ContactGeometry, new warm (P, MIDWAY_STATE), converged (P,), iterations (P,)); the
+    new warm state's last column is a lower bound of the pair's surface gap [m] (the largest of
+    the bounding spheres' gap, the boxes' ``obb_gap`` and ``midway_gap_bound``, times
+    CLEARANCE_SAFETY when positive; <= 0 for pairs in contact or unresolved).
+    """
+    R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
+    dist = norm(d)
+    sphere_gap = dist - bound_A - bound_B  # the bounding spheres' gap: a lower bound of the bodies' gap
+    box_gap = obb_gap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3])
+    near = (sphere_gap < reach) & (box_gap <= reach)
+    if mask is not None:
+        near = near & mask
+    L = 0.5 * (bound_A + bound_B)  # length scale
+    sA = shape_A.at[..., :3].divide(L[..., None])
+    sB = shape_B.at[..., :3].divide(L[..., None])
+    dB = d / L[..., None]
+
+    # start: previous midway point, else the point dividing the centre line by the bounding radii
+    # warm start: the previous midway point, carried in A's body frame (so it turns with A)
+    # and moved by half the change of the centre-to-centre vector since then
+    has_warm = warm[..., MID_LAMBDA] > 0
+    x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
+    x_prev = (_mv(R_A, warm[..., MID_POINT]) + 0.5 * (d - warm[..., MID_D])) / L[..., None]
+    x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
+    lam0 = jnp.where(has_warm, warm[..., MID_LAMBDA], 0.0)  # cold: set in the first Newton iteration
+    cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
+    n_max = max(max_iterations, max_iterations_warm)
+    geometry = (R_A, R_B, sA, sB, dB)
+    x, lam, iters = x0, lam0, jnp.zeros(dist.shape, jnp.int32)
+    check_stragglers(stragglers)
+    staged = staged and d.ndim == 2 and d.shape[0] >= 64 and n_max > FIRST_STAGE_ITERATIONS
+    deferring = staged and stragglers == "next_step"  # the unconverged pairs go on at the next call
+    if staged:
+        # stage 1: every pair, a few iterations; with "solve", stage 2: the pairs still unconverged, compacted
+        # (the few cold or hard pairs no longer make every pair iterate)
+        x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
+                                FIRST_STAGE_ITERATIONS, exponent)
+        residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
+        hA, gA, hB, gB, err = residual
+    if staged and not deferring:
+        left = near & (residual[-1] >= TOLERANCE) & (iters < cap)
+        p = d.shape[0]
+
+        def go_on(k, real):
+            sub = jax.tree.map(lambda a: a[k], geometry)
+            xk, lk, ik = _newton(x[k], lam[k], iters[k], sub, left[k] & real, cap[k], n_max - FIRST_STAGE_ITERATIONS,
+                                 exponent)
+            return (xk, lk, ik) + _residual(xk, lk, *sub, exponent)
+
+        # 1/32 of the pairs at a time: one pass in the usual step (a handful left), more after many new pairs
+        x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, max(16, p // 32), go_on, (x, lam, iters) + residual,
+                                                         batch_axis)
+    if not staged:
+        x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
+        hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
+    converged = (err < ACCEPT) & all_finite(x) & (lam > 0)
+    usable = (err < ACCEPT_NEXT_STEP) & all_finite(x) & (lam > 0) if deferring else converged
+
+    n = gA / jnp.maximum(norm(gA), 1e-300)[..., None]
+    t0A = (1.0 - hA) / dot(gA, n)
+    t0B = (1.0 - hB) / jnp.minimum(dot(gB, n), -1e-12)
+    centres, R_AB, shapes = _both_bodies(geometry)  # both bodies' surface points in one batch
+    ((tA, tB),) = _split_bodies((_surface_parameter(jnp.concatenate([x, x]), jnp.concatenate([n, n]), centres, R_AB,
+                                                    shapes, jnp.concatenate([t0A, t0B]), exponent),))
+    overlap = (tA - tB) * L
+    contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
+    good = usable & jnp.isfinite(overlap) & all_finite(contact_point)
+
+    fb_overlap, fb_n, fb_x = _fallback_where_needed(~good & near, d, R_A, shape_A, R_B, shape_B,
+                                                     (overlap, n, contact_point), batch_axis)
+    overlap = jnp.where(good, overlap, fb_overlap)
+    n = jnp.where(good[..., None], n, fb_n)
+    contact_point = jnp.where(good[..., None], contact_point, fb_x)
+    overlap = jnp.where(near, overlap, FAR)
+    n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
+    contact_point = jnp.where(near[..., None], contact_point, 0.0)
+    keep = near & all_finite(x) & (lam > 0)  # worth continuing next step: one not far off (err < 1), or with
+    if not deferring:  # "next_step" every finite iterate (a cold restart would repeat the same 3 iterations)
+        keep = keep & (err < 1.0)
+    mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
+    clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
+    clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
+    new_warm = jnp.concatenate([_mtv(R_A, x * L[..., None]), jnp.where(keep, lam, 0.0)[..., None], d,
+                                jax.lax.stop_gradient(clearance)[..., None]], -1)
+    geom = ContactGeometry(overlap=overlap, normal=n, arm_i=contact_point, arm_j=contact_point - d)
+    return geom, new_warm, good | ~near, iters
+
+
+def superquadric_plate(position, q, shape, z_plate, facing_up):
+    """A superquadric against a horizontal plate, in closed form (the deepest point).
+
+    facing_up=True: bottom plate (normal (0, 0, -1)); False: top plate ((0, 0, +1)).
+    """
+    R = quaternion_to_matrix(q)
+    nz = -1.0 if facing_up else 1.0
+    n_lab = jnp.zeros(position.shape).at[..., 2].set(nz)
+    tip = _mv_dot(R, support_point(_mtv_dot(R, n_lab), shape))  # farthest surface point towards the plate
+    z_tip = position[..., 2] + tip[..., 2]
+    overlap = (z_plate - z_tip) if facing_up else (z_tip - z_plate)
+    arm = tip - (0.5 * overlap)[..., None] * n_lab
+    return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))
+
+
+def superquadric_plane(position, q, shape, point, normal):
+    """A superquadric against a plane through ``point`` with the unit ``normal`` pointing to its side
+    (the deepest point: the support point along -normal)."""
+    R = quaternion_to_matrix(q)
+    n_lab = jnp.broadcast_to(-normal, position.shape)
+    tip = _mv_dot(R, support_point(_mtv_dot(R, n_lab), shape))  # farthest surface point towards the plane
+    overlap = -dot(position + tip - point, normal)
+    arm = tip - (0.5 * overlap)[..., None] * n_lab
+    return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))
+
+
+def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
+                       shape_exponent, stragglers=DEFAULT_STRAGGLERS) -> PairPass:
+    """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
+
+    A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
+    spheres, its stored clearance (a lower bound of the gap, ``superquadric_pair``) less both
+    bodies' ``motion`` does not exceed ``reach`` (else it is retired: certainly out of range).
+    near_capacity = 0: the buffer is the whole list. Pairs of two spheres take the sphere geometry.
+    """
+    npair = i.shape[0]
+    both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
+    need = valid & ~both_spheres
+    clearance = midway[:, MID_CLEARANCE] - (0.0 if motion is None else motion[i] + motion[j])
+    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+    retired = within & need & (clearance > reach)
+    candidate = within & ~retired
+    n_near = jnp.sum(candidate)
+    if near_capacity:
+        sel = flagged_first(candidate, near_capacity)
+        overflow = n_near > near_capacity
+    else:
+        sel = jnp.arange(npair)
+        overflow = jnp.asarray(False)
+    k = jnp.where(sel < npair, sel, 0)
+    ok = (sel < npair) & valid[k]
+    solve = ok & candidate[k] & need[k]
+    ik, jk = i[k], j[k]
+    gq, mid_k, conv_k, iters = superquadric_pair(
+        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
+        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
+        batch_axis=batch_axis, staged=staged, exponent=shape_exponent, stragglers=stragglers)
+    geom = select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
+    # retired pairs keep their warm start; the others out of the buffer restart cold (lambda 0)
+    kept = midway.at[:, MID_LAMBDA].set(jnp.where(retired, midway[:, MID_LAMBDA], 0.0))
+    kept = kept.at[:, MID_CLEARANCE].set(clearance)
+    mid_k = jnp.where(solve[:, None], mid_k, kept[k])
+    midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
+    # the pass's three counts as one sum over the buffer (one reduction, not three)
+    counts = jnp.sum(jnp.stack([jnp.where(solve, iters, 0), solve & ~conv_k, solve & (gq.overlap > 0.5 * FAR)],
+                               -1).astype(jnp.int64), axis=0)
+    return PairPass(slot=k, ok=ok, geometry=geom, state=midway, overflow=overflow,
+                    stats=MidwayStats(iterations=counts[0], failures=counts[1], solved=counts[2],
+                                      near=n_near.astype(jnp.int64)))
+
+
+@pytree_dataclass
+class MidwayStats:
+    """The superquadric family's statistics of a step's pair pass (each () int64)."""
+
+    iterations: jnp.ndarray  # midway-point Newton iterations summed over the pairs solved
+    failures: jnp.ndarray  # pairs near contact whose solve fell back (unconverged)
+    solved: jnp.ndarray  # pairs that went through the midway-point solve
+    near: jnp.ndarray  # pairs in the force buffer (bounding spheres in range, not retired): sizes the buffer
+
+
+@dataclasses.dataclass(frozen=True)
+class SuperquadricGeometry:
+    """The superquadric family (spheres among them allowed): the midway-point geometry with a warm
+    start and gap bound per pair, rigid-body rotation. shape_exponent: n when every superquadric has
+    n1 = n2 = n, an even integer (the integer-power fast path, about 2x faster); None for any shapes.
+    stragglers: what a time step does with the pairs its first FIRST_STAGE_ITERATIONS leave unconverged
+    (``STRAGGLERS``): "next_step" (default) leaves them to the next step (about 30 % fewer kernels a cube
+    step, for GPUs); "solve" goes on with them in a compacted second solve (see benchmarks/RESULTS.md)."""
+
+    shape_exponent: int | None = None
+    stragglers: str = DEFAULT_STRAGGLERS
+    name: str = "superquadric"
+    pair_state: int = MIDWAY_STATE
+    rigid_rotation: bool = True
+    tracks_motion: bool = True
+    buffered: bool = True
+    contacts_per_pair: int = 1
+    contacts_per_body: int = 1
+
+    def __post_init__(self):
+        check_stragglers(self.stragglers)
+
+    def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
+              staged=True) -> PairPass:
+        return superquadric_pairs(particles, i, j, d, valid, state, motion, reach, near_capacity, batch_axis,
+                                  staged, self.shape_exponent, self.stragglers)
+
+    def empty_stats(self):
+        zero = jnp.zeros((), jnp.int64)  # typed as a chunk returns them: no retrace at chunk 2
+        return MidwayStats(iterations=zero, failures=zero, solved=zero, near=zero)
+
+    def reduce_stats(self, stats, axis):
+        """Over the devices of a decomposition: counts summed, the buffer's need the largest device's."""
+        return MidwayStats(iterations=jax.lax.psum(stats.iterations, axis), failures=jax.lax.psum(stats.failures, axis),
+                           solved=jax.lax.psum(stats.solved, axis), near=jax.lax.pmax(stats.near, axis))
+
+    def buffer_need(self, stats) -> int:
+        """Pairs the midway-solve buffer must hold (those in range and not retired at the last pass)."""
+        return int(stats.near)
+
+    def wall_radius(self, particles):
+        return particles.radius
+
+    def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
+        p = particles
+        return select(p.shape_id == 0, sphere_plate(p.position[:, 2], p.radius, z_plate, facing_up),
+                      superquadric_plate(p.position, p.orientation, p.shape, z_plate, facing_up))
+
+    def plane(self, particles, point, normal) -> ContactGeometry:
+        p = particles
+        return select(p.shape_id == 0, sphere_plane(p.position, p.radius, point, normal),
+                      superquadric_plane(p.position, p.orientation, p.shape, point, normal))
+
+    def unsupported(self, shape_id, shape):
+        """Why these particles do not fit this geometry (None: they do)."""
+        shape_id = np.asarray(shape_id)
+        if self.shape_exponent is None or not shape_id.any():
+            return None
+        n12 = np.asarray(shape)[shape_id != 0, 3:]
+        bad = np.nonzero(np.any(n12 != self.shape_exponent, axis=1))[0]
+        if bad.size:
+            return (f"an engine built with shape_exponent={self.shape_exponent} needs n1 = n2 = "
+                    f"{self.shape_exponent} for every superquadric; one has (n1, n2) = "
+                    f"{tuple(float(v) for v in n12[bad[0]])}: use shape_exponent=None for mixed shapes")
+        return None
+
+
+register_geometry("superquadric", SuperquadricGeometry)

@@ -1,4 +1,4 @@
-"""Contact geometry of spheres: with each other and with the flat plates; the sphere shape family.
+"""The sphere family: its particles, and its contact geometry with each other and with the walls.
 
 For a pair, n is the unit vector from i to j, the overlap is
 delta = r_i + r_j - |x_j - x_i| (negative when apart), and the contact point
@@ -13,8 +13,32 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.device.contact.geometry import ContactGeometry, NoStats, PairPass, register_geometry
+from jaxdem.device.contact.geometry import ContactGeometry, NoStats, PairPass
+from jaxdem.device.materials import sphere_mass, sphere_moment_of_inertia
+from jaxdem.device.shapes.registry import register_geometry
 from jaxdem.device.small_vectors import dot
+from jaxdem.device.state import SPHERE, ParticleState
+
+
+def make_spheres(position, radius, density, velocity=None, active=None, material_id=None):
+    """A ParticleState of spheres; radius and density may be scalars or (N,) arrays."""
+    position = np.asarray(position, dtype=np.float64)
+    n = position.shape[0]
+    radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,)).copy()
+    mass = np.asarray(sphere_mass(radius, np.asarray(density, dtype=np.float64)))
+    inertia = np.repeat(np.asarray(sphere_moment_of_inertia(radius, mass))[:, None], 3, axis=1)
+    velocity = np.zeros((n, 3)) if velocity is None else np.asarray(velocity, dtype=np.float64)
+    active = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
+    material_id = np.zeros(n, np.int32) if material_id is None else np.asarray(material_id, np.int32)
+    q = np.zeros((n, 4)); q[:, 0] = 1.0
+    return ParticleState(
+        position=jnp.asarray(position), velocity=jnp.asarray(velocity),
+        orientation=jnp.asarray(q), angular_velocity=jnp.zeros((n, 3)),
+        force=jnp.zeros((n, 3)), torque=jnp.zeros((n, 3)),
+        radius=jnp.asarray(radius), mass=jnp.asarray(mass), inertia=jnp.asarray(inertia),
+        material_id=jnp.asarray(material_id), shape_id=jnp.full((n,), SPHERE, jnp.int32),
+        shape=jnp.asarray(np.column_stack([radius, radius, radius, np.full(n, 2.0), np.full(n, 2.0)])),
+        bounding_radius=jnp.asarray(radius), active=jnp.asarray(active))
 
 
 def sphere_sphere(displacement, r_i, r_j):
@@ -63,6 +87,8 @@ class SphereGeometry:
     rigid_rotation: bool = False
     tracks_motion: bool = False
     buffered: bool = False
+    contacts_per_pair: int = 1
+    contacts_per_body: int = 1
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
@@ -75,6 +101,9 @@ class SphereGeometry:
 
     def reduce_stats(self, stats, axis):
         return stats
+
+    def wall_radius(self, particles):
+        return particles.radius
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
         return sphere_plate(particles.position[:, 2], particles.radius, z_plate, facing_up)
