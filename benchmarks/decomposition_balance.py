@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from jaxdem.device.decomposition import halo_width_of, slab_faces  # noqa: E402
-from jaxdem.device.engine import build  # noqa: E402
+from jaxdem.host.case_engine import build  # noqa: E402
 from jaxdem.host.io import load_run  # noqa: E402
 
 

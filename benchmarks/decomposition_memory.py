@@ -28,7 +28,7 @@ from jax.sharding import NamedSharding, PartitionSpec as P  # noqa: E402
 
 from jaxdem.device.shapes.superquadric import MidwayStats  # noqa: E402
 from jaxdem.device.decomposition import SPACE, Capacities, SlabState, halo_width_of, slab_decomposition  # noqa: E402
-from jaxdem.device.engine import build  # noqa: E402
+from jaxdem.host.case_engine import build  # noqa: E402
 from jaxdem.device.neighbors import NeighborList, capacity_bucket  # noqa: E402
 from jaxdem.device.state import ParticleState  # noqa: E402
 from jaxdem.device.step import SimState  # noqa: E402
@@ -59,7 +59,7 @@ def abstract_sim(n, pairs, cells, near, pair_state, lead=(), sharding=None):
 
 def measured_density(case_path, bed):
     """(pairs, near buffer, cell occupancy) per particle of a settled bed of the case's particles."""
-    from jaxdem.device.engine import build as build_engine
+    from jaxdem.host.case_engine import build as build_engine
     from jaxdem.host.io import read_checkpoint
     state, _ = read_checkpoint(os.path.join(bed, "checkpoint.h5"))
     case = load_case(case_path)

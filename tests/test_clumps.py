@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from helpers import R, build
+from helpers import R, SMALL_CASE, build
 from jaxdem.device.contact.damping.tsuji import damping_ratio
 from jaxdem.device.contact.force_model import ForceModel
 from jaxdem.device.domain import Domain
@@ -137,3 +137,40 @@ def test_a_damped_clump_cube_rebounds_as_its_four_contacts_in_parallel():
     assert contacts == 4 and spin < 1e-3
     assert v < 0.2 * e  # more dissipative than one contact of restitution e
     assert v == pytest.approx(v_sphere, rel=1e-6)
+
+
+CLUMP_CASE = SMALL_CASE.replace("[particles]\n", '[particles]\nshape = "clump"\nedge = 3.0e-6\nspheres_per_edge = 2\n')
+
+
+def test_a_case_of_clump_cubes_is_validated_placed_by_true_shape_and_given_its_spheres_time_step():
+    from jaxdem.host.case_engine import build, geometry_of
+    from jaxdem.host.config import ConfigError, load_case
+    from jaxdem.host.initial_state import initial_state_of, params_of
+    from jaxdem.device.materials import rayleigh_time
+    case = load_case(CLUMP_CASE, is_text=True)
+    family = geometry_of(case)
+    assert family.spheres == 8 and family.radii[0] == pytest.approx(0.75e-6, rel=1e-14)
+    m = case["material"]
+    t_r = rayleigh_time(0.75e-6, m["density"], m["youngs_modulus"], m["poisson_ratio"])
+    assert case.resolved.dt == pytest.approx(case["run"]["dt_fraction"] * t_r, rel=1e-12)  # the spheres', not r_eq's
+    assert case.resolved.bounding_radius == pytest.approx(math.sqrt(3) * 0.75e-6 + 0.75e-6, rel=1e-12)
+    eng = build(case)
+    params = params_of(case)
+    s = initial_state_of(case, eng, params)
+    assert s.tangential.shape[1] == 3 * 64 and s.wall_tangential.shape[2] == 3 * 8
+    x = np.asarray(s.particles.position)
+    q = np.asarray(s.particles.orientation)
+    assert np.abs(np.linalg.norm(q, axis=1) - 1).max() < 1e-12 and np.abs(q[:, 0]).min() < 0.999  # turned at random
+    # no two spheres of different clumps overlap at t = 0 (placement by the cubes' boxes, which hold them)
+    centres = (x[:, None, :] + np.einsum("nij,kj->nki", np.asarray(quaternion_to_matrix(q)),
+                                         np.asarray(family.offsets))).reshape(-1, 3)
+    owner = np.repeat(np.arange(len(x)), 8)
+    d = centres[:, None, :] - centres[None, :, :]
+    d[..., :2] -= np.round(d[..., :2] / np.array([24e-6, 24e-6])) * np.array([24e-6, 24e-6])
+    dist = np.linalg.norm(d, axis=-1)[owner[:, None] != owner[None, :]]
+    assert dist.min() >= 2 * 0.75e-6
+    with pytest.raises(ConfigError, match=r"\[particles\] edge = 3e-06 does not apply to shape = 'sphere'.*"
+                                          "edge is a clump key"):
+        load_case(CLUMP_CASE.replace('shape = "clump"\n', ""), is_text=True)
+    with pytest.raises(ConfigError, match=r"spheres_per_edge = 9 is not allowed"):
+        load_case(CLUMP_CASE.replace("spheres_per_edge = 2", "spheres_per_edge = 9"), is_text=True)

@@ -70,7 +70,7 @@ def test_the_first_allocation_holds_the_bed_of_all_particles_whatever_the_insert
     """Sized for its sparse start, an at-once pour listed a handful of pairs and grew 1.5x at each
     overflow as its bed formed (12 chunk recompiles in a mini 4_1_2 run); now, as a stream run, its
     first pair list and cells hold the bed of all particles at a solid fraction of 0.3."""
-    from jaxdem.device.engine import build
+    from jaxdem.host.case_engine import build
     from jaxdem.host.config import load_case
     from jaxdem.host.initial_state import cell_capacity_of, initial_state_of, pair_capacity_of, params_of
     case = load_case(SMALL_CASE + f'kind = "{kind}"\n' + ("mass_flow_rate = 1.0e-9\n" if kind == "stream" else ""),

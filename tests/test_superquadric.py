@@ -317,7 +317,7 @@ def test_integer_power_path_equals_the_general_path():
                       geometry=pair_geometry("superquadric", shape_exponent=8))
     with pytest.raises(ValueError, match=r"shape_exponent=8.*\(n1, n2\) = \(4.0, 8.0\)"):
         sim.initial_state(ps, make_params(Material(), dt=1e-9))
-    from jaxdem.device.engine import shape_exponent_of
+    from jaxdem.host.case_engine import shape_exponent_of
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 8.0}}) == 8
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 3.0, "n2": 3.0}}) is None
     assert shape_exponent_of({"particles": {"shape": "superquadric", "n1": 8.0, "n2": 4.0}}) is None

@@ -134,7 +134,7 @@ def test_wall_motions_are_validated(walls, words):
 def test_fixed_walls_are_the_papers_floor_and_lid():
     """Without [floor] / [lid] the domain's walls are the adhesive floor and the contact-only lid, fixed,
     and a fully periodic box has none."""
-    from jaxdem.device.engine import domain_of
+    from jaxdem.host.case_engine import domain_of
     case = load_case(SMALL_CASE, is_text=True)
     floor, lid = domain_of(case).wall_list
     assert (floor.name, floor.normal, floor.attracts, floor.motion.moves) == ("floor", (0.0, 0.0, 1.0), True, False)

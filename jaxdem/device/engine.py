@@ -1,10 +1,10 @@
-"""build(spec) -> Engine: the compiled step of one case's settings, as plain functions (jax-md style).
+"""make_engine(...) -> Engine: the compiled step of one set of settings, as plain functions (jax-md style).
 
 An ``Engine`` is frozen: its settings (domain, force model, reach, capacities' margin, shape
 path, batch size) are fixed when it is built and it holds no state of its own. Its functions
 take and return ``SimState``:
 
-    engine = build(spec)                           # or make_engine(domain, model, ...)
+    engine = make_engine(domain, model, ...)       # a case's: jaxdem.host.case_engine.build(case)
     state = engine.initial_state(particles, params)   # neighbour list allocated, forces at t = 0
     state, regrowths = advance(engine, [state], params, n_steps)   # one chunk, overflow recovered
 
@@ -33,7 +33,6 @@ from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.neighbors import (NeighborFns, NeighborList, all_pairs_list, capacity_bucket, neighbor_list,
                                      remap_pair_history)
-from jaxdem.device.walls import floor_and_lid
 from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
 
 AXIS = "ensemble"  # the member axis of a batched engine
@@ -222,41 +221,6 @@ def even_exponent(n1, n2):
     if n1 != n2 or n1 != int(n1) or int(n1) % 2:
         return None
     return int(n1)
-
-
-def shape_exponent_of(spec):
-    """n when the case's superquadric has n1 = n2 = n, an even integer (the fast path), else None."""
-    p = spec["particles"]
-    return even_exponent(p["n1"], p["n2"]) if p["shape"] == "superquadric" else None
-
-
-def geometry_of(spec):
-    """The pair geometry of the case's ``[particles] shape`` (the integer-power path where it applies)."""
-    shape = spec["particles"]["shape"]
-    if shape != "superquadric":
-        return pair_geometry(shape)
-    return pair_geometry(shape, shape_exponent=shape_exponent_of(spec), stragglers=spec["particles"]["stragglers"])
-
-
-def domain_of(spec) -> Domain:
-    """The case's Domain: its box and its floor and lid with their motions ([floor], [lid]; fixed: the
-    paper's)."""
-    d = spec["domain"]
-    moving = {w: spec.resolved.wall_motions[w] for w in ("floor", "lid")}
-    walls = None if not any(m.moves for m in moving.values()) else floor_and_lid(0.0, d["lz"], **moving)
-    return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"], walls=walls)
-
-
-def build(spec, batch_size: int = 1, devices=None) -> Engine:
-    """The Engine of a validated case (``config.load_case``) for ``batch_size`` members (spread over
-    ``devices``, a list, when B > 1; see ``make_engine``)."""
-    fm = spec["force_model"]
-    return make_engine(domain_of(spec), ForceModel(fm["model"], fm["damping_stiffness"], fm["rolling"]),
-                       max_radius=spec.resolved.bounding_radius, d_max=spec["material"]["d_max"],
-                       skin=spec["neighbors"]["skin"] * spec.resolved.radius,
-                       max_overlap_fraction=spec["run"]["max_overlap_fraction"],
-                       capacity_factor=spec["neighbors"]["capacity_factor"],
-                       geometry=geometry_of(spec), batch_size=batch_size, devices=devices)
 
 
 # -- the one regrowth loop ----------------------------------------------------------------------

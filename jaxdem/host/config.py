@@ -13,10 +13,11 @@ import tomllib
 from dataclasses import dataclass
 
 from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
-from jaxdem.device.shapes.superquadric import DEFAULT_STRAGGLERS, STRAGGLERS
 from jaxdem.device.contact.registry import model_names, rolling_names, split_model
 from jaxdem.device.materials import Material, rayleigh_time
-from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
+from jaxdem.device.shapes import geometry_names, pair_geometry
+from jaxdem.device.shapes.clump import cube_template
+from jaxdem.device.shapes.superquadric import DEFAULT_STRAGGLERS, STRAGGLERS, bounding_radius, volume_equivalent_radius
 from jaxdem.device.walls import MOTIONS, Motion
 from jaxdem.host.insertion import default_interval
 from jaxdem.host.spec import CaseSpec, Resolved, freeze
@@ -30,7 +31,8 @@ REQUIRED = object()
 MAX_CHUNK_STEPS = 1_000_000  # steps of one compiled chunk: the host sees the run (progress, Ctrl-C) between chunks
 DEFAULT_MAX_STEPS = 1_000_000_000  # [run] max_steps: the paper's longest runs take ~1e7 steps
 RANDOM_PLACEMENT_LIMIT = 0.3841  # random sequential addition of spheres jams at this solid fraction (3D)
-DENSEST_PACKING = {"sphere": math.pi / math.sqrt(18.0), "superquadric": 1.0}  # a shape's densest packing (cubes tile)
+DENSEST_PACKING = {"sphere": math.pi / math.sqrt(18.0), "superquadric": 1.0,  # a shape's densest packing (cubes tile)
+                   "clump": math.pi / 6.0}  # tiled cubes of n^3 touching spheres: the spheres fill pi/6 of space
 
 
 @dataclass(frozen=True)
@@ -165,7 +167,8 @@ SCHEMA = {
                                 "rolling resistance's torque mu_r R* F_N (with [force_model] rolling)", _non_negative),
     },
     "particles": {
-        "shape": Key(str, "sphere", "particle shape", _one_of(("sphere", "superquadric"))),
+        "shape": Key(str, "sphere", "particle shape (a registered shape family, jaxdem/device/shapes/)",
+                     _one_of(geometry_names())),
         "radius": Key(float, 1.82e-6, "sphere radius (spheres only)", _positive, "m"),
         "a": Key(float, 1.5e-6, "superquadric half-axis along body x (paper: 1.5e-6)", _positive, "m"),
         "b": Key(float, 1.5e-6, "superquadric half-axis along body y", _positive, "m"),
@@ -178,6 +181,9 @@ SCHEMA = {
                           "(the geometry of a full solve; the former default: runs made with it store \"solve\" and resume with "
                           "`--set particles.stragglers=solve`)",
                           _one_of(STRAGGLERS)),
+        "edge": Key(float, 3.0e-6, "clump: edge of the cube its spheres fill (the paper's cube: 3e-6)", _positive, "m"),
+        "spheres_per_edge": Key(int, 2, "clump: spheres along each edge of the cube (n^3 touching spheres of "
+                                "radius edge / 2n; every pair of clumps has n^6 sphere contacts to evaluate)", _int_in(1, 4)),
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
     "domain": {
@@ -323,7 +329,8 @@ def _resolve(case) -> Resolved:
                     wall_motions={w: motion_of(case, w) for w in ("floor", "lid")})
 
 
-SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2", "stragglers")}  # keys only one shape reads
+SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2", "stragglers"),
+              "clump": ("edge", "spheres_per_edge")}  # keys only one shape reads
 
 
 def _check_shape_keys(case, given):
@@ -456,8 +463,17 @@ def _radii(case):
     p = case["particles"]
     if p["shape"] == "sphere":
         return p["radius"], p["radius"], p["radius"]
+    if p["shape"] == "clump":
+        family = clump_geometry_of(p)
+        return (3.0 * family.volume() / (4.0 * math.pi)) ** (1.0 / 3.0), family.bounding_radius(), 0.5 * p["edge"]
     args = (p["a"], p["b"], p["c"], p["n1"], p["n2"])
     return float(volume_equivalent_radius(*args)), float(bounding_radius(*args)), max(p["a"], p["b"], p["c"])
+
+
+def clump_geometry_of(particles):
+    """The clump family of a case's ``[particles]`` table: a cube of spheres_per_edge^3 spheres."""
+    return pair_geometry("clump", **dict(zip(("offsets", "radii"),
+                                             cube_template(particles["edge"], particles["spheres_per_edge"]))))
 
 
 def _particle_volume(case):
@@ -587,8 +603,10 @@ def _check_placement(case):
 
 
 def _rayleigh_time(case):
-    m = case["material"]
-    return rayleigh_time(_radii(case)[0], m["density"], m["youngs_modulus"], m["poisson_ratio"])
+    """Of the smallest sphere that makes contacts: the particle's volume-equivalent one, a clump's own spheres."""
+    m, p = case["material"], case["particles"]
+    r = min(clump_geometry_of(p).radii) if p["shape"] == "clump" else _radii(case)[0]
+    return rayleigh_time(r, m["density"], m["youngs_modulus"], m["poisson_ratio"])
 
 
 def _time_step(case):

@@ -31,7 +31,8 @@ from tqdm import tqdm
 
 import jaxdem
 from jaxdem.device.decomposition import slab_decomposition
-from jaxdem.device.engine import SimulationFailure, advance, build, domain_of, geometry_of, member_devices, stack
+from jaxdem.device.engine import SimulationFailure, advance, member_devices, stack
+from jaxdem.host.case_engine import build, domain_of, geometry_of
 from jaxdem.device.state import kinetic_energy
 from jaxdem.device.step import SimState
 from jaxdem.host import interrupts
@@ -97,6 +98,7 @@ def check_loaded_state(state, case, path):
     n = case["particles"]["count"]
     d = case["domain"]
     domain = domain_of(case)
+    family = geometry_of(case)
 
     def bad(dataset, why):
         return RunFileError(f"{path}: state/{dataset} {why}: the checkpoint is damaged or not this run's; "
@@ -106,8 +108,8 @@ def check_loaded_state(state, case, path):
               "particles/orientation": (p.orientation, (n, 4)), "particles/angular_velocity": (p.angular_velocity,
                                                                                                (n, 3)),
               "particles/active": (p.active, (n,)), "neighbors/i": (nb.i, (nb.capacity,)),
-              "neighbors/j": (nb.j, (nb.capacity,)), "tangential": (state.tangential, (nb.capacity, 3)),
-              "wall_tangential": (state.wall_tangential, (n, len(domain.wall_list), 3))}
+              "neighbors/j": (nb.j, (nb.capacity,)), "tangential": (state.tangential, (nb.capacity, 3 * family.contacts_per_pair)),
+              "wall_tangential": (state.wall_tangential, (n, len(domain.wall_list), 3 * family.contacts_per_body))}
     for name, (a, want) in shapes.items():
         if tuple(np.shape(a)) != want:
             raise bad(name, f"has shape {tuple(np.shape(a))}, the case and the neighbour capacities need {want}")

@@ -9,7 +9,6 @@ import os
 import numpy as np
 
 from jaxdem.device.contact.normal.jkr import pull_off_force_jkr
-from jaxdem.device.engine import geometry_of
 from jaxdem.device.materials import (
     effective_mass,
     effective_radius,
@@ -17,6 +16,7 @@ from jaxdem.device.materials import (
     hertz_contact_time,
     sphere_mass,
 )
+from jaxdem.host.case_engine import geometry_of
 from jaxdem.host.config import (
     ConfigError,
     factory_of,
@@ -39,7 +39,7 @@ def memory_estimate(case) -> float:
     return case["particles"]["count"] * (slots * (8 + (3 + geometry_of(case).pair_state) * 8) + 40 * 8)
 
 
-RATE_ON_TWO_CORES = {"sphere": 2.0e5, "superquadric": 1.5e4}  # particle-steps/s measured on 2 CPU cores
+RATE_ON_TWO_CORES = {"sphere": 2.0e5, "superquadric": 1.5e4, "clump": 4.0e3}  # particle-steps/s measured on 2 CPU cores
 # (benchmarks/RESULTS.md; the mini cube pours in docs/results.md)
 
 

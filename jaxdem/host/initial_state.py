@@ -10,13 +10,14 @@ import math
 import numpy as np
 
 from jaxdem.device._pytree import replace
-from jaxdem.device.engine import domain_of
 from jaxdem.device.forces import make_params
 from jaxdem.device.materials import Material
 from jaxdem.device.neighbors import capacity_bucket
 from jaxdem.device.shapes.sphere import make_spheres
 from jaxdem.device.shapes.superquadric import make_superquadrics
+from jaxdem.host.case_engine import domain_of
 from jaxdem.host.config import (
+    clump_geometry_of,
     factory_of,
     insertion_top_of,
     particle_mass_of,
@@ -48,7 +49,9 @@ def body_of(case) -> Body:
     """Placement geometry of the case's particle: bounding radius and, for superquadrics, the box."""
     p = case["particles"]
     r_bound = particle_radii(case)[1]
-    return Body(r_bound) if p["shape"] == "sphere" else Body(r_bound, (p["a"], p["b"], p["c"]))
+    if p["shape"] == "sphere":
+        return Body(r_bound)
+    return Body(r_bound, (0.5 * p["edge"],) * 3 if p["shape"] == "clump" else (p["a"], p["b"], p["c"]))
 
 
 def _make_particles(case, pos, vel=None, orientation=None, active=None):
@@ -56,6 +59,8 @@ def _make_particles(case, pos, vel=None, orientation=None, active=None):
     rho = case["material"]["density"]
     if p["shape"] == "sphere":
         return make_spheres(pos, p["radius"], rho, velocity=vel, active=active)
+    if p["shape"] == "clump":
+        return clump_geometry_of(p).particles(pos, rho, velocity=vel, orientation=orientation, active=active)
     return make_superquadrics(pos, [p["a"], p["b"], p["c"], p["n1"], p["n2"]], rho, velocity=vel,
                               orientation=orientation, active=active)
 
@@ -118,7 +123,7 @@ def initial_state_of(case, engine, params):
     (400-570 s of compiling) in each mini 4_1_2 run."""
     particles = initial_particles(case)
     n = case["particles"]["count"]
-    near = None if case["particles"]["shape"] == "sphere" else capacity_bucket(3 * n + 16)
+    near = capacity_bucket(3 * n + 16) if case["particles"]["shape"] == "superquadric" else None
     return engine.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
                                  cell_capacity=cell_capacity_of(case), near_capacity=near)
 

@@ -1,0 +1,49 @@
+"""A validated case's engine: its domain (box, floor and lid with their motions), its shape family's
+pair geometry and the Engine of its settings. The device layer takes these as arguments and reads no
+case; this is where a case's keys become them.
+"""
+from __future__ import annotations
+
+from jaxdem.device.contact.force_model import ForceModel
+from jaxdem.device.domain import Domain
+from jaxdem.device.engine import Engine, even_exponent, make_engine
+from jaxdem.device.shapes import pair_geometry
+from jaxdem.device.walls import floor_and_lid
+from jaxdem.host.config import clump_geometry_of
+
+
+def shape_exponent_of(spec):
+    """n when the case's superquadric has n1 = n2 = n, an even integer (the fast path), else None."""
+    p = spec["particles"]
+    return even_exponent(p["n1"], p["n2"]) if p["shape"] == "superquadric" else None
+
+
+def geometry_of(spec):
+    """The pair geometry of the case's ``[particles] shape`` (the integer-power path where it applies)."""
+    shape = spec["particles"]["shape"]
+    if shape == "clump":
+        return clump_geometry_of(spec["particles"])
+    if shape != "superquadric":
+        return pair_geometry(shape)
+    return pair_geometry(shape, shape_exponent=shape_exponent_of(spec), stragglers=spec["particles"]["stragglers"])
+
+
+def domain_of(spec) -> Domain:
+    """The case's Domain: its box and its floor and lid with their motions ([floor], [lid]; fixed: the
+    paper's)."""
+    d = spec["domain"]
+    moving = {w: spec.resolved.wall_motions[w] for w in ("floor", "lid")}
+    walls = None if not any(m.moves for m in moving.values()) else floor_and_lid(0.0, d["lz"], **moving)
+    return Domain(lx=d["lx"], ly=d["ly"], z_bottom=0.0, z_top=d["lz"], walls=walls)
+
+
+def build(spec, batch_size: int = 1, devices=None) -> Engine:
+    """The Engine of a validated case (``config.load_case``) for ``batch_size`` members (spread over
+    ``devices``, a list, when B > 1; see ``make_engine``)."""
+    fm = spec["force_model"]
+    return make_engine(domain_of(spec), ForceModel(fm["model"], fm["damping_stiffness"], fm["rolling"]),
+                       max_radius=spec.resolved.bounding_radius, d_max=spec["material"]["d_max"],
+                       skin=spec["neighbors"]["skin"] * spec.resolved.radius,
+                       max_overlap_fraction=spec["run"]["max_overlap_fraction"],
+                       capacity_factor=spec["neighbors"]["capacity_factor"],
+                       geometry=geometry_of(spec), batch_size=batch_size, devices=devices)
