@@ -16,8 +16,9 @@ from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, int
 from jaxdem.device.contact.registry import model_names, rolling_names, split_model
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes import geometry_names, pair_geometry
+from jaxdem.device.shapes.registry import ShapeKey, case_keys
 from jaxdem.device.shapes.clump import cube_template
-from jaxdem.device.shapes.superquadric import DEFAULT_STRAGGLERS, STRAGGLERS, bounding_radius, volume_equivalent_radius
+from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
 from jaxdem.device.walls import MOTIONS, Motion
 from jaxdem.host.insertion import default_interval
 from jaxdem.host.spec import CaseSpec, Resolved, freeze
@@ -91,6 +92,18 @@ def _word_or_number(word, positive=True):
 
 
 _dt = _word_or_number("auto")
+
+
+_CHECKS = {"positive": lambda: _positive, "in": lambda lo, hi: _in(lo, hi, lo_open=False), "int_in": _int_in,
+           "one_of": _one_of}
+
+
+def _family_key(key: ShapeKey) -> Key:
+    """A shape family's declared case key (``shapes.registry.ShapeKey``) as a schema Key."""
+    return Key(key.kind, key.default, key.doc, _CHECKS[key.check[0]](*key.check[1:]), key.unit)
+
+
+FAMILY_KEYS = {family: {k: _family_key(v) for k, v in keys.items()} for family, keys in case_keys().items()}
 
 
 def _finite(v):
@@ -169,21 +182,7 @@ SCHEMA = {
     "particles": {
         "shape": Key(str, "sphere", "particle shape (a registered shape family, jaxdem/device/shapes/)",
                      _one_of(geometry_names())),
-        "radius": Key(float, 1.82e-6, "sphere radius (spheres only)", _positive, "m"),
-        "a": Key(float, 1.5e-6, "superquadric half-axis along body x (paper: 1.5e-6)", _positive, "m"),
-        "b": Key(float, 1.5e-6, "superquadric half-axis along body y", _positive, "m"),
-        "c": Key(float, 1.5e-6, "superquadric half-axis along body z", _positive, "m"),
-        "n1": Key(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4); n1 = n2 = an even integer runs the faster integer-power path", _in(2, 100, lo_open=False)),
-        "n2": Key(float, 8.0, "superquadric blockiness n2 (x-y)", _in(2, 100, lo_open=False)),
-        "stragglers": Key(str, DEFAULT_STRAGGLERS, 'superquadric pairs whose midway solve is unconverged after a step\'s 3 '
-                          'Newton iterations: "next_step" leaves them to the next one (their iterate\'s or the support '
-                          'fallback\'s geometry meanwhile; fewer GPU kernels), "solve" goes on with them that step '
-                          "(the geometry of a full solve; the former default: runs made with it store \"solve\" and resume with "
-                          "`--set particles.stragglers=solve`)",
-                          _one_of(STRAGGLERS)),
-        "edge": Key(float, 3.0e-6, "clump: edge of the cube its spheres fill (the paper's cube: 3e-6)", _positive, "m"),
-        "spheres_per_edge": Key(int, 2, "clump: spheres along each edge of the cube (n^3 touching spheres of "
-                                "radius edge / 2n; every pair of clumps has n^6 sphere contacts to evaluate)", _int_in(1, 4)),
+        **{k: key for keys in FAMILY_KEYS.values() for k, key in keys.items()},  # each family's own
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
     },
     "domain": {
@@ -329,8 +328,7 @@ def _resolve(case) -> Resolved:
                     wall_motions={w: motion_of(case, w) for w in ("floor", "lid")})
 
 
-SHAPE_KEYS = {"sphere": ("radius",), "superquadric": ("a", "b", "c", "n1", "n2", "stragglers"),
-              "clump": ("edge", "spheres_per_edge")}  # keys only one shape reads
+SHAPE_KEYS = {family: tuple(keys) for family, keys in FAMILY_KEYS.items()}  # keys only one shape reads
 
 
 def _check_shape_keys(case, given):

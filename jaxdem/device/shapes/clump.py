@@ -38,7 +38,7 @@ import numpy as np
 
 from jaxdem.device.contact.geometry import ContactGeometry, NoStats, PairPass
 from jaxdem.device.quaternion import quaternion_to_matrix
-from jaxdem.device.shapes.registry import register_geometry
+from jaxdem.device.shapes.registry import ShapeKey, register_geometry
 from jaxdem.device.shapes.sphere import sphere_plane, sphere_plate, sphere_sphere
 from jaxdem.device.state import CLUMP, ParticleState
 
@@ -85,6 +85,13 @@ class ClumpGeometry:
     """The clump family: one template of spheres (``offsets`` (K, 3) [m] body frame, ``radii`` (K,) [m]),
     K^2 sphere contacts per listed pair, K per body and wall, rigid-body rotation, no pair state."""
 
+    CASE_KEYS = {  # a case's clumps: a cube of n^3 touching spheres (cube_template)
+        "edge": ShapeKey(float, 3.0e-6, "clump: edge of the cube its spheres fill (the paper's cube: 3e-6)",
+                         ("positive",), "m"),
+        "spheres_per_edge": ShapeKey(int, 2, "clump: spheres along each edge of the cube (n^3 touching spheres of "
+                                     "radius edge / 2n; every pair of clumps has n^6 sphere contacts to evaluate)",
+                                     ("int_in", 1, 4)),
+    }
     offsets: tuple
     radii: tuple
     name: str = "clump"

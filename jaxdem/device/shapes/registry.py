@@ -2,7 +2,20 @@
 ``pair_geometry(name, **options)`` builds one; the family files are imported by ``jaxdem.device.shapes``."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 _FAMILIES = {}
+
+
+class ShapeKey(NamedTuple):
+    """A ``[particles]`` case key a family reads: its type, default, description, unit and what is allowed,
+    as data (``check``: ("positive",), ("in", lo, hi) for lo <= v <= hi, ("int_in", lo, hi) or
+    ("one_of", options)); the host's case schema is made of these (``jaxdem.host.config``)."""
+    kind: type
+    default: object
+    doc: str
+    check: tuple
+    unit: str = ""
 
 
 def register_geometry(name: str, family) -> None:
@@ -14,6 +27,12 @@ def register_geometry(name: str, family) -> None:
 
 def geometry_names():
     return tuple(sorted(_FAMILIES))
+
+
+def case_keys():
+    """{family name: {key: ShapeKey}} of every registered family, in registration order (a family's
+    ``CASE_KEYS``: the keys only its particles read)."""
+    return {name: dict(getattr(family, "CASE_KEYS", {})) for name, family in _FAMILIES.items()}
 
 
 def pair_geometry(name: str, **options):

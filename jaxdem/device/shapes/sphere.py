@@ -15,7 +15,7 @@ import numpy as np
 
 from jaxdem.device.contact.geometry import ContactGeometry, NoStats, PairPass
 from jaxdem.device.materials import sphere_mass, sphere_moment_of_inertia
-from jaxdem.device.shapes.registry import register_geometry
+from jaxdem.device.shapes.registry import ShapeKey, register_geometry
 from jaxdem.device.small_vectors import dot
 from jaxdem.device.state import SPHERE, ParticleState
 
@@ -82,6 +82,7 @@ def sphere_plane(x, r, point, normal):
 class SphereGeometry:
     """The sphere family: every listed pair by its centre distance, no pair state."""
 
+    CASE_KEYS = {"radius": ShapeKey(float, 1.82e-6, "sphere radius (spheres only)", ("positive",), "m")}
     name: str = "sphere"
     pair_state: int = 0
     rigid_rotation: bool = False

@@ -62,7 +62,7 @@ from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.compaction import flagged_first
 from jaxdem.device.contact.geometry import ContactGeometry, PairPass, select
 from jaxdem.device.quaternion import body_to_lab, lab_to_body, quaternion_to_matrix, tensor_body_to_lab
-from jaxdem.device.shapes.registry import register_geometry
+from jaxdem.device.shapes.registry import ShapeKey, register_geometry
 from jaxdem.device.shapes.sphere import sphere_plane, sphere_plate, sphere_sphere
 from jaxdem.device.small_vectors import all_finite, dot, norm
 from jaxdem.device.state import SUPERQUADRIC, ParticleState
@@ -808,6 +808,20 @@ class SuperquadricGeometry:
     (``STRAGGLERS``): "next_step" (default) leaves them to the next step (about 30 % fewer kernels a cube
     step, for GPUs); "solve" goes on with them in a compacted second solve (see benchmarks/RESULTS.md)."""
 
+    CASE_KEYS = {
+        "a": ShapeKey(float, 1.5e-6, "superquadric half-axis along body x (paper: 1.5e-6)", ("positive",), "m"),
+        "b": ShapeKey(float, 1.5e-6, "superquadric half-axis along body y", ("positive",), "m"),
+        "c": ShapeKey(float, 1.5e-6, "superquadric half-axis along body z", ("positive",), "m"),
+        "n1": ShapeKey(float, 8.0, "superquadric blockiness n1 (z; paper Eq. 4); n1 = n2 = an even integer runs the "
+                       "faster integer-power path", ("in", 2, 100)),
+        "n2": ShapeKey(float, 8.0, "superquadric blockiness n2 (x-y)", ("in", 2, 100)),
+        "stragglers": ShapeKey(str, DEFAULT_STRAGGLERS, "superquadric pairs whose midway solve is unconverged after a "
+                               'step\'s 3 Newton iterations: "next_step" leaves them to the next one (their iterate\'s '
+                               "or the support fallback's geometry meanwhile; fewer GPU kernels), \"solve\" goes on "
+                               "with them that step (the geometry of a full solve; the former default: runs made with "
+                               'it store "solve" and resume with `--set particles.stragglers=solve`)',
+                               ("one_of", STRAGGLERS)),
+    }
     shape_exponent: int | None = None
     stragglers: str = DEFAULT_STRAGGLERS
     name: str = "superquadric"
