@@ -45,10 +45,16 @@ def _load(tree):
             mods["make_engine"] = _module(tree, "engine").make_engine
         except ModuleNotFoundError:
             mods["make_engine"] = importlib.import_module("jaxdem.simulate").Simulation
-        try:
-            mods["pair_geometry"] = _module(tree, "contact.geometry").pair_geometry
-        except ModuleNotFoundError:
-            pass
+        try:  # the shape families: one file each under shapes/, or the factories in state.py before it
+            mods["pair_geometry"] = _module(tree, "shapes").pair_geometry
+            mods["make_spheres"] = _module(tree, "shapes.sphere").make_spheres
+            mods["make_superquadrics"] = mods["shapes.superquadric"].make_superquadrics
+        except (ModuleNotFoundError, AttributeError):
+            mods["make_spheres"], mods["make_superquadrics"] = mods["state"].make_spheres, mods["state"].make_superquadrics
+            try:
+                mods["pair_geometry"] = _module(tree, "contact.geometry").pair_geometry
+            except ModuleNotFoundError:
+                pass
     finally:
         sys.path.pop(0)
     assert os.path.abspath(mods["domain"].__file__).startswith(os.path.abspath(tree)), mods["domain"].__file__
@@ -73,9 +79,9 @@ def _setup(mods, n, cubes, seed=0, stragglers=None):
     vel -= vel.mean(axis=0)
     if cubes:
         q = M["state"].random_orientations(n, rng)
-        ps = M["state"].make_superquadrics(pos, cube, mat.density, velocity=vel, orientation=q)
+        ps = M["make_superquadrics"](pos, cube, mat.density, velocity=vel, orientation=q)
     else:
-        ps = M["state"].make_spheres(pos, r_eq, mat.density, velocity=vel)
+        ps = M["make_spheres"](pos, r_eq, mat.density, velocity=vel)
     if "geometry" in inspect.signature(M["make_engine"]).parameters:  # trees with pluggable pair geometries
         option = {} if stragglers is None else {"stragglers": stragglers}
         shape = {"geometry": M["pair_geometry"]("superquadric", shape_exponent=8, **option) if cubes else None}

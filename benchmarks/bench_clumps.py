@@ -25,6 +25,7 @@ from jaxdem.device.state import random_orientations
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 300
 PER_EDGE = [int(v) for v in sys.argv[2:]] or [2]
 EDGE, SPACING, STEPS, REPEATS = 3e-6, 5.2e-6, 200, 5
+PAIRS = 8 * N  # every shape's list allocated alike and ample: no regrowth (a recompile) inside the timing
 
 
 def engines():
@@ -40,17 +41,17 @@ def engines():
     r_eq = float(volume_equivalent_radius(EDGE / 2, EDGE / 2, EDGE / 2, 8.0, 8.0))
     ps = make_spheres(pos, r_eq, mat.density, velocity=vel)
     eng = make_engine(dom, ForceModel("jkr+vdw"), max_radius=r_eq, d_max=mat.d_max, skin=0.3 * r_eq)
-    out["sphere"] = (eng, eng.initial_state(ps, params), 1)
+    out["sphere"] = (eng, eng.initial_state(ps, params, pair_capacity=PAIRS), 1)
     ps = make_superquadrics(pos, [EDGE / 2] * 3 + [8.0, 8.0], mat.density, velocity=vel, orientation=q)
     eng = make_engine(dom, ForceModel("jkr+vdw"), max_radius=float(ps.bounding_radius[0]), d_max=mat.d_max,
                       skin=0.5e-6, geometry=pair_geometry("superquadric", shape_exponent=8))
-    out["superquadric cube"] = (eng, eng.initial_state(ps, params), 1)
+    out["superquadric cube"] = (eng, eng.initial_state(ps, params, pair_capacity=PAIRS), 1)
     for n in PER_EDGE:
         fam = pair_geometry("clump", **dict(zip(("offsets", "radii"), cube_template(EDGE, n))))
         ps = fam.particles(pos, mat.density, velocity=vel, orientation=q)
         eng = make_engine(dom, ForceModel("jkr+vdw"), max_radius=fam.bounding_radius(), d_max=mat.d_max,
                           skin=0.5e-6, geometry=fam)
-        out[f"clump cube {n}x{n}x{n}"] = (eng, eng.initial_state(ps, params), fam.contacts_per_pair)
+        out[f"clump cube {n}x{n}x{n}"] = (eng, eng.initial_state(ps, params, pair_capacity=PAIRS), fam.contacts_per_pair)
     return out, params
 
 
@@ -59,7 +60,8 @@ def main():
     times = {k: [] for k in found}
     states = {k: v[1] for k, v in found.items()}
     for k, (eng, _, _) in found.items():  # compile and warm
-        states[k] = eng.advance(states[k], params, STEPS)
+        for _ in range(2):
+            states[k] = eng.advance(states[k], params, STEPS)
     for _ in range(REPEATS):  # interleaved
         for k, (eng, _, _) in found.items():
             t = time.perf_counter()

@@ -39,7 +39,7 @@ def memory_estimate(case) -> float:
     return case["particles"]["count"] * (slots * (8 + (3 + geometry_of(case).pair_state) * 8) + 40 * 8)
 
 
-RATE_ON_TWO_CORES = {"sphere": 2.0e5, "superquadric": 1.5e4, "clump": 4.0e3}  # particle-steps/s measured on 2 CPU cores
+RATE_ON_TWO_CORES = {"sphere": 2.0e5, "superquadric": 1.5e4, "clump": 2.7e3}  # particle-steps/s measured on 2 CPU cores
 # (benchmarks/RESULTS.md; the mini cube pours in docs/results.md)
 
 
