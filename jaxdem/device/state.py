@@ -42,6 +42,30 @@ class ParticleState:
         return self.position.shape[0]
 
 
+def particle_state(position, shape_id, radius, mass, inertia, shape, bounding_radius, velocity=None,
+                   orientation=None, active=None, material_id=None) -> ParticleState:
+    """A ParticleState at rest unless given (what each family's factory fills in): per-particle values may
+    be scalars or (N, ...) arrays (inertia (3,) or (N, 3), shape (5,) or (N, 5)); orientation: identity,
+    active: all, material_id: 0 unless given."""
+    position = np.asarray(position, dtype=np.float64)
+    n = position.shape[0]
+
+    def rows(x, width=None):
+        x = np.asarray(x, dtype=np.float64)
+        return jnp.asarray(np.broadcast_to(x, (n,) if width is None else (n, width)).copy())
+    velocity = np.zeros((n, 3)) if velocity is None else np.asarray(velocity, dtype=np.float64)
+    if orientation is None:
+        orientation = np.zeros((n, 4)); orientation[:, 0] = 1.0
+    active = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
+    material_id = np.zeros(n, np.int32) if material_id is None else np.asarray(material_id, np.int32)
+    return ParticleState(
+        position=jnp.asarray(position), velocity=jnp.asarray(velocity),
+        orientation=jnp.asarray(np.asarray(orientation, dtype=np.float64)), angular_velocity=jnp.zeros((n, 3)),
+        force=jnp.zeros((n, 3)), torque=jnp.zeros((n, 3)), radius=rows(radius), mass=rows(mass),
+        inertia=rows(inertia, 3), material_id=jnp.asarray(material_id), shape_id=jnp.full((n,), shape_id, jnp.int32),
+        shape=rows(shape, 5), bounding_radius=rows(bounding_radius), active=jnp.asarray(active))
+
+
 def random_orientations(n, rng):
     """n uniformly distributed unit quaternions (w, x, y, z)."""
     q = rng.normal(size=(n, 4))

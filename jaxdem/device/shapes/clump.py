@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -40,7 +39,7 @@ from jaxdem.device.contact.geometry import ContactGeometry, NoStats, PairPass
 from jaxdem.device.quaternion import quaternion_to_matrix
 from jaxdem.device.shapes.registry import ShapeKey, register_geometry
 from jaxdem.device.shapes.sphere import sphere_plane, sphere_plate, sphere_sphere
-from jaxdem.device.state import CLUMP, ParticleState
+from jaxdem.device.state import CLUMP, ParticleState, particle_state
 
 
 def template_mass_properties(offsets, radii):
@@ -145,23 +144,11 @@ class ClumpGeometry:
     def particles(self, position, density, velocity=None, orientation=None, active=None,
                   material_id=None) -> ParticleState:
         """A ParticleState of clumps of this template at ``position`` (N, 3) (centres of mass)."""
-        position = np.asarray(position, dtype=np.float64)
-        n = position.shape[0]
         v = self.volume()
         r_eq = (3.0 * v / (4.0 * np.pi)) ** (1.0 / 3.0)
-        velocity = np.zeros((n, 3)) if velocity is None else np.asarray(velocity, dtype=np.float64)
-        if orientation is None:
-            orientation = np.zeros((n, 4)); orientation[:, 0] = 1.0
-        active = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
-        material_id = np.zeros(n, np.int32) if material_id is None else np.asarray(material_id, np.int32)
-        return ParticleState(
-            position=jnp.asarray(position), velocity=jnp.asarray(velocity),
-            orientation=jnp.asarray(np.asarray(orientation, dtype=np.float64)), angular_velocity=jnp.zeros((n, 3)),
-            force=jnp.zeros((n, 3)), torque=jnp.zeros((n, 3)), radius=jnp.full((n,), r_eq),
-            mass=jnp.full((n,), density * v), inertia=jnp.asarray(np.tile(self.principal_inertia(density), (n, 1))),
-            material_id=jnp.asarray(material_id), shape_id=jnp.full((n,), CLUMP, jnp.int32),
-            shape=jnp.asarray(np.tile([r_eq, r_eq, r_eq, 2.0, 2.0], (n, 1))),
-            bounding_radius=jnp.full((n,), self.bounding_radius()), active=jnp.asarray(active))
+        return particle_state(position, CLUMP, r_eq, density * v, self.principal_inertia(density),
+                              [r_eq, r_eq, r_eq, 2.0, 2.0], self.bounding_radius(), velocity=velocity,
+                              orientation=orientation, active=active, material_id=material_id)
 
     # -- contact geometry ------------------------------------------------------------------------------
     def _lab_offsets(self, orientation):

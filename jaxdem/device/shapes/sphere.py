@@ -17,7 +17,7 @@ from jaxdem.device.contact.geometry import ContactGeometry, NoStats, PairPass
 from jaxdem.device.materials import sphere_mass, sphere_moment_of_inertia
 from jaxdem.device.shapes.registry import ShapeKey, register_geometry
 from jaxdem.device.small_vectors import dot
-from jaxdem.device.state import SPHERE, ParticleState
+from jaxdem.device.state import SPHERE, particle_state
 
 
 def make_spheres(position, radius, density, velocity=None, active=None, material_id=None):
@@ -27,18 +27,9 @@ def make_spheres(position, radius, density, velocity=None, active=None, material
     radius = np.broadcast_to(np.asarray(radius, dtype=np.float64), (n,)).copy()
     mass = np.asarray(sphere_mass(radius, np.asarray(density, dtype=np.float64)))
     inertia = np.repeat(np.asarray(sphere_moment_of_inertia(radius, mass))[:, None], 3, axis=1)
-    velocity = np.zeros((n, 3)) if velocity is None else np.asarray(velocity, dtype=np.float64)
-    active = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
-    material_id = np.zeros(n, np.int32) if material_id is None else np.asarray(material_id, np.int32)
-    q = np.zeros((n, 4)); q[:, 0] = 1.0
-    return ParticleState(
-        position=jnp.asarray(position), velocity=jnp.asarray(velocity),
-        orientation=jnp.asarray(q), angular_velocity=jnp.zeros((n, 3)),
-        force=jnp.zeros((n, 3)), torque=jnp.zeros((n, 3)),
-        radius=jnp.asarray(radius), mass=jnp.asarray(mass), inertia=jnp.asarray(inertia),
-        material_id=jnp.asarray(material_id), shape_id=jnp.full((n,), SPHERE, jnp.int32),
-        shape=jnp.asarray(np.column_stack([radius, radius, radius, np.full(n, 2.0), np.full(n, 2.0)])),
-        bounding_radius=jnp.asarray(radius), active=jnp.asarray(active))
+    shape = np.column_stack([radius, radius, radius, np.full(n, 2.0), np.full(n, 2.0)])
+    return particle_state(position, SPHERE, radius, mass, inertia, shape, radius, velocity=velocity, active=active,
+                          material_id=material_id)
 
 
 def sphere_sphere(displacement, r_i, r_j):

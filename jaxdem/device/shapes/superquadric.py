@@ -65,7 +65,7 @@ from jaxdem.device.quaternion import body_to_lab, lab_to_body, quaternion_to_mat
 from jaxdem.device.shapes.registry import ShapeKey, register_geometry
 from jaxdem.device.shapes.sphere import sphere_plane, sphere_plate, sphere_sphere
 from jaxdem.device.small_vectors import all_finite, dot, norm
-from jaxdem.device.state import SUPERQUADRIC, ParticleState
+from jaxdem.device.state import SUPERQUADRIC, particle_state
 
 TINY = 1e-100  # floor for |x| in powers |x|^(n-2): finite values and derivatives at x = 0
 
@@ -118,21 +118,11 @@ def make_superquadrics(position, shape, density, velocity=None, orientation=None
     if np.any(shape[:, 3:] < 2.0):
         raise ValueError(f"superquadric blockiness n1, n2 = {shape[:, 3:].min()} is not allowed: must be >= 2 "
                          "(convex shapes)")
-    mass = density * np.asarray(superquadric_volume(a, b, c, n1, n2))
-    inertia = np.asarray(superquadric_inertia(a, b, c, n1, n2, density))
-    velocity = np.zeros((n, 3)) if velocity is None else np.asarray(velocity, dtype=np.float64)
-    if orientation is None:
-        orientation = np.zeros((n, 4)); orientation[:, 0] = 1.0
-    active = np.ones(n, bool) if active is None else np.asarray(active, dtype=bool)
-    material_id = np.zeros(n, np.int32) if material_id is None else np.asarray(material_id, np.int32)
-    return ParticleState(
-        position=jnp.asarray(position), velocity=jnp.asarray(velocity),
-        orientation=jnp.asarray(np.asarray(orientation, dtype=np.float64)), angular_velocity=jnp.zeros((n, 3)),
-        force=jnp.zeros((n, 3)), torque=jnp.zeros((n, 3)),
-        radius=jnp.asarray(np.asarray(volume_equivalent_radius(a, b, c, n1, n2))), mass=jnp.asarray(mass),
-        inertia=jnp.asarray(inertia), material_id=jnp.asarray(material_id),
-        shape_id=jnp.full((n,), SUPERQUADRIC, jnp.int32), shape=jnp.asarray(shape),
-        bounding_radius=jnp.asarray(np.asarray(bounding_radius(a, b, c, n1, n2))), active=jnp.asarray(active))
+    return particle_state(position, SUPERQUADRIC, np.asarray(volume_equivalent_radius(a, b, c, n1, n2)),
+                          density * np.asarray(superquadric_volume(a, b, c, n1, n2)),
+                          np.asarray(superquadric_inertia(a, b, c, n1, n2, density)), shape,
+                          np.asarray(bounding_radius(a, b, c, n1, n2)), velocity=velocity, orientation=orientation,
+                          active=active, material_id=material_id)
 
 
 def _safe_abs(x):
