@@ -16,13 +16,14 @@ them with their history; the chunk runs as ``lax.scan`` of ``slab_step`` under `
 one global SimState (what checkpoints, insertion, analysis and a one-device run see).
 
 A device's slots: owned [0, L), halo from the device below [L, L+H), from the device above [L+H, L+2H).
-The slab step: kick and drift every slot; the halo's new kinematics from their owners (two ``ppermute``s);
-when any particle on any device moved more than skin/2 since the last build: particles that left their
-slab go to the neighbour, the halo is rebuilt, the pairs among all local slots (halo-halo included, so
-that a pair's history is on every device that may own one of its particles next) are listed and keep
-their history by the particles' global ids; forces on every local pair (a pair across a face is
-computed by both devices, in the same orientation, lower id first, and each keeps the force on the
-particle it owns); kick; the health check and the counters reduced over the devices.
+The slab step is the one step (``step.make_advance``) over the device's ``SlabSpace``: kick and drift
+every slot; the halo's new kinematics from their owners (two ``ppermute``s); when any particle on any
+device moved more than skin/2 since the last build: particles that left their slab go to the neighbour,
+the halo is rebuilt, the pairs among all local slots (halo-halo included, so that a pair's history is on
+every device that may own one of its particles next) are listed and keep their history by the particles'
+global ids; forces on every local pair (a pair across a face is computed by both devices, in the same
+orientation, lower id first, and each keeps the force on the particle it owns); kick; the health check and
+the counters reduced over the devices.
 
 The halo width ``cutoff + 3 skin`` is what the history needs: between builds no particle moves more than
 skin/2 from its build position, a chunk may start half-way between builds (its first list is built at the
@@ -46,19 +47,8 @@ from jax.sharding import PartitionSpec as P
 
 from jaxdem.device._pytree import pytree_dataclass, replace
 from jaxdem.device.engine import MAX_REGROWTHS, SimulationFailure
-from jaxdem.device.forces import compute_forces
 from jaxdem.device.neighbors import NeighborList, capacity_bucket, pair_keys, remap_by_key
-from jaxdem.device.step import (
-    STATUS_NEIGHBOR_OVERFLOW,
-    STATUS_OK,
-    STATUS_TEXT,
-    SimState,
-    kick_after,
-    kick_drift,
-    non_finite,
-    running,
-    step_status,
-)
+from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_advance, running
 
 SPACE = "space"  # the mesh axis the slabs are spread over
 OVER_ROWS, OVER_LIST, OVER_NEAR = 0, 1, 2  # which capacity overflowed: owned/halo, local pairs/cells, buffer
@@ -70,7 +60,7 @@ class Rows:
 
     particles: object  # ParticleState
     gid: jnp.ndarray  # (n,) int32 global index (the particle's slot in the global state)
-    wall_tangential: jnp.ndarray  # (n, 2, 3) springs against the plates [m]
+    wall_tangential: jnp.ndarray  # (n, W, 3 C_w) springs against the walls [m]
     motion: jnp.ndarray  # (n,) surface motion bound of this step [m]
 
 
@@ -156,6 +146,69 @@ def _received(rows: Rows, template: Rows, n_global):
     return _emptied(filled, act, n_global)
 
 
+# -- a device's slab as the step's space ----------------------------------------------------------------
+class SlabSpace:
+    """The space of one device's slab (``step.OneDevice``'s hooks; ``ctx`` is the device's SlabState): its
+    halo given the owners' kinematics after the drift; when any particle on any device moved more than skin/2,
+    the migration, the halo rebuilt and the local list listed with the history kept by global ids; the
+    counters over its owned particles and the pairs it reports; the overflows, a bad value and the largest
+    overlap agreed over every device (one ``pmax``); the failed particle by its global id."""
+
+    def __init__(self, slabs, caps, n_global):
+        self.slabs, self.caps, self.n_global = slabs, caps, n_global
+
+    def _owned(self, ctx):
+        return jnp.arange(ctx.gid.shape[0]) < self.caps.owned
+
+    def arrange(self, s: SlabState, sim, moved, motion):
+        slabs, caps, n_global, L = self.slabs, self.caps, self.n_global, self.caps.owned
+        rows = Rows(moved, s.gid, sim.wall_tangential, jnp.zeros(s.gid.shape) if motion is None else motion)
+        rows = slabs._exchange(rows, s.send, caps)
+        p, nb = rows.particles, sim.neighbors
+        need = slabs.engine.neighbor_fns.needs_rebuild(p.position[:L], p.active[:L], nb.reference_position[:L],
+                                                       nb.reference_active[:L])
+        need = jax.lax.pmax(need, SPACE)
+        lo, hi = s.bounds[0], s.bounds[1]
+
+        def rebuild(_):
+            owned, o_mig, n_moved = slabs._migrate(rows, lo, hi, caps, n_global)
+            new_rows, send, o_halo = slabs._with_halo(owned, lo, hi, caps, n_global)
+            nbrs = slabs._local_list(new_rows, new_rows.particles.position, caps, nb.n_builds + 1, n_global)
+            nbrs = replace(nbrs, did_overflow=nbrs.did_overflow | nb.did_overflow)
+            old_key, new_key = slabs._keys(nb, s.gid, n_global), slabs._keys(nbrs, new_rows.gid, n_global)
+            return (new_rows, send, nbrs, remap_by_key(old_key, new_key, sim.tangential),
+                    remap_by_key(old_key, new_key, sim.pair_state), o_mig | o_halo, n_moved)
+
+        def keep(_):
+            none_moved = jnp.zeros((), s.migrated.dtype)
+            return rows, s.send, nb, sim.tangential, sim.pair_state, jnp.asarray(False), none_moved
+
+        rows, send, nbrs, tang, pair_state, over_rows, n_moved = jax.lax.cond(need, rebuild, keep, None)
+        s = replace(s, gid=rows.gid, send=send, migrated=s.migrated + n_moved,
+                    overflow=s.overflow.at[OVER_ROWS].set(s.overflow[OVER_ROWS] | over_rows))
+        return (s, rows.particles, rows.motion if motion is not None else None, rows.wall_tangential, nbrs, tang,
+                pair_state, nbrs.did_overflow)
+
+    def counted(self, s: SlabState, nbrs):
+        return nbrs.i < self.caps.owned, self._owned(s)
+
+    def agree(self, s: SlabState, list_overflow, near_overflow, bad, max_ratio):
+        bad = bad & self._owned(s)
+        # one reduction per step for what every device must agree on: the overflows, a bad value, the overlap
+        local = jnp.stack([s.overflow[OVER_ROWS], list_overflow, s.overflow[OVER_NEAR] | near_overflow,
+                           jnp.any(bad)]).astype(jnp.float64)
+        flags = jax.lax.pmax(jnp.concatenate([local, max_ratio[None]]), SPACE)
+        over = flags[:3] > 0
+        return replace(s, overflow=over), jnp.any(over), bad, flags[3] > 0, flags[4]
+
+    def culprit(self, s: SlabState, failed, bad, any_bad, fr, max_ratio):
+        def culprit():  # the particle (global id) that stopped the run, from a device holding it
+            at = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
+            mine = jnp.where(any_bad, jnp.any(bad), fr.max_overlap_ratio >= max_ratio)
+            return jax.lax.pmin(jnp.where(mine, s.gid[at], self.n_global), SPACE).astype(jnp.int64)
+        return jax.lax.cond(failed, culprit, lambda: jnp.asarray(-1, jnp.int64))
+
+
 # -- the slab programs --------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class SlabDecomposition:
@@ -238,60 +291,12 @@ class SlabDecomposition:
         return pair_keys(nbrs.i, nbrs.j, n_global, ids=gid)
 
     def _slab_step(self, s: SlabState, params, caps, n_global):
+        """One step of a device's slab: the one step (``step.make_advance``) over this device's space."""
         e = self.engine
-        sim, L = s.sim, caps.owned
-        dt = params.dt
-        moved, motion = kick_drift(e.domain, e.geometry, sim.particles, dt)
-        rows = Rows(moved, s.gid, sim.wall_tangential, jnp.zeros(s.gid.shape) if motion is None else motion)
-        rows = self._exchange(rows, s.send, caps)
-        p, nb = rows.particles, sim.neighbors
-        need = e.neighbor_fns.needs_rebuild(p.position[:L], p.active[:L], nb.reference_position[:L],
-                                            nb.reference_active[:L])
-        need = jax.lax.pmax(need, SPACE)
-        lo, hi = s.bounds[0], s.bounds[1]
-
-        def rebuild(_):
-            owned, o_mig, n_moved = self._migrate(rows, lo, hi, caps, n_global)
-            new_rows, send, o_halo = self._with_halo(owned, lo, hi, caps, n_global)
-            nbrs = self._local_list(new_rows, new_rows.particles.position, caps, nb.n_builds + 1, n_global)
-            nbrs = replace(nbrs, did_overflow=nbrs.did_overflow | nb.did_overflow)
-            old_key, new_key = self._keys(nb, s.gid, n_global), self._keys(nbrs, new_rows.gid, n_global)
-            return (new_rows, send, nbrs, remap_by_key(old_key, new_key, sim.tangential),
-                    remap_by_key(old_key, new_key, sim.pair_state), o_mig | o_halo, n_moved)
-
-        def keep(_):
-            none_moved = jnp.zeros((), s.migrated.dtype)
-            return rows, s.send, nb, sim.tangential, sim.pair_state, jnp.asarray(False), none_moved
-
-        rows, send, nbrs, tang, pair_state, over_rows, n_moved = jax.lax.cond(need, rebuild, keep, None)
-        p = rows.particles
-        n_local = p.position.shape[0]
-        owned = jnp.arange(n_local) < L
-        fr = compute_forces(e.domain, e.model, e.geometry, p, nbrs.i, nbrs.j, tang, rows.wall_tangential, params, dt,
-                            pair_state=pair_state, reach=e.reach, near_capacity=nbrs.near_capacity,
-                            motion=rows.motion if motion is not None else None, counted=(nbrs.i < L, owned),
-                            time=(sim.step + 1) * dt)
-        new_p = kick_after(e.geometry, p, fr, dt)
-        bad = non_finite(new_p, fr) & owned
-        # one reduction per step for what every device must agree on: the overflows, a bad value, the overlap
-        local = jnp.stack([s.overflow[OVER_ROWS] | over_rows, nbrs.did_overflow,
-                           s.overflow[OVER_NEAR] | fr.near_overflow, jnp.any(bad)]).astype(jnp.float64)
-        flags = jax.lax.pmax(jnp.concatenate([local, fr.max_overlap_ratio[None]]), SPACE)
-        over, any_bad, ratio = flags[:3] > 0, flags[3] > 0, flags[4]
-        status = step_status(jnp.any(over), any_bad, ratio, e.max_overlap_fraction)
-        failed = status != STATUS_OK
-
-        def culprit():  # the particle (global id) that stopped the run, from a device holding it
-            at = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
-            mine = jnp.where(any_bad, jnp.any(bad), fr.max_overlap_ratio >= ratio)
-            return jax.lax.pmin(jnp.where(mine, rows.gid[at], n_global), SPACE).astype(jnp.int64)
-        who = jax.lax.cond(failed, culprit, lambda: jnp.asarray(-1, jnp.int64))
-        out = SimState(  # the counters are this device's (its reported pairs, owned particles); compose sums them
-            particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
-            wall_tangential=fr.wall_tangential, pair_stats=fr.pair_stats, wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=ratio,
-            status=status.astype(jnp.int32), failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=who)
-        return SlabState(sim=out, gid=rows.gid, send=send, bounds=s.bounds, overflow=over,
-                         migrated=s.migrated + n_moved)
+        advance = make_advance(e.domain, e.model, e.geometry, e.max_overlap_fraction, SlabSpace(self, caps, n_global),
+                               reach=e.reach)
+        out, ctx = advance(s.sim, params, ctx=s)  # the counters are this device's; compose sums them
+        return replace(ctx, sim=out)
 
     def _decompose_local(self, g: SimState, bounds, caps):
         """This device's SlabState from the global state (replicated on every device)."""

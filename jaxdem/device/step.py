@@ -1,7 +1,8 @@
 """The jitted DEM step: a pure function of (SimState, Params).
 
 One step = half kick, drift (wrapped), neighbour update (rebuild on skin/2
-displacement, tangential history remapped), forces, half kick, health check.
+displacement, tangential history remapped), forces, half kick, health check: ``make_advance``, over
+the particles of a space (``OneDevice``; a slab decomposition's device: ``decomposition.SlabSpace``).
 Once ``status`` is not OK the state freezes, so the host can see the step and
 the particle that failed.
 """
@@ -95,42 +96,87 @@ def running(sim: SimState, params: Params):
     return (sim.status == STATUS_OK) & (sim.step < params.end_step)
 
 
-def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=0.0, batch_axis=None):
-    """Return ``step(sim, params) -> sim`` for a domain, force model, pair geometry and neighbour functions.
+class OneDevice:
+    """The space of a step on one device (the default of ``make_step``): every particle is here, the
+    neighbour list is this device's, nothing is exchanged or reduced. A spatial decomposition gives
+    ``make_advance`` another space with the same four hooks (``decomposition.SlabSpace``), each taking
+    and returning its context ``ctx`` (here None):
 
-    geometry (static, ``contact.geometry``): the shape family; with ``rigid_rotation`` the bodies turn
-    by the rigid-body rotation with a general inertia tensor (body-frame splitting), else as isotropic
-    spheres. batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.host.ensemble``).
+        arrange(ctx, sim, moved, motion) -> ctx, moved, motion, wall_tangential, nbrs, tangential,
+                                            pair_state, list_overflow    (the particles here, their list)
+        counted(ctx, nbrs)       -> which pairs and particles the contact counters count (None: all)
+        agree(ctx, list_overflow, near_overflow, bad, max_ratio) -> ctx, overflow, bad, any_bad, max_ratio
+        culprit(ctx, failed, bad, any_bad, fr, max_ratio) -> the failed particle (-1: none)
     """
 
-    def advance(sim: SimState, params: Params) -> SimState:
-        p, dt = sim.particles, params.dt
-        moved, motion = kick_drift(domain, geometry, p, dt)
-        nbrs, rebuilt = neighbor_fns.update(moved.position, p.active, sim.neighbors, batch_axis=batch_axis)
+    def __init__(self, neighbor_fns, batch_axis=None):
+        self.neighbor_fns, self.batch_axis = neighbor_fns, batch_axis
+
+    def arrange(self, ctx, sim, moved, motion):
+        """The neighbour list updated (rebuilt on skin/2 displacement), the pairs' history carried over."""
+        nbrs, rebuilt = self.neighbor_fns.update(moved.position, sim.particles.active, sim.neighbors,
+                                                 batch_axis=self.batch_axis)
         tang, pair_state = jax.lax.cond(
             rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
                               remap_pair_history(sim.neighbors, nbrs, sim.pair_state)),
             lambda: (sim.tangential, sim.pair_state))
-        fr = compute_forces(domain, model, geometry, moved, nbrs.i, nbrs.j, tang, sim.wall_tangential, params, dt,
+        return ctx, moved, motion, sim.wall_tangential, nbrs, tang, pair_state, nbrs.did_overflow
+
+    def counted(self, ctx, nbrs):
+        return None
+
+    def agree(self, ctx, list_overflow, near_overflow, bad, max_ratio):
+        return ctx, list_overflow | near_overflow, bad, jnp.any(bad), max_ratio
+
+    def culprit(self, ctx, failed, bad, any_bad, fr, max_ratio):
+        return jnp.where(failed, jnp.where(any_bad, jnp.argmax(bad), fr.max_overlap_particle), -1)
+
+
+def make_advance(domain, model, geometry, max_overlap_fraction, space, reach=0.0, batch_axis=None):
+    """Return ``advance(sim, params, ctx=None) -> (sim, ctx)``: one step (half kick, drift, the space's
+    arrangement and neighbour list, forces, half kick, health check) of the particles ``space`` holds
+    (``OneDevice``: all; a slab decomposition's: one device's owned particles and halo), taken even when
+    the state has failed or is at its last step (``make_step`` keeps such a state as it was)."""
+
+    def advance(sim: SimState, params: Params, ctx=None):
+        dt = params.dt
+        moved, motion = kick_drift(domain, geometry, sim.particles, dt)
+        ctx, moved, motion, wall_tangential, nbrs, tang, pair_state, list_overflow = space.arrange(ctx, sim, moved,
+                                                                                                  motion)
+        fr = compute_forces(domain, model, geometry, moved, nbrs.i, nbrs.j, tang, wall_tangential, params, dt,
                             pair_state=pair_state, reach=reach, near_capacity=nbrs.near_capacity,
-                            batch_axis=batch_axis, motion=motion, time=(sim.step + 1) * dt)
+                            batch_axis=batch_axis, motion=motion, counted=space.counted(ctx, nbrs),
+                            time=(sim.step + 1) * dt)
         new_p = kick_after(geometry, moved, fr, dt)
-        bad = non_finite(new_p, fr)
-        max_ratio = fr.max_overlap_ratio
-        status = step_status(nbrs.did_overflow | fr.near_overflow, jnp.any(bad), max_ratio, max_overlap_fraction)
-        culprit = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
+        ctx, overflow, bad, any_bad, max_ratio = space.agree(ctx, list_overflow, fr.near_overflow,
+                                                             non_finite(new_p, fr), fr.max_overlap_ratio)
+        status = step_status(overflow, any_bad, max_ratio, max_overlap_fraction)
         failed = status != STATUS_OK
         return SimState(
             particles=new_p, neighbors=nbrs, tangential=fr.tangential, pair_state=fr.pair_state,
-            wall_tangential=fr.wall_tangential, pair_stats=fr.pair_stats, wall_force=fr.wall_force, step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts,
-            max_overlap_ratio=max_ratio, status=status.astype(jnp.int32),
-            failed_step=jnp.where(failed, sim.step + 1, -1), failed_particle=jnp.where(failed, culprit, -1))
+            wall_tangential=fr.wall_tangential, pair_stats=fr.pair_stats, wall_force=fr.wall_force,
+            step=sim.step + 1, contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=max_ratio,
+            status=status.astype(jnp.int32), failed_step=jnp.where(failed, sim.step + 1, -1),
+            failed_particle=space.culprit(ctx, failed, bad, any_bad, fr, max_ratio)), ctx
+
+    return advance
+
+
+def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=0.0, batch_axis=None):
+    """Return ``step(sim, params) -> sim`` for a domain, force model, pair geometry and neighbour functions.
+
+    geometry (static, ``shapes``): the shape family; with ``rigid_rotation`` the bodies turn
+    by the rigid-body rotation with a general inertia tensor (body-frame splitting), else as isotropic
+    spheres. batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.host.ensemble``).
+    """
+    advance = make_advance(domain, model, geometry, max_overlap_fraction, OneDevice(neighbor_fns, batch_axis),
+                           reach=reach, batch_axis=batch_axis)
 
     def step(sim: SimState, params: Params) -> SimState:
         # a failed state, or one at the run's last step, stays as it was: the step is computed and not taken, a
         # select per array (a cond around the step copied its pass-through buffers: 158.9 -> 150.4 kernels a
         # 1000-sphere step, cubes alike)
-        new = advance(sim, params)
+        new = advance(sim, params)[0]
         ok = running(sim, params)
         return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, sim)
 
