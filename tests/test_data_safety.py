@@ -471,6 +471,7 @@ def test_info_never_raises_on_a_valid_case(tmp_path, capsys):
     assert q["steps"] == 1
 
 
+@pytest.mark.slow  # runs the case (not the fast tier)
 def test_the_duration_is_run_to_the_step_not_rounded_to_chunks(tmp_path):
     from jaxdem.host.config import load_case
     from jaxdem.host.runner import run_case

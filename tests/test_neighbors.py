@@ -116,6 +116,7 @@ def test_list_equals_jax_md_partition(box):
     assert len(ours) > 200 and ours == theirs
 
 
+@pytest.mark.slow  # a run of each list (not the fast tier)
 def test_the_all_pairs_list_gives_the_cell_lists_run():
     """A few bodies with every pair listed (no cell search, nothing rebuilt) move as with the cell list:
     a cluster of 4 adhesive spheres colliding, 300 steps, positions equal to round-off."""
