@@ -46,9 +46,9 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxdem.device._pytree import pytree_dataclass, replace
-from jaxdem.device.engine import MAX_REGROWTHS, SimulationFailure
+from jaxdem.device.engine import regrowth_loop
 from jaxdem.device.neighbors import NeighborList, capacity_bucket, pair_keys, remap_by_key
-from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_advance, running
+from jaxdem.device.step import SimState, make_advance, running
 
 SPACE = "space"  # the mesh axis the slabs are spread over
 OVER_ROWS, OVER_LIST, OVER_NEAR = 0, 1, 2  # which capacity overflowed: owned/halo, local pairs/cells, buffer
@@ -469,22 +469,25 @@ class SlabDecomposition:
 
     def advance(self, states, params, n_steps):
         """([the one member n_steps later], regrowths): decompose, the chunk, compose; a capacity that
-        overflowed is grown and the chunk redone from the global state."""
+        overflowed is grown and the chunk redone from the global state (``engine.regrowth_loop``)."""
         (g,) = states
         caps = None
-        for regrowths in range(MAX_REGROWTHS):
+
+        def run():
+            nonlocal caps
             s, caps, held = self.decompose(g, caps)
             out = self._program("chunk", caps, g.particles.position.shape[0], int(n_steps))(s, self._replicated(params))
-            status = int(_first(out.sim.status))
-            if status == STATUS_OK:
-                self._caps[:] = [caps]
-                self.last_chunk.update(migrated=int(_first(out.migrated)), capacities=caps)
-                return [self.compose(out, held, caps)], regrowths
-            if status != STATUS_NEIGHBOR_OVERFLOW:
-                raise SimulationFailure(STATUS_TEXT[status], int(_first(out.sim.failed_step)),
-                                        int(_first(out.sim.failed_particle)), g)
-            caps = caps.grown(_first(out.overflow))
-        raise RuntimeError(f"slab decomposition: capacities kept overflowing after {MAX_REGROWTHS} regrowths")
+            return (int(_first(out.sim.status)), (out, held, caps),
+                    lambda m: (int(_first(out.sim.failed_step)), int(_first(out.sim.failed_particle)), g))
+
+        def grow(status, results):
+            nonlocal caps
+            caps = caps.grown(_first(results[0].overflow))
+
+        (out, held, caps), regrowths = regrowth_loop(run, grow, "slab decomposition: capacities")
+        self._caps[:] = [caps]
+        self.last_chunk.update(migrated=int(_first(out.migrated)), capacities=caps)
+        return [self.compose(out, held, caps)], regrowths
 
 
 _REDUCE = {"contacts": jax.lax.psum, "wall_contacts": jax.lax.psum, "wall_force": jax.lax.psum}

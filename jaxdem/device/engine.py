@@ -254,6 +254,26 @@ def equalise(engine: Engine, states):
     raise RuntimeError("batch members did not settle on common neighbour capacities")
 
 
+def regrowth_loop(run, grow, what):
+    """The one regrowth loop of a chunk (one device's B members here, a slab decomposition's devices in
+    ``decomposition``): ``run()`` runs the chunk from its start and returns (statuses (B,), results,
+    failure), ``failure(m)`` giving (step, particle, last good state) of member m; a member stopped by
+    anything but an overflow raises ``SimulationFailure``; else ``grow(statuses, results)`` enlarges what
+    overflowed and the chunk is redone. Returns (results, regrowths)."""
+    for regrowths in range(MAX_REGROWTHS):
+        status, results, failure = run()
+        status = np.atleast_1d(status)
+        if np.all(status == STATUS_OK):
+            return results, regrowths
+        bad = np.nonzero((status != STATUS_OK) & (status != STATUS_NEIGHBOR_OVERFLOW))[0]
+        if len(bad):
+            m = int(bad[0])
+            step, particle, state = failure(m)
+            raise SimulationFailure(STATUS_TEXT[int(status[m])], step, particle, state, member=m)
+        grow(status, results)
+    raise RuntimeError(f"{what} kept overflowing after {MAX_REGROWTHS} regrowths")
+
+
 def advance(engine: Engine, states, params, n_steps: int):
     """(the ``engine.batch_size`` member states ``n_steps`` later, regrowths done): one chunk, the
     capacities regrown and the chunk redone until no member overflows. ``params``: one Params
@@ -261,21 +281,17 @@ def advance(engine: Engine, states, params, n_steps: int):
     b = engine.batch_size
     if len(states) != b:
         raise ValueError(f"advance: {len(states)} states for an engine built for {b} members")
-    regrowths = 0
-    for _ in range(MAX_REGROWTHS):
+
+    def run():
         packed = states[0] if b == 1 else stack(equalise(engine, states), engine.member_sharding)
         out = engine.run_chunk(packed, params, int(n_steps))
-        status = np.atleast_1d(np.asarray(out.status))
         raw = [out] if b == 1 else unstack(out, b, engine.member_sharding)
-        if np.all(status == STATUS_OK):
-            return raw, regrowths
-        bad = np.nonzero((status != STATUS_OK) & (status != STATUS_NEIGHBOR_OVERFLOW))[0]
-        if len(bad):
-            m = int(bad[0])
-            raise SimulationFailure(STATUS_TEXT[int(status[m])], int(raw[m].failed_step), int(raw[m].failed_particle),
-                                    states[m], member=m)
-        full = np.atleast_1d(np.asarray(out.neighbors.did_overflow))
-        states = [engine.reallocate(s, grow_list=bool(f), grow_near=not f) if st == STATUS_NEIGHBOR_OVERFLOW
-                  else s for s, st, f in zip(states, status, full)]
-        regrowths += 1
-    raise RuntimeError(f"neighbour lists kept overflowing after {MAX_REGROWTHS} reallocations")
+        return np.asarray(out.status), raw, lambda m: (int(raw[m].failed_step), int(raw[m].failed_particle), states[m])
+
+    def grow(status, raw):
+        states[:] = [engine.reallocate(s, grow_list=bool(r.neighbors.did_overflow),
+                                       grow_near=not bool(r.neighbors.did_overflow))
+                     if st == STATUS_NEIGHBOR_OVERFLOW else s for s, st, r in zip(states, status, raw)]
+
+    states = list(states)
+    return regrowth_loop(run, grow, "neighbour lists")
