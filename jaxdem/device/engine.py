@@ -18,6 +18,7 @@ good state kept for a checkpoint.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Callable
 
@@ -224,17 +225,30 @@ def even_exponent(n1, n2):
 
 
 # -- the one regrowth loop ----------------------------------------------------------------------
+@jax.jit
+def _stacked(trees):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _split(tree, n):
+    return [jax.tree.map(lambda x, k=k: x[k], tree) for k in range(n)]
+
+
 def stack(trees, sharding=None):
-    """Member pytrees stacked on a new leading axis; with ``sharding`` the axis is placed over its
-    devices (assembled on the host: the members may live on different devices)."""
+    """Member pytrees stacked on a new leading axis (one compiled program for every leaf, not one dispatch
+    per leaf: a chunk's host work); with ``sharding`` the axis is placed over its devices (assembled on the
+    host: the members may live on different devices)."""
     if sharding is None:
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+        return _stacked(list(trees))
     return jax.device_put(jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees), sharding)
 
 
 def unstack(tree, n, sharding=None):
+    """The n members of a stacked pytree (one compiled split: 40 spheres x 3 members spent 8.6 of a
+    verify's 38 s slicing leaf by leaf)."""
     if sharding is None:
-        return [jax.tree.map(lambda x, k=k: x[k], tree) for k in range(n)]
+        return _split(tree, n)
     host = jax.tree.map(np.asarray, tree)  # members back on the default device, as single runs have them
     return [jax.tree.map(lambda x, k=k: jnp.asarray(x[k]), host) for k in range(n)]
 
