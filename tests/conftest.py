@@ -16,3 +16,4 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
 import jax  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)  # the small programs too, as the CLI stores them

@@ -11,8 +11,10 @@ second run of the same case loads its compiled step instead of compiling it agai
 - else ``$XDG_CACHE_HOME/jaxdem/xla`` (default ``~/.cache/jaxdem/xla``).
 
 Entries are keyed by the program, the JAX/XLA version, the device and the flags, so a stale one is
-never used; deleting the directory is always safe. Programs that compile in under
-``MIN_COMPILE_SECONDS`` are not stored (they cost more to read than to compile).
+never used; deleting the directory is always safe. Every program is stored (``MIN_COMPILE_SECONDS`` = 0):
+a run compiles some 150 small programs besides its chunk (insertion, analysis, the host's array work), and
+reading them back is faster than compiling them again: the 30-sphere small case ran again in 7.2 s with
+them cached against 8.7 s with only the programs of 0.5 s or more (medians of 4 interleaved runs, 2 cores).
 
 Counting. ``CompileLog`` records every XLA compilation JAX reports through ``jax.monitoring``
 (the function's name, seconds, and whether the persistent cache served it); ``log.since(mark)``
@@ -28,7 +30,7 @@ import threading
 import jax
 
 CHUNK_NAME = "dem_chunk"  # the jitted lax.scan of the step (device/engine.py names its function so)
-MIN_COMPILE_SECONDS = 0.5
+MIN_COMPILE_SECONDS = 0.0  # store every compiled program (see the module docstring)
 _OFF = ("", "0", "off", "none", "false", "no")
 
 
