@@ -103,13 +103,20 @@ def _face_down_cube(material, speed, dt=1e-9):
     z = 0.5 * 3e-6 + 2e-9
     eng, params, s = clump_engine(template, [[20e-6, 20e-6, z]], [[0.0, 0.0, -speed]], material, model="hertz",
                                   dt=dt)
+    s, most = _bounce(eng, params, s)
+    return float(s.particles.velocity[0, 2]), np.abs(np.asarray(s.particles.angular_velocity)).max(), most, r
+
+
+def _bounce(eng, params, s):
+    """The state once the body has left the floor moving up (chunks of 100 steps) and the most floor
+    contacts it had on the way."""
     most = 0
     for _ in range(40):
         s = eng.advance(s, params, 100)
         most = max(most, int(s.wall_contacts))
         if int(s.wall_contacts) == 0 and float(s.particles.velocity[0, 2]) > 0:
             break
-    return float(s.particles.velocity[0, 2]), np.abs(np.asarray(s.particles.angular_velocity)).max(), most, r
+    return s, most
 
 
 def test_an_elastic_clump_cube_rebounds_face_down_at_its_impact_speed():
@@ -129,10 +136,7 @@ def test_a_damped_clump_cube_rebounds_as_its_four_contacts_in_parallel():
     quarter = Material(restitution=e_parallel, density=2730.0 * 2.0)  # 2 spheres' mass in one: M / 4
     sph, params, s = build([[20e-6, 20e-6, r + 2e-9]], [[0.0, 0.0, -0.2]], model="hertz", material=quarter,
                            dt=1e-9, radius=r)
-    for _ in range(40):
-        s = sph.advance(s, params, 100)
-        if int(s.wall_contacts) == 0 and float(s.particles.velocity[0, 2]) > 0:
-            break
+    s, _ = _bounce(sph, params, s)
     v_sphere = float(s.particles.velocity[0, 2])
     assert contacts == 4 and spin < 1e-3
     assert v < 0.2 * e  # more dissipative than one contact of restitution e

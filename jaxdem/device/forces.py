@@ -116,8 +116,9 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     per_pair = geometry.contacts_per_pair
     pair_of = None  # the listed pair of each contact (None: contact k is pair k)
     if pp.slot is None:  # the pass computed the whole list, in order (per_pair contacts a pair)
-        spring = tangential if per_pair == 1 else tangential.reshape(-1, 3)
+        spring = tangential
         if per_pair > 1:
+            spring = tangential.reshape(-1, 3)
             pair_of = jnp.repeat(jnp.arange(pair_i.shape[0]), per_pair)
             i, j = i[pair_of], j[pair_of]
     else:  # the pass computed a buffer of the list's slots
