@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The device check, ready for a session that is lent a GPU (run it once, within the lease):
+# The device check, for when a GPU is lent (run it once, within the lease):
 #   bash benchmarks/gpu_check.sh            (on the device: `run` with command "bash benchmarks/gpu_check.sh")
 # Prints and writes to $OUT (default benchmarks/gpu_out): the JAX version and devices, then
 # bench_cubes.py (spheres and the paper's cubes, particle-steps/s, compile excluded) at SIZES, then

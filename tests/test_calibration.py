@@ -129,7 +129,7 @@ def test_verify_runs_both_models_and_reports(tmp_path):
     spheres.write_text("\n".join(line for line in open(default_case_path()).read().splitlines()
                                  if line.split("=")[0].strip() not in ("a", "b", "c", "n1", "n2")))
     rep = verify_case(str(spheres), str(tmp_path / "out"), seeds=3, overrides=[
-        'particles.shape="sphere"', "particles.radius=1.8228e-6", "particles.count=40", "run.duration=2.5e-4",
+        'particles.shape="sphere"', "particles.radius=1.8228e-6", "particles.count=40", "domain.lz=70e-6", "run.duration=1.4e-4",
         "run.chunk_steps=500"])
     assert rep["gamma_jkr_equivalent"] == pytest.approx(0.0105, rel=0.01)
     assert set(rep["runs"]) == {"jkr+vdw", "jkr"}

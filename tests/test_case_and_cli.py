@@ -192,3 +192,27 @@ def test_a_run_computes_each_bed_once_and_writes_its_summary_once(tmp_path, monk
     stored = json.load(open(out / "summary.json"))
     assert set(stored) == set(summary) and stored["bed_particles"] == summary["bed_particles"]
     assert summary["figures"] and json.load(open(out / "analysis.json"))["bed_particles"] == summary["bed_particles"]
+
+
+def test_no_file_of_the_project_dates_its_text_by_rounds_of_work_or_cites_issue_numbers():
+    """README, docs, results, code and tests say what the project is and measures now; when what happened
+    goes in CHANGELOG.md and git (the one file left out here)."""
+    import os
+    import re
+    import subprocess
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        files = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True, check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    diary = re.compile(r"\bsessions?[- ]\d|\b(this|last|next|one|a|their|end-of-)[- ]?sessions?\b|\bround \d+ of work|"
+                       r"\bissue #?\d+|\bwhen the issue was filed", re.IGNORECASE)
+    hits = []
+    for f in files:
+        if f == "CHANGELOG.md" or not f.endswith((".py", ".md", ".toml", ".sh", ".ipynb", ".txt", ".cfg")):
+            continue
+        text = open(os.path.join(root, f), encoding="utf-8", errors="replace").read()
+        for k, line in enumerate(text.splitlines(), 1):
+            if diary.search(line) and "diary = re.compile" not in line and "r\"\\bissue" not in line:
+                hits.append(f"{f}:{k}: {line.strip()[:100]}")
+    assert not hits, "\n".join(hits)

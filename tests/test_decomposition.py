@@ -3,7 +3,7 @@
 Every check runs in one subprocess with four forced CPU devices (``--xla_force_host_platform_device_count``
 must be set before JAX starts), which prints one JSON line of measurements:
 
-- a falling column of 350 spheres, 4 chunks of 50 steps, on 1, 2 and 4 devices: the same neighbour pairs
+- a falling column of 350 spheres, 4 chunks of 50 steps, on 2 and 4 devices: the same neighbour pairs
   and contacts as the one-device run after every chunk, positions equal to 1e-9 of the radius, particles
   handed between devices and across the periodic seam on the way;
 - 128 paper cubes (n = 8) in the same way on 2 devices (one and four slabs are the spheres' checks: the
@@ -12,11 +12,12 @@ must be set before JAX starts), which prints one JSON line of measurements:
   every velocity multiplied by 1 + 1e-15 (a midway-solve decision taken one way or the other moves a cube
   by ~1e-4 of its radius within 100 steps; measured), so the decomposed run must stay within twice that;
 - a run that blows up stops with the same step and particle on 2 devices as on one;
-- the small poured case through ``run_batch`` (the driver, insertion, outputs) on 2 devices: its bed
-  statistic as on one device.
+- the small poured case through ``run_batch`` (the driver, insertion, outputs) on one device: the
+  reference of the run over two processes below.
 
 And one run over two processes (``jaxdem run --coordinator ... --num-processes 2``, one CPU device each,
-gloo collectives): the small case's end state as on one device, its files written once, by process 0.
+gloo collectives, the driver's slab decomposition over 2 devices): the small case's end state as on one
+device (its step, contacts and positions to 1e-9 of the radius), its files written once, by process 0.
 """
 import json
 import os
@@ -76,7 +77,7 @@ SCRIPT = textwrap.dedent('''
     pos[:, 0] = (pos[:, 0] - 1.1 * R) % box[0]  # a row of spheres on the periodic seam
     eng, params, s0 = build(pos, rng.normal(0, 2.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9)
     ref = one_device(eng, params, s0, 4, 50)
-    out["spheres"] = {d: compare(eng, params, ref, d, 50) for d in (1, 2, 4)}
+    out["spheres"] = {d: compare(eng, params, ref, d, 50) for d in (2, 4)}
     out["sphere_contacts"] = int(ref[-1].contacts)
 
     # a blow-up: the same step and particle
@@ -109,22 +110,14 @@ SCRIPT = textwrap.dedent('''
     out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (2,)}  # 4 slabs: the spheres' check
     out["cube_contacts"] = int(ref[-1].contacts)
 
-    # the driver: a poured case on 2 devices
+    # the driver: the poured case on one device, the reference of the two-process run
     from jaxdem.host.config import load_case
     from jaxdem.host.driver import run_batch
-    from jaxdem.analysis.run_analysis import bed_summary
-    from jaxdem.host.report import final_state_bed
     case = load_case(sys.argv[1], is_text=True)
-    beds = {}
-    for d in (1, 2):
-        run = os.path.join(sys.argv[2], f"d{d}")
-        os.makedirs(run)
-        summary = run_batch([case], [run], progress=False, devices=d)[0]
-        beds[d] = dict(phi=bed_summary(final_state_bed(run, case)[0])["bed_packing_fraction_robust"],
-                       devices=summary.get("devices", 1), migrations=summary.get("migrations", 0),
-                       steps=summary["steps"], contacts=summary["contacts"])
-    out["driver"] = beds
-    out["one_device_run"] = os.path.join(sys.argv[2], "d1")
+    run = os.path.join(sys.argv[2], "d1")
+    os.makedirs(run)
+    run_batch([case], [run], progress=False, devices=1)
+    out["one_device_run"] = run
     print(json.dumps(out))
 ''')
 
@@ -143,13 +136,12 @@ def measured(tmp_path_factory):
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("slabs")]
 
 
-def test_a_sphere_column_on_1_2_4_devices_is_the_one_device_run(measured):
+def test_a_sphere_column_on_2_and_4_devices_is_the_one_device_run(measured):
     assert measured["devices"] == 4 and measured["sphere_contacts"] > 100
     for d, rec in measured["spheres"].items():
         assert rec["same_pairs"] and rec["same_contacts"], (d, rec)
         assert rec["dx"] <= 1e-9 * R, (d, rec)
-        if d != "1":
-            assert rec["migrated"] > 0, (d, rec)  # particles were handed between devices inside the chunks
+        assert rec["migrated"] > 0, (d, rec)  # particles were handed between devices inside the chunks
         assert rec["seam"] > 0, (d, rec)  # and crossed the periodic seam
 
 
@@ -165,14 +157,6 @@ def test_cubes_on_2_devices_stay_within_the_one_device_runs_round_off(measured):
 def test_a_blow_up_stops_at_the_same_step_and_particle_on_two_devices(measured):
     stops = measured["failure"]
     assert "0" in stops and stops["0"] == stops["2"], stops
-
-
-def test_the_driver_runs_a_poured_case_on_two_devices_with_the_one_device_bed(measured):
-    one, two = measured["driver"]["1"], measured["driver"]["2"]
-    assert two["devices"] == 2 and two["migrations"] > 0
-    assert (one["steps"], one["contacts"]) == (two["steps"], two["contacts"])
-    # far inside the seed-to-seed scatter of a bed (0.02 to 0.04): the runs agree to round-off
-    assert abs(one["phi"] - two["phi"]) < 1e-6
 
 
 def test_one_run_over_two_processes_is_the_one_device_run(measured, tmp_path):

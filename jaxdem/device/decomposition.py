@@ -269,11 +269,12 @@ class SlabDecomposition:
         return _take(cand, keep, n_global), o_sent | o_kept, moved
 
     def _local_list(self, rows: Rows, position, caps, n_builds, n_global, reference_active=None):
-        """The local pair list (every pair among the local slots within cutoff + skin of ``position``),
+        """The local pair list (every pair among the local slots within its list distance of ``position``),
         each pair oriented lower global id first."""
         e = self.engine
         act = rows.particles.active
-        pi, pj, n_pairs, overflow = e.neighbor_fns.build(position, act, caps.pairs, caps.cells)
+        pi, pj, n_pairs, overflow = e.neighbor_fns.build(position, act, caps.pairs, caps.cells,
+                                                         rows.particles.bounding_radius)
         n = position.shape[0]
         valid = pi < n
         gi, gj = rows.gid[jnp.where(valid, pi, 0)], rows.gid[jnp.where(valid, pj, 0)]

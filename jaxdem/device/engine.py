@@ -89,7 +89,8 @@ class Engine:
         """
         self.check_shapes(particles)
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
-                                          capacity=pair_capacity, cell_capacity=cell_capacity)
+                                          capacity=pair_capacity, cell_capacity=cell_capacity,
+                                          radius=particles.bounding_radius)
         n = particles.position.shape[0]
         g = self.geometry
         sim = SimState(particles=particles, neighbors=nbrs, tangential=jnp.zeros((nbrs.capacity, 3 * g.contacts_per_pair)),
@@ -136,12 +137,12 @@ class Engine:
         """
         old: NeighborList = sim.neighbors
         p = sim.particles
-        fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor)
+        fresh = self.neighbor_fns.allocate(p.position, p.active, self.capacity_factor, radius=p.bounding_radius)
         list_grow = grow if grow_list else 1.0
         near_grow = grow if grow_near else 1.0
         m = capacity_bucket(max(fresh.capacity, int(math.ceil(old.capacity * list_grow)), at_least[0]))
         c = capacity_bucket(max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * list_grow)), at_least[1]))
-        pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c)
+        pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c, p.bounding_radius)
         near = 0 if not old.near_capacity else capacity_bucket(max(
             int(math.ceil(old.near_capacity * near_grow)),
             int(math.ceil(self.geometry.buffer_need(sim.pair_stats) * 1.25)) + 16, at_least[2]))
@@ -190,7 +191,7 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
     geometry = pair_geometry("sphere") if geometry is None else geometry
     reach = interaction_range(model, d_max)
     cutoff = 2.0 * max_radius + reach
-    nfns = (all_pairs_list if all_pairs else neighbor_list)(domain, cutoff, skin)
+    nfns = all_pairs_list(domain, cutoff, skin) if all_pairs else neighbor_list(domain, cutoff, skin, pair_reach=reach)
     axis = AXIS if batch_size > 1 else None
     step = make_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
     if batch_size > 1:

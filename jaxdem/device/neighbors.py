@@ -82,8 +82,15 @@ def _offsets(n_cells):
     return sorted({(o % n_cells) for o in (-1, 0, 1)}) if n_cells < 3 else [-1, 0, 1]
 
 
-def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
-    """Build the neighbour functions for interaction range ``cutoff`` [m] and Verlet ``skin`` [m]."""
+def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float | None = None) -> NeighborFns:
+    """Build the neighbour functions for interaction range ``cutoff`` [m] and Verlet ``skin`` [m].
+
+    Cells have the edge cutoff + skin (the largest pair's list distance). pair_reach [m]: how far beyond
+    touching bounding spheres two bodies interact (the force model's reach); given it, the functions
+    take the bounding radii (``radius``) and list a pair within r_i + r_j + pair_reach + skin, each pair
+    its own distance (with particles of several sizes the uniform cutoff + skin listed ~20x the pairs
+    that can interact: benchmarks/bench_polydisperse.py); without it or them, every pair within
+    cutoff + skin."""
     r_list = cutoff + skin
     ncx = max(1, int(math.floor(domain.lx / r_list)))
     ncy = max(1, int(math.floor(domain.ly / r_list)))
@@ -143,21 +150,24 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         cand = jnp.where(valid, order[jnp.clip(slot, 0, n - 1)], n)
         return cand.reshape(n, -1), overflow
 
-    def pair_mask(position, active, cand, cell_capacity):
+    def pair_mask(position, active, cand, cell_capacity, radius=None):
         n = position.shape[0]
         i = jnp.arange(n)[:, None]
         j_safe = jnp.where(cand < n, cand, 0)
         d = domain.displacement(position[:, None, :], position[j_safe])
-        close = jnp.sum(d * d, axis=-1) < r_list**2
+        if radius is None or pair_reach is None:
+            close = jnp.sum(d * d, axis=-1) < r_list**2
+        else:
+            close = jnp.sum(d * d, axis=-1) < ((radius[:, None] + radius[j_safe]) + pair_reach + skin) ** 2
         own_cell = jnp.arange(cand.shape[1])[None, :] < cell_capacity  # stencil entry 0 is (0, 0, 0)
         once = (cand > i) if not half else ((cand > i) | ~own_cell)
         return (cand < n) & once & close & active[:, None]
 
-    def build(position, active, capacity, cell_capacity):
-        """Fresh pair list (jittable); returns (i, j, n_pairs, overflow)."""
+    def build(position, active, capacity, cell_capacity, radius=None):
+        """Fresh pair list (jittable); returns (i, j, n_pairs, overflow). radius: the bounding radii (N,)."""
         n = position.shape[0]
         cand, cell_overflow = candidates(position, active, cell_capacity)
-        mask = pair_mask(position, active, cand, cell_capacity).reshape(-1)
+        mask = pair_mask(position, active, cand, cell_capacity, radius).reshape(-1)
         pos = jnp.cumsum(mask) - 1
         n_pairs = jnp.sum(mask)
         dest = jnp.where(mask & (pos < capacity), pos, capacity)
@@ -176,14 +186,14 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         moved = jnp.max(jnp.where(active, jnp.sum(d * d, axis=-1), 0.0), initial=0.0)
         return (moved > (0.5 * skin) ** 2) | jnp.any(active != reference_active)
 
-    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None):
+    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None):
         """Rebuild if any particle moved more than skin/2 (or the active set changed).
 
         Returns (new list, rebuilt flag). Static shapes; jittable. batch_axis: the vmap
         axis name of an ensemble (every member rebuilds when one must).
         """
         def rebuild(_):
-            pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.cell_capacity)
+            pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.cell_capacity, radius)
             return dataclasses.replace(
                 nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                 did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
@@ -205,7 +215,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
     _build_jit = jax.jit(build, static_argnums=(2, 3))
 
     def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
-                 cell_capacity=None):
+                 cell_capacity=None, radius=None):
         """Host: measure the capacities this configuration needs (times a margin) and build.
 
         capacity, cell_capacity: use these instead (too small ones flag overflow).
@@ -216,9 +226,9 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
             occ = int(_count_cells(position, active))
             cell_capacity = max(min_cell, int(math.ceil(occ * capacity_factor)) + 1)
         if capacity is None:
-            _, _, n_pairs, _ = _build_jit(position, active, 1, cell_capacity)
+            _, _, n_pairs, _ = _build_jit(position, active, 1, cell_capacity, radius)
             capacity = max(min_pairs, int(math.ceil(int(n_pairs) * capacity_factor)) + 8)
-        pi, pj, n_pairs, overflow = _build_jit(position, active, capacity, cell_capacity)
+        pi, pj, n_pairs, overflow = _build_jit(position, active, capacity, cell_capacity, radius)
         return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                             did_overflow=overflow, n_builds=jnp.asarray(1),
                             capacity=capacity, cell_capacity=cell_capacity)
@@ -235,7 +245,7 @@ def all_pairs_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
     two bodies compile in a fraction of the time. The forces are those of the cell list's (it lists a
     subset of these pairs; the others are beyond every law's range)."""
 
-    def build(position, active, capacity, cell_capacity):
+    def build(position, active, capacity, cell_capacity, radius=None):
         n = position.shape[0]
         a, b = np.triu_indices(n, 1)
         if not len(a):  # one body: one empty slot (a list is never empty)
@@ -249,12 +259,12 @@ def all_pairs_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
     def needs_rebuild(position, active, reference_position, reference_active):
         return jnp.asarray(False)
 
-    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None):
+    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None):
         pi, pj, n_pairs, _ = build(position, active, nbrs.capacity, nbrs.cell_capacity)
         return dataclasses.replace(nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_active=active), jnp.asarray(False)
 
     def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
-                 cell_capacity=None):
+                 cell_capacity=None, radius=None):
         position = jnp.asarray(position)
         active = jnp.asarray(active, dtype=bool)
         n = position.shape[0]

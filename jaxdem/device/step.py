@@ -115,7 +115,7 @@ class OneDevice:
     def arrange(self, ctx, sim, moved, motion):
         """The neighbour list updated (rebuilt on skin/2 displacement), the pairs' history carried over."""
         nbrs, rebuilt = self.neighbor_fns.update(moved.position, sim.particles.active, sim.neighbors,
-                                                 batch_axis=self.batch_axis)
+                                                 batch_axis=self.batch_axis, radius=moved.bounding_radius)
         tang, pair_state = jax.lax.cond(
             rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
                               remap_pair_history(sim.neighbors, nbrs, sim.pair_state)),

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import tomllib
 from dataclasses import dataclass
 
@@ -21,6 +22,14 @@ from jaxdem.device.shapes.clump import cube_template
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
 from jaxdem.device.walls import MOTIONS, Motion
 from jaxdem.host.insertion import default_interval
+from jaxdem.host.size_distribution import (
+    SIGMA_BOUND,
+    Lognormal,
+    Monodisperse,
+    SizeClasses,
+    check_size_classes,
+    read_size_table,
+)
 from jaxdem.host.spec import CaseSpec, Resolved, freeze
 
 
@@ -130,6 +139,9 @@ def _wall_keys(which):
     }
 
 
+SIZE_DISTRIBUTIONS = ("mono", "lognormal", "table")
+SIZE_KEYS = {"mono": (), "lognormal": ("d50", "gsd", "size_basis", "size_min", "size_max"),
+             "table": ("size_table", "size_classes")}  # the [particles] keys each size distribution reads
 MOTION_KEYS = {"fixed": (), "velocity": ("speed", "start", "stop"),
                "sinusoid": ("amplitude", "frequency", "start", "stop"),
                "taps": ("amplitude", "frequency", "start", "lift_time", "taps")}  # the keys each motion reads
@@ -184,6 +196,22 @@ SCHEMA = {
                      _one_of(geometry_names())),
         **{k: key for keys in FAMILY_KEYS.values() for k, key in keys.items()},  # each family's own
         "count": Key(int, REQUIRED, "number of particles (capacity)", _positive),
+        "size_distribution": Key(str, "mono", 'particle sizes: "mono" (every particle the shape as given), '
+                                 '"lognormal" (d50, gsd, size_basis, size_min, size_max) or "table" (size_table or '
+                                 "size_classes); a size is the volume-equivalent diameter, and the shape is scaled "
+                                 "to it at its aspect ratio and blockiness", _one_of(SIZE_DISTRIBUTIONS)),
+        "d50": Key(float, 0.0, "lognormal: median volume-equivalent diameter on size_basis", _non_negative, "m"),
+        "gsd": Key(float, 1.0, "lognormal: geometric standard deviation exp(sd of ln d), > 1", _non_negative),
+        "size_basis": Key(str, "volume", 'lognormal: what d50 is the median of, "volume" (laser diffraction) or '
+                          '"number"', _one_of(("volume", "number"))),
+        "size_min": Key((str, float), "auto", f'lognormal: the smallest size drawn ("auto": d50 / gsd^{SIGMA_BOUND})',
+                        _word_or_number("auto"), "m"),
+        "size_max": Key((str, float), "auto", f'lognormal: the largest size drawn ("auto": d50 gsd^{SIGMA_BOUND})',
+                        _word_or_number("auto"), "m"),
+        "size_table": Key(str, "", "table: a CSV file of size classes, header d_low,d_high,volume_fraction (edges "
+                          "in m; relative to the case file); read into size_classes when the case is loaded"),
+        "size_classes": Key(list, [], "table: the size classes [[d_low, d_high, volume_fraction], ...] (edges in "
+                            "m, fractions normalised; number uniform in ln d within a class)", check_size_classes),
     },
     "domain": {
         "lx": Key(float, REQUIRED, "periodic length in x", _positive, "m"),
@@ -259,11 +287,12 @@ def _type_name(kind):
                         list: "a list"}[k] for k in kinds)
 
 
-def validate(raw: dict, stored: bool = False) -> CaseSpec:
+def validate(raw: dict, stored: bool = False, base_dir: str = ".") -> CaseSpec:
     """Check a parsed case against SCHEMA; return it with defaults filled in, frozen, placeholders resolved.
 
     stored: the case of a run already made (``stored_case``): the checks added after runs were stored
-    that only concern starting a run (snapshots against chunks) are not made again."""
+    that only concern starting a run (snapshots against chunks) are not made again. base_dir: where a
+    relative ``[particles] size_table`` is read from (``load_case``: the case file's folder)."""
     if not isinstance(raw, dict):
         raise ConfigError("a case must be a TOML table")
     for section in raw:
@@ -301,6 +330,7 @@ def validate(raw: dict, stored: bool = False) -> CaseSpec:
             out[k] = v
         case[section] = out
     _check_shape_keys(case, raw.get("particles", {}))
+    _check_size_keys(case, raw.get("particles", {}), base_dir)
     for wall in ("floor", "lid"):
         _check_motion_keys(case, wall, raw.get(wall, {}))
     _cross_checks(case)
@@ -325,7 +355,8 @@ def _resolve(case) -> Resolved:
                     stream_interval=interval[0], stream_interval_chunks=interval[1],
                     interaction_range=reach, list_reach=2 * r_b + reach + case["neighbors"]["skin"] * r_eq,
                     steps=_total_steps(case), chunks=-(-_total_steps(case) // case["run"]["chunk_steps"]),
-                    wall_motions={w: motion_of(case, w) for w in ("floor", "lid")})
+                    wall_motions={w: motion_of(case, w) for w in ("floor", "lid")},
+                    size_range=size_distribution_of(case).support)
 
 
 SHAPE_KEYS = {family: tuple(keys) for family, keys in FAMILY_KEYS.items()}  # keys only one shape reads
@@ -343,6 +374,80 @@ def _check_shape_keys(case, given):
                 raise ConfigError(f"[particles] {k} = {given[k]!r} does not apply to shape = {shape!r}: remove it "
                                   f"({shape} particles read {', '.join(SHAPE_KEYS[shape])}; {k} is a {other} key)")
             del case["particles"][k]
+
+
+def _check_size_keys(case, given, base_dir):
+    """The keys of the chosen size distribution only, and what they must be; a size table file is read
+    into ``size_classes`` (the validated case holds the table, not the path)."""
+    p = case["particles"]
+    kind = p["size_distribution"]
+    for k in [k for keys in SIZE_KEYS.values() for k in keys]:
+        if k in SIZE_KEYS[kind]:
+            continue
+        if k in given:
+            raise ConfigError(f"[particles] {k} = {given[k]!r} does not apply to size_distribution = {kind!r}: remove "
+                              f"it ({kind} reads {', '.join(SIZE_KEYS[kind]) or 'no size key'})")
+        del p[k]
+    if kind == "mono":
+        return
+    if p["shape"] == "clump":
+        raise ConfigError(f"[particles] size_distribution = {kind!r} is not allowed with shape = \"clump\": a clump "
+                          "template has one size (use spheres or superquadrics for a size distribution)")
+    if p["shape"] == "sphere":
+        if "radius" in given:
+            raise ConfigError(f"[particles] radius = {given['radius']!r} does not apply with size_distribution = "
+                              f"{kind!r}: the distribution gives every sphere its size; remove it")
+        del p["radius"]
+    if kind == "lognormal":
+        if not p["d50"] > 0:
+            raise ConfigError(f"[particles] d50 = {p['d50']!r} is not allowed: size_distribution = \"lognormal\" needs "
+                              "the median diameter d50 > 0 [m]")
+        if not p["gsd"] > 1:
+            raise ConfigError(f"[particles] gsd = {p['gsd']!r} is not allowed: a lognormal's geometric standard "
+                              "deviation must be > 1 (1 is one size: use size_distribution = \"mono\")")
+        lo, hi = _lognormal_bounds(p)
+        if not 0 < lo < p["d50"] < hi:
+            raise ConfigError(f"[particles] size_min = {p['size_min']!r}, size_max = {p['size_max']!r} is not allowed: "
+                              f"need 0 < size_min < d50 = {p['d50']!r} < size_max [m]")
+        return
+    if p["size_table"]:
+        path = os.path.join(base_dir, p["size_table"])
+        if p["size_classes"]:
+            raise ConfigError(f"[particles] size_table = {p['size_table']!r} and size_classes are both given: give one")
+        try:
+            p["size_classes"] = read_size_table(path)
+        except OSError as exc:
+            raise ConfigError(f"[particles] size_table = {p['size_table']!r}: cannot read {path!r}: "
+                              f"{exc.strerror}") from None
+        except ValueError as exc:
+            raise ConfigError(f"[particles] size_table = {p['size_table']!r}: {exc}") from None
+        msg = check_size_classes(p["size_classes"])
+        if msg:
+            raise ConfigError(f"[particles] size_table = {p['size_table']!r} is not allowed: its classes: {msg}")
+    elif not p["size_classes"]:
+        raise ConfigError("[particles] size_distribution = \"table\" needs size_table (a CSV file) or size_classes")
+    del p["size_table"]
+
+
+def _lognormal_bounds(p):
+    lo = p["d50"] / p["gsd"] ** SIGMA_BOUND if p["size_min"] == "auto" else p["size_min"]
+    hi = p["d50"] * p["gsd"] ** SIGMA_BOUND if p["size_max"] == "auto" else p["size_max"]
+    return lo, hi
+
+
+SPHERE_SCALE_RADIUS = 1e-6  # [m] spheres of drawn sizes: the radius their per-particle scale factors multiply
+
+
+def size_distribution_of(case):
+    """The case's size distribution (``jaxdem.host.size_distribution``) of volume-equivalent diameters [m]."""
+    p = case["particles"]
+    kind = p["size_distribution"]
+    if kind == "mono":
+        return Monodisperse(2.0 * nominal_radii_of(case)[0])
+    if kind == "lognormal":
+        return Lognormal(p["d50"], p["gsd"], p["size_basis"], *_lognormal_bounds(p))
+    rows = [r for r in p["size_classes"]]
+    return SizeClasses(tuple((float(r[0]), float(r[1])) for r in rows), tuple(float(r[2]) for r in rows))
 
 
 def _check_motion_keys(case, wall, given):
@@ -458,9 +563,32 @@ def _insertion_top(case):
 
 
 def _radii(case):
+    """(volume-equivalent radius, bounding radius, half size) [m] the case's checks and reach use: the shape's
+    own for one size; with a size distribution the mean-volume particle's radius and half size and the
+    largest particle's bounding radius."""
+    r_eq, r_b, half = nominal_radii_of(case)
+    if case["particles"]["size_distribution"] == "mono":
+        return r_eq, r_b, half
+    dist = size_distribution_of(case)
+    s_mean = (6.0 * dist.mean_volume / math.pi) ** (1.0 / 3.0) / (2.0 * r_eq)
+    s_max = dist.support[1] / (2.0 * r_eq)
+    return r_eq * s_mean, r_b * s_max, half * s_mean
+
+
+def smallest_radius_of(case):
+    """Volume-equivalent radius of the smallest particle that can be drawn [m] (the time step's)."""
+    if case["particles"]["size_distribution"] == "mono":
+        return nominal_radii_of(case)[0]
+    return 0.5 * size_distribution_of(case).support[0]
+
+
+def nominal_radii_of(case):
+    """(volume-equivalent radius, bounding radius, largest half-axis) [m] of the shape as the case gives it
+    (a particle of size d is this shape scaled by d / (2 x the first))."""
     p = case["particles"]
     if p["shape"] == "sphere":
-        return p["radius"], p["radius"], p["radius"]
+        r = p.get("radius", SPHERE_SCALE_RADIUS)  # sizes drawn: the unit their scale factors are of
+        return r, r, r
     if p["shape"] == "clump":
         family = clump_geometry_of(p)
         return (3.0 * family.volume() / (4.0 * math.pi)) ** (1.0 / 3.0), family.bounding_radius(), 0.5 * p["edge"]
@@ -475,6 +603,9 @@ def clump_geometry_of(particles):
 
 
 def _particle_volume(case):
+    """The particle's volume [m^3]; with a size distribution the mean by number."""
+    if case["particles"]["size_distribution"] != "mono":
+        return size_distribution_of(case).mean_volume
     return 4.0 / 3.0 * math.pi * _radii(case)[0] ** 3
 
 
@@ -603,7 +734,7 @@ def _check_placement(case):
 def _rayleigh_time(case):
     """Of the smallest sphere that makes contacts: the particle's volume-equivalent one, a clump's own spheres."""
     m, p = case["material"], case["particles"]
-    r = min(clump_geometry_of(p).radii) if p["shape"] == "clump" else _radii(case)[0]
+    r = min(clump_geometry_of(p).radii) if p["shape"] == "clump" else smallest_radius_of(case)
     return rayleigh_time(r, m["density"], m["youngs_modulus"], m["poisson_ratio"])
 
 
@@ -663,7 +794,7 @@ def load_case(path_or_text, overrides=(), is_text=False) -> CaseSpec:
         if not isinstance(raw[section], dict):
             raise ConfigError(f"--set {o!r}: [{section}] is not a table")
         raw[section][key] = v
-    return validate(raw)
+    return validate(raw, base_dir="." if is_text else os.path.dirname(os.path.abspath(path_or_text)))
 
 
 def to_toml(case: dict) -> str:

@@ -27,7 +27,8 @@ from jaxdem.host.config import (
     stream_interval_of,
     time_step_of,
 )
-from jaxdem.host.initial_state import steps_of
+from jaxdem.host.initial_state import particle_sizes_of, steps_of
+from jaxdem.host.size_distribution import volume_quantiles
 
 
 def memory_estimate(case) -> float:
@@ -128,8 +129,25 @@ def _derived_quantities(case, m, p, r, r_bound):
         "neighbour list reach [m]": case.resolved.list_reach,
         "estimated memory [MB]": memory_estimate(case) / 1e6,
         "estimated run time on 2 CPU cores [s]": run_time_estimate(case),
+        **size_quantities(case),
         **insertion_quantities(case),
     }
+
+
+def size_quantities(case) -> dict:
+    """With a size distribution: d10/d50/d90 by volume of the particles the run will insert (drawn with its
+    seed), their size ratio, the sizes that can be drawn, and what the time step is set by."""
+    if case["particles"]["size_distribution"] == "mono":
+        return {}
+    d = particle_sizes_of(case)
+    d10, d50, d90 = volume_quantiles(d)
+    lo, hi = case.resolved.size_range
+    return {"size distribution": case["particles"]["size_distribution"],
+            "d10 / d50 / d90 by volume of the particles [m]": f"{d10:.4g} / {d50:.4g} / {d90:.4g}",
+            "size ratio d_max / d_min of the particles": float(d.max() / d.min()),
+            "d90 / d10": d90 / d10,
+            "sizes that can be drawn [m]": f"{lo:.4g} .. {hi:.4g}",
+            "time step set by the smallest size [m]": lo}
 
 
 DAY = 86400.0

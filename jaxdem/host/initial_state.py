@@ -20,9 +20,11 @@ from jaxdem.host.config import (
     clump_geometry_of,
     factory_of,
     insertion_top_of,
+    nominal_radii_of,
     particle_mass_of,
     particle_radii,
     particle_volume_of,
+    size_distribution_of,
     stream_interval_of,
     time_step_of,
 )
@@ -45,24 +47,51 @@ def steps_of(case):
     return case.resolved.chunks, case["run"]["chunk_steps"]
 
 
-def body_of(case) -> Body:
-    """Placement geometry of the case's particle: bounding radius and, for superquadrics, the box."""
+def particle_scales_of(case):
+    """Per-slot factors [-] that scale the case's shape to its particles' sizes, drawn from the size
+    distribution with the run's seed (a stream's slots get theirs at t = 0 and keep them); None for one
+    size. The sizes are the volume-equivalent diameters 2 r_eq x scale."""
+    if case["particles"]["size_distribution"] == "mono":
+        return None
+    rng = np.random.default_rng([case["run"]["seed"], 2])  # apart from the placement's stream of numbers
+    sizes = size_distribution_of(case).sample(case["particles"]["count"], rng)
+    return sizes / (2.0 * nominal_radii_of(case)[0])
+
+
+def particle_sizes_of(case):
+    """The volume-equivalent diameters [m] of the case's particles, slot by slot."""
+    scale = particle_scales_of(case)
+    d = 2.0 * nominal_radii_of(case)[0]
+    return np.full(case["particles"]["count"], d) if scale is None else d * scale
+
+
+def body_of(case, scale=None) -> Body:
+    """Placement geometry of the case's particles: bounding radius and, for non-spheres, the box; one
+    row per particle when ``scale`` (``particle_scales_of``) is given."""
     p = case["particles"]
-    r_bound = particle_radii(case)[1]
+    if scale is None:
+        r_bound = particle_radii(case)[1]
+        if p["shape"] == "sphere":
+            return Body(r_bound)
+        return Body(r_bound, (0.5 * p["edge"],) * 3 if p["shape"] == "clump" else (p["a"], p["b"], p["c"]))
+    r_bound = nominal_radii_of(case)[1] * scale
     if p["shape"] == "sphere":
         return Body(r_bound)
-    return Body(r_bound, (0.5 * p["edge"],) * 3 if p["shape"] == "clump" else (p["a"], p["b"], p["c"]))
+    return Body(r_bound, np.outer(scale, (p["a"], p["b"], p["c"])))
 
 
-def _make_particles(case, pos, vel=None, orientation=None, active=None):
+def _make_particles(case, pos, vel=None, orientation=None, active=None, scale=None):
     p = case["particles"]
     rho = case["material"]["density"]
+    s = 1.0 if scale is None else scale
     if p["shape"] == "sphere":
-        return make_spheres(pos, p["radius"], rho, velocity=vel, active=active)
+        return make_spheres(pos, nominal_radii_of(case)[0] * s, rho, velocity=vel, active=active)
     if p["shape"] == "clump":
         return clump_geometry_of(p).particles(pos, rho, velocity=vel, orientation=orientation, active=active)
-    return make_superquadrics(pos, [p["a"], p["b"], p["c"], p["n1"], p["n2"]], rho, velocity=vel,
-                              orientation=orientation, active=active)
+    shape = [p["a"], p["b"], p["c"], p["n1"], p["n2"]]
+    if scale is not None:
+        shape = np.column_stack([np.outer(scale, shape[:3]), np.tile(shape[3:], (len(scale), 1))])
+    return make_superquadrics(pos, shape, rho, velocity=vel, orientation=orientation, active=active)
 
 
 def initial_particles(case):
@@ -75,13 +104,14 @@ def initial_particles(case):
     rng = np.random.default_rng(case["run"]["seed"])
     ins, n = case["insertion"], case["particles"]["count"]
     dom = domain_of(case)
+    scale = particle_scales_of(case)
     if ins["kind"] == "stream":
         lo, hi = factory_of(case)
         pos = np.column_stack([np.full(n, 0.5 * dom.lx), np.full(n, 0.5 * dom.ly), np.full(n, 0.5 * (lo + hi))])
-        return _make_particles(case, pos, active=np.zeros(n, bool))
-    pos, q = place_particles(dom, n, body_of(case), ins["z_min"], insertion_top_of(case), rng)
+        return _make_particles(case, pos, active=np.zeros(n, bool), scale=scale)
+    pos, q = place_particles(dom, n, body_of(case, scale), ins["z_min"], insertion_top_of(case), rng)
     vel = initial_velocities(n, ins["v_ad"], ins["v_vf"], rng)
-    return _make_particles(case, pos, vel, q)
+    return _make_particles(case, pos, vel, q, scale=scale)
 
 
 def stream_of(case) -> StreamInsertion | None:
@@ -90,9 +120,16 @@ def stream_of(case) -> StreamInsertion | None:
     if ins["kind"] != "stream":
         return None
     lo, hi = factory_of(case)
-    return StreamInsertion(domain_of(case), body_of(case), 0.5 * (lo + hi), hi - lo, ins["mass_flow_rate"],
+    scale = particle_scales_of(case)
+    masses = None if scale is None else case["material"]["density"] * nominal_volume_of(case) * scale**3
+    return StreamInsertion(domain_of(case), body_of(case, scale), 0.5 * (lo + hi), hi - lo, ins["mass_flow_rate"],
                            particle_mass_of(case), stream_interval_of(case)[0], case["particles"]["count"],
-                           ins["v_ad"], ins["v_vf"])
+                           ins["v_ad"], ins["v_vf"], slot_masses=masses)
+
+
+def nominal_volume_of(case):
+    """Volume [m^3] of the case's shape as given (a particle of scale s has s^3 of it)."""
+    return 4.0 / 3.0 * math.pi * nominal_radii_of(case)[0] ** 3
 
 
 BED_FRACTION_FOR_CAPACITY = 0.3  # solid fraction of the bed the first allocation is sized for

@@ -46,11 +46,33 @@ class InsertionError(RuntimeError):
 
 @dataclasses.dataclass(frozen=True)
 class Body:
-    """What placement needs of a particle kind: bounding radius [m] and, for a
-    non-sphere, the half extents (a, b, c) [m] of its body-frame box (None: a sphere)."""
+    """What placement needs of the particles: bounding radius [m] and, for non-spheres, the half extents
+    (a, b, c) [m] of the body-frame box (None: spheres). A scalar radius and a (3,) tuple: every particle
+    alike; an (n,) radius and (n, 3) half extents: one row per particle (a size distribution)."""
 
-    bounding_radius: float
-    half_extents: tuple | None = None
+    bounding_radius: float | np.ndarray
+    half_extents: tuple | np.ndarray | None = None
+
+    @property
+    def uniform(self):
+        return np.ndim(self.bounding_radius) == 0
+
+    @property
+    def largest(self):
+        return float(np.max(self.bounding_radius))
+
+    def radii(self, n):
+        return np.broadcast_to(np.asarray(self.bounding_radius, np.float64), (n,))
+
+    def halves(self, n):
+        return None if self.half_extents is None else np.broadcast_to(np.asarray(self.half_extents, np.float64), (n, 3))
+
+    def take(self, idx):
+        """The bodies of the particles ``idx`` (all of them alike: this Body)."""
+        if self.uniform:
+            return self
+        return Body(np.asarray(self.bounding_radius)[idx],
+                    None if self.half_extents is None else np.asarray(self.half_extents)[idx])
 
 
 def _min_image(d, domain: Domain):
@@ -81,116 +103,177 @@ class _Tree:
 
 
 @jax.jit
-def _boxes_overlap_jit(d, q_a, q_b, half, clearance):
-    h = jnp.broadcast_to(half, d.shape)
-    return obb_overlap(d, quaternion_to_matrix(q_a), h, quaternion_to_matrix(q_b), h, clearance)
+def _boxes_overlap_jit(d, q_a, q_b, half_a, half_b, clearance):
+    return obb_overlap(d, quaternion_to_matrix(q_a), half_a, quaternion_to_matrix(q_b), half_b, clearance)
 
 
-def _boxes_overlap(d, q_a, q_b, half, clearance):
-    """Oriented-box overlap of pairs (box centres 0 and d, orientations q_a, q_b, the same half
-    extents) widened by clearance; padded to a power of two so that few sizes compile."""
+def _boxes_overlap(d, q_a, q_b, half_a, half_b, clearance):
+    """Oriented-box overlap of pairs (box centres 0 and d, orientations q_a, q_b, half extents (m, 3))
+    widened by clearance; padded to a power of two so that few sizes compile."""
     m = len(d)
     size = max(64, 1 << (m - 1).bit_length())
     pad = lambda a, fill: np.concatenate([a, np.broadcast_to(fill, (size - m,) + a.shape[1:])])  # noqa: E731
     ident = np.array([1.0, 0, 0, 0])
-    out = _boxes_overlap_jit(pad(d, 1.0), pad(q_a, ident), pad(q_b, ident), jnp.asarray(half, jnp.float64),
-                             jnp.asarray(clearance, jnp.float64))
+    out = _boxes_overlap_jit(pad(d, 1.0), pad(q_a, ident), pad(q_b, ident), pad(half_a, half_a[0]),
+                             pad(half_b, half_b[0]), jnp.asarray(clearance, jnp.float64))
     return np.asarray(out)[:m]
 
 
 def place_particles(domain: Domain, n: int, body: Body, z_min: float, z_max: float, rng, existing=None,
-                    existing_orientation=None, clearance=0.0, max_attempts_factor=400):
+                    existing_orientation=None, clearance=0.0, max_attempts_factor=400, existing_body=None):
     """Place n particles without overlap; return (positions (n, 3) [m], orientations (n, 4)).
 
-    Centres are uniform in [0, Lx) x [0, Ly) x [z_min + r_b, z_max - r_b] (r_b the
-    bounding radius, so no particle crosses the region's planes or a plate);
-    orientations are uniform (superquadrics) or the identity (spheres).
-    existing: (K, 3) centres of particles already in the domain (same body),
-    existing_orientation: their (K, 4) quaternions (superquadrics).
+    Centres are uniform in [0, Lx) x [0, Ly) x [z_min + r_b, z_max - r_b] (r_b the particle's
+    bounding radius, so no particle crosses the region's planes or a plate); orientations are
+    uniform (non-spheres) or the identity (spheres). ``body``: the particles' bodies (one for all or
+    one row each; row k of the result is particle k). existing: (K, 3) centres of particles already in
+    the domain, existing_orientation their (K, 4) quaternions (non-spheres), existing_body their
+    bodies (default: ``body`` when it is one for all).
+    Each round draws candidates for the particles still to place (of several sizes: for a band of the
+    largest, placed before the next band starts, so that small ones do not fill the room large ones
+    need); a candidate clear of everything is given to the next unplaced particle of its size.
     Raises InsertionError naming how many could not be placed and where.
     """
-    rb = float(body.bounding_radius)
     sphere = body.half_extents is None
-    reach = 2.0 * rb + clearance
+    rb, hb = body.radii(n).copy(), body.halves(n)
+    ex = np.zeros((0, 3)) if existing is None else np.asarray(existing, np.float64).reshape(-1, 3)
+    if existing_body is None and len(ex) and not body.uniform:
+        raise ValueError("place_particles: particles of several sizes among existing ones need existing_body")
+    if existing_body is None:  # no particles there, or all of the one size
+        existing_body = body if body.uniform else Body(0.0, None if sphere else (0.0, 0.0, 0.0))
+    ex_r, ex_h = existing_body.radii(len(ex)), existing_body.halves(len(ex))
+    r_big = max(body.largest, float(ex_r.max()) if len(ex) else 0.0)
+    reach = r_big + body.largest + clearance
     lo = max(z_min, domain.z_bottom) + rb + 0.5 * clearance
     hi = min(z_max, domain.z_top) - rb - 0.5 * clearance
-    if hi < lo:
+    if np.any(hi < lo):
         raise InsertionError(f"insertion region z in [{z_min:.4g}, {z_max:.4g}] m is thinner than a particle "
-                             f"(bounding diameter 2 r = {2 * rb:.4g} m)")
-    ex = np.zeros((0, 3)) if existing is None else np.asarray(existing, np.float64).reshape(-1, 3)
+                             f"(bounding diameter 2 r = {2 * body.largest:.4g} m)")
     # only particles that can touch the region matter
-    sel = (ex[:, 2] > lo - reach) & (ex[:, 2] < hi + reach)
-    ex = ex[sel]
+    sel = (ex[:, 2] > lo.min() - reach) & (ex[:, 2] < hi.max() + reach)
+    ex, ex_r = ex[sel], ex_r[sel]
+    ex_h = None if sphere else np.asarray(ex_h)[sel]
     if sphere:
         ex_q = np.tile([1.0, 0, 0, 0], (len(ex), 1))
     else:
         ex_q = np.asarray(existing_orientation, np.float64).reshape(-1, 4)[sel] if len(ex) else np.zeros((0, 4))
-    placed, placed_q = ex, ex_q
+    placed = _Placed(ex, ex_q, ex_r, ex_h)
     n_existing = len(ex)
+    out_x, out_q = np.zeros((n, 3)), np.zeros((n, 4))
+    pending = np.argsort(-rb, kind="stable")  # largest first; one size: in index order
     attempts, batch = 0, max(64, n // 4)
-    while len(placed) - n_existing < n and attempts < max_attempts_factor * n:
-        need = n - (len(placed) - n_existing)
+    band = n if body.uniform else max(64, n // 16)  # sizes: the largest first, one band placed before the next
+    current = pending[:band]
+    while len(pending) and attempts < max_attempts_factor * n:
+        if not len(current):
+            current = pending[:band]
+        need = len(current)
         m = min(max(batch, 2 * need), 200000)
-        cand = np.column_stack([rng.uniform(0, domain.lx, m), rng.uniform(0, domain.ly, m), rng.uniform(lo, hi, m)])
+        who = current[np.arange(m) % need]
+        cand = np.column_stack([rng.uniform(0, domain.lx, m), rng.uniform(0, domain.ly, m),
+                                rng.uniform(lo[who], hi[who], m)])
         cand_q = np.tile([1.0, 0, 0, 0], (m, 1)) if sphere else random_orientations(m, rng)
+        batch_bodies = _Placed(cand, cand_q, rb[who], None if sphere else hb[who])
         attempts += m
-        if len(placed):
-            keep = _clear_of(cand, cand_q, placed, placed_q, domain, body, clearance)
-            cand, cand_q = cand[keep], cand_q[keep]
-        if len(cand):
-            keep = _clear_within(cand, cand_q, domain, body, clearance)
-            cand, cand_q = cand[keep][:need], cand_q[keep][:need]
-            placed = np.vstack([placed, cand])
-            placed_q = np.vstack([placed_q, cand_q])
-    got = len(placed) - n_existing
+        keep = np.ones(m, bool)
+        if len(placed.x):
+            keep = _clear_of(batch_bodies, placed, domain, clearance)
+        kept = np.nonzero(keep)[0]
+        if len(kept):
+            kept = kept[_clear_within(batch_bodies.take(kept), domain, clearance)]
+            chosen, given = _assign(kept, who, current, rb, hb)
+            out_x[given], out_q[given] = cand[chosen], cand_q[chosen]
+            placed = placed.plus(batch_bodies.take(chosen))
+            pending = pending[~np.isin(pending, given)]
+            current = current[~np.isin(current, given)]
+    got = n - len(pending)
     if got < n:
-        volume = domain.lx * domain.ly * (hi - lo + 2 * rb)
+        volume = domain.lx * domain.ly * (min(z_max, domain.z_top) - max(z_min, domain.z_bottom))
+        solid = (np.sum(ex_r**3) + np.sum(rb**3)) * 4 / 3 * math.pi
         raise InsertionError(
             f"could place only {got} of {n} particles in z in [{z_min:.4g}, {z_max:.4g}] m "
             f"({n_existing} particles already there; {n_existing + n} bounding spheres would fill "
-            f"{(n_existing + n) * 4 / 3 * math.pi * rb**3 / volume:.3f} of the region): enlarge the region "
-            "or insert fewer particles")
-    return placed[n_existing:], placed_q[n_existing:]
+            f"{solid / volume:.3f} of the region): enlarge the region or insert fewer particles")
+    return out_x, out_q
 
 
-def _pair_conflict(d, qa, qb, body, clearance):
-    """True where two particles at centre offset d (minimum image) would overlap."""
+@dataclasses.dataclass
+class _Placed:
+    """Centres, orientations, bounding radii and half extents (None: spheres) of a set of particles."""
+
+    x: np.ndarray
+    q: np.ndarray
+    r: np.ndarray
+    h: np.ndarray | None
+
+    def take(self, idx):
+        return _Placed(self.x[idx], self.q[idx], self.r[idx], None if self.h is None else self.h[idx])
+
+    def plus(self, other):
+        return _Placed(np.vstack([self.x, other.x]), np.vstack([self.q, other.q]),
+                       np.concatenate([self.r, other.r]), None if self.h is None else np.vstack([self.h, other.h]))
+
+
+def _assign(kept, who, pending, rb, hb):
+    """Give kept candidates (in order) to unplaced particles of the same size as the particle each was
+    drawn for: (candidates used, particles they place). One size: the first len(pending) candidates, to
+    the pending particles in order."""
+    key = rb if hb is None else np.column_stack([rb, hb])
+    if np.all(key == key[pending[0]]):
+        k = min(len(kept), len(pending))
+        return kept[:k], pending[:k]
+    free = {}
+    for p in pending:
+        free.setdefault(key[p].tobytes(), []).append(p)
+    chosen, given = [], []
+    for c in kept:
+        slots = free.get(key[who[c]].tobytes())
+        if slots:
+            chosen.append(c)
+            given.append(slots.pop(0))
+    return np.asarray(chosen, int), np.asarray(given, int)
+
+
+def _pair_conflict(d, a: _Placed, b: _Placed, clearance):
+    """True where the particles a[k], b[k] at centre offset d[k] (minimum image) would overlap."""
     dist = np.linalg.norm(d, axis=-1)
-    hit = dist < 2.0 * body.bounding_radius + clearance
-    if body.half_extents is None or not np.any(hit):
+    hit = dist < a.r + b.r + clearance
+    if a.h is None or not np.any(hit):
         return hit
     out = np.zeros_like(hit)
     idx = np.nonzero(hit)[0]
-    out[idx] = _boxes_overlap(d[idx], qa[idx], qb[idx], body.half_extents, clearance)
+    out[idx] = _boxes_overlap(d[idx], a.q[idx], b.q[idx], a.h[idx], b.h[idx], clearance)
     return out
 
 
-def _clear_of(cand, cand_q, placed, placed_q, domain, body, clearance):
+def _clear_of(cand: _Placed, placed: _Placed, domain, clearance):
     """Mask of candidates that overlap none of the placed particles."""
-    reach = 2.0 * body.bounding_radius + clearance
-    tree = _Tree(placed, domain, reach)
-    k = min(NEIGHBOURS_CHECKED, len(placed))
-    dist, idx = tree.tree.query(tree.shift(cand, domain), k=k, distance_upper_bound=reach)
-    dist, idx = dist.reshape(len(cand), k), idx.reshape(len(cand), k)
-    ok = ~(dist[:, -1] < reach) if k == NEIGHBOURS_CHECKED else np.ones(len(cand), bool)  # too crowded: reject
+    reach = float(cand.r.max() + placed.r.max() + clearance)
+    spread = float(placed.r.max() / placed.r.min()) if placed.r.min() > 0 else 1.0
+    tree = _Tree(placed.x, domain, reach)
+    k_most = NEIGHBOURS_CHECKED * math.ceil(spread) ** 2  # small particles crowd the reach of a large one
+    k = min(k_most, len(placed.x))
+    dist, idx = tree.tree.query(tree.shift(cand.x, domain), k=k, distance_upper_bound=reach)
+    dist, idx = dist.reshape(len(cand.x), k), idx.reshape(len(cand.x), k)
+    ok = ~(dist[:, -1] < reach) if k == k_most else np.ones(len(cand.x), bool)  # too crowded: reject
     rows, cols = np.nonzero(dist < reach)
     if len(rows):
         j = idx[rows, cols]
-        d = _min_image(placed[j] - cand[rows], domain)
-        bad = _pair_conflict(d, cand_q[rows], placed_q[j], body, clearance)
+        d = _min_image(placed.x[j] - cand.x[rows], domain)
+        bad = _pair_conflict(d, cand.take(rows), placed.take(j), clearance)
         ok[np.unique(rows[bad])] = False
     return ok
 
 
-def _clear_within(cand, cand_q, domain, body, clearance):
+def _clear_within(cand: _Placed, domain, clearance):
     """Keep a candidate unless it overlaps an earlier kept one of the batch (drop the later member)."""
-    reach = 2.0 * body.bounding_radius + clearance
-    tree = _Tree(cand, domain, reach)
+    reach = float(2.0 * cand.r.max() + clearance)
+    tree = _Tree(cand.x, domain, reach)
     pairs = tree.tree.query_pairs(reach, output_type="ndarray")
-    keep = np.ones(len(cand), bool)
+    keep = np.ones(len(cand.x), bool)
     if len(pairs):
-        d = _min_image(cand[pairs[:, 1]] - cand[pairs[:, 0]], domain)
-        bad = _pair_conflict(d, cand_q[pairs[:, 0]], cand_q[pairs[:, 1]], body, clearance)
+        d = _min_image(cand.x[pairs[:, 1]] - cand.x[pairs[:, 0]], domain)
+        bad = _pair_conflict(d, cand.take(pairs[:, 0]), cand.take(pairs[:, 1]), clearance)
         keep[np.unique(pairs[bad].max(axis=1))] = False
     return keep
 
@@ -217,6 +300,9 @@ class StreamInsertion:
     cross-section); mass_flow_rate [kg/s]; particle_mass [kg]; interval: time between
     batches [s]; count: particles to insert in all (the state's capacity).
     ``due(t)``: the cumulative number that should be in by the batch at time t.
+    Particles of several sizes: ``body`` holds one row per slot and ``slot_masses`` [kg] the slots'
+    masses; slots are filled in index order and a batch brings the inserted mass to within half a
+    particle of the target (particle_mass is then the mean mass).
     """
 
     domain: Domain
@@ -230,6 +316,7 @@ class StreamInsertion:
     v_ad: float = 0.0
     v_vf: float = 0.0
     clearance: float = 0.0
+    slot_masses: np.ndarray | None = None
 
     @property
     def z_range(self):
@@ -242,7 +329,11 @@ class StreamInsertion:
     def due(self, t):
         """Particles that should have been inserted by the batch at time t [s] (inclusive)."""
         k = math.floor(t / self.interval + 1e-9)
-        return min(self.count, int(round(self.mass_flow_rate * (k + 1) * self.interval / self.particle_mass)))
+        if self.slot_masses is None:
+            return min(self.count, int(round(self.mass_flow_rate * (k + 1) * self.interval / self.particle_mass)))
+        m = np.asarray(self.slot_masses, np.float64)
+        target = self.mass_flow_rate * (k + 1) * self.interval
+        return min(self.count, int(np.searchsorted(np.cumsum(m) - 0.5 * m, target, side="right")))
 
     def factory_packing_fraction(self, particle_volume):
         """Solid fraction of one batch spread over the factory region [-]."""
@@ -268,8 +359,9 @@ class StreamInsertion:
         pos = np.asarray(particles.position)
         q = np.asarray(particles.orientation)
         try:
-            x, qn = place_particles(self.domain, need, self.body, lo, hi, rng, existing=pos[active],
-                                    existing_orientation=q[active], clearance=self.clearance)
+            x, qn = place_particles(self.domain, need, self.body.take(slots), lo, hi, rng, existing=pos[active],
+                                    existing_orientation=q[active], clearance=self.clearance,
+                                    existing_body=self.body.take(np.nonzero(active)[0]))
         except InsertionError as exc:
             raise InsertionError(f"stream insertion at t = {t:.6g} s: {exc}") from None
         v = initial_velocities(need, self.v_ad, self.v_vf, rng)

@@ -58,10 +58,10 @@ class Resolved:
 
     dt: float  # the time step: run.dt, or dt_fraction x Rayleigh time ("auto")
     rayleigh_time: float
-    radius: float  # volume-equivalent radius (the sphere radius for spheres)
-    bounding_radius: float
+    radius: float  # volume-equivalent radius (the sphere radius for spheres); sizes: of the mean-volume particle
+    bounding_radius: float  # sizes: the largest particle's
     half_size: float  # largest half-axis (slab height of the profiles is 2 x 2 x this)
-    particle_volume: float
+    particle_volume: float  # sizes: the mean by number
     particle_mass: float
     insertion_top: float  # z_max of the at-once region ("top": lz)
     factory: tuple | None  # (z_low, z_high) of the stream factory; None for at-once
@@ -72,6 +72,7 @@ class Resolved:
     steps: int  # time steps covering run.duration (rounded up to a whole step)
     chunks: int  # chunks of run.chunk_steps covering them (the last one stops at the last step)
     wall_motions: dict  # "floor", "lid" -> walls.Motion of the [floor] and [lid] sections
+    size_range: tuple = None  # (smallest, largest) volume-equivalent diameter that can be drawn [m]
 
 
 class CaseSpec(_Frozen):
@@ -81,11 +82,18 @@ class CaseSpec(_Frozen):
 
     def as_dict(self) -> dict:
         """A plain, mutable copy (lists for tuples), e.g. to validate a changed case."""
-        return {s: {k: list(v) if isinstance(v, tuple) else v for k, v in kv.items()} for s, kv in self.items()}
+        return {s: {k: _thawed(v) for k, v in kv.items()} for s, kv in self.items()}
 
 
 def freeze(case: dict, resolved: Resolved) -> CaseSpec:
-    spec = CaseSpec({s: Section({k: tuple(v) if isinstance(v, list) else v for k, v in kv.items()})
-                     for s, kv in case.items()})
+    spec = CaseSpec({s: Section({k: _frozen(v) for k, v in kv.items()}) for s, kv in case.items()})
     spec.__dict__["resolved"] = resolved
     return spec
+
+
+def _frozen(v):
+    return tuple(_frozen(x) for x in v) if isinstance(v, (list, tuple)) else v
+
+
+def _thawed(v):
+    return [_thawed(x) for x in v] if isinstance(v, (list, tuple)) else v
