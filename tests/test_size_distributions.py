@@ -150,10 +150,11 @@ def test_a_size_table_file_is_read_relative_to_the_case_and_stored_in_it(tmp_pat
         load_case(str(tmp_path / "case2.toml"))
 
 
-def test_two_sizes_of_ratio_5_through_the_cell_list_move_as_with_every_pair_listed():
-    """Small spheres (r) thrown at two large ones (5 r) resting on the floor, 1 000 steps: the cell list
-    (cells from the largest reach) finds the same contacts as listing every pair, positions to round-off."""
-    from helpers import build, run_until
+def test_two_sizes_of_ratio_5_list_every_pair_within_its_own_distance_and_no_other():
+    """Small spheres (r) thrown at two large ones (5 r) resting on the floor, 300 steps with a rebuild inside
+    the chunk: the cell list (cells from the largest pair's distance) holds exactly the pairs within
+    r_i + r_j + reach + skin of each other at its reference positions (brute force over every pair)."""
+    from helpers import build
     rng = np.random.default_rng(4)
     big = np.array([[10e-6, 10e-6, 3.05e-6], [25e-6, 22e-6, 3.1e-6]])  # r = 3 um, just above the floor
     r_small = 0.6e-6
@@ -161,22 +162,26 @@ def test_two_sizes_of_ratio_5_through_the_cell_list_move_as_with_every_pair_list
     u[:, 2] = np.abs(u[:, 2])
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     shell = big[np.arange(40) % 2] + (3e-6 + r_small + rng.uniform(0.05e-6, 0.4e-6, (40, 1))) * u
-    pos, centre = np.r_[big, shell], np.r_[big, big[np.arange(40) % 2]]
+    pos = np.r_[big, shell]
     radius = np.r_[np.full(2, 3e-6), np.full(40, r_small)]
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1) - radius[:, None] - radius[None] + np.eye(len(pos))
     keep = np.ones(len(pos), bool)
     for k in range(2, len(pos)):  # drop small ones that overlap one kept before them, or the floor
         if (d[k, :k][keep[:k]] < 0.05e-6).any() or pos[k, 2] < r_small:
             keep[k] = False
-    pos, radius, centre = pos[keep], radius[keep], centre[keep]
-    vel = centre - pos  # the small ones towards their large one at 0.5 m/s, the large ones at rest
-    vel *= 0.5 / np.maximum(np.linalg.norm(vel, axis=1, keepdims=True), 1e-30)
-    ends = []
-    for all_pairs in (False, True):
-        sim, params, s = build(pos, vel, radius=radius, gravity=(0, 0, -9.81e5), box=(36e-6, 36e-6, 40e-6),
-                               dt=1e-9, all_pairs=all_pairs)
-        ends.append(run_until(sim, params, s, 1000, chunk=250))
-    a, b = ends
-    assert int(a.contacts) == int(b.contacts) > 0 and int(a.wall_contacts) == int(b.wall_contacts) > 0
-    np.testing.assert_allclose(np.asarray(b.particles.position), np.asarray(a.particles.position), rtol=0,
-                               atol=1e-12 * R)
+    pos, radius = pos[keep], radius[keep]
+    vel = rng.normal(0, 2.0, pos.shape)
+    sim, params, s = build(pos, vel, radius=radius, gravity=(0, 0, -9.81e5), box=(36e-6, 36e-6, 40e-6), dt=1e-9,
+                           all_pairs=False)
+    s = sim.advance(s, params, 300)
+    nb = s.neighbors
+    assert int(nb.n_builds) >= 2 and int(s.contacts) > 0  # rebuilt inside the chunk, with contacts
+    x = np.asarray(nb.reference_position)
+    i, j = np.triu_indices(len(x), 1)
+    dx = x[j] - x[i]
+    dx[:, :2] -= np.round(dx[:, :2] / 36e-6) * 36e-6
+    within = np.linalg.norm(dx, axis=1) < radius[i] + radius[j] + sim.reach + sim.skin
+    want = set(zip(i[within].tolist(), j[within].tolist()))
+    li, lj = np.asarray(nb.i), np.asarray(nb.j)
+    got = set(zip(li[li < len(x)].tolist(), lj[li < len(x)].tolist()))
+    assert got == want and 0 < len(want) < len(i) // 4

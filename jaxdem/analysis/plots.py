@@ -166,6 +166,25 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
                  f"{a['bed_packing_fraction']:.3f} (paper's)", fontsize=8)
     save(fig, "profile.png")
 
+    if a.get("compaction_packing"):
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.plot(a["compaction_packing"], np.asarray(a["compaction_stress_pa"]), marker=".")
+        ax.set_xlabel("packing fraction between floor and lid")
+        ax.set_ylabel("lid stress [Pa]")
+        ax.set_title(f"{name}: compaction by the lid", fontsize=8)
+        save(fig, "compaction.png")
+
+    if a.get("tap_count"):
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        ax.plot(a["tap_count"], a["tapped_bed_packing_series"], marker="o")
+        ax.set_xlabel("taps")
+        ax.set_ylabel("bed packing fraction (robust)")
+        title = f"{name}: packing against taps"
+        if "hausner_ratio" in a:
+            title += f" (Hausner ratio {a['hausner_ratio']:.3f})"
+        ax.set_title(title, fontsize=8)
+        save(fig, "tapped.png")
+
     fig, ax = plt.subplots(figsize=(5, 3.5))
     plot_coordination(a, ax, "bed", label=f"bed ({a['bed_particles']})")
     if a["falling_count"]:

@@ -121,5 +121,28 @@ def run_analysis(case, snapshots):
         "falling_cluster_size": s.tolist(), "falling_cluster_fraction": frac.tolist(),
         "bed_height_time_s": times, "bed_height_series_m": heights, "bed_packing_series": averages,
         "bed_height_robust_series_m": robust_heights, "bed_packing_robust_series": robust_averages,
+        **tapped_packing(case, times, robust_averages),
     }
     return out, snap, bed
+
+
+def tapped_packing(case, times, packing) -> dict:
+    """A tapped run's bed against its tap count (the case's ``[tapping]``): the bed packing fraction (robust)
+    measured just before each tap and once the last tap's rest is over, the poured (0 taps) and tapped
+    (all taps) packing and their ratio, the Hausner ratio (tapped / poured bulk density; a powder above
+    ~1.25 counts as cohesive). {} for a run without taps."""
+    marks = getattr(getattr(case, "resolved", None), "tap_times", ())  # the taps' times, then the last rest's end
+    if not marks:
+        return {}
+    half = 0.5 * case.resolved.dt
+    count, phi = [], []
+    for n, tm in enumerate(marks):
+        at = [p for t, p in zip(times, packing) if abs(t - tm) < half]
+        if at:
+            count.append(n)
+            phi.append(float(at[-1]))
+    out = {"tap_count": count, "tapped_bed_packing_series": phi}
+    if count and count[0] == 0 and count[-1] == len(marks) - 1:
+        out.update(poured_bed_packing=phi[0], tapped_bed_packing=phi[-1],
+                   hausner_ratio=phi[-1] / phi[0] if phi[0] > 0 else float("nan"))
+    return out

@@ -262,6 +262,17 @@ SCHEMA = {
     },
     "floor": _wall_keys("floor"),
     "lid": _wall_keys("lid"),
+    "tapping": {
+        "taps": Key(int, 0, "taps of the column after the pour (0: none): at each, the container's drop from "
+                    "`height` stops on its base, every particle then moving down at sqrt(2 g height) relative to "
+                    "it; the bed is measured before each tap and at the end (analysis.json: packing against tap "
+                    "count, the Hausner ratio)", _non_negative),
+        "height": Key(float, 3e-3, "drop height of a tap (USP <616>, ISO 787-11: 3 mm)", _positive, "m"),
+        "start": Key(float, 0.0, "time of the first tap (rounded to a chunk; the pour has settled by then)",
+                     _non_negative, "s"),
+        "interval": Key(float, 0.0, "time between taps: the bed's rest after each (whole chunks, at least one)",
+                        _non_negative, "s"),
+    },
     "neighbors": {
         "skin": Key(float, 0.4, "Verlet skin as a fraction of the radius", _positive),
         "capacity_factor": Key(float, 1.25, "margin on measured neighbour capacities", _in(1, 10, lo_open=False)),
@@ -335,6 +346,7 @@ def validate(raw: dict, stored: bool = False, base_dir: str = ".") -> CaseSpec:
         _check_motion_keys(case, wall, raw.get(wall, {}))
     _cross_checks(case)
     _check_walls(case)
+    _check_tapping(case)
     _check_run_length(case, stored)
     _check_placement(case)
     return freeze(case, _resolve(case))
@@ -356,7 +368,7 @@ def _resolve(case) -> Resolved:
                     interaction_range=reach, list_reach=2 * r_b + reach + case["neighbors"]["skin"] * r_eq,
                     steps=_total_steps(case), chunks=-(-_total_steps(case) // case["run"]["chunk_steps"]),
                     wall_motions={w: motion_of(case, w) for w in ("floor", "lid")},
-                    size_range=size_distribution_of(case).support)
+                    size_range=size_distribution_of(case).support, tap_times=_tap_times(case))
 
 
 SHAPE_KEYS = {family: tuple(keys) for family, keys in FAMILY_KEYS.items()}  # keys only one shape reads
@@ -475,6 +487,37 @@ def _reach_into(motion: Motion, duration):
         t = max(0.0, min(motion.stop, duration) - motion.start)
         return motion.speed * t
     return motion.amplitude if motion.moves else 0.0
+
+
+def _tap_times(case):
+    """The times [s] of the taps and, last, the end of the last tap's rest (chunk boundaries): start rounded
+    to a chunk (at least the first), then every interval rounded to whole chunks (at least one); () without
+    taps. The bed is measured at each."""
+    t = case["tapping"]
+    if not t["taps"]:
+        return ()
+    chunk = case["run"]["chunk_steps"] * _time_step(case)
+    first = max(1, round(t["start"] / chunk))
+    every = max(1, round(t["interval"] / chunk))
+    return tuple((first + i * every) * chunk for i in range(t["taps"] + 1))
+
+
+def _check_tapping(case):
+    t = case["tapping"]
+    if not t["taps"]:
+        return
+    if abs(case["domain"]["gravity"][2]) == 0:
+        raise ConfigError(f"[tapping] taps = {t['taps']!r} is not allowed without gravity along z: a tap's speed is "
+                          "sqrt(2 g height)")
+    if t["interval"] <= 0:
+        raise ConfigError(f"[tapping] interval = {t['interval']!r} is not allowed: taps = {t['taps']} need the rest "
+                          "time between taps > 0 [s]")
+    times = _tap_times(case)
+    need = times[-1]  # the end of the last tap's rest
+    if need > _total_steps(case) * _time_step(case) * (1 + 1e-9):
+        raise ConfigError(f"[run] duration = {case['run']['duration']!r} is not allowed with [tapping] taps = "
+                          f"{t['taps']}: the taps and the rest after the last end at {need:.6g} s (first tap at "
+                          f"{times[0]:.6g} s, one every {times[1] - times[0]:.6g} s); give a duration of at least that")
 
 
 def _check_walls(case):

@@ -42,6 +42,7 @@ from jaxdem.host.ensemble import batch_key
 from jaxdem.host.initial_state import initial_state_of, insert_batch, params_of, steps_of, stream_of
 from jaxdem.host.insertion import InsertionError
 from jaxdem.host.io import RunFileError, RunWriter, UnwrittenRun, checkpoint_info, read_checkpoint, write_checkpoint
+from jaxdem.host.tapping import tap, tap_chunks_of, tap_speed_of
 
 
 class RunInterrupted(RuntimeError):
@@ -229,6 +230,14 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
                 w.snapshot(s, dt)
     streams = [stream_of(c) for c in cases]
     batch_chunks = stream_interval_of(cases[0])[1] if streams[0] is not None else 0
+    tap_chunks, tap_speed = tap_chunks_of(cases[0]), tap_speed_of(cases[0])
+    snapped = [int(s.step) if snap_every and not resume else -1 for s in states]
+
+    def snapshot(members):  # at most one snapshot a step (a tap's measurement may fall on a regular one)
+        for m, (w, s) in enumerate(zip(writers, members)):
+            if snapped[m] != int(s.step):
+                w.snapshot(s, dt)
+                snapped[m] = int(s.step)
     checkpoints = [os.path.join(d, "checkpoint.h5") for d in out_dirs]
     saved = [start if resume else -1] * b
 
@@ -268,6 +277,10 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
                             path = failure_file(m, s, {"reason": str(exc), "failed_step": int(s.step)})
                             raise InsertionError(f"{who(m)}{exc}; state before the batch written to {path}") from None
                     states = inserted
+                if k in tap_chunks:  # the bed measured; then the tap (none after the last tap's rest)
+                    snapshot(states)
+                    if tap_chunks[k] < cases[0]["tapping"]["taps"]:
+                        states = [tap(s, tap_speed) for s in states]
                 try:
                     states = completed = batch.advance(states, min((k + 1) * chunk, total))
                 except SimulationFailure as fail:
@@ -278,9 +291,8 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
                                             path) from None
                 steps_run = int(states[0].step) - start
                 rows = [w.record(s, dt) for w, s in zip(writers, states)]
-                if snap_every and ((k + 1) % snap_every == 0 or k + 1 == n_chunks):
-                    for w, s in zip(writers, states):
-                        w.snapshot(s, dt)
+                if (snap_every and (k + 1) % snap_every == 0) or (k + 1 == n_chunks and (snap_every or tap_chunks)):
+                    snapshot(states)
                 if (k + 1) % run["checkpoint_every"] == 0 or k + 1 == n_chunks:
                     save(states)
                 if bar is not None:

@@ -27,7 +27,7 @@ from jaxdem.host.config import (
     stream_interval_of,
     time_step_of,
 )
-from jaxdem.host.initial_state import particle_sizes_of, steps_of
+from jaxdem.host.initial_state import listed_pairs_per_particle, particle_sizes_of, steps_of
 from jaxdem.host.size_distribution import volume_quantiles
 
 
@@ -35,8 +35,7 @@ def memory_estimate(case) -> float:
     """Bytes one run of the case is estimated to need: its pair list for a bed at a packing of 0.6
     (half the neighbours within the list reach; 4 + 4 bytes of indices, 3 doubles of tangential
     history and the shape family's pair state per slot) and ~40 doubles per particle."""
-    r = particle_radii(case)[0]
-    slots = 0.5 * 0.6 * (case.resolved.list_reach / r) ** 3 * case["neighbors"]["capacity_factor"]
+    slots = listed_pairs_per_particle(case, 0.6) * case["neighbors"]["capacity_factor"]
     return case["particles"]["count"] * (slots * (8 + (3 + geometry_of(case).pair_state) * 8) + 40 * 8)
 
 

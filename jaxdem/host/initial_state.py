@@ -137,13 +137,31 @@ BED_FRACTION_FOR_CAPACITY = 0.3  # solid fraction of the bed the first allocatio
 
 def pair_capacity_of(case):
     """Pair-list slots for a bed of all ``count`` particles at a solid fraction of 0.3 (a loose,
-    cohesive bed): half the neighbours within the list reach. Denser beds overflow the list,
-    which is then grown (and the step recompiled) a few times; every slot costs work each step,
-    so sizing for the densest bed would slow loose beds down."""
-    r = particle_radii(case)[0]
-    per_particle = 0.5 * BED_FRACTION_FOR_CAPACITY * (case.resolved.list_reach / r) ** 3
+    cohesive bed): half the neighbours within the list reach (``listed_pairs_per_particle``). Denser
+    beds overflow the list, which is then grown (and the step recompiled) a few times; every slot
+    costs work each step, so sizing for the densest bed would slow loose beds down."""
+    per_particle = listed_pairs_per_particle(case, BED_FRACTION_FOR_CAPACITY)
     return capacity_bucket(int(math.ceil(case["particles"]["count"] * per_particle
                                          * case["neighbors"]["capacity_factor"])) + 64)
+
+
+SIZES_FOR_ESTIMATES = 4096  # sizes drawn (with a fixed seed: every run seed gets the same capacities) to average over
+
+
+def listed_pairs_per_particle(case, solid_fraction):
+    """Pairs listed per particle in a random bed at ``solid_fraction``: half the particles within each pair's
+    list distance. One size: 0.5 phi (L / r)^3 (L the list reach, r the radius); sizes: each pair its own
+    distance d_ij = r_i + r_j + c (bounding radii, c = list reach - 2 x the largest bounding radius), so
+    0.5 phi E[d_ij^3] / E[r^3] over independent draws (r: volume-equivalent radii)."""
+    r = particle_radii(case)[0]
+    if case["particles"]["size_distribution"] == "mono":
+        return 0.5 * solid_fraction * (case.resolved.list_reach / r) ** 3
+    scale = size_distribution_of(case).sample(SIZES_FOR_ESTIMATES, np.random.default_rng(0)) / (
+        2.0 * nominal_radii_of(case)[0])
+    r_eq, r_b = nominal_radii_of(case)[0] * scale, nominal_radii_of(case)[1] * scale
+    c = case.resolved.list_reach - 2.0 * case.resolved.bounding_radius
+    d = r_b[:, None] + r_b[None, :] + c
+    return 0.5 * solid_fraction * float(np.mean(d**3) / np.mean(r_eq**3))
 
 
 def cell_capacity_of(case):

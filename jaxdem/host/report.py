@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxdem.analysis.plate_compaction import compaction_curve
 from jaxdem.analysis.run_analysis import bed_summary, run_analysis, snapshot_bed
 from jaxdem.host.io import RunFileError, load_run, read_checkpoint, write_summary, write_xdmf
 
@@ -51,6 +52,10 @@ def report_run(run_dir, case=None, summary=None, figures=True, analysis=True) ->
     step = int(summary["steps"]) if summary is not None and "steps" in summary else None
     if bed is None or (step is not None and snap["step"] != step):  # no snapshot of the final state
         bed, _ = final_state_bed(run_dir, case)
+    if a is not None:
+        act = np.asarray(snap["active"], bool)
+        solid = float(np.sum(4.0 / 3.0 * np.pi * np.asarray(snap["radius"])[act] ** 3))
+        a.update(compaction_curve(case, run.timeseries, solid))
     paths = []
     if a is not None and analysis:
         with open(os.path.join(run_dir, "analysis.json"), "w") as fh:

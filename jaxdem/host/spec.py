@@ -73,6 +73,7 @@ class Resolved:
     chunks: int  # chunks of run.chunk_steps covering them (the last one stops at the last step)
     wall_motions: dict  # "floor", "lid" -> walls.Motion of the [floor] and [lid] sections
     size_range: tuple = None  # (smallest, largest) volume-equivalent diameter that can be drawn [m]
+    tap_times: tuple = ()  # [tapping]: the taps' times and, last, the end of the last one's rest [s] (chunk boundaries)
 
 
 class CaseSpec(_Frozen):
