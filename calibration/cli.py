@@ -69,6 +69,10 @@ def _material_and_radius(args):
 
 def cmd_equivalent(args):
     from calibration.equivalent import equivalence_table, overlap_warnings
+    if args.case or args.run:
+        return _equivalent_over_sizes(args)
+    if args.gamma is None:
+        raise ValueError("--gamma is required (or --case / --run for a size distribution)")
     mat, r = _material_and_radius(args)
     rows = equivalence_table(args.gamma, mat, r, args.source, args.target)
     for w in overlap_warnings(rows, r):
@@ -88,6 +92,55 @@ def cmd_equivalent(args):
               f"{row['equilibrium_overlap_equivalent_m']:>17.5g}")
     for note in dict.fromkeys(row["note"] for row in rows if row["note"]):
         print(f"-: {note}")
+    return 0
+
+
+def _equivalent_over_sizes(args):
+    """``equivalent --case/--run``: the equivalent surface energy per pair of size classes."""
+    import numpy as np
+
+    from calibration.equivalent_sizes import equivalent_over_sizes
+    from jaxdem.analysis.coordination import touching_pairs
+    from jaxdem.host.config import load_case
+    from jaxdem.host.initial_state import material_of, particle_sizes_of
+    from jaxdem.host.io import load_run
+    check_values("--classes", [args.classes], lambda v: None if v >= 1 else "must be >= 1")
+    pairs = None
+    if args.run:
+        run = load_run(args.run)
+        case = run.case
+        if not run.snapshot_names:
+            raise ValueError(f"--run {args.run}: its run.h5 holds no snapshot to count the bed's contacts in")
+        snap = run.snapshot(len(run.snapshot_names) - 1)
+        act = np.asarray(snap["active"], bool)
+        sizes = 2.0 * np.asarray(snap["radius"])[act]
+        pairs = touching_pairs(np.asarray(snap["position"])[act], np.asarray(snap["bounding_radius"])[act],
+                               case["domain"]["lx"], case["domain"]["ly"],
+                               tolerance=case["analysis"]["bed_contact_tolerance"])
+        pairs = np.asarray(pairs).reshape(-1, 2)
+    else:
+        case = load_case(args.case)
+        sizes = particle_sizes_of(case)
+    mat = material_of(case)
+    gammas = args.gamma if args.gamma is not None else [case["material"]["surface_energy"]]
+    check_values("--gamma", gammas, *_key_check("material", "surface_energy"))
+    reports = [equivalent_over_sizes(g, mat, sizes, args.classes, pairs=pairs, source=args.source, target=args.target)
+               for g in gammas]
+    if args.json:
+        print(json.dumps(reports, indent=2, allow_nan=False))
+        return 0
+    for rep in reports:
+        print(f"Equivalent surface energy across sizes: {rep['source']} at gamma = {rep['gamma_source']:g} J/m^2 -> "
+              f"{rep['target']}; {len(sizes)} particles in {len(rep['class_counts'])} classes, weighted by "
+              f"{rep['weighted_by']}")
+        print(f"{'d_a [m]':>10} {'d_b [m]':>10} {'R* [m]':>10} {'weight':>8} {'gamma_eq [J/m2]':>16} {'ratio':>7}")
+        for row in rep["pairs"]:
+            print(f"{row['d_a_m']:>10.4g} {row['d_b_m']:>10.4g} {row['r_star_m']:>10.4g} {row['weight']:>8.4f} "
+                  f"{row['gamma_equivalent']:>16.6g} {row['ratio']:>7.4f}")
+        lo, hi = rep["gamma_equivalent_range"]
+        print(f"chosen (contact-weighted geometric mean): gamma_eq = {rep['gamma_equivalent_chosen']:.6g} J/m^2 "
+              f"(ratio {rep['ratio_chosen']:.4f}); spread: sd of ln gamma_eq {rep['ln_gamma_weighted_sd']:.4f}, "
+              f"classes {lo:.6g} .. {hi:.6g} J/m^2")
     return 0
 
 
@@ -344,9 +397,16 @@ def main(argv=None):
         p.add_argument("--superquadric", type=float, nargs=5, metavar=("A", "B", "C", "N1", "N2"), default=None,
                        help="particle shape; its volume-equivalent radius is used (paper cube: 1.5e-6 x3, 8 8)")
 
-    e = sub.add_parser("equivalent", help="equivalent surface energies (paper Table 3)")
-    e.add_argument("--gamma", type=float, nargs="+", required=True)
+    e = sub.add_parser("equivalent", help="equivalent surface energies (paper Table 3); with --case or --run, per "
+                                          "pair of size classes of a size distribution")
+    e.add_argument("--gamma", type=float, nargs="+", default=None,
+                   help="surface energies of the --from model [J/m^2] (with --case/--run: default the case's)")
     e.add_argument("--json", action="store_true")
+    e.add_argument("--case", default=None, help="a case with a size distribution: its material and the sizes it "
+                                                "draws (its seed); the pair classes weighted as in a random bed")
+    e.add_argument("--run", default=None, help="a run directory: its case, and its bed's touching pairs (last "
+                                               "snapshot) as the pair classes' weights")
+    e.add_argument("--classes", type=int, default=6, help="size classes (equal widths in ln d) for --case/--run")
     common(e)
     c = sub.add_parser("curves", help="potential-energy curves of both models (paper Fig. 5)")
     c.add_argument("--gamma", type=float, nargs="+", required=True)

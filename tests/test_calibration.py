@@ -152,3 +152,36 @@ def test_verify_refuses_a_bad_jkr_surface_energy_before_any_run(tmp_path):
     with pytest.raises(ValueError, match=r"jkr_surface_energy = -0.001 is not allowed: a finite value >= 0"):
         verify_case(None, str(tmp_path / "out"), seeds=2, jkr_surface_energy=-0.001)
     assert not (tmp_path / "out").exists()  # nothing prepared, nothing lost
+
+
+def test_the_equivalent_across_sizes_is_the_pair_potentials_at_each_classes_r_star(capsys):
+    """Per pair of size classes: gamma' of the equal-sphere pair of radius 2 R*; one size: the equivalent of
+    the radius itself; the weights of a random bed are n_a n_b (r_a + r_b)^2 (n_a^2 / 2 within a class); from a
+    bed's touching pairs they
+    are the pairs counted; the CLI prints the chosen value for a case."""
+    from calibration.equivalent import equivalent_surface_energy
+    from calibration.equivalent_sizes import contact_weights_counted, equivalent_over_sizes
+    import os
+    mat = Material()
+    one = equivalent_over_sizes(0.004, mat, np.full(10, 3.64e-6), classes=4)
+    assert one["gamma_equivalent_chosen"] == pytest.approx(float(equivalent_surface_energy(0.004, mat, 1.82e-6)),
+                                                           rel=1e-10)
+    sizes = np.r_[np.full(30, 2e-6), np.full(10, 6e-6)]
+    rep = equivalent_over_sizes(0.004, mat, sizes, classes=2)
+    rows = {(r["class_a"], r["class_b"]): r for r in rep["pairs"]}
+    r_star = 1e-6 * 3e-6 / 4e-6
+    assert rows[(0, 1)]["r_star_m"] == pytest.approx(r_star, rel=1e-12)
+    assert rows[(0, 1)]["gamma_equivalent"] == pytest.approx(
+        float(equivalent_surface_energy(0.004, mat, 2 * r_star)), rel=1e-10)
+    w = {(0, 0): 30.0 * 30 / 2 * 2e-6**2, (0, 1): 30.0 * 10 * 4e-6**2, (1, 1): 10.0 * 10 / 2 * 6e-6**2}  # pairs x (r + r)^2
+    total = sum(w[k] for k in ((0, 0), (0, 1), (1, 1)))
+    for k in ((0, 0), (0, 1), (1, 1)):
+        assert rows[k]["weight"] == pytest.approx(w[k] / total, rel=1e-12)
+    lo, hi = rep["gamma_equivalent_range"]
+    assert lo <= rep["gamma_equivalent_chosen"] <= hi
+    counted = contact_weights_counted(np.array([[0, 1], [0, 35], [31, 35], [2, 3]]),
+                                      np.r_[np.zeros(30, int), np.ones(10, int)], 2)
+    np.testing.assert_allclose(counted, [[0.5, 0.25], [0.0, 0.25]])
+    case = os.path.join(os.path.dirname(__file__), "..", "cases", "mini", "psd_lognormal_cubes.toml")
+    assert calibrate(["equivalent", "--case", case, "--classes", "3"]) == 0
+    assert "chosen (contact-weighted geometric mean): gamma_eq = 0.0104" in capsys.readouterr().out
