@@ -240,6 +240,17 @@ def cmd_sweep(args):
     return 0
 
 
+def cmd_bulk(args):
+    from calibration.bulk import calibrate
+    rep = calibrate(args.case, args.vary, args.target, seeds=args.seeds, budget=args.budget, width=args.width,
+                    out_dir=args.out, resume=args.resume, overrides=args.set)
+    lo, hi = rep["interval_95"]
+    print(f"{rep['vary']['key']} = {rep['estimate']:.6g}, 95 % interval [{lo:.6g}, {hi:.6g}] from {rep['simulations']} "
+          f"runs ({len(rep['points'])} points x {rep['seeds']} seeds; stopped by {rep['stopped_by']}); "
+          f"{os.path.join(args.out, 'report.json')}")
+    return 0
+
+
 def cmd_verify(args):
     from calibration.verify import verify_case
     check_values("--sigmas", [args.sigmas], lambda v: None if v > 0 else "must be > 0 (standard errors)")
@@ -464,6 +475,20 @@ def main(argv=None):
     f.add_argument("--json", action="store_true", help="print parameters, fitted, standard_error, loss_initial, "
                    "loss_final, iterations as JSON")
     common(f)
+    b = sub.add_parser("bulk", help="calibrate a parameter from bulk measurements (poured, tapped packing, Hausner "
+                                    "ratio) by a sequential design over seeded runs of a case")
+    b.add_argument("case", help="the case (with [tapping] for tapped and hausner targets)")
+    b.add_argument("--vary", action="append", required=True, metavar="SECTION.KEY=LO:HI",
+                   help="the parameter and its range, e.g. material.surface_energy=0.0004:0.004 (one)")
+    b.add_argument("--target", action="append", required=True, metavar="NAME=VALUE+-SD",
+                   help="a measurement: poured, tapped (packing fractions) or hausner, with its standard deviation")
+    b.add_argument("--seeds", type=int, default=3, help="insertion seeds per design point (one vmapped batch)")
+    b.add_argument("--budget", type=int, default=30, help="the most runs (design points x seeds)")
+    b.add_argument("--width", type=float, default=0.0, help="stop once the 95 %% interval is this narrow (units of "
+                                                             "the parameter; 0: run the budget)")
+    b.add_argument("--out", default="bulk_output", help="directory for points.json, report.json, report.png")
+    b.add_argument("--resume", action="store_true", help="continue the design in --out")
+    b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="case overrides")
     args = ap.parse_args(argv)
     from jaxdem.host.compilation import use_persistent_cache
     use_persistent_cache()  # before anything compiles (host/compilation.py: where, and how to turn it off)
@@ -471,7 +496,7 @@ def main(argv=None):
     from jaxdem.host.config import ConfigError
     try:
         return {"equivalent": cmd_equivalent, "curves": cmd_curves, "sweep": cmd_sweep, "verify": cmd_verify,
-                "fit": cmd_fit}[args.cmd](args)
+                "fit": cmd_fit, "bulk": cmd_bulk}[args.cmd](args)
     except (CalibrationError, ConfigError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,340 @@
+"""Calibrate a parameter from bulk measurements (poured and tapped packing, the Hausner ratio) by a sequential
+design over seeded ensembles of runs, with a Gaussian-process response model and an interval.
+
+A design point is the case at one value x of the varied parameter, run over ``seeds`` insertion seeds (one
+vmapped batch): each observable's mean over the seeds and its standard error. For each measured target
+(value y, standard deviation s), a Gaussian process (scikit-learn's ``GaussianProcessRegressor``: a
+constant times a squared-exponential kernel in the scaled parameter u in [0, 1], each point's noise its
+standard error squared) gives the predicted mean m(u) and its standard deviation sd(u). With a uniform
+prior on u, the posterior of the parameter is
+
+    p(u) ~ prod_targets N(y; m(u), sd(u)^2 + s^2)
+
+on a grid of u; the estimate is its median and the 95 % interval its 2.5 and 97.5 % quantiles, so the
+interval holds both the measurement's spread and the model's. The next point is where the posterior puts
+mass and the model is unsure, the grid point maximising p(u) sum_t sd_t(u)^2 / (sd_t(u)^2 + s_t^2) (a
+point already run has a small sd there); the design stops when the interval is narrower than ``width``
+or the runs (points x seeds) reach ``budget``.
+
+scikit-learn rather than a hand-written GP: a well-kept, widely used implementation of exactly this model
+(heteroscedastic noise through ``alpha``, kernel hyper-parameters by marginal likelihood); tinygp and GPJax
+would bring JAX-side GPs, which this design (a handful of points, fitted on the host) does not need.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+
+import numpy as np
+
+OBSERVABLES = {
+    "poured": "packing fraction of the poured bed (the robust bed packing; with taps: before the first)",
+    "tapped": "packing fraction after the taps ([tapping])",
+    "hausner": "Hausner ratio: tapped / poured packing ([tapping])",
+}
+GRID = 401  # posterior grid points over the varied range
+INITIAL_POINTS = (0.0, 0.5, 1.0)  # the first design, in the scaled parameter u
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    name: str
+    value: float
+    sd: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Vary:
+    key: str  # section.key
+    lo: float
+    hi: float
+    log: bool  # scaled in ln x (a positive range spanning more than a factor 10)
+
+    def x(self, u):
+        u = np.asarray(u, np.float64)
+        return np.exp(np.log(self.lo) + u * np.log(self.hi / self.lo)) if self.log else self.lo + u * (self.hi - self.lo)
+
+    def u(self, x):
+        x = np.asarray(x, np.float64)
+        return np.log(x / self.lo) / np.log(self.hi / self.lo) if self.log else (x - self.lo) / (self.hi - self.lo)
+
+
+def parse_target(text) -> Target:
+    """NAME=VALUE+-SD (e.g. hausner=1.25+-0.02); ValueError naming what is wrong."""
+    name, _, rest = text.partition("=")
+    value, sep, sd = rest.partition("+-")
+    if name not in OBSERVABLES or not sep:
+        raise ValueError(f"--target {text!r} is not allowed: use NAME=VALUE+-SD with NAME one of {sorted(OBSERVABLES)}")
+    try:
+        v, s = float(value), float(sd)
+    except ValueError:
+        raise ValueError(f"--target {text!r}: VALUE and SD must be numbers") from None
+    if not (math.isfinite(v) and math.isfinite(s) and s > 0):
+        raise ValueError(f"--target {text!r} is not allowed: a finite value and a standard deviation > 0")
+    return Target(name, v, s)
+
+
+def parse_vary(text) -> Vary:
+    """section.key=LO:HI (e.g. material.surface_energy=0.0004:0.004); ValueError naming what is wrong."""
+    key, _, rng = text.partition("=")
+    lo, sep, hi = rng.partition(":")
+    if "." not in key or not sep:
+        raise ValueError(f"--vary {text!r} is not allowed: use section.key=LO:HI, e.g. material.surface_energy=0.0004:0.004")
+    try:
+        a, b = float(lo), float(hi)
+    except ValueError:
+        raise ValueError(f"--vary {text!r}: LO and HI must be numbers") from None
+    if not (math.isfinite(a) and math.isfinite(b) and a < b):
+        raise ValueError(f"--vary {text!r} is not allowed: need finite LO < HI")
+    return Vary(key, a, b, log=a > 0 and b / a > 10)
+
+
+def fit_response(u, mean, se):
+    """The Gaussian process of one observable over the design points (u, mean, standard error)."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+    u, mean, se = (np.asarray(v, np.float64) for v in (u, mean, se))
+    scale = max(float(np.std(mean)), float(np.max(se)), 1e-12)
+    kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(0.5, (0.05, 10.0))
+    gp = GaussianProcessRegressor(kernel, alpha=(se / scale) ** 2 + 1e-10, normalize_y=False, n_restarts_optimizer=2,
+                                  random_state=0)
+    centre = float(np.mean(mean))
+    gp.fit(u[:, None], (mean - centre) / scale)
+    return gp, centre, scale
+
+
+def predict(model, u):
+    gp, centre, scale = model
+    m, s = gp.predict(np.asarray(u, np.float64)[:, None], return_std=True)
+    return centre + scale * m, scale * s
+
+
+def posterior(points, targets, grid=None):
+    """(grid u, posterior density p(u) normalised on the grid, {target: (mean, sd) on the grid})."""
+    grid = np.linspace(0.0, 1.0, GRID) if grid is None else grid
+    logp = np.zeros_like(grid)
+    preds = {}
+    for t in targets:
+        model = fit_response([p["u"] for p in points], [p[t.name]["mean"] for p in points],
+                             [p[t.name]["se"] for p in points])
+        m, s = predict(model, grid)
+        var = s**2 + t.sd**2
+        logp += -0.5 * (t.value - m) ** 2 / var - 0.5 * np.log(var)
+        preds[t.name] = (m, s)
+    p = np.exp(logp - logp.max())
+    return grid, p / np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(grid)), preds
+
+
+def interval(grid, p, level=0.95):
+    """(median, low, high) of the grid density p."""
+    cdf = np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(grid))])
+    cdf /= cdf[-1]
+    q = lambda f: float(np.interp(f, cdf, grid))  # noqa: E731
+    return q(0.5), q(0.5 * (1 - level)), q(0.5 * (1 + level))
+
+
+def next_point(grid, p, preds, targets, points):
+    """The u where the posterior has mass and the model is unsure (module docstring)."""
+    gain = sum(preds[t.name][1] ** 2 / (preds[t.name][1] ** 2 + t.sd**2) for t in targets)
+    score = p * gain
+    for q in points:  # never the same point twice
+        score[np.abs(grid - q["u"]) < 0.5 / (GRID - 1)] = 0.0
+    return float(grid[int(np.argmax(score))])
+
+
+def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None, on_point=None) -> dict:
+    """The sequential design (module docstring). evaluate(x) -> {observable: [value per seed]}; points: design
+    points already run (a resume); on_point(report) after every point once there are enough. Returns the
+    report; ``stopped_by`` says why it stopped ("interval width" or "budget")."""
+    points = list(points or [])
+    if budget < len(INITIAL_POINTS) * seeds:
+        raise ValueError(f"--budget {budget} is not allowed: the first design needs {len(INITIAL_POINTS)} points of "
+                         f"{seeds} seeds ({len(INITIAL_POINTS) * seeds} runs)")
+    todo = [u for u in INITIAL_POINTS if all(abs(u - q["u"]) > 1e-12 for q in points)]
+    while True:
+        if todo:
+            u = todo.pop(0)
+        else:
+            grid, p, preds = posterior(points, targets)
+            est, lo, hi = interval(grid, p)
+            report = _report(vary, targets, seeds, points, grid, p, preds, est, lo, hi, budget, width)
+            narrow = bool(width) and vary.x(hi) - vary.x(lo) <= width
+            if narrow or (len(points) + 1) * seeds > budget:
+                report["stopped_by"] = "interval width" if narrow else "budget"
+            if on_point:
+                on_point(report)
+            if "stopped_by" in report:
+                return report
+            u = next_point(grid, p, preds, targets, points)
+        values = evaluate(float(vary.x(u)))
+        point = {"u": float(u), "x": float(vary.x(u))}
+        for name, vals in values.items():
+            vals = np.asarray(vals, np.float64)
+            se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else float("nan")
+            point[name] = {"mean": float(np.mean(vals)), "se": se, "seeds": vals.tolist()}
+        for t in targets:
+            if t.name not in point:
+                raise ValueError(f"--target {t.name}: the runs do not measure it ({OBSERVABLES[t.name]})")
+            if not np.isfinite(point[t.name]["se"]) or point[t.name]["se"] <= 0:
+                point[t.name]["se"] = max(1e-3 * abs(point[t.name]["mean"]), 1e-9)  # one seed: a nominal error
+        points.append(point)
+
+
+def _report(vary, targets, seeds, points, grid, p, preds, est, lo, hi, budget, width):
+    return {"vary": dataclasses.asdict(vary), "targets": [dataclasses.asdict(t) for t in targets], "seeds": seeds,
+            "budget_runs": budget, "width": width, "simulations": len(points) * seeds,
+            "points": sorted(points, key=lambda q: q["u"]),
+            "estimate": float(vary.x(est)), "interval_95": [float(vary.x(lo)), float(vary.x(hi))],
+            "model": {"kind": "scikit-learn GaussianProcessRegressor, ConstantKernel x RBF in u, alpha = se^2",
+                      "grid_x": vary.x(grid).tolist(), "posterior": p.tolist(),
+                      "prediction": {k: {"mean": m.tolist(), "sd": s.tolist()} for k, (m, s) in preds.items()}}}
+
+
+def observables_of(analysis: dict, summary: dict) -> dict:
+    """{observable: value} of one finished run (analysis.json, summary.json)."""
+    out = {"poured": analysis.get("poured_bed_packing", summary.get("bed_packing_fraction_robust"))}
+    if "tapped_bed_packing" in analysis:
+        out.update(tapped=analysis["tapped_bed_packing"], hausner=analysis["hausner_ratio"])
+    return out
+
+
+def case_evaluator(base, vary: Vary, seeds, out_dir, progress=False):
+    """evaluate(x): the case at vary.key = x over ``seeds`` seeds (one vmapped batch) into
+    out_dir/points/<key>=<x>/seed=<k>/; a point already run there (its summaries written) is read back."""
+    from jaxdem.host.config import replace
+    from jaxdem.host.driver import run_batch
+    from jaxdem.host.report import report_run
+    from jaxdem.host.run_dir import prepare_run_dir
+
+    def evaluate(x):
+        first = base["run"]["seed"]
+        cases = [replace(base, {vary.key: x, "run.seed": first + k, "run.progress": bool(progress)})
+                 for k in range(seeds)]
+        dirs = [os.path.join(out_dir, "points", f"{vary.key}={x:.6g}", f"seed={first + k}") for k in range(seeds)]
+        for d in dirs:
+            prepare_run_dir(d, force=True)
+        values = {}
+        for c, d, summ in zip(cases, dirs, run_batch(cases, dirs, progress=progress)):
+            rep = report_run(d, c, summ)
+            for k, v in observables_of(rep.analysis or {}, rep.summary).items():
+                values.setdefault(k, []).append(v)
+        return values
+    return evaluate
+
+
+def write_report(out_dir, report):
+    os.makedirs(out_dir, exist_ok=True)
+    path = os.path.join(out_dir, "report.json")
+    with open(path + ".tmp", "w") as fh:
+        json.dump(report, fh, indent=1, allow_nan=False)
+    os.replace(path + ".tmp", path)
+    return path
+
+
+def draw_report(out_dir, report):
+    """report.png: each target's response (design points with error bars, the model's mean and 95 % band), the
+    target band, the estimate and its interval."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    targets = report["targets"]
+    fig, axes = plt.subplots(1, len(targets), figsize=(5 * len(targets), 3.6), squeeze=False)
+    x = np.asarray(report["model"]["grid_x"])
+    for ax, t in zip(axes[0], targets):
+        pred = report["model"]["prediction"][t["name"]]
+        m, s = np.asarray(pred["mean"]), np.asarray(pred["sd"])
+        ax.fill_between(x, m - 1.96 * s, m + 1.96 * s, alpha=0.25, label="model 95 %")
+        ax.plot(x, m, label="model mean")
+        px = [q["x"] for q in report["points"]]
+        ax.errorbar(px, [q[t["name"]]["mean"] for q in report["points"]],
+                    yerr=[1.96 * q[t["name"]]["se"] for q in report["points"]], fmt="o", label="design points")
+        ax.axhspan(t["value"] - 1.96 * t["sd"], t["value"] + 1.96 * t["sd"], color="g", alpha=0.15, label="target")
+        lo, hi = report["interval_95"]
+        ax.axvspan(lo, hi, color="r", alpha=0.12, label="95 % interval")
+        ax.axvline(report["estimate"], color="r")
+        if report["vary"]["log"]:
+            ax.set_xscale("log")
+        ax.set_xlabel(report["vary"]["key"])
+        ax.set_ylabel(t["name"])
+        ax.legend(fontsize=7)
+    fig.suptitle(f"estimate {report['estimate']:.4g}, 95 % [{report['interval_95'][0]:.4g}, "
+                 f"{report['interval_95'][1]:.4g}] from {report['simulations']} runs", fontsize=9)
+    fig.tight_layout()
+    path = os.path.join(out_dir, "report.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0, out_dir="bulk_output",
+              resume=False, overrides=(), progress=False, evaluate=None):
+    """``jaxdem-calibrate bulk``: the design of ``design`` on a case, into out_dir (report.json, report.png, and
+    points.json: every design point as soon as it has run, what --resume continues from). evaluate: the
+    runs (default ``case_evaluator``; a stand-in response for tests)."""
+    from jaxdem.host.config import load_case
+    from jaxdem.host.run_dir import writing
+
+    if len(vary_texts) != 1:
+        raise ValueError(f"--vary given {len(vary_texts)} times: this design varies one parameter (give one --vary)")
+    vary = parse_vary(vary_texts[0])
+    targets = [parse_target(t) for t in target_texts]
+    if not targets:
+        raise ValueError("--target is required: NAME=VALUE+-SD, NAME one of " + ", ".join(sorted(OBSERVABLES)))
+    if not (isinstance(seeds, int) and seeds >= 2):
+        raise ValueError(f"--seeds {seeds!r} is not allowed: at least 2 (a point's standard error needs them)")
+    base = load_case(case_path, list(overrides))
+    load_case(case_path, list(overrides) + [f"{vary.key}={vary.lo!r}"])  # the key and its range are case values
+    load_case(case_path, list(overrides) + [f"{vary.key}={vary.hi!r}"])
+    plan = {"case": os.path.abspath(case_path), "overrides": list(overrides), "vary": dataclasses.asdict(vary),
+            "targets": [dataclasses.asdict(t) for t in targets], "seeds": seeds}
+    with writing(out_dir, must_exist=resume):
+        points_path = os.path.join(out_dir, "points.json")
+        points = []
+        if resume:
+            if not os.path.exists(points_path):
+                raise ValueError(f"--resume: {points_path} does not exist (no design was started in {out_dir})")
+            stored = json.load(open(points_path))
+            differs = [k for k in plan if stored["plan"].get(k) != plan[k]]
+            if differs:
+                raise ValueError(f"--resume: the design in {out_dir} differs in {', '.join(differs)} "
+                                 f"(stored {[stored['plan'].get(k) for k in differs]}); start a new one with another --out")
+            points = stored["points"]
+        elif os.path.exists(points_path):
+            raise ValueError(f"{out_dir} holds a design already (points.json): --resume it or use another --out")
+        run = evaluate or case_evaluator(base, vary, seeds, out_dir, progress)
+
+        stored_points = list(points)
+
+        def evaluated(x):
+            values = run(x)
+            stored_points.append({"x": x, "u": float(vary.u(x)),
+                                  **{k: {"seeds": [float(v) for v in vals]} for k, vals in values.items()}})
+            with open(points_path + ".tmp", "w") as fh:
+                json.dump({"plan": plan, "points": stored_points}, fh, indent=1, allow_nan=False)
+            os.replace(points_path + ".tmp", points_path)
+            return values
+
+        report = design(evaluated, vary, targets, seeds, budget, width, points=_as_design_points(points),
+                        on_point=lambda r: write_report(out_dir, r))
+        report["plan"] = plan
+        write_report(out_dir, report)
+        draw_report(out_dir, report)
+        return report
+
+
+def _as_design_points(stored):
+    """Design points (mean and standard error per observable) from the stored seeds of points.json."""
+    out = []
+    for q in stored:
+        point = {"u": q["u"], "x": q["x"]}
+        for k, v in q.items():
+            if isinstance(v, dict) and "seeds" in v:
+                vals = np.asarray(v["seeds"], np.float64)
+                point[k] = {"mean": float(np.mean(vals)), "seeds": vals.tolist(),
+                            "se": float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else 1e-9}
+        out.append(point)
+    return out
