@@ -145,10 +145,22 @@ def next_point(grid, p, preds, targets, points):
     return float(grid[int(np.argmax(score))])
 
 
-def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None, on_point=None) -> dict:
+def grid_point(points):
+    """The plain search's next point: the middle of the widest gap between the points run (a grid refined
+    evenly: 0, 1/2, 1, then 1/4, 3/4, 1/8, ...), whatever the posterior says."""
+    u = np.sort([q["u"] for q in points])
+    k = int(np.argmax(np.diff(u)))
+    return float(0.5 * (u[k] + u[k + 1]))
+
+
+def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None, on_point=None,
+           strategy="sequential") -> dict:
     """The sequential design (module docstring). evaluate(x) -> {observable: [value per seed]}; points: design
-    points already run (a resume); on_point(report) after every point once there are enough. Returns the
-    report; ``stopped_by`` says why it stopped ("interval width" or "budget")."""
+    points already run (a resume); on_point(report) after every point once there are enough. strategy:
+    "sequential" (the next point from the posterior) or "grid" (``grid_point``: the plain search it is
+    compared with). Returns the report; ``stopped_by`` says why it stopped ("interval width" or "budget")."""
+    if strategy not in ("sequential", "grid"):
+        raise ValueError(f"strategy = {strategy!r} is not allowed: one of ['sequential', 'grid']")
     points = list(points or [])
     if budget < len(INITIAL_POINTS) * seeds:
         raise ValueError(f"--budget {budget} is not allowed: the first design needs {len(INITIAL_POINTS)} points of "
@@ -161,6 +173,7 @@ def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None,
             grid, p, preds = posterior(points, targets)
             est, lo, hi = interval(grid, p)
             report = _report(vary, targets, seeds, points, grid, p, preds, est, lo, hi, budget, width)
+            report["strategy"] = strategy
             narrow = bool(width) and vary.x(hi) - vary.x(lo) <= width
             if narrow or (len(points) + 1) * seeds > budget:
                 report["stopped_by"] = "interval width" if narrow else "budget"
@@ -168,7 +181,7 @@ def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None,
                 on_point(report)
             if "stopped_by" in report:
                 return report
-            u = next_point(grid, p, preds, targets, points)
+            u = next_point(grid, p, preds, targets, points) if strategy == "sequential" else grid_point(points)
         values = evaluate(float(vary.x(u)))
         point = {"u": float(u), "x": float(vary.x(u))}
         for name, vals in values.items():
@@ -271,7 +284,7 @@ def draw_report(out_dir, report):
 
 
 def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0, out_dir="bulk_output",
-              resume=False, overrides=(), progress=False, evaluate=None):
+              resume=False, overrides=(), progress=False, evaluate=None, strategy="sequential"):
     """``jaxdem-calibrate bulk``: the design of ``design`` on a case, into out_dir (report.json, report.png, and
     points.json: every design point as soon as it has run, what --resume continues from). evaluate: the
     runs (default ``case_evaluator``; a stand-in response for tests)."""
@@ -290,7 +303,7 @@ def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0
     load_case(case_path, list(overrides) + [f"{vary.key}={vary.lo!r}"])  # the key and its range are case values
     load_case(case_path, list(overrides) + [f"{vary.key}={vary.hi!r}"])
     plan = {"case": os.path.abspath(case_path), "overrides": list(overrides), "vary": dataclasses.asdict(vary),
-            "targets": [dataclasses.asdict(t) for t in targets], "seeds": seeds}
+            "targets": [dataclasses.asdict(t) for t in targets], "seeds": seeds, "strategy": strategy}
     with writing(out_dir, must_exist=resume):
         points_path = os.path.join(out_dir, "points.json")
         points = []
@@ -319,7 +332,7 @@ def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0
             return values
 
         report = design(evaluated, vary, targets, seeds, budget, width, points=_as_design_points(points),
-                        on_point=lambda r: write_report(out_dir, r))
+                        on_point=lambda r: write_report(out_dir, r), strategy=strategy)
         report["plan"] = plan
         write_report(out_dir, report)
         draw_report(out_dir, report)

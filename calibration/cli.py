@@ -243,7 +243,7 @@ def cmd_sweep(args):
 def cmd_bulk(args):
     from calibration.bulk import calibrate
     rep = calibrate(args.case, args.vary, args.target, seeds=args.seeds, budget=args.budget, width=args.width,
-                    out_dir=args.out, resume=args.resume, overrides=args.set)
+                    out_dir=args.out, resume=args.resume, overrides=args.set, strategy=args.strategy)
     lo, hi = rep["interval_95"]
     print(f"{rep['vary']['key']} = {rep['estimate']:.6g}, 95 % interval [{lo:.6g}, {hi:.6g}] from {rep['simulations']} "
           f"runs ({len(rep['points'])} points x {rep['seeds']} seeds; stopped by {rep['stopped_by']}); "
@@ -488,6 +488,9 @@ def main(argv=None):
                                                              "the parameter; 0: run the budget)")
     b.add_argument("--out", default="bulk_output", help="directory for points.json, report.json, report.png")
     b.add_argument("--resume", action="store_true", help="continue the design in --out")
+    b.add_argument("--strategy", default="sequential", choices=("sequential", "grid"),
+                   help="sequential: each next point where it narrows the interval most; grid: the plain search "
+                        "(the widest gap halved), for comparison")
     b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="case overrides")
     args = ap.parse_args(argv)
     from jaxdem.host.compilation import use_persistent_cache

@@ -45,6 +45,11 @@ def test_the_design_stops_at_its_width_and_narrows_with_the_measurements_sd():
     assert narrow["stopped_by"] == "interval width" and w(narrow) <= 0.05 and narrow["simulations"] < 60
     assert w(wide) > 0.2  # SD 0.02 over a slope of 0.2: +-0.2 at 95 %, whatever the runs
     assert narrow["interval_95"][0] <= 0.4 <= narrow["interval_95"][1]
+    grid = design(evaluate, Vary("material.x", 0.0, 1.0, False), [Target("hausner", hausner(0.4), 0.002)], 3,
+                  budget=30, strategy="grid")
+    u = np.sort([q["u"] for q in grid["points"]])
+    gaps = np.diff(u)  # the plain search refines the grid evenly, whatever the posterior: 10 points on 1/16ths
+    assert len(u) == 10 and np.allclose(u * 16, np.round(u * 16)) and gaps.max() <= 2 * gaps.min()
 
 
 def test_bulk_writes_its_report_resumes_from_its_points_and_names_bad_input(tmp_path):
