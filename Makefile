@@ -9,7 +9,8 @@ TEST_WORKERS ?= 2
 # the fast tier: closed-form laws, neighbour search, case validation and errors, analysis, calibration (no runs)
 FAST_TESTS := tests/test_contact_laws.py tests/test_dmt.py tests/test_neighbors.py tests/test_analysis.py tests/test_calibration.py \
 	tests/test_case_and_cli.py tests/test_data_safety.py tests/test_output_files.py \
-	tests/test_pair_geometry.py tests/test_processes.py tests/test_fit.py
+	tests/test_pair_geometry.py tests/test_processes.py tests/test_fit.py tests/test_size_distributions.py \
+	tests/test_bulk_procedures.py
 
 .PHONY: demo test test-fast bench clean
 

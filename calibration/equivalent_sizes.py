@@ -23,13 +23,16 @@ import numpy as np
 from calibration.equivalent import CalibrationError, _solve_log_gamma
 
 
+_solve_at_radii = jax.jit(jax.vmap(_solve_log_gamma, in_axes=(None, None, 0, None, None)), static_argnums=(3, 4))
+
+
 def equivalent_at_radii(gamma, material, radii, source="jkr+vdw", target="jkr"):
     """gamma' [J/m^2] for equal-sphere pairs of each of ``radii`` [m] (one vmapped solve); CalibrationError
     where the solve did not converge."""
     if gamma == 0 or source == target:
         return np.full(len(radii), float(gamma))
-    x, res = jax.jit(jax.vmap(lambda r: _solve_log_gamma(jnp.asarray(gamma, jnp.float64), material, r, source,
-                                                         target)))(jnp.asarray(radii, jnp.float64))
+    x, res = _solve_at_radii(jnp.asarray(gamma, jnp.float64), material, jnp.asarray(radii, jnp.float64), source,
+                             target)
     bad = ~(np.abs(np.asarray(res)) < 1e-9)
     if np.any(bad):
         raise CalibrationError(f"equivalent surface energy did not converge at gamma = {gamma:g} for pair radii "

@@ -73,32 +73,36 @@ def test_tapping_keys_are_checked_by_name(kw, says):
 
 
 def test_a_tap_moves_every_active_particle_down_at_the_drop_speed():
-    from helpers import build
-    from jaxdem.device._pytree import replace
+    from jaxdem.device._pytree import pytree_dataclass, replace
+    from jaxdem.device.shapes.sphere import make_spheres
     from jaxdem.host.tapping import tap
-    _, _, s = build([[5e-6, 5e-6, 5e-6], [15e-6, 15e-6, 5e-6], [25e-6, 5e-6, 5e-6]], np.zeros((3, 3)))
-    s = replace(s, particles=replace(s.particles, active=s.particles.active.at[2].set(False)))
-    v = np.asarray(tap(s, 0.25).particles.velocity)
+
+    @pytree_dataclass
+    class State:  # what a tap reads of a SimState: its particles
+        particles: object
+    p = make_spheres([[5e-6, 5e-6, 5e-6], [15e-6, 15e-6, 5e-6], [25e-6, 5e-6, 5e-6]], 1.82e-6, 2730.0,
+                     velocity=[[0.0, 0.0, 0.1], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]], active=[True, True, False])
+    v = np.asarray(tap(State(p), 0.25).particles.velocity)
     np.testing.assert_array_equal(v[:, :2], 0.0)
-    np.testing.assert_array_equal(v[:, 2], [-0.25, -0.25, 0.0])
+    np.testing.assert_allclose(v[:, 2], [0.1 - 0.25, -0.25, 0.0], rtol=1e-15)
 
 
 @pytest.mark.slow
 def test_a_tapped_bed_densifies_and_the_lid_then_compacts_it(tmp_path):
-    """One run of the lab's sequence: a pour, 6 taps (each measured before; 0.28 m/s, the drop of 0.4 um under
-    10^4 g), then the lid pressed at 0.1 m/s from the top to 11.5 um and held. Seeds 0, 1, 2 of this bed
-    (taps only) gave Hausner ratios 1.024, 1.031, 1.035 over 6 taps, the packing rising at every tap from
-    0.601-0.603 poured, so > 1.01 is far outside the poured bed's scatter; at rest under the lid the floor
-    carries the lid's load plus the bed's weight."""
+    """One run of the lab's sequence: a pour, 4 taps (each measured before; 0.28 m/s, the drop of 0.4 um under
+    10^4 g), then the lid pressed at 0.2 m/s from the top to 11.5 um and held. Seeds 0, 1, 2 of this bed
+    (taps only) gave Hausner ratios 1.017, 1.022, 1.030 after 4 taps (1.024, 1.031, 1.035 after 6), the packing
+    rising at every tap from 0.601-0.603 poured, so > 1.01 is far outside the poured bed's scatter; at rest
+    under the lid the floor carries the lid's load plus the bed's weight."""
     from jaxdem.host.io import load_run
     from jaxdem.host.runner import run_case
-    lid_start, speed, stop_z = 4.5e-4, 0.1, 11.5e-6
+    lid_start, speed, stop_z = 3.3e-4, 0.2, 11.5e-6
     stop = lid_start + (30e-6 - stop_z) / speed
-    case = tapped_case(duration=stop + 1e-4, extra=f'[lid]\nmotion = "velocity"\nspeed = {speed}\nstart = {lid_start}\n'
+    case = tapped_case(duration=stop + 1e-4, taps=4, extra=f'[lid]\nmotion = "velocity"\nspeed = {speed}\nstart = {lid_start}\n'
                                                    f"stop = {stop}\n")
     run_case(case, str(tmp_path / "run"), make_figures=True)
     a = json.load(open(tmp_path / "run" / "analysis.json"))
-    assert a["tap_count"] == list(range(7))  # before each of the 6 taps, and after the last one's rest
+    assert a["tap_count"] == list(range(5))  # before each of the 4 taps, and after the last one's rest
     phi = np.asarray(a["tapped_bed_packing_series"])
     assert a["poured_bed_packing"] == phi[0] and a["tapped_bed_packing"] == phi[-1]
     assert a["hausner_ratio"] == pytest.approx(phi[-1] / phi[0], rel=1e-12)

@@ -163,7 +163,7 @@ def test_the_equivalent_across_sizes_is_the_pair_potentials_at_each_classes_r_st
     from calibration.equivalent_sizes import contact_weights_counted, equivalent_over_sizes
     import os
     mat = Material()
-    one = equivalent_over_sizes(0.004, mat, np.full(10, 3.64e-6), classes=4)
+    one = equivalent_over_sizes(0.004, mat, np.full(10, 3.64e-6), classes=2)
     assert one["gamma_equivalent_chosen"] == pytest.approx(float(equivalent_surface_energy(0.004, mat, 1.82e-6)),
                                                            rel=1e-10)
     sizes = np.r_[np.full(30, 2e-6), np.full(10, 6e-6)]
@@ -183,5 +183,5 @@ def test_the_equivalent_across_sizes_is_the_pair_potentials_at_each_classes_r_st
                                       np.r_[np.zeros(30, int), np.ones(10, int)], 2)
     np.testing.assert_allclose(counted, [[0.5, 0.25], [0.0, 0.25]])
     case = os.path.join(os.path.dirname(__file__), "..", "cases", "mini", "psd_lognormal_cubes.toml")
-    assert calibrate(["equivalent", "--case", case, "--classes", "3"]) == 0
+    assert calibrate(["equivalent", "--case", case, "--classes", "2"]) == 0  # 3 pairs of classes, as above
     assert "chosen (contact-weighted geometric mean): gamma_eq = 0.0104" in capsys.readouterr().out

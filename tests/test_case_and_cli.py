@@ -173,6 +173,7 @@ def test_a_run_stored_with_the_former_stragglers_default_resumes_only_with_it_na
     check_resume(stored, load_case(cubes, ["particles.stragglers=solve"], is_text=True), "run.h5")
 
 
+@pytest.mark.slow  # a run (not the fast tier)
 def test_a_run_computes_each_bed_once_and_writes_its_summary_once(tmp_path, monkeypatch):
     """The post-run report (host/report.py): every snapshot's bed computed once, the final bed being the
     last snapshot's (not recomputed from the checkpoint), summary.json and analysis.json written once."""

@@ -150,6 +150,7 @@ def test_a_size_table_file_is_read_relative_to_the_case_and_stored_in_it(tmp_pat
         load_case(str(tmp_path / "case2.toml"))
 
 
+@pytest.mark.slow  # a run (not the fast tier)
 def test_two_sizes_of_ratio_5_list_every_pair_within_its_own_distance_and_no_other():
     """Small spheres (r) thrown at two large ones (5 r) resting on the floor, 300 steps with a rebuild inside
     the chunk: the cell list (cells from the largest pair's distance) holds exactly the pairs within

@@ -16,6 +16,8 @@ import os
 import sys
 from importlib import resources
 
+import jaxdem
+
 from jaxdem.host import interrupts  # no JAX import: main() defers Ctrl-C before JAX starts
 
 # The commands import what they use inside the functions: JAX and the engine take a second or two to import,
@@ -31,36 +33,37 @@ def _demo_case_path():
 def _parser():
     ap = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for fine, cohesive powders")
     ap.add_argument("--debug", action="store_true", help="show full tracebacks (also: JAXDEM_DEBUG=1)")
+    ap.add_argument("--version", action="version", version=f"jaxdem {jaxdem.__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run a case file")
-    r.add_argument("case")
+    r.add_argument("case", help="the case file (TOML; `jaxdem keys` lists its sections and keys)")
     r.add_argument("--out", required=True, help="run directory (run.h5, summary.json, figures, checkpoint.h5)")
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case key")
     r.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.h5 (same case; a longer "
                    "run.duration is the one change allowed)")
     r.add_argument("--force", action="store_true", help="replace a run already in OUT (its files are removed first)")
-    r.add_argument("--no-progress", action="store_true")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar (as [run] progress = false)")
     r.add_argument("--devices", type=int, default=None, metavar="N",
                    help="cut the column into N z-slabs, one per device (default: one device; over several "
                         "processes: every device of every process)")
     _process_flags(r, "run")
     i = sub.add_parser("info", help="print derived quantities of a case")
-    i.add_argument("case")
-    i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    i.add_argument("--json", action="store_true")
+    i.add_argument("case", help="the case file (TOML)")
+    i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case key")
+    i.add_argument("--json", action="store_true", help="print them as JSON")
     d = sub.add_parser("demo", help="run the embedded default job (a mini stream-insertion pour of cohesive cubes)")
     d.add_argument("--out", default="demo_output", help="run directory; an earlier demo run there is replaced")
     p = sub.add_parser("plot", help="remake the figures (and run.xdmf) of a run directory")
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="a run directory (its run.h5)")
     a = sub.add_parser("analyze", help="bed, profile, coordination and clusters of a saved run -> analysis.json")
-    a.add_argument("run_dir")
+    a.add_argument("run_dir", help="a run directory (its run.h5)")
     w = sub.add_parser("sweep", help="run a case for several values of some keys (vmapped where shapes agree)")
-    w.add_argument("case")
+    w.add_argument("case", help="the base case file (TOML)")
     w.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
                    help="a key and its values (repeat for a product; default: the case's [sweep] vary)")
     w.add_argument("--zip", action="store_true", default=None, help="pair the --vary lists instead of a product")
     w.add_argument("--out", required=True, help="sweep directory: one run directory per member, sweep.json/png")
-    w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a base-case key")
     w.add_argument("--no-batch", action="store_true", help="run members one by one instead of as vmapped ensembles")
     w.add_argument("--devices", type=int, default=None, metavar="N",
                    help="spread each batch's members over N local devices (default: all; members padded to a "
