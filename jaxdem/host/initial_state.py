@@ -145,7 +145,7 @@ def pair_capacity_of(case):
                                          * case["neighbors"]["capacity_factor"])) + 64)
 
 
-SIZES_FOR_ESTIMATES = 4096  # sizes drawn (with a fixed seed: every run seed gets the same capacities) to average over
+SIZES_FOR_ESTIMATES = 1024  # sizes drawn (with a fixed seed: every run seed gets the same capacities) to average over
 
 
 def listed_pairs_per_particle(case, solid_fraction):
