@@ -147,3 +147,20 @@ def test_snapshot_sections_are_the_true_cross_sections():
     idx, polys = particle_sections([[5e-6, 3e-6 + d, 4e-6], [9e-6, 3e-6 + 2 * r, 4e-6]], [[1.0, 0, 0, 0]] * 2,
                                    [[r, r, r, 2.0, 2.0]] * 2, 3e-6, n_angles=360)
     assert list(idx) == [0] and _polygon_area(polys[0]) == pytest.approx(math.pi * (r * r - d * d), rel=1e-3)
+
+
+@pytestmark_cube
+@pytest.mark.slow
+def test_every_dataset_of_run_h5_says_its_unit_and_what_it_holds(cube_run):
+    import h5py
+    from jaxdem.host.io import DESCRIBED
+    with h5py.File(os.path.join(str(cube_run), "run.h5")) as f:
+        assert "SI" in f.attrs["units"]
+        names = []
+        f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert len(names) > 12
+        for n in names:
+            d = f[n]
+            assert d.attrs["description"] == DESCRIBED[n.split("/")[-1]][1] and "unit" in d.attrs, n
+        first = sorted(f["snapshots"])[0]
+        assert "(w, x, y, z)" in f["snapshots"][first]["orientation"].attrs["description"]

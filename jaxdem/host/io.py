@@ -39,6 +39,33 @@ TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "ma
 # (+ pressing on it); NaN in the rows of files written before they were recorded
 SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "bounding_radius", "shape",
                    "active")
+DESCRIBED = {  # name -> (unit, description): the attributes of run.h5's datasets
+    "step": ("", "time step at the end of the chunk"),
+    "time": ("s", "simulated time"),
+    "kinetic_energy": ("J", "translational + rotational kinetic energy of the active particles"),
+    "contacts": ("", "particle-particle contacts (overlapping pairs)"),
+    "wall_contacts": ("", "particle-wall contacts"),
+    "max_overlap_ratio": ("", "largest overlap over the volume-equivalent radius"),
+    "n_active": ("", "particles inserted (active)"),
+    "n_builds": ("", "neighbour-list builds since the start"),
+    "floor_z": ("m", "height of the floor"), "lid_z": ("m", "height of the lid"),
+    "floor_force": ("N", "normal force of the particles on the floor (+ pressing on it)"),
+    "lid_force": ("N", "normal force of the particles on the lid (+ pressing on it)"),
+    "position": ("m", "(N, 3) centre of mass"), "velocity": ("m/s", "(N, 3) centre-of-mass velocity"),
+    "orientation": ("", "(N, 4) unit quaternion (w, x, y, z), body frame to lab frame"),
+    "angular_velocity": ("rad/s", "(N, 3) angular velocity, lab frame"),
+    "radius": ("m", "(N,) volume-equivalent radius"), "bounding_radius": ("m", "(N,) radius of the enclosing sphere"),
+    "shape": ("m, m, m, -, -", "(N, 5) superquadric half-axes a, b, c and blockiness n1, n2; spheres and clumps "
+              "(r, r, r, 2, 2) with r the volume-equivalent radius"),
+    "active": ("", "(N,) 1 for an inserted particle, 0 for a slot not yet inserted (parked in the factory)"),
+    "polyvertex": ("", "(N,) vertex indices 0 .. N - 1: the points' topology for XDMF readers (run.xdmf)"),
+}
+
+
+def _describe(dataset, name):
+    dataset.attrs["unit"], dataset.attrs["description"] = DESCRIBED[name]
+
+
 _CLASSES = {c.__name__: c for c in (SimState, ParticleState, NeighborList, NoStats, MidwayStats)}
 
 
@@ -138,14 +165,16 @@ class RunWriter:
                 if mode == "w":
                     self._store_case(f)
                     ts = f.create_group("timeseries")
+                    ts.attrs["description"] = "one row per chunk, at its end"
                     for name in TIMESERIES:
-                        ts.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8")
+                        _describe(ts.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8"), name)
                     f.create_group("snapshots")
                 else:
                     ts = f["timeseries"]
                     for name in TIMESERIES:  # a file written before a series was recorded: NaN in its rows
                         if name not in ts:
-                            ts.create_dataset(name, data=np.full(ts["step"].shape, np.nan), maxshape=(None,))
+                            _describe(ts.create_dataset(name, data=np.full(ts["step"].shape, np.nan), maxshape=(None,)),
+                                      name)
                 if mode == "a" and resume_step is not None:
                     for name in [n for n in f["snapshots"] if int(f["snapshots"][n].attrs["step"]) > resume_step]:
                         del f["snapshots"][name]
@@ -156,6 +185,7 @@ class RunWriter:
         f.attrs["case"] = self.case_toml
         f.attrs["jaxdem_version"] = jaxdem.__version__
         f.attrs["dt"] = self.dt
+        f.attrs["units"] = "SI (m, s, kg, N, J); each dataset's unit and description are its attributes"
 
     def store_case(self):
         """Write the case into run.h5 (a resumed run: once its checkpoint holds it, not before)."""
@@ -199,7 +229,7 @@ class RunWriter:
             for k in SNAPSHOT_FIELDS:
                 v = np.asarray(getattr(p, k))
                 v = v.astype(np.uint8) if v.dtype == bool else v  # plain integers: readable by ParaView
-                s.create_dataset(k, data=v, compression="gzip", compression_opts=1)
+                _describe(s.create_dataset(k, data=v, compression="gzip", compression_opts=1), k)
             s.attrs["step"] = int(sim.step)
             s.attrs["time"] = int(sim.step) * dt
 
@@ -323,7 +353,7 @@ def _ensure_polyvertex(path, n):
     with h5py.File(path, "a") as f:
         if POLYVERTEX in f:
             del f[POLYVERTEX]
-        f.create_dataset(POLYVERTEX, data=np.arange(n, dtype=np.int64))
+        _describe(f.create_dataset(POLYVERTEX, data=np.arange(n, dtype=np.int64)), "polyvertex")
 
 
 def write_xdmf(run_dir) -> str:
