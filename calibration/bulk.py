@@ -12,8 +12,8 @@ prior on u, the posterior of the parameter is
 
 on a grid of u; the estimate is its median and the 95 % interval its 2.5 and 97.5 % quantiles, so the
 interval holds both the measurement's spread and the model's. The next point is where the posterior puts
-mass and the model is unsure, the grid point maximising p(u) sum_t sd_t(u)^2 / (sd_t(u)^2 + s_t^2) (a
-point already run has a small sd there); the design stops when the interval is narrower than ``width``
+mass and the model is unsure, the grid point maximising p(u) sum_t sd_t(u)^2 / (sd_t(u)^2 + s_t^2) at least
+``MIN_SPACING`` from every point run (a point already run has a small sd there anyway); the design stops when the interval is narrower than ``width``
 or the runs (points x seeds) reach ``budget``.
 
 scikit-learn rather than a hand-written GP: a well-kept, widely used implementation of exactly this model
@@ -36,6 +36,7 @@ OBSERVABLES = {
 }
 GRID = 401  # posterior grid points over the varied range
 INITIAL_POINTS = (0.0, 0.5, 1.0)  # the first design, in the scaled parameter u
+MIN_SPACING = 0.03  # a new point's least distance in u from the points run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,8 +141,10 @@ def next_point(grid, p, preds, targets, points):
     """The u where the posterior has mass and the model is unsure (module docstring)."""
     gain = sum(preds[t.name][1] ** 2 / (preds[t.name][1] ** 2 + t.sd**2) for t in targets)
     score = p * gain
-    for q in points:  # never the same point twice
-        score[np.abs(grid - q["u"]) < 0.5 / (GRID - 1)] = 0.0
+    for q in points:  # at least MIN_SPACING from every point run (two points a grid cell apart tell little more than one)
+        score[np.abs(grid - q["u"]) < MIN_SPACING] = 0.0
+    if not np.any(score > 0):  # every place with posterior mass is run already: the best of the rest
+        score = p * gain * np.min([np.abs(grid - q["u"]) for q in points], axis=0)
     return float(grid[int(np.argmax(score))])
 
 
