@@ -164,7 +164,7 @@ def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None,
     compared with). Returns the report; ``stopped_by`` says why it stopped ("interval width" or "budget")."""
     if strategy not in ("sequential", "grid"):
         raise ValueError(f"strategy = {strategy!r} is not allowed: one of ['sequential', 'grid']")
-    points = list(points or [])
+    points = [_checked(q, targets) for q in points or []]
     if budget < len(INITIAL_POINTS) * seeds:
         raise ValueError(f"--budget {budget} is not allowed: the first design needs {len(INITIAL_POINTS)} points of "
                          f"{seeds} seeds ({len(INITIAL_POINTS) * seeds} runs)")
@@ -185,18 +185,30 @@ def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None,
             if "stopped_by" in report:
                 return report
             u = next_point(grid, p, preds, targets, points) if strategy == "sequential" else grid_point(points)
-        values = evaluate(float(vary.x(u)))
-        point = {"u": float(u), "x": float(vary.x(u))}
-        for name, vals in values.items():
-            vals = np.asarray(vals, np.float64)
-            se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else float("nan")
-            point[name] = {"mean": float(np.mean(vals)), "se": se, "seeds": vals.tolist()}
-        for t in targets:
-            if t.name not in point:
-                raise ValueError(f"--target {t.name}: the runs do not measure it ({OBSERVABLES[t.name]})")
-            if not np.isfinite(point[t.name]["se"]) or point[t.name]["se"] <= 0:
-                point[t.name]["se"] = max(1e-3 * abs(point[t.name]["mean"]), 1e-9)  # one seed: a nominal error
-        points.append(point)
+        points.append(_checked(design_point(u, vary.x(u), evaluate(float(vary.x(u)))), targets))
+
+
+def design_point(u, x, values) -> dict:
+    """A design point from its runs' values ({observable: [value per seed]}): each observable's mean over the
+    seeds, its standard error (``seed_statistics.mean_sem``: nan for one seed) and the seeds' values."""
+    from jaxdem.analysis.seed_statistics import mean_sem
+
+    point = {"u": float(u), "x": float(x)}
+    for name, vals in values.items():
+        mean, se = mean_sem(vals)
+        point[name] = {"mean": mean, "se": se, "seeds": [float(v) for v in vals]}
+    return point
+
+
+def _checked(point, targets):
+    """The point with every target measured and given a standard error > 0 (one seed: a nominal 1e-3 of
+    the mean)."""
+    for t in targets:
+        if t.name not in point:
+            raise ValueError(f"--target {t.name}: the runs do not measure it ({OBSERVABLES[t.name]})")
+        if not np.isfinite(point[t.name]["se"]) or point[t.name]["se"] <= 0:
+            point[t.name]["se"] = max(1e-3 * abs(point[t.name]["mean"]), 1e-9)
+    return point
 
 
 def _report(vary, targets, seeds, points, grid, p, preds, est, lo, hi, budget, width):
@@ -343,14 +355,6 @@ def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0
 
 
 def _as_design_points(stored):
-    """Design points (mean and standard error per observable) from the stored seeds of points.json."""
-    out = []
-    for q in stored:
-        point = {"u": q["u"], "x": q["x"]}
-        for k, v in q.items():
-            if isinstance(v, dict) and "seeds" in v:
-                vals = np.asarray(v["seeds"], np.float64)
-                point[k] = {"mean": float(np.mean(vals)), "seeds": vals.tolist(),
-                            "se": float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else 1e-9}
-        out.append(point)
-    return out
+    """Design points from the stored seeds of points.json."""
+    return [design_point(q["u"], q["x"], {k: v["seeds"] for k, v in q.items() if isinstance(v, dict) and "seeds" in v})
+            for q in stored]

@@ -131,7 +131,7 @@ def tapped_packing(case, times, packing) -> dict:
     measured just before each tap and once the last tap's rest is over, the poured (0 taps) and tapped
     (all taps) packing and their ratio, the Hausner ratio (tapped / poured bulk density; a powder above
     ~1.25 counts as cohesive). {} for a run without taps."""
-    marks = getattr(getattr(case, "resolved", None), "tap_times", ())  # the taps' times, then the last rest's end
+    marks = case.resolved.tap_times  # the taps' times, then the last rest's end
     if not marks:
         return {}
     half = 0.5 * case.resolved.dt

@@ -458,7 +458,7 @@ def size_distribution_of(case):
         return Monodisperse(2.0 * nominal_radii_of(case)[0])
     if kind == "lognormal":
         return Lognormal(p["d50"], p["gsd"], p["size_basis"], *_lognormal_bounds(p))
-    rows = [r for r in p["size_classes"]]
+    rows = p["size_classes"]
     return SizeClasses(tuple((float(r[0]), float(r[1])) for r in rows), tuple(float(r[2]) for r in rows))
 
 
