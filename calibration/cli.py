@@ -121,6 +121,9 @@ def _equivalent_over_sizes(args):
     else:
         case = load_case(args.case)
         sizes = particle_sizes_of(case)
+    if case.get("species"):
+        raise ValueError(f"{args.case or args.run}: a case with [[species]] has several materials; the equivalent "
+                         "energy across sizes takes one ([material]): run it on one species' case")
     mat = material_of(case)
     gammas = args.gamma if args.gamma is not None else [case["material"]["surface_energy"]]
     check_values("--gamma", gammas, *_key_check("material", "surface_energy"))

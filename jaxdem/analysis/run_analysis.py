@@ -19,6 +19,7 @@ from jaxdem.analysis.bed import bed_mask
 from jaxdem.analysis.clusters import cluster_size_distribution, cluster_sizes, connected_components
 from jaxdem.analysis.coordination import coordination_histogram, touching_pairs
 from jaxdem.analysis.packing_profile import bed_average, bed_height, packing_profile, profile_slope, robust_bed
+from jaxdem.analysis.species import species_bed
 
 COORDINATION_TOLERANCE = 1e-3  # bounding spheres "in contact" (paper §4.1.1): gap <= 0.1 % of r_i + r_j
 
@@ -123,6 +124,9 @@ def run_analysis(case, snapshots):
         "bed_height_robust_series_m": robust_heights, "bed_packing_robust_series": robust_averages,
         **tapped_packing(case, times, robust_averages),
     }
+    by_species = species_bed(case, snap, bed, COORDINATION_TOLERANCE)
+    if by_species:
+        out["species"] = by_species
     return out, snap, bed
 
 

@@ -5,7 +5,7 @@ force and torques are computed once and scattered onto i and j with one
 segment sum, so the momentum balance is exact pair by pair.
 
 Mixing rules for unlike materials: E*, G* as in materials.py; e and mu_s the
-arithmetic mean, gamma the geometric mean, D_min, D_max the arithmetic mean.
+arithmetic mean, gamma the geometric mean, mu_r, D_min, D_max the arithmetic mean (docs/physics.md, Species).
 """
 from __future__ import annotations
 

@@ -9,13 +9,16 @@ from jaxdem.device.domain import Domain
 from jaxdem.device.engine import Engine, even_exponent, make_engine
 from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.walls import floor_and_lid
-from jaxdem.host.config import clump_geometry_of
+from jaxdem.host.config import clump_geometry_of, largest_d_max, species_views
 
 
 def shape_exponent_of(spec):
-    """n when the case's superquadric has n1 = n2 = n, an even integer (the fast path), else None."""
-    p = spec["particles"]
-    return even_exponent(p["n1"], p["n2"]) if p["shape"] == "superquadric" else None
+    """n when every superquadric of the case (of every species) has n1 = n2 = n, an even integer (the fast
+    path), else None."""
+    if spec["particles"]["shape"] != "superquadric":
+        return None
+    found = {even_exponent(v["particles"]["n1"], v["particles"]["n2"]) for v in species_views(spec)}
+    return found.pop() if len(found) == 1 else None
 
 
 def geometry_of(spec):
@@ -42,7 +45,7 @@ def build(spec, batch_size: int = 1, devices=None) -> Engine:
     ``devices``, a list, when B > 1; see ``make_engine``)."""
     fm = spec["force_model"]
     return make_engine(domain_of(spec), ForceModel(fm["model"], fm["damping_stiffness"], fm["rolling"]),
-                       max_radius=spec.resolved.bounding_radius, d_max=spec["material"]["d_max"],
+                       max_radius=spec.resolved.bounding_radius, d_max=largest_d_max(spec),
                        skin=spec["neighbors"]["skin"] * spec.resolved.radius,
                        max_overlap_fraction=spec["run"]["max_overlap_fraction"],
                        capacity_factor=spec["neighbors"]["capacity_factor"],

@@ -30,7 +30,7 @@ from jaxdem.host.size_distribution import (
     check_size_classes,
     read_size_table,
 )
-from jaxdem.host.spec import CaseSpec, Resolved, freeze
+from jaxdem.host.spec import CaseSpec, Resolved, thawed, freeze
 
 
 class ConfigError(ValueError):
@@ -307,41 +307,19 @@ def validate(raw: dict, stored: bool = False, base_dir: str = ".") -> CaseSpec:
     if not isinstance(raw, dict):
         raise ConfigError("a case must be a TOML table")
     for section in raw:
-        if section not in SCHEMA:
-            raise ConfigError(f"unknown section [{section}]; allowed sections: {sorted(SCHEMA)}")
+        if section not in SCHEMA and section != "species":
+            raise ConfigError(f"unknown section [{section}]; allowed sections: {sorted(SCHEMA)} and [[species]]")
     case = {}
     for section, keys in SCHEMA.items():
         given = raw.get(section, {})
         if not isinstance(given, dict):
             raise ConfigError(f"[{section}] must be a table, got {given!r}")
-        for k in given:
-            if k not in keys:
-                raise ConfigError(f"unknown key [{section}] {k} = {given[k]!r}; allowed keys: {sorted(keys)}")
-        out = {}
-        for k, spec in keys.items():
-            if k not in given:
-                if spec.default is REQUIRED:
-                    raise ConfigError(f"missing key [{section}] {k}: {spec.doc}"
-                                      + (f" [{spec.unit}]" if spec.unit else ""))
-                out[k] = copy.deepcopy(spec.default)
-                continue
-            v = given[k]
-            if not _type_ok(spec.kind, v):
-                raise ConfigError(f"[{section}] {k} = {v!r} has the wrong type: must be {_type_name(spec.kind)}")
-            if isinstance(v, int) and not isinstance(v, bool) and spec.kind is float:
-                v = float(v)
-            if isinstance(v, float) and not math.isfinite(v) and not (spec.allow_inf and not math.isnan(v)):
-                raise ConfigError(f"[{section}] {k} = {v!r} is not allowed: must be a finite number"
-                                  + (f" [{spec.unit}]" if spec.unit else ""))
-            if spec.check is not None:
-                msg = spec.check(v)
-                if msg:
-                    raise ConfigError(f"[{section}] {k} = {v!r} is not allowed: {msg}"
-                                      + (f" [{spec.unit}]" if spec.unit else ""))
-            out[k] = v
-        case[section] = out
-    _check_shape_keys(case, raw.get("particles", {}))
-    _check_size_keys(case, raw.get("particles", {}), base_dir)
+        case[section] = _checked_keys(f"[{section}]", keys, given)
+    if "species" in raw:
+        _check_species(case, raw, base_dir)
+    else:
+        _check_shape_keys(case["particles"], raw.get("particles", {}))
+        _check_size_keys(case["particles"], raw.get("particles", {}), base_dir)
     for wall in ("floor", "lid"):
         _check_motion_keys(case, wall, raw.get(wall, {}))
     _cross_checks(case)
@@ -352,6 +330,142 @@ def validate(raw: dict, stored: bool = False, base_dir: str = ".") -> CaseSpec:
     return freeze(case, _resolve(case))
 
 
+def _checked_keys(where, keys, given) -> dict:
+    """The keys of one table (``where``: how errors name it, e.g. "[run]") checked against their ``Key``s:
+    unknown, missing, mistyped and out-of-range values refused; defaults filled in."""
+    for k in given:
+        if k not in keys:
+            raise ConfigError(f"unknown key {where} {k} = {given[k]!r}; allowed keys: {sorted(keys)}")
+    out = {}
+    for k, spec in keys.items():
+        if k not in given:
+            if spec.default is REQUIRED:
+                raise ConfigError(f"missing key {where} {k}: {spec.doc}" + (f" [{spec.unit}]" if spec.unit else ""))
+            out[k] = copy.deepcopy(spec.default)
+            continue
+        v = given[k]
+        if not _type_ok(spec.kind, v):
+            raise ConfigError(f"{where} {k} = {v!r} has the wrong type: must be {_type_name(spec.kind)}")
+        if isinstance(v, int) and not isinstance(v, bool) and spec.kind is float:
+            v = float(v)
+        if isinstance(v, float) and not math.isfinite(v) and not (spec.allow_inf and not math.isnan(v)):
+            raise ConfigError(f"{where} {k} = {v!r} is not allowed: must be a finite number"
+                              + (f" [{spec.unit}]" if spec.unit else ""))
+        if spec.check is not None:
+            msg = spec.check(v)
+            if msg:
+                raise ConfigError(f"{where} {k} = {v!r} is not allowed: {msg}" + (f" [{spec.unit}]" if spec.unit else ""))
+        out[k] = v
+    return out
+
+
+SPECIES_KEYS = {  # a [[species]] table's own keys; the rest: [particles] keys (species_particle_keys) and `material`
+    "name": Key(str, "", "the species' name in the outputs (default species1, species2, ...)"),
+    "mass_fraction": Key(float, 0.0, "its share of the particles' mass (every species gives "
+                         "mass_fraction, or every one number_fraction; they sum to 1)", _in(0, 1)),
+    "number_fraction": Key(float, 0.0, "its share of the particles' number", _in(0, 1)),
+}
+FAMILY_SETTINGS = {k for keys in case_keys().values() for k, key in keys.items() if not key.of_particle}
+
+
+def species_particle_keys():
+    """The [particles] keys a [[species]] table gives for its own particles: the families' particle keys and
+    the size distribution's (not the family, the count or a family's run settings)."""
+    return {k: key for k, key in SCHEMA["particles"].items() if k not in ("shape", "count") and k not in FAMILY_SETTINGS}
+
+
+@dataclass(frozen=True)
+class Species:
+    """One species of a case as the functions of one kind of particle read it: ``view["particles"]`` (the
+    run's family and the species' shape and size keys) and ``view["material"]`` ([material] with the
+    species' own values over it). name: None for a case without [[species]] (one view of its sections)."""
+
+    name: str | None
+    number_fraction: float  # its share of the particles' number
+    particles: dict
+    material: dict
+
+    def __getitem__(self, section):
+        return {"particles": self.particles, "material": self.material}[section]
+
+    def get(self, key, default=None):
+        return default  # a view has no species of its own
+
+
+def species_views(case) -> tuple:
+    """The case's species (``Species``), in the order of its [[species]] tables (a particle's species id is
+    its index; the materials' ids too); a case without them: one view of [particles] and [material].
+    Mass fractions become number fractions x_s = (w_s / m_s) / sum_t (w_t / m_t), m_s the species'
+    mean particle mass."""
+    tables = case.get("species")
+    if not tables:
+        return (Species(None, 1.0, case["particles"], case["material"]),)
+    shape = case["particles"]["shape"]
+    views = [Species(t["name"], 0.0, {"shape": shape, **{k: v for k, v in t.items() if k in species_particle_keys()}},
+                     {**case["material"], **t["material"]}) for t in tables]
+    if "number_fraction" in tables[0]:
+        weights = [t["number_fraction"] for t in tables]
+    else:
+        weights = [t["mass_fraction"] / _particle_mass(v) for t, v in zip(tables, views)]
+    total = sum(weights)
+    return tuple(Species(v.name, w / total, v.particles, v.material) for v, w in zip(views, weights))
+
+
+def _check_species(case, raw, base_dir):
+    """The [[species]] tables: each its fraction, its particles' shape keys (the [particles] family's) and size
+    keys, its material's own values; [particles] then gives the family and the count only. The validated case
+    holds them as a list, every particle key filled in, each ``material`` with the values it gives."""
+    tables = raw["species"]
+    if not isinstance(tables, list) or not tables or not all(isinstance(t, dict) for t in tables):
+        raise ConfigError(f"species = {tables!r} is not allowed: give one [[species]] table per species")
+    p, given_p = case["particles"], raw.get("particles", {})
+    if p["shape"] == "clump":
+        raise ConfigError('[[species]] is not allowed with [particles] shape = "clump": a run\'s clumps share one '
+                          "template (use superquadrics or spheres for species)")
+    own = species_particle_keys()
+    for k in own:
+        if k in given_p:
+            raise ConfigError(f"[particles] {k} = {given_p[k]!r} does not apply with [[species]]: each species gives "
+                              "its own shape and size keys; move it into the [[species]] tables")
+        p.pop(k, None)
+    out, basis = [], None
+    for n, t in enumerate(tables, 1):
+        where = f"[[species]] #{n}" + (f" ({t['name']!r})" if isinstance(t.get("name"), str) else "")
+        for k in t:
+            if k not in SPECIES_KEYS and k not in own and k != "material":
+                raise ConfigError(f"unknown key {where} {k} = {t[k]!r}; allowed keys: "
+                                  f"{sorted(SPECIES_KEYS) + ['material'] + sorted(SHAPE_KEYS[p['shape']])} and "
+                                  "the size keys of [particles]")
+        mine = _checked_keys(where, SPECIES_KEYS, {k: v for k, v in t.items() if k in SPECIES_KEYS})
+        fractions = [k for k in ("mass_fraction", "number_fraction") if k in t]
+        if len(fractions) != 1:
+            raise ConfigError(f"{where}: give one of mass_fraction or number_fraction (given: "
+                              f"{', '.join(fractions) or 'neither'})")
+        if basis is not None and fractions[0] != basis:
+            raise ConfigError(f"{where} {fractions[0]} = {t[fractions[0]]!r} is not allowed: the species before it "
+                              f"give {basis}; give the same fraction in every [[species]]")
+        basis = fractions[0]
+        name = mine["name"] or f"species{n}"
+        if any(e["name"] == name for e in out):
+            raise ConfigError(f"{where} name = {name!r} is not allowed: another species has it")
+        given = {k: v for k, v in t.items() if k in own}
+        sp = {"shape": p["shape"], **_checked_keys(where, own, given)}
+        _check_shape_keys(sp, given, where)
+        _check_size_keys(sp, given, base_dir, where)
+        del sp["shape"]
+        material = t.get("material", {})
+        if not isinstance(material, dict):
+            raise ConfigError(f"{where} material = {material!r} must be a table: [species.material] after its "
+                              "[[species]]")
+        checked = _checked_keys(f"{where} material", SCHEMA["material"], material)
+        out.append({"name": name, basis: mine[basis], **sp, "material": {k: checked[k] for k in material}})
+    total = sum(e[basis] for e in out)
+    if abs(total - 1.0) > 1e-6:
+        raise ConfigError(f"[[species]] {basis} = {[e[basis] for e in out]} is not allowed: the fractions sum to "
+                          f"{total:.6g}, they must sum to 1")
+    case["species"] = out
+
+
 def _resolve(case) -> Resolved:
     """Every placeholder of a checked case, resolved: the one place where the words and defaults
     ("auto", "top", the factory, the interval) become numbers."""
@@ -359,85 +473,90 @@ def _resolve(case) -> Resolved:
     stream = case["insertion"]["kind"] == "stream"
     interval = _stream_interval(case) if stream else (None, None)
     volume = _particle_volume(case)
-    reach = interaction_range(ForceModel(case["force_model"]["model"]), case["material"]["d_max"])
+    reach = interaction_range(ForceModel(case["force_model"]["model"]), largest_d_max(case))
     dt = _time_step(case)
     return Resolved(dt=dt, rayleigh_time=_rayleigh_time(case), radius=r_eq, bounding_radius=r_b,
-                    half_size=half, particle_volume=volume, particle_mass=case["material"]["density"] * volume,
+                    half_size=half, particle_volume=volume, particle_mass=_particle_mass(case),
                     insertion_top=_insertion_top(case), factory=_factory(case) if stream else None,
                     stream_interval=interval[0], stream_interval_chunks=interval[1],
                     interaction_range=reach, list_reach=2 * r_b + reach + case["neighbors"]["skin"] * r_eq,
                     steps=_total_steps(case), chunks=-(-_total_steps(case) // case["run"]["chunk_steps"]),
                     wall_motions={w: motion_of(case, w) for w in ("floor", "lid")},
-                    size_range=size_distribution_of(case).support, tap_times=_tap_times(case))
+                    size_range=_size_range(case), tap_times=_tap_times(case))
+
+
+def _size_range(case):
+    """(smallest, largest) volume-equivalent diameter [m] any particle of the case can be drawn with."""
+    ranges = [size_distribution_of(v).support for v in species_views(case)]
+    return min(lo for lo, _ in ranges), max(hi for _, hi in ranges)
 
 
 SHAPE_KEYS = {family: tuple(keys) for family, keys in FAMILY_KEYS.items()}  # keys only one shape reads
 
 
-def _check_shape_keys(case, given):
+def _check_shape_keys(p, given, where="[particles]"):
     """A particle key of another shape is an error, not silently ignored; the validated case keeps
     only its own shape's keys."""
-    shape = case["particles"]["shape"]
+    shape = p["shape"]
     for other, keys in SHAPE_KEYS.items():
         if other == shape:
             continue
         for k in keys:
             if k in given:
-                raise ConfigError(f"[particles] {k} = {given[k]!r} does not apply to shape = {shape!r}: remove it "
+                raise ConfigError(f"{where} {k} = {given[k]!r} does not apply to shape = {shape!r}: remove it "
                                   f"({shape} particles read {', '.join(SHAPE_KEYS[shape])}; {k} is a {other} key)")
-            del case["particles"][k]
+            p.pop(k, None)
 
 
-def _check_size_keys(case, given, base_dir):
+def _check_size_keys(p, given, base_dir, where="[particles]"):
     """The keys of the chosen size distribution only, and what they must be; a size table file is read
     into ``size_classes`` (the validated case holds the table, not the path)."""
-    p = case["particles"]
     kind = p["size_distribution"]
     for k in [k for keys in SIZE_KEYS.values() for k in keys]:
         if k in SIZE_KEYS[kind]:
             continue
         if k in given:
-            raise ConfigError(f"[particles] {k} = {given[k]!r} does not apply to size_distribution = {kind!r}: remove "
+            raise ConfigError(f"{where} {k} = {given[k]!r} does not apply to size_distribution = {kind!r}: remove "
                               f"it ({kind} reads {', '.join(SIZE_KEYS[kind]) or 'no size key'})")
         del p[k]
     if kind == "mono":
         return
     if p["shape"] == "clump":
-        raise ConfigError(f"[particles] size_distribution = {kind!r} is not allowed with shape = \"clump\": a clump "
+        raise ConfigError(f"{where} size_distribution = {kind!r} is not allowed with shape = \"clump\": a clump "
                           "template has one size (use spheres or superquadrics for a size distribution)")
     if p["shape"] == "sphere":
         if "radius" in given:
-            raise ConfigError(f"[particles] radius = {given['radius']!r} does not apply with size_distribution = "
+            raise ConfigError(f"{where} radius = {given['radius']!r} does not apply with size_distribution = "
                               f"{kind!r}: the distribution gives every sphere its size; remove it")
         del p["radius"]
     if kind == "lognormal":
         if not p["d50"] > 0:
-            raise ConfigError(f"[particles] d50 = {p['d50']!r} is not allowed: size_distribution = \"lognormal\" needs "
+            raise ConfigError(f"{where} d50 = {p['d50']!r} is not allowed: size_distribution = \"lognormal\" needs "
                               "the median diameter d50 > 0 [m]")
         if not p["gsd"] > 1:
-            raise ConfigError(f"[particles] gsd = {p['gsd']!r} is not allowed: a lognormal's geometric standard "
+            raise ConfigError(f"{where} gsd = {p['gsd']!r} is not allowed: a lognormal's geometric standard "
                               "deviation must be > 1 (1 is one size: use size_distribution = \"mono\")")
         lo, hi = _lognormal_bounds(p)
         if not 0 < lo < p["d50"] < hi:
-            raise ConfigError(f"[particles] size_min = {p['size_min']!r}, size_max = {p['size_max']!r} is not allowed: "
+            raise ConfigError(f"{where} size_min = {p['size_min']!r}, size_max = {p['size_max']!r} is not allowed: "
                               f"need 0 < size_min < d50 = {p['d50']!r} < size_max [m]")
         return
     if p["size_table"]:
         path = os.path.join(base_dir, p["size_table"])
         if p["size_classes"]:
-            raise ConfigError(f"[particles] size_table = {p['size_table']!r} and size_classes are both given: give one")
+            raise ConfigError(f"{where} size_table = {p['size_table']!r} and size_classes are both given: give one")
         try:
             p["size_classes"] = read_size_table(path)
         except OSError as exc:
-            raise ConfigError(f"[particles] size_table = {p['size_table']!r}: cannot read {path!r}: "
+            raise ConfigError(f"{where} size_table = {p['size_table']!r}: cannot read {path!r}: "
                               f"{exc.strerror}") from None
         except ValueError as exc:
-            raise ConfigError(f"[particles] size_table = {p['size_table']!r}: {exc}") from None
+            raise ConfigError(f"{where} size_table = {p['size_table']!r}: {exc}") from None
         msg = check_size_classes(p["size_classes"])
         if msg:
-            raise ConfigError(f"[particles] size_table = {p['size_table']!r} is not allowed: its classes: {msg}")
+            raise ConfigError(f"{where} size_table = {p['size_table']!r} is not allowed: its classes: {msg}")
     elif not p["size_classes"]:
-        raise ConfigError("[particles] size_distribution = \"table\" needs size_table (a CSV file) or size_classes")
+        raise ConfigError(f"{where} size_distribution = \"table\" needs size_table (a CSV file) or size_classes")
     del p["size_table"]
 
 
@@ -451,7 +570,11 @@ SPHERE_SCALE_RADIUS = 1e-6  # [m] spheres of drawn sizes: the radius their per-p
 
 
 def size_distribution_of(case):
-    """The case's size distribution (``jaxdem.host.size_distribution``) of volume-equivalent diameters [m]."""
+    """The case's size distribution (``jaxdem.host.size_distribution``) of volume-equivalent diameters [m]
+    (of one species: a case with species has one per species, ``species_views``)."""
+    if case.get("species"):
+        raise ValueError("a case with [[species]] has a size distribution per species: take each one's "
+                         "(size_distribution_of(view) for view in species_views(case))")
     p = case["particles"]
     kind = p["size_distribution"]
     if kind == "mono":
@@ -608,7 +731,17 @@ def _insertion_top(case):
 def _radii(case):
     """(volume-equivalent radius, bounding radius, half size) [m] the case's checks and reach use: the shape's
     own for one size; with a size distribution the mean-volume particle's radius and half size and the
-    largest particle's bounding radius."""
+    largest particle's bounding radius; with species the mixture's mean-volume radius, the number-weighted
+    half size and the largest bounding radius of any species."""
+    if not case.get("species"):
+        return _species_radii(case)
+    views = species_views(case)
+    r_eq = (3.0 * _particle_volume(case) / (4.0 * math.pi)) ** (1.0 / 3.0)
+    return (r_eq, max(_species_radii(v)[1] for v in views),
+            sum(v.number_fraction * _species_radii(v)[2] for v in views))
+
+
+def _species_radii(case):
     r_eq, r_b, half = nominal_radii_of(case)
     if case["particles"]["size_distribution"] == "mono":
         return r_eq, r_b, half
@@ -620,6 +753,8 @@ def _radii(case):
 
 def smallest_radius_of(case):
     """Volume-equivalent radius of the smallest particle that can be drawn [m] (the time step's)."""
+    if case.get("species"):
+        return min(smallest_radius_of(v) for v in species_views(case))
     if case["particles"]["size_distribution"] == "mono":
         return nominal_radii_of(case)[0]
     return 0.5 * size_distribution_of(case).support[0]
@@ -646,18 +781,23 @@ def clump_geometry_of(particles):
 
 
 def _particle_volume(case):
-    """The particle's volume [m^3]; with a size distribution the mean by number."""
+    """The particle's volume [m^3]; with a size distribution or species the mean by number."""
+    if case.get("species"):
+        return sum(v.number_fraction * _particle_volume(v) for v in species_views(case))
     if case["particles"]["size_distribution"] != "mono":
         return size_distribution_of(case).mean_volume
     return 4.0 / 3.0 * math.pi * _radii(case)[0] ** 3
 
 
 def _cross_checks(case):
-    m, p, d, ins = case["material"], case["particles"], case["domain"], case["insertion"]
+    p, d, ins = case["particles"], case["domain"], case["insertion"]
     r = _radii(case)[1]  # the bounding radius sets the reach
-    if m["d_max"] <= m["d_min"]:
-        raise ConfigError(f"[material] d_max = {m['d_max']!r} is not allowed: must be > d_min = {m['d_min']!r}")
-    reach = 2 * r + interaction_range(ForceModel(case["force_model"]["model"]), m["d_max"])
+    for v in species_views(case):
+        m = v["material"]
+        if m["d_max"] <= m["d_min"]:
+            where = "[material]" if v.name is None else f"[[species]] {v.name!r} material"
+            raise ConfigError(f"{where} d_max = {m['d_max']!r} is not allowed: must be > d_min = {m['d_min']!r}")
+    reach = 2 * r + interaction_range(ForceModel(case["force_model"]["model"]), largest_d_max(case))
     reach += case["neighbors"]["skin"] * r
     for k in ("lx", "ly"):
         if d[k] < 2 * r:
@@ -716,7 +856,7 @@ def _check_stream(case):
                           f"in [0, lz = {d['lz']!r}] and be at least one particle (2 r = {2 * r_b:.4g} m) high")
     interval, _ = _stream_interval(case)
     volume = _particle_volume(case)
-    per_batch = ins["mass_flow_rate"] * interval / (case["material"]["density"] * volume)
+    per_batch = ins["mass_flow_rate"] * interval / _particle_mass(case)
     phi = per_batch * volume / (d["lx"] * d["ly"] * (hi - lo))
     if phi > FACTORY_PACKING_LIMIT:
         raise ConfigError(f"[insertion] interval = {ins['interval']!r} is not allowed: a batch every {interval:.4g} s "
@@ -774,8 +914,23 @@ def _check_placement(case):
                           f"({densest:.3f}): fewer particles, a taller domain or a larger box")
 
 
+def _particle_mass(case):
+    """The mean particle mass by number [kg]."""
+    if case.get("species"):
+        return sum(v.number_fraction * _particle_mass(v) for v in species_views(case))
+    return case["material"]["density"] * _particle_volume(case)
+
+
+def largest_d_max(case):
+    """The largest van der Waals cut-off D_max of the case's materials [m] (the non-bonded reach's)."""
+    return max(v["material"]["d_max"] for v in species_views(case))
+
+
 def _rayleigh_time(case):
-    """Of the smallest sphere that makes contacts: the particle's volume-equivalent one, a clump's own spheres."""
+    """Of the smallest sphere that makes contacts: the particle's volume-equivalent one, a clump's own spheres;
+    with species the shortest of theirs."""
+    if case.get("species"):
+        return min(_rayleigh_time(v) for v in species_views(case))
     m, p = case["material"], case["particles"]
     r = min(clump_geometry_of(p).radii) if p["shape"] == "clump" else smallest_radius_of(case)
     return rayleigh_time(r, m["density"], m["youngs_modulus"], m["poisson_ratio"])
@@ -793,8 +948,29 @@ def replace(spec: CaseSpec, values: dict) -> CaseSpec:
         section, _, key = path.partition(".")
         if not key:
             raise ConfigError(f"{path!r} is not a case key: use section.key")
-        raw.setdefault(section, {})[key] = list(v) if isinstance(v, tuple) else v
+        set_key(raw, section, key, list(v) if isinstance(v, tuple) else v, repr(path))
     return validate(raw)
+
+
+def set_key(raw: dict, section: str, key: str, value, what: str):
+    """Set ``section.key`` of a raw case; a species' key is ``species.NAME.key`` or
+    ``species.NAME.material.key`` (NAME its name, default species1, species2, ...)."""
+    if section != "species":
+        if not isinstance(raw.setdefault(section, {}), dict):
+            raise ConfigError(f"{what}: [{section}] is not a table")
+        raw[section][key] = value
+        return
+    name, _, rest = key.partition(".")
+    tables = raw.get("species") if isinstance(raw.get("species"), list) else []
+    found = [t for n, t in enumerate(tables, 1) if isinstance(t, dict) and t.get("name", f"species{n}") == name]
+    if not found or not rest or rest == "material":
+        names = [t.get("name", f"species{n}") for n, t in enumerate(tables, 1) if isinstance(t, dict)]
+        raise ConfigError(f"{what} is not allowed: a species' key is species.NAME.key or species.NAME.material.key "
+                          f"with NAME one of {names or 'the [[species]] names (the case has none)'}")
+    if rest.startswith("material."):
+        found[0].setdefault("material", {})[rest[len("material."):]] = value
+    else:
+        found[0][rest] = value
 
 
 def parse_override(text: str):
@@ -833,10 +1009,7 @@ def load_case(path_or_text, overrides=(), is_text=False) -> CaseSpec:
         section, key, v = parse_override(o)
         if not isinstance(v, str) and getattr(SCHEMA.get(section, {}).get(key), "kind", None) is str:
             v = o.split("=", 1)[1].strip()  # a text key takes the text as given: --set run.name=123 is "123"
-        raw.setdefault(section, {})
-        if not isinstance(raw[section], dict):
-            raise ConfigError(f"--set {o!r}: [{section}] is not a table")
-        raw[section][key] = v
+        set_key(raw, section, key, v, f"--set {o!r}")
     return validate(raw, base_dir="." if is_text else os.path.dirname(os.path.abspath(path_or_text)))
 
 
@@ -844,9 +1017,16 @@ def to_toml(case: dict) -> str:
     """Write a validated case back as TOML text (stored with every run)."""
     lines = []
     for section, keys in case.items():
+        if section == "species":
+            continue
         lines.append(f"[{section}]")
         for k, v in keys.items():
             lines.append(f"{k} = {_toml_value(v)}")
+        lines.append("")
+    for table in case.get("species", ()):
+        lines.append("[[species]]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items() if k != "material"]
+        lines += ["[species.material]"] + [f"{k} = {_toml_value(v)}" for k, v in table["material"].items()]
         lines.append("")
     return "\n".join(lines)
 
@@ -872,6 +1052,13 @@ def reference_markdown() -> str:
         for k, spec in keys.items():
             default = "required" if spec.default is REQUIRED else _toml_value(spec.default)
             rows.append(f"| [{section}] | {k} | {default} | {spec.unit} | {spec.doc} |")
+    for k, spec in SPECIES_KEYS.items():
+        rows.append(f"| [[species]] | {k} | {_toml_value(spec.default)} | {spec.unit} | {spec.doc} |")
+    rows.append("| [[species]] | (particle keys) | as [particles] | | a species' shape keys (of the [particles] "
+                "family) and size keys; [particles] then gives only the family, the count and the family's "
+                "settings |")
+    rows.append("| [[species]] | material | {} | | [species.material]: the species' values of [material] keys "
+                "(the rest, and the walls' material, from [material]) |")
     return "\n".join(rows)
 
 
@@ -908,6 +1095,10 @@ def case_differences(old: dict, new: dict):
     """[(section, key, old value, new value)] for every key whose value differs."""
     out = []
     for section in sorted(set(old) | set(new)):
+        if section == "species":
+            if thawed(old.get(section, ())) != thawed(new.get(section, ())):
+                out.append((section, "tables", old.get(section, ()), new.get(section, ())))
+            continue
         a, b = old.get(section, {}), new.get(section, {})
         for k in sorted(set(a) | set(b)):
             if a.get(k, "<unset>") != b.get(k, "<unset>"):
@@ -921,6 +1112,9 @@ def check_resume(stored: dict, case: dict, source: str):
     bad = []
     for section, key, was, now in case_differences(stored, case):
         if (section, key) == ("run", "duration") and now >= was:
+            continue
+        if section == "species":
+            bad.append("the [[species]] tables differ")
             continue
         note = " (a resume may only make it longer)" if (section, key) == ("run", "duration") else ""
         bad.append(f"[{section}] {key} = {_shown(was)} there, {_shown(now)} now{note}")

@@ -24,10 +24,11 @@ from jaxdem.host.config import (
     particle_mass_of,
     particle_radii,
     particle_volume_of,
+    species_views,
     stream_interval_of,
     time_step_of,
 )
-from jaxdem.host.initial_state import listed_pairs_per_particle, particle_sizes_of, steps_of
+from jaxdem.host.initial_state import listed_pairs_per_particle, particle_sizes_of, particle_species_of, steps_of
 from jaxdem.host.size_distribution import volume_quantiles
 
 
@@ -136,6 +137,8 @@ def _derived_quantities(case, m, p, r, r_bound):
 def size_quantities(case) -> dict:
     """With a size distribution: d10/d50/d90 by volume of the particles the run will insert (drawn with its
     seed), their size ratio, the sizes that can be drawn, and what the time step is set by."""
+    if case.get("species"):
+        return species_quantities(case)
     if case["particles"]["size_distribution"] == "mono":
         return {}
     d = particle_sizes_of(case)
@@ -147,6 +150,28 @@ def size_quantities(case) -> dict:
             "d90 / d10": d90 / d10,
             "sizes that can be drawn [m]": f"{lo:.4g} .. {hi:.4g}",
             "time step set by the smallest size [m]": lo}
+
+
+def species_quantities(case) -> dict:
+    """With [[species]]: each species' particles (count and share of number and of mass), its d10/d50/d90 by
+    volume and its material where it differs from [material]; the sizes of all."""
+    sid, d = particle_species_of(case), particle_sizes_of(case)
+    views = species_views(case)
+    mass = np.array([v["material"]["density"] for v in views])[sid] * np.pi / 6.0 * d**3
+    out = {}
+    for s, (v, t) in enumerate(zip(views, case["species"])):
+        mine = sid == s
+        line = f"{int(mine.sum())} particles ({mine.mean():.3g} by number, {mass[mine].sum() / mass.sum():.3g} by mass)"
+        if mine.any():
+            d10, d50, d90 = volume_quantiles(d[mine])
+            line += f"; d10 / d50 / d90 by volume {d10:.4g} / {d50:.4g} / {d90:.4g} m"
+        if t["material"]:
+            line += "; material " + ", ".join(f"{k} = {x:g}" for k, x in t["material"].items())
+        out[f"species {v.name}"] = line
+    lo, hi = case.resolved.size_range
+    out.update({"size ratio d_max / d_min of the particles": float(d.max() / d.min()),
+                "sizes that can be drawn [m]": f"{lo:.4g} .. {hi:.4g}"})
+    return out
 
 
 DAY = 86400.0

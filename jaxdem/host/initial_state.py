@@ -25,6 +25,7 @@ from jaxdem.host.config import (
     particle_radii,
     particle_volume_of,
     size_distribution_of,
+    species_views,
     stream_interval_of,
     time_step_of,
 )
@@ -32,13 +33,15 @@ from jaxdem.host.insertion import Body, StreamInsertion, initial_velocities, pla
 
 
 def material_of(case) -> Material:
+    """The case's [material] (with [[species]]: the walls' and the species' defaults)."""
     return Material(**case["material"])
 
 
 def params_of(case):
-    """The case's Params; its run stops at its last step (``[run] duration`` / dt, rounded up to a step)."""
-    return make_params(material_of(case), dt=time_step_of(case), gravity=case["domain"]["gravity"],
-                       end_step=case.resolved.steps)
+    """The case's Params: one material per species (a particle's material id is its species id), the walls'
+    [material]; its run stops at its last step (``[run] duration`` / dt, rounded up to a step)."""
+    return make_params([Material(**v["material"]) for v in species_views(case)], dt=time_step_of(case),
+                       gravity=case["domain"]["gravity"], wall=material_of(case), end_step=case.resolved.steps)
 
 
 def steps_of(case):
@@ -47,22 +50,49 @@ def steps_of(case):
     return case.resolved.chunks, case["run"]["chunk_steps"]
 
 
+def particle_species_of(case):
+    """(N,) species id of each slot (the index of its [[species]] table; 0 without species): each species'
+    count from its number fraction (largest remainders), in an order shuffled with the run's seed, so that a
+    stream inserts the blend batch by batch."""
+    views, n = species_views(case), case["particles"]["count"]
+    if len(views) == 1:
+        return np.zeros(n, np.int32)
+    want = np.array([v.number_fraction for v in views]) * n
+    counts = np.floor(want).astype(int)
+    counts[np.argsort(counts - want, kind="stable")[: n - counts.sum()]] += 1
+    ids = np.repeat(np.arange(len(views), dtype=np.int32), counts)
+    return np.random.default_rng([case["run"]["seed"], 3]).permutation(ids)
+
+
 def particle_scales_of(case):
-    """Per-slot factors [-] that scale the case's shape to its particles' sizes, drawn from the size
-    distribution with the run's seed (a stream's slots get theirs at t = 0 and keep them); None for one
-    size. The sizes are the volume-equivalent diameters 2 r_eq x scale."""
-    if case["particles"]["size_distribution"] == "mono":
-        return None
-    rng = np.random.default_rng([case["run"]["seed"], 2])  # apart from the placement's stream of numbers
-    sizes = size_distribution_of(case).sample(case["particles"]["count"], rng)
-    return sizes / (2.0 * nominal_radii_of(case)[0])
+    """Per-slot factors [-] that scale each slot's species shape to its particle's size, drawn from the
+    species' size distribution with the run's seed (a stream's slots get theirs at t = 0 and keep them);
+    None for one size of one species. The sizes are the volume-equivalent diameters 2 r_eq x scale."""
+    views, n = species_views(case), case["particles"]["count"]
+    if len(views) == 1:
+        if case["particles"]["size_distribution"] == "mono":
+            return None
+        rng = np.random.default_rng([case["run"]["seed"], 2])  # apart from the placement's stream of numbers
+        sizes = size_distribution_of(case).sample(n, rng)
+        return sizes / (2.0 * nominal_radii_of(case)[0])
+    sid, scale = particle_species_of(case), np.ones(n)
+    for s, v in enumerate(views):
+        mine = sid == s
+        rng = np.random.default_rng([case["run"]["seed"], 2, s])
+        scale[mine] = size_distribution_of(v).sample(int(mine.sum()), rng) / (2.0 * nominal_radii_of(v)[0])
+    return scale
+
+
+def _of_slots(case, values):
+    """A per-species value (one per ``species_views``) for each slot."""
+    return np.asarray(values)[particle_species_of(case)]
 
 
 def particle_sizes_of(case):
     """The volume-equivalent diameters [m] of the case's particles, slot by slot."""
     scale = particle_scales_of(case)
-    d = 2.0 * nominal_radii_of(case)[0]
-    return np.full(case["particles"]["count"], d) if scale is None else d * scale
+    d = _of_slots(case, [2.0 * nominal_radii_of(v)[0] for v in species_views(case)])
+    return d if scale is None else d * scale
 
 
 def body_of(case, scale=None) -> Body:
@@ -74,24 +104,31 @@ def body_of(case, scale=None) -> Body:
         if p["shape"] == "sphere":
             return Body(r_bound)
         return Body(r_bound, (0.5 * p["edge"],) * 3 if p["shape"] == "clump" else (p["a"], p["b"], p["c"]))
-    r_bound = nominal_radii_of(case)[1] * scale
+    views = species_views(case)
+    r_bound = _of_slots(case, [nominal_radii_of(v)[1] for v in views]) * scale
     if p["shape"] == "sphere":
         return Body(r_bound)
-    return Body(r_bound, np.outer(scale, (p["a"], p["b"], p["c"])))
+    return Body(r_bound, _of_slots(case, [[v["particles"][k] for k in "abc"] for v in views]) * scale[:, None])
 
 
 def _make_particles(case, pos, vel=None, orientation=None, active=None, scale=None):
     p = case["particles"]
-    rho = case["material"]["density"]
+    views = species_views(case)
+    if len(views) == 1:
+        rho, sid = case["material"]["density"], None
+    else:
+        rho, sid = _of_slots(case, [v["material"]["density"] for v in views]), particle_species_of(case)
     s = 1.0 if scale is None else scale
     if p["shape"] == "sphere":
-        return make_spheres(pos, nominal_radii_of(case)[0] * s, rho, velocity=vel, active=active)
+        return make_spheres(pos, _of_slots(case, [nominal_radii_of(v)[0] for v in views]) * s, rho, velocity=vel,
+                            active=active, material_id=sid)
     if p["shape"] == "clump":
         return clump_geometry_of(p).particles(pos, rho, velocity=vel, orientation=orientation, active=active)
-    shape = [p["a"], p["b"], p["c"], p["n1"], p["n2"]]
+    shape = _of_slots(case, [[v["particles"][k] for k in ("a", "b", "c", "n1", "n2")] for v in views])
     if scale is not None:
-        shape = np.column_stack([np.outer(scale, shape[:3]), np.tile(shape[3:], (len(scale), 1))])
-    return make_superquadrics(pos, shape, rho, velocity=vel, orientation=orientation, active=active)
+        shape = np.column_stack([shape[:, :3] * scale[:, None], shape[:, 3:]])
+    return make_superquadrics(pos, shape, rho, velocity=vel, orientation=orientation, active=active,
+                              material_id=sid)
 
 
 def initial_particles(case):
@@ -121,7 +158,9 @@ def stream_of(case) -> StreamInsertion | None:
         return None
     lo, hi = factory_of(case)
     scale = particle_scales_of(case)
-    masses = None if scale is None else case["material"]["density"] * nominal_volume_of(case) * scale**3
+    views = species_views(case)
+    masses = None if scale is None else _of_slots(case, [v["material"]["density"] * nominal_volume_of(v)
+                                                         for v in views]) * scale**3
     return StreamInsertion(domain_of(case), body_of(case, scale), 0.5 * (lo + hi), hi - lo, ins["mass_flow_rate"],
                            particle_mass_of(case), stream_interval_of(case)[0], case["particles"]["count"],
                            ins["v_ad"], ins["v_vf"], slot_masses=masses)
@@ -154,11 +193,18 @@ def listed_pairs_per_particle(case, solid_fraction):
     distance d_ij = r_i + r_j + c (bounding radii, c = list reach - 2 x the largest bounding radius), so
     0.5 phi E[d_ij^3] / E[r^3] over independent draws (r: volume-equivalent radii)."""
     r = particle_radii(case)[0]
-    if case["particles"]["size_distribution"] == "mono":
+    views = species_views(case)
+    if len(views) == 1 and case["particles"]["size_distribution"] == "mono":
         return 0.5 * solid_fraction * (case.resolved.list_reach / r) ** 3
-    scale = size_distribution_of(case).sample(SIZES_FOR_ESTIMATES, np.random.default_rng(0)) / (
-        2.0 * nominal_radii_of(case)[0])
-    r_eq, r_b = nominal_radii_of(case)[0] * scale, nominal_radii_of(case)[1] * scale
+    rng = np.random.default_rng(0)
+    counts = [SIZES_FOR_ESTIMATES] if len(views) == 1 else rng.multinomial(
+        SIZES_FOR_ESTIMATES, [v.number_fraction for v in views])
+    r_eq, r_b = [], []
+    for v, k in zip(views, counts):
+        scale = size_distribution_of(v).sample(int(k), rng) / (2.0 * nominal_radii_of(v)[0])
+        r_eq.append(nominal_radii_of(v)[0] * scale)
+        r_b.append(nominal_radii_of(v)[1] * scale)
+    r_eq, r_b = np.concatenate(r_eq), np.concatenate(r_b)
     c = case.resolved.list_reach - 2.0 * case.resolved.bounding_radius
     d = r_b[:, None] + r_b[None, :] + c
     return 0.5 * solid_fraction * float(np.mean(d**3) / np.mean(r_eq**3))

@@ -58,6 +58,8 @@ DESCRIBED = {  # name -> (unit, description): the attributes of run.h5's dataset
     "shape": ("m, m, m, -, -", "(N, 5) superquadric half-axes a, b, c and blockiness n1, n2; spheres and clumps "
               "(r, r, r, 2, 2) with r the volume-equivalent radius"),
     "active": ("", "(N,) 1 for an inserted particle, 0 for a slot not yet inserted (parked in the factory)"),
+    "species": ("", "(N,) species id: the index of the particle's [[species]] table in the case (0 without "
+                "species); its material's too"),
     "polyvertex": ("", "(N,) vertex indices 0 .. N - 1: the points' topology for XDMF readers (run.xdmf)"),
 }
 
@@ -230,6 +232,8 @@ class RunWriter:
                 v = np.asarray(getattr(p, k))
                 v = v.astype(np.uint8) if v.dtype == bool else v  # plain integers: readable by ParaView
                 _describe(s.create_dataset(k, data=v, compression="gzip", compression_opts=1), k)
+            _describe(s.create_dataset("species", data=np.asarray(p.material_id, np.int32), compression="gzip",
+                                       compression_opts=1), "species")
             s.attrs["step"] = int(sim.step)
             s.attrs["time"] = int(sim.step) * dt
 
@@ -327,7 +331,7 @@ def checkpoint_info(path):
 
 _XDMF_ATTRIBUTES = (("position", "Vector", 3), ("velocity", "Vector", 3), ("angular_velocity", "Vector", 3),
                     ("orientation", "Matrix", 4), ("shape", "Matrix", 5), ("radius", "Scalar", 1),
-                    ("bounding_radius", "Scalar", 1), ("active", "Scalar", 1))
+                    ("bounding_radius", "Scalar", 1), ("active", "Scalar", 1), ("species", "Scalar", 1))
 POLYVERTEX = "topology/polyvertex"  # 0 .. N-1: one vertex cell per particle slot (written once per run.h5)
 
 
@@ -368,7 +372,8 @@ def write_xdmf(run_dir) -> str:
     Point attributes: position (again, for readers that take the geometry of the first
     step only, as meshio's TimeSeriesReader), velocity, angular_velocity, orientation
     (quaternion w, x, y, z, body -> lab), shape (a, b, c, n1, n2), radius
-    (volume-equivalent), bounding_radius, active (1 = inserted). Precision follows
+    (volume-equivalent), bounding_radius, active (1 = inserted), species (the [[species]] index; in files
+    written before it was recorded: absent). Precision follows
     each dataset's dtype."""
     h5 = os.path.join(run_dir, "run.h5")
     grids = []

@@ -83,18 +83,24 @@ class CaseSpec(_Frozen):
 
     def as_dict(self) -> dict:
         """A plain, mutable copy (lists for tuples), e.g. to validate a changed case."""
-        return {s: {k: _thawed(v) for k, v in kv.items()} for s, kv in self.items()}
+        return {s: thawed(kv) for s, kv in self.items()}
 
 
 def freeze(case: dict, resolved: Resolved) -> CaseSpec:
-    spec = CaseSpec({s: Section({k: _frozen(v) for k, v in kv.items()}) for s, kv in case.items()})
+    """The checked case frozen: each section a ``Section``; ``species`` (the [[species]] tables) a tuple of
+    them, each ``material`` a Section."""
+    spec = CaseSpec({s: _frozen(kv) for s, kv in case.items()})
     spec.__dict__["resolved"] = resolved
     return spec
 
 
 def _frozen(v):
+    if isinstance(v, dict):
+        return Section({k: _frozen(x) for k, x in v.items()})
     return tuple(_frozen(x) for x in v) if isinstance(v, (list, tuple)) else v
 
 
-def _thawed(v):
-    return [_thawed(x) for x in v] if isinstance(v, (list, tuple)) else v
+def thawed(v):
+    if isinstance(v, dict):
+        return {k: thawed(x) for k, x in v.items()}
+    return [thawed(x) for x in v] if isinstance(v, (list, tuple)) else v

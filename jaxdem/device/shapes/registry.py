@@ -10,12 +10,15 @@ _FAMILIES = {}
 class ShapeKey(NamedTuple):
     """A ``[particles]`` case key a family reads: its type, default, description, unit and what is allowed,
     as data (``check``: ("positive",), ("in", lo, hi) for lo <= v <= hi, ("int_in", lo, hi) or
-    ("one_of", options)); the host's case schema is made of these (``jaxdem.host.config``)."""
+    ("one_of", options)); the host's case schema is made of these (``jaxdem.host.config``). ``of_particle``:
+    the key describes the particles (each ``[[species]]`` table may give its own), not a setting of the run's
+    family (as the superquadric ``stragglers``)."""
     kind: type
     default: object
     doc: str
     check: tuple
     unit: str = ""
+    of_particle: bool = True
 
 
 def register_geometry(name: str, family) -> None:

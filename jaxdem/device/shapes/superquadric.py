@@ -810,7 +810,7 @@ class SuperquadricGeometry:
                                "or the support fallback's geometry meanwhile; fewer GPU kernels), \"solve\" goes on "
                                "with them that step (the geometry of a full solve; the former default: runs made with "
                                'it store "solve" and resume with `--set particles.stragglers=solve`)',
-                               ("one_of", STRAGGLERS)),
+                               ("one_of", STRAGGLERS), of_particle=False),
     }
     shape_exponent: int | None = None
     stragglers: str = DEFAULT_STRAGGLERS
