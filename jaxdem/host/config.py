@@ -399,7 +399,7 @@ def species_views(case) -> tuple:
     mean particle mass."""
     tables = case.get("species")
     if not tables:
-        return (Species(None, 1.0, case["particles"], case["material"]),)
+        return (Species(None, 1.0, case["particles"], case.get("material")),)
     shape = case["particles"]["shape"]
     views = [Species(t["name"], 0.0, {"shape": shape, **{k: v for k, v in t.items() if k in species_particle_keys()}},
                      {**case["material"], **t["material"]}) for t in tables]

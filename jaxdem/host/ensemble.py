@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 
-from jaxdem.host.config import stream_interval_of, time_step_of
+from jaxdem.host.config import largest_d_max, stream_interval_of, time_step_of
 
 
 def batch_key(case) -> str:
@@ -22,7 +22,8 @@ def batch_key(case) -> str:
     fixed = {s: case[s] for s in ("particles", "domain", "force_model", "neighbors", "floor", "lid")}
     fixed["run"] = {k: case["run"][k] for k in ("duration", "chunk_steps", "max_overlap_fraction")}
     fixed["dt"] = time_step_of(case)
-    fixed["d_max"] = case["material"]["d_max"]
+    fixed["d_max"] = largest_d_max(case)
+    fixed["species"] = [{k: v for k, v in t.items() if k != "material"} for t in case.get("species") or ()]
     ins = case["insertion"]
     fixed["insertion"] = {k: ins[k] for k in ("kind", "z_min", "z_max", "factory_center", "factory_height")}
     if ins["kind"] == "stream":
