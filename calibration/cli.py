@@ -9,6 +9,8 @@ import sys
 
 import numpy as np
 
+from jaxdem.host.strict_json import strict_json, write_json
+
 # The commands import JAX, the engine and the observables inside the functions: `--help` and a bad argument
 # are answered before the second or two those imports take.
 
@@ -364,8 +366,7 @@ def cmd_fit(args):
         out["impact_speeds_m_s"] = list(map(float, obs.abscissa))
     if args.out:
         os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, "fit.json"), "w") as fh:
-            json.dump(out, fh, indent=2)
+        write_json(os.path.join(args.out, "fit.json"), out, indent=2)
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
@@ -390,7 +391,7 @@ def cmd_fit(args):
         fig.savefig(os.path.join(args.out, "fit.png"), dpi=120)
         plt.close(fig)
     if args.json:
-        print(json.dumps(out, indent=2))
+        print(json.dumps(strict_json(out), indent=2, allow_nan=False))
     else:
         for k in res.parameters:
             print(f"{k} = {res.fitted[k]:.6g} +- {res.standard_error[k]:.2g}")

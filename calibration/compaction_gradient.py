@@ -12,7 +12,6 @@ a seed-averaged gradient could still be used. Results and the verdict: docs/resu
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -23,6 +22,7 @@ import numpy as np
 import jaxdem  # noqa: F401  (float64)
 from calibration.observables import cluster_compaction
 from jaxdem.device.materials import Material
+from jaxdem.host.strict_json import write_json
 
 
 def measure(seeds, gamma=0.0004, count=20, steps=4000, readings=8):
@@ -51,8 +51,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = measure(args.seeds)
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as fh:
-        json.dump(out, fh, indent=1)
+    write_json(args.out, out)
     return 0
 
 

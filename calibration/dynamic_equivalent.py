@@ -25,6 +25,7 @@ from calibration.fit import Parameter, fit
 from calibration.observables import PAPER_CUBE, pair_impact
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes.superquadric import volume_equivalent_radius
+from jaxdem.host.strict_json import strict_json
 
 
 
@@ -79,7 +80,7 @@ def main(argv=None):
     out = dynamic_equivalent(args.gamma, args.speeds, args.steps, scan=args.scan, dt_fraction=args.dt_fraction,
                              shape=args.shape, orientations=args.orientations, phases=args.phases)
     if args.json:
-        print(json.dumps(out, indent=1))
+        print(json.dumps(strict_json(out), indent=1, allow_nan=False))
     else:
         g, se = out["fitted"]["surface_energy"], out["standard_error"]["surface_energy"]
         print(f"JKR + vdW gamma {args.gamma:g}: dynamic equivalent {g:.6g} +/- {se:.2g} J/m^2 "

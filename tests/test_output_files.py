@@ -60,7 +60,7 @@ def test_meshio_reads_every_snapshot(cube_run):
     with meshio.xdmf.TimeSeriesReader(str(cube_run / "run.xdmf")) as r:
         points, cells = r.read_points_cells()
         assert points.shape == (20, 3) and cells[0].type == "vertex" and len(cells[0].data) == 20
-        assert r.num_steps == len(names) >= 3
+        assert r.num_steps == len(names) == 2  # [run] snapshots = 2
         for k in range(r.num_steps):
             t, point_data, _ = r.read_data(k)
             assert t == times[k]
@@ -73,8 +73,9 @@ def test_meshio_reads_every_snapshot(cube_run):
 @pytest.mark.slow
 def test_xdmf_precision_follows_the_dtype(cube_run):
     text = (cube_run / "run.xdmf").read_text()
-    assert 'NumberType="UInt" Precision="1" Format="HDF">run.h5:/snapshots/000000000000/active' in text
-    assert 'NumberType="Float" Precision="8" Format="HDF">run.h5:/snapshots/000000000000/position' in text
+    first = sorted(h5py.File(cube_run / "run.h5")["snapshots"])[0]
+    assert f'NumberType="UInt" Precision="1" Format="HDF">run.h5:/snapshots/{first}/active' in text
+    assert f'NumberType="Float" Precision="8" Format="HDF">run.h5:/snapshots/{first}/position' in text
     assert 'TopologyType="Polyvertex" NumberOfElements="20" NodesPerElement="1"' in text
 
 
@@ -164,3 +165,31 @@ def test_every_dataset_of_run_h5_says_its_unit_and_what_it_holds(cube_run):
             assert d.attrs["description"] == DESCRIBED[n.split("/")[-1]][1] and "unit" in d.attrs, n
         first = sorted(f["snapshots"])[0]
         assert "(w, x, y, z)" in f["snapshots"][first]["orientation"].attrs["description"]
+
+
+@pytestmark_cube
+@pytest.mark.slow
+def test_run_h5_says_its_box_walls_and_conventions_and_counts_are_integers(cube_run):
+    with h5py.File(os.path.join(str(cube_run), "run.h5")) as f:
+        np.testing.assert_array_equal(f.attrs["box_m"], [24e-6, 24e-6, 60e-6])
+        assert "floor: point (0.0, 0.0, 0.0) m" in f.attrs["walls"] and "lid: point" in f.attrs["walls"]
+        assert f.attrs["quaternion"].startswith("(w, x, y, z)") and f.attrs["precision"] == "double"
+        assert "n1, n2" in f.attrs["shape_columns"]
+        for name in ("step", "contacts", "wall_contacts", "n_active", "n_builds"):
+            assert f["timeseries"][name].dtype == np.int64, name
+        assert f["timeseries"]["time"].dtype == np.float64
+        assert len(f["snapshots"]) == 2  # [run] snapshots = 2: the second at the end of the run
+        last = f["snapshots"][sorted(f["snapshots"])[-1]]
+        assert int(last.attrs["step"]) == int(f["timeseries"]["step"][-1])
+    for name in ("summary.json", "analysis.json"):  # strict JSON: an undefined number is null, never NaN
+        json.loads((cube_run / name).read_text(), parse_constant=lambda c: pytest.fail(f"{name} holds {c}"))
+
+
+def test_results_files_hold_null_for_an_undefined_number_and_read_back_nan(tmp_path):
+    from jaxdem.host.strict_json import read_json, write_json
+    write_json(tmp_path / "r.json", {"phi": float("nan"), "series": [0.5, np.float64("inf")], "n": np.int64(3),
+                                     "nested": {"share": None, "z": np.array([1.0, np.nan])}})
+    assert json.loads((tmp_path / "r.json").read_text()) == {"phi": None, "series": [0.5, None], "n": 3,
+                                                             "nested": {"share": None, "z": [1.0, None]}}
+    back = read_json(tmp_path / "r.json")
+    assert math.isnan(back["phi"]) and back["series"][0] == 0.5 and math.isnan(back["nested"]["z"][1])

@@ -63,6 +63,17 @@ def test_stream_mass_flow_rate_is_kept_over_time(stream_run):
     assert summary["particles"] == case["particles"]["count"]
 
 
+def test_a_streams_snapshots_place_only_the_inserted_particles(stream_run):
+    """A slot not yet inserted has a NaN position in run.h5 (viewers skip it), every inserted one a finite one."""
+    case, out, _ = stream_run
+    run = load_run(out)
+    partly = [run.snapshot(k) for k in range(len(run.snapshot_names))]
+    partly = [s for s in partly if 0 < s["active"].sum() < case["particles"]["count"]]
+    assert partly, "no snapshot while the stream was filling"
+    for s in partly:
+        assert np.isfinite(s["position"][s["active"]]).all() and np.isnan(s["position"][~s["active"]]).all()
+
+
 def test_the_same_seed_gives_the_same_run(stream_run, tmp_path):
     case, out, _ = stream_run
     run_case(case, str(tmp_path / "b"), make_figures=False)

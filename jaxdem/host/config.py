@@ -165,8 +165,9 @@ SCHEMA = {
         "chunk_steps": Key(int, 1000, "steps per jitted lax.scan chunk (the last chunk of a run stops at its last "
                            "step: the duration is run to the step, not rounded up to whole chunks)",
                            _int_in(1, MAX_CHUNK_STEPS)),
-        "snapshots": Key(int, 10, "number of state snapshots written over the run (taken between chunks: at most "
-                         "the number of chunks)", _non_negative),
+        "snapshots": Key(int, 10, "number of state snapshots written over the run: evenly spaced chunk ends, the "
+                         "last at the end of the run (at most the number of chunks); a tapped run adds one before "
+                         "each tap", _non_negative),
         "checkpoint_every": Key(int, 20, "chunks between checkpoints", _positive),
         "seed": Key(int, 0, "random seed of the insertion", _non_negative),
         "max_overlap_fraction": Key(float, 0.5, "stop when an overlap exceeds this fraction of the radius",
@@ -790,7 +791,7 @@ def _particle_volume(case):
 
 
 def _cross_checks(case):
-    p, d, ins = case["particles"], case["domain"], case["insertion"]
+    d, ins = case["domain"], case["insertion"]
     r = _radii(case)[1]  # the bounding radius sets the reach
     for v in species_views(case):
         m = v["material"]

@@ -20,7 +20,6 @@ caller's.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import time
 
@@ -41,7 +40,8 @@ from jaxdem.host.config import check_resume, stored_case, stream_interval_of, to
 from jaxdem.host.ensemble import batch_key
 from jaxdem.host.initial_state import initial_state_of, insert_batch, params_of, steps_of, stream_of
 from jaxdem.host.insertion import InsertionError
-from jaxdem.host.io import RunFileError, RunWriter, UnwrittenRun, checkpoint_info, read_checkpoint, write_checkpoint
+from jaxdem.host.io import (RunFileError, RunWriter, UnwrittenRun, checkpoint_info, read_checkpoint, read_json,
+                            write_checkpoint)
 from jaxdem.host.tapping import tap, tap_chunks_of, tap_speed_of
 
 
@@ -158,8 +158,7 @@ def finished_run(case, out_dir):
     if step < case.resolved.steps or not os.path.isfile(summary_path):
         return None
     try:
-        with open(summary_path) as fh:
-            return json.load(fh)
+        return read_json(summary_path)
     except (OSError, ValueError):
         return None  # a damaged summary is made again by running (nothing is left to run)
 
@@ -183,6 +182,12 @@ def _resumed_states(cases, out_dirs):
         raise RunFileError(f"the batch's checkpoints are at different steps {sorted(steps)} ({', '.join(out_dirs)}): "
                            "they were not written by one run; rerun the batch with --force")
     return states
+
+
+def snapshot_chunks(n_chunks, snapshots):
+    """The chunks after which the ``[run] snapshots`` snapshots are taken: evenly spaced, the last at the end of
+    the run (ceil(i n / N) for i = 1 .. N of n chunks); a tapped run adds one before each tap."""
+    return {-(-i * n_chunks // snapshots) for i in range(1, snapshots + 1)} if snapshots else set()
 
 
 def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes=True):
@@ -220,18 +225,17 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
     walls = engine.domain.wall_list
-    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None, walls=walls) if writes
-               else UnwrittenRun(walls) for d, t in zip(out_dirs, tomls)]
-    snap_every = max(1, n_chunks // run["snapshots"]) if run["snapshots"] else None
+    box = (engine.domain.lx, engine.domain.ly, engine.domain.z_top - engine.domain.z_bottom)
+    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None, walls=walls, box=box)
+               if writes else UnwrittenRun(walls) for d, t in zip(out_dirs, tomls)]
+    snap_chunks = snapshot_chunks(n_chunks, run["snapshots"])
     if not resume:
         for w, s in zip(writers, states):
             w.record(s, dt)
-            if snap_every:
-                w.snapshot(s, dt)
     streams = [stream_of(c) for c in cases]
     batch_chunks = stream_interval_of(cases[0])[1] if streams[0] is not None else 0
     tap_chunks, tap_speed = tap_chunks_of(cases[0]), tap_speed_of(cases[0])
-    snapped = [int(s.step) if snap_every and not resume else -1 for s in states]
+    snapped = [-1 for _ in states]
 
     def snapshot(members):  # at most one snapshot a step (a tap's measurement may fall on a regular one)
         for m, (w, s) in enumerate(zip(writers, members)):
@@ -291,7 +295,7 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
                                             path) from None
                 steps_run = int(states[0].step) - start
                 rows = [w.record(s, dt) for w, s in zip(writers, states)]
-                if (snap_every and (k + 1) % snap_every == 0) or (k + 1 == n_chunks and (snap_every or tap_chunks)):
+                if k + 1 in snap_chunks or (k + 1 == n_chunks and tap_chunks):
                     snapshot(states)
                 if (k + 1) % run["checkpoint_every"] == 0 or k + 1 == n_chunks:
                     save(states)

@@ -32,9 +32,11 @@ from jaxdem.device.neighbors import NeighborList
 from jaxdem.device.state import ParticleState, kinetic_energy
 from jaxdem.device.step import SimState
 from jaxdem.host.config import stored_case
+from jaxdem.host.strict_json import read_json, strict_json, write_json  # noqa: F401  (the result files' reader, writer)
 
 TIMESERIES = ("step", "time", "kinetic_energy", "contacts", "wall_contacts", "max_overlap_ratio", "n_active",
               "n_builds", "floor_z", "lid_z", "floor_force", "lid_force")
+COUNTS = ("step", "contacts", "wall_contacts", "n_active", "n_builds")  # stored as integers (int64)
 # floor_z, lid_z: the walls' heights [m]; floor_force, lid_force: the normal force of the particles on each [N]
 # (+ pressing on it); NaN in the rows of files written before they were recorded
 SNAPSHOT_FIELDS = ("position", "velocity", "orientation", "angular_velocity", "radius", "bounding_radius", "shape",
@@ -51,7 +53,8 @@ DESCRIBED = {  # name -> (unit, description): the attributes of run.h5's dataset
     "floor_z": ("m", "height of the floor"), "lid_z": ("m", "height of the lid"),
     "floor_force": ("N", "normal force of the particles on the floor (+ pressing on it)"),
     "lid_force": ("N", "normal force of the particles on the lid (+ pressing on it)"),
-    "position": ("m", "(N, 3) centre of mass"), "velocity": ("m/s", "(N, 3) centre-of-mass velocity"),
+    "position": ("m", "(N, 3) centre of mass; NaN for a slot not yet inserted (a stream's parked slots: ParaView "
+                 "and meshio then show the inserted particles only)"), "velocity": ("m/s", "(N, 3) centre-of-mass velocity"),
     "orientation": ("", "(N, 4) unit quaternion (w, x, y, z), body frame to lab frame"),
     "angular_velocity": ("rad/s", "(N, 3) angular velocity, lab frame"),
     "radius": ("m", "(N,) volume-equivalent radius"), "bounding_radius": ("m", "(N,) radius of the enclosing sphere"),
@@ -157,10 +160,10 @@ class RunWriter:
     time-series rows and snapshots belong to the interrupted continuation and are
     dropped; the stored case is replaced by the resumed one (it may run longer)."""
 
-    def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None, walls=()):
+    def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None, walls=(), box=None):
         os.makedirs(out_dir, exist_ok=True)
         self.path = os.path.join(out_dir, "run.h5")
-        self.case_toml, self.dt, self.walls = case_toml, dt, walls
+        self.case_toml, self.dt, self.walls, self.box = case_toml, dt, walls, box
         mode = "a" if append and os.path.exists(self.path) else "w"
         try:
             with h5py.File(self.path, mode) as f:
@@ -169,7 +172,8 @@ class RunWriter:
                     ts = f.create_group("timeseries")
                     ts.attrs["description"] = "one row per chunk, at its end"
                     for name in TIMESERIES:
-                        _describe(ts.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8"), name)
+                        _describe(ts.create_dataset(name, shape=(0,), maxshape=(None,),
+                                                    dtype="i8" if name in COUNTS else "f8"), name)
                     f.create_group("snapshots")
                 else:
                     ts = f["timeseries"]
@@ -188,6 +192,16 @@ class RunWriter:
         f.attrs["jaxdem_version"] = jaxdem.__version__
         f.attrs["dt"] = self.dt
         f.attrs["units"] = "SI (m, s, kg, N, J); each dataset's unit and description are its attributes"
+        if self.box is not None:
+            f.attrs["box_m"] = np.asarray(self.box, np.float64)
+            f.attrs["box"] = ("lx, ly [m]: periodic lengths in x and y; lz [m]: the height between the floor and "
+                              "the lid at t = 0 (z = 0 at the floor)")
+        f.attrs["walls"] = "; ".join(
+            f"{w.name}: point {tuple(float(x) for x in w.point)} m at t = 0, normal {tuple(w.normal)} (into the "
+            f"domain), motion {w.motion.kind}, {'attracts' if w.attracts else 'contact only'}" for w in self.walls)
+        f.attrs["quaternion"] = "(w, x, y, z): the rotation from the body frame to the lab frame"
+        f.attrs["shape_columns"] = "a, b, c [m] (half-axes along body x, y, z), n1, n2 [-] (blockiness)"
+        f.attrs["precision"] = "double"  # every array float64
 
     def store_case(self):
         """Write the case into run.h5 (a resumed run: once its checkpoint holds it, not before)."""
@@ -228,9 +242,12 @@ class RunWriter:
             if name in g:
                 del g[name]
             s = g.create_group(name)
+            inserted = np.asarray(p.active, bool)
             for k in SNAPSHOT_FIELDS:
                 v = np.asarray(getattr(p, k))
                 v = v.astype(np.uint8) if v.dtype == bool else v  # plain integers: readable by ParaView
+                if k == "position":  # a slot not yet inserted has no place in the domain: viewers skip NaN points
+                    v = np.where(inserted[:, None], v, np.nan)
                 _describe(s.create_dataset(k, data=v, compression="gzip", compression_opts=1), k)
             _describe(s.create_dataset("species", data=np.asarray(p.material_id, np.int32), compression="gzip",
                                        compression_opts=1), "species")
@@ -366,9 +383,9 @@ def write_xdmf(run_dir) -> str:
     Each snapshot is a Polyvertex grid with one vertex cell per particle slot (the
     connectivity 0 .. N-1 in ``run.h5:/topology/polyvertex``), so ParaView's default
     XDMF reader (Xdmf3ReaderS), its legacy XDMFReader and meshio read it. Every slot
-    is a point, inserted or not: particles not yet inserted (stream runs) have
-    ``active = 0`` and sit parked at the factory centre; keep ``active >= 0.5``
-    (ParaView: Threshold; ``tools/paraview_cubes.py`` does it) to see the inserted ones.
+    is a point, inserted or not: a slot not yet inserted (stream runs) has ``active = 0``
+    and a NaN position in the snapshots, so viewers skip it (``tools/paraview_cubes.py``
+    also thresholds on ``active >= 0.5``).
     Point attributes: position (again, for readers that take the geometry of the first
     step only, as meshio's TimeSeriesReader), velocity, angular_velocity, orientation
     (quaternion w, x, y, z, body -> lab), shape (a, b, c, n1, n2), radius
@@ -412,11 +429,11 @@ def write_xdmf(run_dir) -> str:
 
 
 def write_summary(out_dir, summary: dict):
-    """summary.json, written whole (a temporary renamed over it)."""
+    """summary.json, written whole (a temporary renamed over it), strict JSON (``strict_json``)."""
     path = os.path.join(out_dir, "summary.json")
     try:
         with open(path + ".tmp", "w") as fh:
-            json.dump(summary, fh, indent=2, sort_keys=True)
+            json.dump(strict_json(summary), fh, indent=2, sort_keys=True, allow_nan=False)
         os.replace(path + ".tmp", path)
     except OSError as exc:
         try:
@@ -472,7 +489,7 @@ def load_run(run_dir) -> RunData:
         raise _unreadable(path, exc, "jaxdem run file") from None
     sp = os.path.join(run_dir, "summary.json")
     try:
-        summary = json.load(open(sp)) if os.path.exists(sp) else {}
+        summary = read_json(sp) if os.path.exists(sp) else {}
     except (OSError, ValueError) as exc:
         raise RunFileError(f"{sp} is not readable JSON: {exc}") from None
     return RunData(path=path, case_toml=case, dt=dt, timeseries=ts, snapshot_names=names, summary=summary)

@@ -9,7 +9,6 @@ verify`` and ``jaxdem analyze`` / ``plot`` (which leave summary.json alone) all 
 """
 from __future__ import annotations
 
-import json
 import os
 from typing import NamedTuple
 
@@ -17,7 +16,7 @@ import numpy as np
 
 from jaxdem.analysis.plate_compaction import compaction_curve
 from jaxdem.analysis.run_analysis import bed_summary, run_analysis, snapshot_bed
-from jaxdem.host.io import RunFileError, load_run, read_checkpoint, write_summary, write_xdmf
+from jaxdem.host.io import RunFileError, load_run, read_checkpoint, write_json, write_summary, write_xdmf
 
 SNAPSHOT_FROM_STATE = ("position", "radius", "bounding_radius", "shape", "orientation", "active")
 
@@ -58,8 +57,7 @@ def report_run(run_dir, case=None, summary=None, figures=True, analysis=True) ->
         a.update(compaction_curve(case, run.timeseries, solid))
     paths = []
     if a is not None and analysis:
-        with open(os.path.join(run_dir, "analysis.json"), "w") as fh:
-            json.dump(a, fh, indent=1)
+        write_json(os.path.join(run_dir, "analysis.json"), a)
     if a is not None and figures:
         from jaxdem.analysis.plots import draw_run_figures  # matplotlib: only where figures are drawn
         write_xdmf(run_dir)

@@ -12,13 +12,13 @@ once for all of them.
 """
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 import tomllib
 
 from jaxdem.host.config import SHAPE_KEYS
 from jaxdem.host.report import analyze_run
+from jaxdem.host.strict_json import read_json
 from jaxdem.host.sweep import run_sweep
 
 STUDIES = ("4_1_1_at_once_dense", "4_1_2_at_once_sparse", "4_2_1_stream_vs_at_once", "4_2_2_velocity_fluctuation",
@@ -45,10 +45,10 @@ def load_study(study, root=None):
     path = os.path.join(root, study, "sweep.json")
     if not os.path.exists(path):
         return None
-    records = json.load(open(path))
+    records = read_json(path)
     for r in records:
         a = os.path.join(root, study, r["member"], "analysis.json")
-        r["analysis"] = json.load(open(a)) if os.path.exists(a) else None
+        r["analysis"] = read_json(a) if os.path.exists(a) else None
     return records
 
 
@@ -61,7 +61,7 @@ def seeded_records(folder, root=None):
     if not os.path.exists(path):
         print(f"{folder}: no seeded results saved in {root}")
         return []
-    records = json.load(open(path))
+    records = read_json(path)
     for r in records:
         r["dir"] = os.path.join(root, folder, r["member"])
     return records
@@ -101,7 +101,7 @@ def run_study(study, out_dir, tiny=False, vary=()):
             os.remove(path)
     for r in records:  # the post-run report wrote each member's analysis.json
         path = os.path.join(r["dir"], "analysis.json")
-        r["analysis"] = json.load(open(path)) if os.path.isfile(path) else analyze_run(r["dir"])
+        r["analysis"] = read_json(path) if os.path.isfile(path) else analyze_run(r["dir"])
     return records
 
 

@@ -20,7 +20,7 @@ from jaxdem.host.config import ConfigError, check_resume, load_case, parse_overr
 from jaxdem.host.driver import run_batch
 from jaxdem.host.ensemble import batch_key
 from jaxdem.host.estimates import check_resources
-from jaxdem.host.io import RunFileError, checkpoint_info
+from jaxdem.host.io import RunFileError, checkpoint_info, read_json, write_json
 from jaxdem.host.processes import ONE_PROCESS, barrier, share
 from jaxdem.host.report import report_run
 from jaxdem.host.run_dir import SWEEP_PLAN, clear_run, prepare_sweep_dir, writing
@@ -214,7 +214,7 @@ def _run_sweep(the_plan, members, out_dir, batch, progress, make_figures, force,
         cases = [c for _, c in group]
         state = _group_state(cases, dirs) if resume else "new"
         if state == "done":
-            summaries = [json.load(open(os.path.join(d, "summary.json"))) for d in dirs]
+            summaries = [read_json(os.path.join(d, "summary.json")) for d in dirs]
             summaries = [report_run(d, c, s).summary if make_figures and c["run"]["snapshots"]
                          and not os.path.isfile(os.path.join(d, "profile.png")) else s  # figures not drawn then
                          for d, c, s in zip(dirs, cases, summaries)]
@@ -227,15 +227,13 @@ def _run_sweep(the_plan, members, out_dir, batch, progress, make_figures, force,
         for (assign, _), d, s in zip(group, dirs, summaries):
             records.append(_record(assign, d, s, len(group)))
         if processes.count == 1:
-            with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
-                json.dump(records, fh, indent=1)
+            write_json(os.path.join(out_dir, "sweep.json"), records)
     if processes.count > 1:
         barrier("jaxdem sweep: every member finished", processes)
         if not processes.leader:
             return records
         records = [_record_on_disk(out_dir, assign) for assign, _ in members]
-        with open(os.path.join(out_dir, "sweep.json"), "w") as fh:
-            json.dump(records, fh, indent=1)
+        write_json(os.path.join(out_dir, "sweep.json"), records)
     write_seed_statistics(records, out_dir)
     if make_figures:
         sweep_figure(records, out_dir)
@@ -254,8 +252,7 @@ def _record(assign, run_dir, summary, ensemble_size):
 def _record_on_disk(out_dir, assign):
     """A member's sweep record from its run directory (written by whichever process ran it)."""
     d = os.path.join(out_dir, member_name(assign))
-    with open(os.path.join(d, "summary.json")) as fh:
-        s = json.load(fh)
+    s = read_json(os.path.join(d, "summary.json"))
     return _record(assign, d, s, s.get("ensemble_size", 1))
 
 
@@ -268,7 +265,7 @@ def seed_profiles(records):
         key = tuple((k, v) for k, v in r["values"].items() if k != SEED)
         path = os.path.join(r["dir"], "analysis.json")
         if os.path.isfile(path):
-            a = json.load(open(path))
+            a = read_json(path)
             groups.setdefault(key, []).append((np.asarray(a["profile_z_m"], float), np.asarray(a["profile_phi"], float)))
     out = {}
     for key, profiles in groups.items():
