@@ -505,10 +505,15 @@ def main(argv=None):
     from jaxdem.host.compilation import use_persistent_cache
     use_persistent_cache()  # before anything compiles (host/compilation.py: where, and how to turn it off)
     from calibration.equivalent import CalibrationError
+    from jaxdem.device.engine import SimulationFailure
     from jaxdem.host.config import ConfigError
+    from jaxdem.host.insertion import InsertionError
     try:
         return {"equivalent": cmd_equivalent, "curves": cmd_curves, "sweep": cmd_sweep, "verify": cmd_verify,
                 "fit": cmd_fit, "bulk": cmd_bulk}[args.cmd](args)
+    except (SimulationFailure, InsertionError) as exc:  # a run of the command stopped: say which, and where its
+        print(f"error: {exc}", file=sys.stderr)  # last good state is (the message names the file)
+        return 3
     except (CalibrationError, ConfigError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

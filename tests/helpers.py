@@ -38,7 +38,8 @@ RHO = 2730.0
 
 def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravity=(0, 0, 0),
           box=(40e-6, 40e-6, 40e-6), periodic_z=False, radius=R, skin=None, capacity_factor=1.25,
-          max_overlap_fraction=0.5, damping_stiffness="overlap", capacities=(None, None), all_pairs=None):
+          max_overlap_fraction=0.5, damping_stiffness="overlap", capacities=(None, None), all_pairs=None,
+          precision="double"):
     """(engine, params, state) of spheres; all_pairs (default: for 4 spheres or fewer, given no capacities):
     every pair listed, no cell search (``neighbors.all_pairs_list``)."""
     material = material or Material()
@@ -46,7 +47,7 @@ def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravit
     if all_pairs is None:
         all_pairs = len(positions) <= 4 and capacities == (None, None)
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
-    sim = make_engine(dom, ForceModel(model, damping_stiffness), max_radius=float(np.max(radius)),
+    sim = make_engine(dom, ForceModel(model, damping_stiffness, precision=precision), max_radius=float(np.max(radius)),
                      d_max=material.d_max, skin=skin if skin is not None else 0.3 * float(np.max(radius)),
                      max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor, all_pairs=all_pairs)
     params = make_params(material, dt=dt, gravity=gravity)
@@ -83,7 +84,7 @@ def jax_tree_close(a, b, rtol):
 
 def build_superquadrics(positions, shape, orientations=None, velocities=None, model="jkr+vdw", material=None,
                         dt=2e-9, gravity=(0, 0, 0), box=(40e-6, 40e-6, 40e-6), periodic_z=False, skin=0.5e-6,
-                        shape_exponent=None, angular_velocities=None, near_capacity=None):
+                        shape_exponent=None, angular_velocities=None, near_capacity=None, precision="double"):
     from jaxdem.device.shapes.superquadric import make_superquadrics
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
@@ -92,7 +93,8 @@ def build_superquadrics(positions, shape, orientations=None, velocities=None, mo
     if angular_velocities is not None:
         from jaxdem.device._pytree import replace
         ps = replace(ps, angular_velocity=jax.numpy.asarray(angular_velocities, float))
-    sim = make_engine(dom, ForceModel(model), max_radius=float(np.max(ps.bounding_radius)), d_max=material.d_max,
+    sim = make_engine(dom, ForceModel(model, precision=precision), max_radius=float(np.max(ps.bounding_radius)),
+                      d_max=material.d_max,
                      skin=skin, geometry=pair_geometry("superquadric", shape_exponent=shape_exponent))
     params = make_params(material, dt=dt, gravity=gravity)
     return sim, params, sim.initial_state(ps, params, near_capacity=near_capacity)

@@ -185,3 +185,16 @@ def test_the_equivalent_across_sizes_is_the_pair_potentials_at_each_classes_r_st
     case = os.path.join(os.path.dirname(__file__), "..", "cases", "mini", "psd_lognormal_cubes.toml")
     assert calibrate(["equivalent", "--case", case, "--classes", "2"]) == 0  # 3 pairs of classes, as above
     assert "chosen (contact-weighted geometric mean): gamma_eq = 0.0104" in capsys.readouterr().out
+
+
+def test_a_calibration_run_that_blows_up_is_one_line_naming_its_failure_file(monkeypatch, capsys):
+    import calibration.cli as cli
+    from jaxdem.device.engine import SimulationFailure
+
+    def blown_up(args):
+        raise SimulationFailure("batch member 2 (runs/v/seed=2): overlap beyond the allowed fraction of the radius",
+                                84840, 45, None, "runs/v/seed=2/checkpoint_failure.h5")
+    monkeypatch.setattr(cli, "cmd_verify", blown_up)
+    assert cli.main(["verify", "--out", "runs/v"]) == 3
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "seed=2" in err and "Traceback" not in err

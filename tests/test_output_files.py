@@ -173,7 +173,7 @@ def test_run_h5_says_its_box_walls_and_conventions_and_counts_are_integers(cube_
     with h5py.File(os.path.join(str(cube_run), "run.h5")) as f:
         np.testing.assert_array_equal(f.attrs["box_m"], [24e-6, 24e-6, 60e-6])
         assert "floor: point (0.0, 0.0, 0.0) m" in f.attrs["walls"] and "lid: point" in f.attrs["walls"]
-        assert f.attrs["quaternion"].startswith("(w, x, y, z)") and f.attrs["precision"] == "double"
+        assert f.attrs["quaternion"].startswith("(w, x, y, z)") and f.attrs["precision"].startswith("double")
         assert "n1, n2" in f.attrs["shape_columns"]
         for name in ("step", "contacts", "wall_contacts", "n_active", "n_builds"):
             assert f["timeseries"][name].dtype == np.int64, name

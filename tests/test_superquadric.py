@@ -360,3 +360,27 @@ def test_batched_even_derivatives_equal_the_shape_module():
     np.testing.assert_allclose(np.asarray(g2), np.asarray(g), rtol=1e-11, atol=1e-14)
     for rc in H:
         np.testing.assert_allclose(np.asarray(H2[rc]), np.asarray(H[rc]), rtol=1e-10, atol=1e-12)
+
+
+def test_a_warm_start_that_converges_to_an_impossible_root_is_refused():
+    """Two small cubes of a lognormal bed (n = 8, a = 0.857 and 0.795 um) whose bounding spheres are 0.52 um
+    apart, with the warm start a spinning one carried (its midway point outside both): Newton converged to a
+    root with an "overlap" of 1.06 um and stopped the run. A root deeper than the bounding spheres allow along
+    its normal is refused: the geometry then says the pair is apart, and its next solve starts cold."""
+    from jaxdem.device.shapes.superquadric import MID_LAMBDA, superquadric_pair
+    d = jnp.asarray([[2.0095276909635307e-06, -2.223350045857164e-06, 3.4457180465650967e-07]])
+    q_a = jnp.asarray([[-0.05546359955687575, -0.438222037451553, -0.7232861456802218, -0.5307941093145754]])
+    q_b = jnp.asarray([[-0.9332605868774846, -0.13947406660286987, -0.0572860179863368, -0.32602143161089936]])
+    s_a = jnp.asarray([[8.572132208568965e-07] * 3 + [8.0, 8.0]])
+    s_b = jnp.asarray([[7.946587716859402e-07] * 3 + [8.0, 8.0]])
+    b_a, b_b = jnp.asarray([1.2942236483725527e-06]), jnp.asarray([1.1997787127857673e-06])
+    warm = jnp.asarray([[-1.3542211825738698e-06, 9.049352394359097e-07, -9.528543379430478e-07, 0.8582002033972062,
+                         2.0095553579789955e-06, -2.223341469221399e-06, 3.444462578514206e-07, 9.763536700789902e-07]])
+    gap = float(jnp.linalg.norm(d) - b_a[0] - b_b[0])
+    assert gap > 5e-7
+    for exponent in (8, None):
+        geom, new_warm, _, _ = superquadric_pair(d, q_a, s_a, b_a, q_b, s_b, b_b, 1e-6, warm, exponent=exponent)
+        assert float(geom.overlap[0]) <= -gap * (1 - 1e-9), exponent  # apart, by at least the spheres' gap
+        assert float(new_warm[0, MID_LAMBDA]) == 0.0  # solved cold next time
+        cold, _, _, _ = superquadric_pair(d, q_a, s_a, b_a, q_b, s_b, b_b, 1e-6, jnp.zeros_like(warm), exponent=exponent)
+        assert float(cold.overlap[0]) < 0

@@ -44,7 +44,8 @@ def build(spec, batch_size: int = 1, devices=None) -> Engine:
     """The Engine of a validated case (``config.load_case``) for ``batch_size`` members (spread over
     ``devices``, a list, when B > 1; see ``make_engine``)."""
     fm = spec["force_model"]
-    return make_engine(domain_of(spec), ForceModel(fm["model"], fm["damping_stiffness"], fm["rolling"]),
+    model = ForceModel(fm["model"], fm["damping_stiffness"], fm["rolling"], precision=spec["run"]["precision"])
+    return make_engine(domain_of(spec), model,
                        max_radius=spec.resolved.bounding_radius, d_max=largest_d_max(spec),
                        skin=spec["neighbors"]["skin"] * spec.resolved.radius,
                        max_overlap_fraction=spec["run"]["max_overlap_fraction"],

@@ -13,7 +13,7 @@ import os
 import tomllib
 from dataclasses import dataclass
 
-from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, ForceModel, interaction_range
+from jaxdem.device.contact.force_model import DAMPING_STIFFNESS, PRECISIONS, ForceModel, interaction_range
 from jaxdem.device.contact.registry import model_names, rolling_names, split_model
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes import geometry_names, pair_geometry
@@ -176,6 +176,9 @@ SCHEMA = {
         "max_steps": Key(int, DEFAULT_MAX_STEPS, "the most time steps (duration / dt) a run may take: a case that "
                          "needs more is refused before it starts (a run that cannot end); raise it knowingly",
                          _positive),
+        "precision": Key(str, "double", 'arithmetic of the contact laws: "double" (float64) or "mixed" (the laws '
+                         "in float32, in each pair's own units; positions, velocities, geometry, sums and the "
+                         "integrator in float64; docs/physics.md)", _one_of(PRECISIONS)),
         "max_memory_gb": Key((str, float), "machine", 'the most memory a run may be estimated to need, checked '
                              'before it starts ("machine": the physical memory of the machine running it; a '
                              "number to allow more, knowingly)", _word_or_number("machine"), "GB"),
@@ -355,7 +358,8 @@ def _checked_keys(where, keys, given) -> dict:
         if spec.check is not None:
             msg = spec.check(v)
             if msg:
-                raise ConfigError(f"{where} {k} = {v!r} is not allowed: {msg}" + (f" [{spec.unit}]" if spec.unit else ""))
+                raise ConfigError(f"{where} {k} = {v!r} is not allowed: {msg}"
+                                  + (f" [{spec.unit}]" if spec.unit else ""))
         out[k] = v
     return out
 
@@ -372,7 +376,8 @@ FAMILY_SETTINGS = {k for keys in case_keys().values() for k, key in keys.items()
 def species_particle_keys():
     """The [particles] keys a [[species]] table gives for its own particles: the families' particle keys and
     the size distribution's (not the family, the count or a family's run settings)."""
-    return {k: key for k, key in SCHEMA["particles"].items() if k not in ("shape", "count") and k not in FAMILY_SETTINGS}
+    return {k: key for k, key in SCHEMA["particles"].items()
+            if k not in ("shape", "count") and k not in FAMILY_SETTINGS}
 
 
 @dataclass(frozen=True)

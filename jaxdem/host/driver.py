@@ -226,7 +226,8 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     start = int(states[0].step)
     walls = engine.domain.wall_list
     box = (engine.domain.lx, engine.domain.ly, engine.domain.z_top - engine.domain.z_bottom)
-    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None, walls=walls, box=box)
+    writers = [RunWriter(d, t, dt, append=resume, resume_step=start if resume else None, walls=walls, box=box,
+                         precision=run["precision"])
                if writes else UnwrittenRun(walls) for d, t in zip(out_dirs, tomls)]
     snap_chunks = snapshot_chunks(n_chunks, run["snapshots"])
     if not resume:

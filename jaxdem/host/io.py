@@ -160,10 +160,11 @@ class RunWriter:
     time-series rows and snapshots belong to the interrupted continuation and are
     dropped; the stored case is replaced by the resumed one (it may run longer)."""
 
-    def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None, walls=(), box=None):
+    def __init__(self, out_dir, case_toml, dt, append=False, resume_step=None, walls=(), box=None,
+                 precision="double"):
         os.makedirs(out_dir, exist_ok=True)
         self.path = os.path.join(out_dir, "run.h5")
-        self.case_toml, self.dt, self.walls, self.box = case_toml, dt, walls, box
+        self.case_toml, self.dt, self.walls, self.box, self.precision = case_toml, dt, walls, box, precision
         mode = "a" if append and os.path.exists(self.path) else "w"
         try:
             with h5py.File(self.path, mode) as f:
@@ -201,7 +202,8 @@ class RunWriter:
             f"domain), motion {w.motion.kind}, {'attracts' if w.attracts else 'contact only'}" for w in self.walls)
         f.attrs["quaternion"] = "(w, x, y, z): the rotation from the body frame to the lab frame"
         f.attrs["shape_columns"] = "a, b, c [m] (half-axes along body x, y, z), n1, n2 [-] (blockiness)"
-        f.attrs["precision"] = "double"  # every array float64
+        f.attrs["precision"] = (f"{self.precision}: every stored array float64" + (
+            "; the contact laws were evaluated in float32" if self.precision == "mixed" else ""))
 
     def store_case(self):
         """Write the case into run.h5 (a resumed run: once its checkpoint holds it, not before)."""

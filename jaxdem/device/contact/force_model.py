@@ -40,6 +40,7 @@ from jaxdem.device.contact.tangential.spring_history import tangential_force
 from jaxdem.device.small_vectors import dot
 
 DAMPING_STIFFNESS = ("overlap", "contact_radius")
+PRECISIONS = ("double", "mixed")  # of the contact laws' work (``pair_force``); positions and sums stay float64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,12 +56,15 @@ class ForceModel:
     name: str = "jkr+vdw"
     damping_stiffness: str = "overlap"
     rolling: str = NO_ROLLING  # the rolling-resistance law (registry.ROLLING_LAWS), "none": not resisted
+    precision: str = "double"  # "mixed": the contact laws in float32 in each pair's own units (``pair_force``)
 
     def __post_init__(self):
         split_model(self.name)  # ValueError naming what is allowed
         if self.damping_stiffness not in DAMPING_STIFFNESS:
             raise ValueError(f"force_model.damping_stiffness = {self.damping_stiffness!r} is not allowed; "
                              f"choose one of {DAMPING_STIFFNESS}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision = {self.precision!r} is not allowed; choose one of {PRECISIONS}")
         if self.rolling not in rolling_names():
             raise ValueError(f"force_model.rolling = {self.rolling!r} is not allowed; choose one of {rolling_names()}")
 
@@ -125,8 +129,42 @@ def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairPrope
 
     v_rel: velocity of j relative to i at the contact point [m/s], (P, 3).
     history: tangential spring xi [m], (P, 3). ``attraction=False`` switches
-    adhesion and van der Waals off (the top plate).
+    adhesion and van der Waals off (the top plate). ``model.precision = "mixed"``: evaluated in float32
+    in each pair's own units (``reduced_pair_force``); "double": in float64 and SI units.
     """
+    if model.precision == "mixed":
+        return reduced_pair_force(model, geom, v_rel, props, history, dt, attraction)
+    return _pair_force(model, geom, v_rel, props, history, dt, attraction)
+
+
+def reduced_pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairProperties, history, dt,
+                       attraction=True, dtype=jnp.float32):
+    """``pair_force`` evaluated in ``dtype`` (float32) in units of the pair itself: length L = R*, mass
+    M = m*, time T = sqrt(m* / (E* R*)) (so R* = m* = E* = 1). Every law is written in consistent units,
+    so it computes the same physics in these; in SI units float32 would underflow (the JKR closed form
+    squares (R* c)^2 ~ 1e-21 m^3 and cubes R* delta ~ 1e-15 m^2). The inputs are scaled in float64
+    before the cast, the results (force, spring, normal force, load) scaled back and returned in float64."""
+    f64 = jnp.float64
+    L, M = props.r_eff, props.m_eff
+    T = jnp.sqrt(M / (props.E_eff * L))
+    V, F = L / T, M * L / T**2
+    col = lambda x: x[..., None]  # noqa: E731  (a per-pair scale over the vector components)
+    cast = lambda x: jnp.asarray(x).astype(dtype)  # noqa: E731
+    scaled = PairProperties(
+        r_eff=cast(jnp.ones_like(L)), m_eff=cast(jnp.ones_like(M)), E_eff=cast(jnp.ones_like(L)),
+        G_eff=cast(props.G_eff / props.E_eff), gamma=cast(props.gamma * T**2 / M),
+        restitution=cast(props.restitution), friction=cast(props.friction), d_min=cast(props.d_min / L),
+        d_max=cast(props.d_max / L), rolling_friction=cast(props.rolling_friction))
+    normal = cast(geom.normal)
+    g = ContactGeometry(overlap=cast(geom.overlap / L), normal=normal, arm_i=normal, arm_j=normal)  # (arms: unused)
+    out = _pair_force(model, g, cast(v_rel / col(V)), scaled, cast(history / col(L)), cast(col(dt / T)), attraction)
+    return PairForce(force_i=out.force_i.astype(f64) * col(F), history=out.history.astype(f64) * col(L),
+                     in_contact=out.in_contact, normal_force=out.normal_force.astype(f64) * F,
+                     load=out.load.astype(f64) * F)
+
+
+def _pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairProperties,
+                history, dt, attraction=True):
     delta = geom.overlap
     n = geom.normal
     in_contact = delta > 0

@@ -686,7 +686,13 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
                                                     shapes, jnp.concatenate([t0A, t0B]), exponent),))
     overlap = (tA - tB) * L
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
-    good = usable & jnp.isfinite(overlap) & all_finite(contact_point)
+    # a root of the midway equations that no two bodies inside their bounding spheres can have: the normal
+    # pointing back from B to A, or an overlap along n deeper than the bounding spheres' extents along n allow
+    # (r_A + r_B - d.n). A warm start can converge to such a root (a small cube spinning against a larger one
+    # gave 1.06 um "overlap" with its bounding spheres 0.16 um apart); it is refused and solved cold next time
+    d_n = dot(d, n)
+    plausible = (d_n > 0) & (overlap <= bound_A + bound_B - d_n + 1e-6 * L)  # (a sphere meets the bound exactly)
+    good = usable & jnp.isfinite(overlap) & all_finite(contact_point) & plausible
 
     fb_overlap, fb_n, fb_x = _fallback_where_needed(~good & near, d, R_A, shape_A, R_B, shape_B,
                                                      (overlap, n, contact_point), batch_axis)
@@ -696,8 +702,10 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     overlap = jnp.where(near, overlap, FAR)
     n = jnp.where(near[..., None], n, 0.0)  # far pairs: finite placeholders
     contact_point = jnp.where(near[..., None], contact_point, 0.0)
-    keep = near & all_finite(x) & (lam > 0)  # worth continuing next step: one not far off (err < 1), or with
-    if not deferring:  # "next_step" every finite iterate (a cold restart would repeat the same 3 iterations)
+    # worth continuing next step: one not far off (err < 1), or with "next_step" every finite iterate (a cold
+    # restart would repeat the same 3 iterations); a refused root starts cold
+    keep = near & all_finite(x) & (lam > 0) & plausible
+    if not deferring:
         keep = keep & (err < 1.0)
     mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
