@@ -72,10 +72,10 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None, stragglers=DEFAUL
         s = jax.block_until_ready(s)
         grown += k
         times.append(time.perf_counter() - t)
-        its.append(int(s.pair_stats.iterations))
-        pairs.append(max(int(s.pair_stats.solved), 1))
-    return (n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n, int(s.pair_stats.failures),
-            grown)
+        its.append(int(getattr(s.pair_stats, "iterations", 0)))  # spheres: no midway solve (NoStats)
+        pairs.append(max(int(getattr(s.pair_stats, "solved", 1)), 1))
+    return (n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n,
+            int(getattr(s.pair_stats, "failures", 0)), grown)
 
 
 def main():

@@ -17,6 +17,7 @@ import sys
 from importlib import resources
 
 import jaxdem
+from jaxdem.host.strict_json import strict_json
 
 from jaxdem.host import interrupts  # no JAX import: main() defers Ctrl-C before JAX starts
 
@@ -146,7 +147,8 @@ def _command(args):
                 return 0
             from jaxdem.host.report import analyze_run
             res = analyze_run(args.run_dir)
-        print(json.dumps({k: v for k, v in res.items() if not isinstance(v, list)}, indent=2))
+        print(json.dumps(strict_json({k: v for k, v in res.items() if not isinstance(v, list)}), indent=2,
+                         allow_nan=False))
         print(f"written: {os.path.join(args.run_dir, 'analysis.json')}")
         return 0
     if args.cmd == "sweep":
@@ -208,7 +210,7 @@ def _print_run(out, summary):
         print(f"figure:  {f}")
     keys = ("particles", "time_s", "bed_height_robust_m", "bed_packing_fraction_robust", "bed_height_m",
             "bed_packing_fraction", "contacts_per_particle", "particle_steps_per_s", "wall_time_s")
-    print(json.dumps({k: summary[k] for k in keys}, indent=2))
+    print(json.dumps(strict_json({k: summary[k] for k in keys}), indent=2, allow_nan=False))  # undefined: null
     return 0
 
 

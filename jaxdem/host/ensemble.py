@@ -20,7 +20,7 @@ from jaxdem.host.config import largest_d_max, stream_interval_of, time_step_of
 def batch_key(case) -> str:
     """A string equal for cases that can share one vmapped run."""
     fixed = {s: case[s] for s in ("particles", "domain", "force_model", "neighbors", "floor", "lid")}
-    fixed["run"] = {k: case["run"][k] for k in ("duration", "chunk_steps", "max_overlap_fraction")}
+    fixed["run"] = {k: case["run"][k] for k in ("duration", "chunk_steps", "max_overlap_fraction", "precision")}
     fixed["dt"] = time_step_of(case)
     fixed["d_max"] = largest_d_max(case)
     fixed["species"] = [{k: v for k, v in t.items() if k != "material"} for t in case.get("species") or ()]
