@@ -54,16 +54,22 @@ def test_the_mixed_laws_give_the_double_forces_over_the_contact_and_the_van_der_
     assert float(m.normal_force[first]) == pytest.approx(float(d.normal_force[first]), rel=1e-5)
 
 
-@pytest.mark.parametrize("model, gamma", [("jkr+vdw", 0.0005), ("hertz", 0.0)])
-def test_a_sphere_pairs_restitution_is_the_doubles_within_1e_4(model, gamma):
+def _restitutions(pair, steps):
+    """{precision: restitution} of a head-on pair approaching at 0.5 m/s along x (``pair(precision)``)."""
     e = {}
     for precision in ("double", "mixed"):
-        sim, params, s = head_on_pair(0.5, model=model, material=Material(restitution=0.3, surface_energy=gamma),
-                                      dt=1e-9, precision=precision)
-        s = run_until(sim, params, s, 3000, chunk=3000)
+        sim, params, s = pair(precision)
+        s = run_until(sim, params, s, steps, chunk=steps)
         v = np.asarray(s.particles.velocity)
         e[precision] = (v[1, 0] - v[0, 0]) / 0.5
-    assert e["double"] > 0.1
+    assert e["double"] > 0.1  # it rebounded
+    return e
+
+
+@pytest.mark.parametrize("model, gamma", [("jkr+vdw", 0.0005), ("hertz", 0.0)])
+def test_a_sphere_pairs_restitution_is_the_doubles_within_1e_4(model, gamma):
+    e = _restitutions(lambda precision: head_on_pair(0.5, model=model, material=Material(
+        restitution=0.3, surface_energy=gamma), dt=1e-9, precision=precision), 3000)
     assert abs(e["mixed"] / e["double"] - 1) < 1e-4, e
 
 
@@ -94,16 +100,10 @@ def test_an_oblique_impact_spins_the_pair_as_in_double_precision():
 def test_a_cube_pairs_restitution_is_the_doubles_within_1e_4():
     """Two of the paper's cubes face to face (the midway solve in float64, the laws in float32)."""
     a = 1.5e-6
-    e = {}
-    for precision in ("double", "mixed"):
-        sim, params, s = build_superquadrics([[20e-6 - a - 1e-8, 20e-6, 20e-6], [20e-6 + a + 1e-8, 20e-6, 20e-6]],
-                                             [a, a, a, 8, 8], velocities=[[0.25, 0, 0], [-0.25, 0, 0]], model="jkr",
-                                             material=Material(restitution=0.3, surface_energy=0.0002), dt=2e-9,
-                                             shape_exponent=8, precision=precision)
-        s = run_until(sim, params, s, 2000, chunk=2000)
-        v = np.asarray(s.particles.velocity)
-        e[precision] = (v[1, 0] - v[0, 0]) / 0.5
-    assert e["double"] > 0.1
+    e = _restitutions(lambda precision: build_superquadrics(
+        [[20e-6 - a - 1e-8, 20e-6, 20e-6], [20e-6 + a + 1e-8, 20e-6, 20e-6]], [a, a, a, 8, 8],
+        velocities=[[0.25, 0, 0], [-0.25, 0, 0]], model="jkr", material=Material(restitution=0.3, surface_energy=0.0002),
+        dt=2e-9, shape_exponent=8, precision=precision), 2000)
     assert abs(e["mixed"] / e["double"] - 1) < 1e-4, e
 
 
