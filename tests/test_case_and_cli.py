@@ -217,3 +217,40 @@ def test_no_file_of_the_project_dates_its_text_by_rounds_of_work_or_cites_issue_
             if diary.search(line) and "diary = re.compile" not in line and "r\"\\bissue" not in line:
                 hits.append(f"{f}:{k}: {line.strip()[:100]}")
     assert not hits, "\n".join(hits)
+
+
+@pytest.mark.slow  # a wheel build (~10 s): not the fast tier
+def test_the_wheel_bundles_the_examples_and_a_case_runs_by_name_from_elsewhere(tmp_path):
+    """`pip wheel` (no dependencies, seconds) holds the case files, the notebooks and the saved results' JSON;
+    unpacked outside any checkout, `jaxdem info NAME` finds the bundled case from another directory, and
+    `jaxdem examples DIR` copies them out (the notebooks then find them there)."""
+    import subprocess
+    import sys
+    import zipfile
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", root, "-w", str(tmp_path / "whl")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    (wheel,) = (tmp_path / "whl").glob("jaxdem-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    assert "jaxdem/examples/cases/mini/4_1_1_at_once_dense.toml" in names
+    assert "jaxdem/examples/notebooks/02_at_once_insertion.ipynb" in names
+    assert "jaxdem/examples/docs/mini_results/4_1_1_at_once_dense/sweep.json" in names
+    assert not [n for n in names if n.endswith((".png", ".h5"))]
+    zipfile.ZipFile(wheel).extractall(tmp_path / "site")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(tmp_path / "site"))
+    code = ("import jaxdem.host.cli as c, jaxdem.host.examples as e, sys; assert e.checkout_root() is None; "
+            "sys.exit(c.main(sys.argv[1:]))")
+    info = subprocess.run([sys.executable, "-c", code, "info", "mini/4_1_1_at_once_dense", "--json"], cwd=elsewhere,
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert info.returncode == 0, info.stderr[-2000:]
+    assert json.loads(info.stdout)["particles"] == 164
+    copied = subprocess.run([sys.executable, "-c", code, "examples", "mine"], cwd=elsewhere, env=env,
+                            capture_output=True, text=True, timeout=300)
+    assert copied.returncode == 0, copied.stderr[-2000:]
+    assert (elsewhere / "mine" / "cases" / "mini" / "4_1_1_at_once_dense.toml").is_file()
+    root_of = subprocess.run([sys.executable, "-c", "import jaxdem.host.examples as e; print(e.examples_root())"],
+                             cwd=elsewhere / "mine" / "notebooks", env=env, capture_output=True, text=True, timeout=300)
+    assert root_of.stdout.strip() == str(elsewhere / "mine")  # the notebooks' studies.project_root

@@ -74,6 +74,10 @@ def _parser():
     w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
     _process_flags(w, "sweep")
     sub.add_parser("keys", help="print the case-file reference")
+    e = sub.add_parser("examples", help="copy the example case files, notebooks and saved mini results into a "
+                       "folder (or --list the example cases, which run, info and sweep also take by name)")
+    e.add_argument("dir", nargs="?", help="a new folder for cases/, notebooks/ and docs/mini_results/")
+    e.add_argument("--list", action="store_true", help="print the example cases by name")
     return ap
 
 
@@ -132,8 +136,26 @@ def _demo_out_ok(out):
                                 "choose another --out for the demo")
 
 
+def _case_file(name):
+    """A case argument as a file: the path given, or the example case of that name (``jaxdem examples --list``)."""
+    if os.path.exists(name):
+        return name
+    from jaxdem.host.examples import bundled_case
+    return bundled_case(name) or name  # not found either way: load_case says it cannot read the file
+
+
 def _command(args):
     from jaxdem.host.config import load_case, reference_markdown
+    if getattr(args, "case", None):
+        args.case = _case_file(args.case)
+    if args.cmd == "examples":
+        from jaxdem.host.examples import case_names, copy_examples
+        if args.list or not args.dir:
+            print("\n".join(case_names()))
+            return 0
+        for folder in copy_examples(args.dir):
+            print(f"copied: {folder}")
+        return 0
     if args.cmd == "keys":
         print(reference_markdown())
         return 0
@@ -278,7 +300,8 @@ def _main(args, debug):
         print(f"interrupted: jaxdem {args.cmd} stopped while starting; nothing was written", file=sys.stderr)
         return 130
     answers = (  # (what was raised, exit code, the one line said); the first that matches answers
-        ((ConfigError, RunDirectoryError, RunFileError, FileNotFoundError), 2, lambda e: f"error: {e}"),
+        ((ConfigError, RunDirectoryError, RunFileError, FileNotFoundError, FileExistsError, PermissionError), 2,
+         lambda e: f"error: {e}"),
         ((SimulationFailure, InsertionError), 3, lambda e: f"error: {e}{_failure_hint(args, e)}"),
         ((RunInterrupted,), 130, lambda e: f"{e}; {_resume_hint(args)}"),
         ((KeyboardInterrupt,), 130, lambda e: f"interrupted: jaxdem {args.cmd} stopped before it had a state to "

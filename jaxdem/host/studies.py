@@ -17,6 +17,7 @@ import tempfile
 import tomllib
 
 from jaxdem.host.config import SHAPE_KEYS
+from jaxdem.host.examples import examples_root, writable_root
 from jaxdem.host.report import analyze_run
 from jaxdem.host.strict_json import read_json
 from jaxdem.host.sweep import run_sweep
@@ -29,8 +30,9 @@ TINY_VARY = "insertion.v_vf=0,0.5"  # what a tiny re-run varies (the figures' co
 
 
 def project_root():
-    """The checkout's root (jaxdem/host/studies.py -> three levels up)."""
-    return os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    """Where the mini cases and saved results are (``examples.examples_root``: the checkout, a copy made by
+    ``jaxdem examples DIR`` that the working directory is in, or an installed package's read-only copy)."""
+    return examples_root()
 
 
 def case_path(study):
@@ -114,7 +116,7 @@ def study_records(study, tiny=False, out_dir=None, run_missing=False):
     if saved is not None:
         return saved
     if run_missing:
-        return run_study(study, out_dir or os.path.join(project_root(), "runs", f"mini_{study}"))
+        return run_study(study, out_dir or os.path.join(writable_root(), "runs", f"mini_{study}"))
     print(f"{study}: no saved results yet; run `cases/mini/run_all.sh {study}` (or study_records(..., "
           "run_missing=True)) to make them")
     return []
