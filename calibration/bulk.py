@@ -188,12 +188,133 @@ def design(evaluate, vary: Vary, targets, seeds, budget, width=0.0, points=None,
         points.append(_checked(design_point(u, vary.x(u), evaluate(float(vary.x(u)))), targets))
 
 
+GRID_2D = 81  # posterior grid points per parameter when two are varied
+INITIAL_POINTS_2D = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0), (0.5, 0.5))  # the first design in (u1, u2)
+IDENTIFIED = 0.5  # a parameter is identified when its marginal 95 % interval is narrower than this share of its range
+RIDGE = 3.0  # the posterior lies on a ridge when its 95 % extent along its major axis is this many times the minor's
+
+
+def fit_response_nd(u, mean, se):
+    """``fit_response`` over points u of shape (n, k): one length scale per parameter (an anisotropic RBF)."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel
+
+    u, mean, se = np.asarray(u, np.float64), np.asarray(mean, np.float64), np.asarray(se, np.float64)
+    scale = max(float(np.std(mean)), float(np.max(se)), 1e-12)
+    kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF([0.5] * u.shape[1], (0.05, 10.0))
+    gp = GaussianProcessRegressor(kernel, alpha=(se / scale) ** 2 + 1e-10, n_restarts_optimizer=2, random_state=0)
+    centre = float(np.mean(mean))
+    gp.fit(u, (mean - centre) / scale)
+    return gp, centre, scale
+
+
+def joint_posterior(points, targets, n=GRID_2D):
+    """Two varied parameters: (grid (n*n, 2) of u, posterior density over the grid cells (sums to 1), {target:
+    (mean, sd) on the grid}); the product over targets of N(y; m(u), sd(u)^2 + s^2) with a uniform prior."""
+    g = np.linspace(0.0, 1.0, n)
+    grid = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    logp = np.zeros(len(grid))
+    preds = {}
+    for t in targets:
+        gp, centre, scale = fit_response_nd([q["u"] for q in points], [q[t.name]["mean"] for q in points],
+                                            [q[t.name]["se"] for q in points])
+        m, sd = gp.predict(grid, return_std=True)
+        m, sd = centre + scale * m, scale * sd
+        var = sd**2 + t.sd**2
+        logp += -0.5 * (t.value - m) ** 2 / var - 0.5 * np.log(var)
+        preds[t.name] = (m, sd)
+    p = np.exp(logp - logp.max())
+    return grid, p / p.sum(), preds
+
+
+def joint_summary(grid, p, varies, level=0.95):
+    """What a two-parameter posterior says: each parameter's marginal median and 95 % interval (in its own
+    units) and whether it is identified (interval narrower than IDENTIFIED of its range); the posterior's
+    principal axes in the scaled parameters u (the ridge: its direction and its 95 % extents along and across,
+    from the covariance: +-1.96 sd), and whether it lies on one (along / across > RIDGE)."""
+    out = {"estimate": [], "interval_95": [], "identified": []}
+    n = int(round(np.sqrt(len(grid))))
+    for k, v in enumerate(varies):
+        marginal = p.reshape(n, n).sum(axis=1 - k)
+        cdf = np.cumsum(marginal)
+        axis = np.linspace(0.0, 1.0, n)
+        q = lambda f: float(np.interp(f, cdf, axis))  # noqa: E731
+        lo, med, hi = q(0.5 * (1 - level)), q(0.5), q(0.5 * (1 + level))
+        out["estimate"].append(float(v.x(med)))
+        out["interval_95"].append([float(v.x(lo)), float(v.x(hi))])
+        out["identified"].append(bool(hi - lo < IDENTIFIED))
+    mean = p @ grid
+    cov = (grid - mean).T @ ((grid - mean) * p[:, None])
+    w, vecs = np.linalg.eigh(cov)
+    along, across = 2 * 1.96 * np.sqrt(max(w[1], 0.0)), 2 * 1.96 * np.sqrt(max(w[0], 0.0))
+    out["ridge"] = {"direction_u": vecs[:, 1].tolist(), "extent_95_along_u": float(along),
+                    "extent_95_across_u": float(across), "on_a_ridge": bool(along > RIDGE * max(across, 1e-12)),
+                    "correlation": float(cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1])) if cov[0, 0] * cov[1, 1] > 0
+                    else 0.0}
+    return out
+
+
+def joint_next_point(grid, p, preds, targets, points):
+    """``next_point`` over the two-parameter grid (at least MIN_SPACING in u from every point run)."""
+    gain = sum(preds[t.name][1] ** 2 / (preds[t.name][1] ** 2 + t.sd**2) for t in targets)
+    score = p * gain
+    run = np.asarray([q["u"] for q in points])
+    near = np.min(np.linalg.norm(grid[:, None, :] - run[None], axis=-1), axis=1)
+    score = np.where(near < MIN_SPACING, 0.0, score)
+    if not np.any(score > 0):
+        score = p * gain * near
+    return grid[int(np.argmax(score))].tolist()
+
+
+def joint_grid_point(points, n=GRID_2D):
+    """The plain search over two parameters: the grid point farthest from every point run (a space-filling
+    design, whatever the posterior says)."""
+    g = np.linspace(0.0, 1.0, n)
+    grid = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    run = np.asarray([q["u"] for q in points])
+    return grid[int(np.argmax(np.min(np.linalg.norm(grid[:, None, :] - run[None], axis=-1), axis=1)))].tolist()
+
+
+def joint_design(evaluate, varies, targets, seeds, budget, points=None, on_point=None, strategy="sequential") -> dict:
+    """``design`` for two varied parameters: evaluate((x1, x2)) -> {observable: [value per seed]}; runs the
+    first design (the corners and the centre), then a point at a time until the budget is spent; the report
+    holds ``joint_summary`` (marginal intervals, the ridge) and the posterior on the grid."""
+    if len(varies) != 2:
+        raise ValueError(f"joint_design varies two parameters, not {len(varies)}")
+    points = [_checked(q, targets) for q in points or []]
+    if budget < len(INITIAL_POINTS_2D) * seeds:
+        raise ValueError(f"--budget {budget} is not allowed: the first design needs {len(INITIAL_POINTS_2D)} points "
+                         f"of {seeds} seeds ({len(INITIAL_POINTS_2D) * seeds} runs)")
+    todo = [list(u) for u in INITIAL_POINTS_2D if all(np.linalg.norm(np.subtract(u, q["u"])) > 1e-12 for q in points)]
+    while True:
+        if todo:
+            u = todo.pop(0)
+        else:
+            grid, p, preds = joint_posterior(points, targets)
+            report = {"vary": [dataclasses.asdict(v) for v in varies], "targets": [dataclasses.asdict(t) for t in targets],
+                      "seeds": seeds, "budget_runs": budget, "simulations": len(points) * seeds, "strategy": strategy,
+                      "points": points, **joint_summary(grid, p, varies),
+                      "model": {"kind": "scikit-learn GaussianProcessRegressor, ConstantKernel x anisotropic RBF in u, "
+                                        "alpha = se^2", "grid_u": grid.tolist(), "posterior": p.tolist(),
+                                "prediction": {k: {"mean": m.tolist(), "sd": sd.tolist()} for k, (m, sd) in preds.items()}}}
+            if (len(points) + 1) * seeds > budget:
+                report["stopped_by"] = "budget"
+            if on_point:
+                on_point(report)
+            if "stopped_by" in report:
+                return report
+            u = joint_next_point(grid, p, preds, targets, points) if strategy == "sequential" else joint_grid_point(points)
+        x = [float(v.x(c)) for v, c in zip(varies, u)]
+        points.append(_checked(design_point(u, x, evaluate(tuple(x))), targets))
+
+
 def design_point(u, x, values) -> dict:
     """A design point from its runs' values ({observable: [value per seed]}): each observable's mean over the
     seeds, its standard error (``seed_statistics.mean_sem``: nan for one seed) and the seeds' values."""
     from jaxdem.analysis.seed_statistics import mean_sem
 
-    point = {"u": float(u), "x": float(x)}
+    point = {"u": float(u), "x": float(x)} if np.ndim(u) == 0 else {"u": [float(c) for c in u],
+                                                                     "x": [float(c) for c in x]}
     for name, vals in values.items():
         mean, se = mean_sem(vals)
         point[name] = {"mean": mean, "se": se, "seeds": [float(v) for v in vals]}
@@ -229,19 +350,24 @@ def observables_of(analysis: dict, summary: dict) -> dict:
     return out
 
 
-def case_evaluator(base, vary: Vary, seeds, out_dir, progress=False):
+def case_evaluator(base, vary, seeds, out_dir, progress=False):
     """evaluate(x): the case at vary.key = x over ``seeds`` seeds (one vmapped batch) into
-    out_dir/points/<key>=<x>/seed=<k>/; a point already run there (its summaries written) is read back."""
+    out_dir/points/<key>=<x>/seed=<k>/; a point already run there (its summaries written) is read back.
+    vary: a Vary, or a list of two (then x is a pair and the folder names both)."""
+    varies = vary if isinstance(vary, (list, tuple)) else [vary]
     from jaxdem.host.config import replace
     from jaxdem.host.driver import run_batch
     from jaxdem.host.report import report_run
     from jaxdem.host.run_dir import prepare_run_dir
 
     def evaluate(x):
+        xs = list(x) if isinstance(x, (list, tuple)) else [x]
         first = base["run"]["seed"]
-        cases = [replace(base, {vary.key: x, "run.seed": first + k, "run.progress": bool(progress)})
+        values_of = {v.key: float(c) for v, c in zip(varies, xs)}
+        cases = [replace(base, {**values_of, "run.seed": first + k, "run.progress": bool(progress)})
                  for k in range(seeds)]
-        dirs = [os.path.join(out_dir, "points", f"{vary.key}={x:.6g}", f"seed={first + k}") for k in range(seeds)]
+        name = "__".join(f"{v.key}={c:.6g}" for v, c in zip(varies, xs))
+        dirs = [os.path.join(out_dir, "points", name, f"seed={first + k}") for k in range(seeds)]
         for d in dirs:
             prepare_run_dir(d, force=True)
         values = {}
@@ -269,6 +395,8 @@ def draw_report(out_dir, report):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if isinstance(report["vary"], list):
+        return _draw_joint_report(out_dir, report, plt)
     targets = report["targets"]
     fig, axes = plt.subplots(1, len(targets), figsize=(5 * len(targets), 3.6), squeeze=False)
     x = np.asarray(report["model"]["grid_x"])
@@ -306,18 +434,23 @@ def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0
     from jaxdem.host.config import load_case
     from jaxdem.host.run_dir import writing
 
-    if len(vary_texts) != 1:
-        raise ValueError(f"--vary given {len(vary_texts)} times: this design varies one parameter (give one --vary)")
-    vary = parse_vary(vary_texts[0])
+    if len(vary_texts) not in (1, 2):
+        raise ValueError(f"--vary given {len(vary_texts)} times: this design varies one or two parameters")
+    varies = [parse_vary(t) for t in vary_texts]
+    if len(varies) == 2 and varies[0].key == varies[1].key:
+        raise ValueError(f"--vary {varies[0].key} is given twice: vary two different keys")
+    vary = varies[0] if len(varies) == 1 else varies
     targets = [parse_target(t) for t in target_texts]
     if not targets:
         raise ValueError("--target is required: NAME=VALUE+-SD, NAME one of " + ", ".join(sorted(OBSERVABLES)))
     if not (isinstance(seeds, int) and seeds >= 2):
         raise ValueError(f"--seeds {seeds!r} is not allowed: at least 2 (a point's standard error needs them)")
     base = load_case(case_path, list(overrides))
-    load_case(case_path, list(overrides) + [f"{vary.key}={vary.lo!r}"])  # the key and its range are case values
-    load_case(case_path, list(overrides) + [f"{vary.key}={vary.hi!r}"])
-    plan = {"case": os.path.abspath(case_path), "overrides": list(overrides), "vary": dataclasses.asdict(vary),
+    for v in varies:
+        load_case(case_path, list(overrides) + [f"{v.key}={v.lo!r}"])  # the key and its range are case values
+        load_case(case_path, list(overrides) + [f"{v.key}={v.hi!r}"])
+    plan = {"case": os.path.abspath(case_path), "overrides": list(overrides),
+            "vary": dataclasses.asdict(vary) if len(varies) == 1 else [dataclasses.asdict(v) for v in varies],
             "targets": [dataclasses.asdict(t) for t in targets], "seeds": seeds, "strategy": strategy}
     with writing(out_dir, must_exist=resume):
         points_path = os.path.join(out_dir, "points.json")
@@ -339,15 +472,22 @@ def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0
 
         def evaluated(x):
             values = run(x)
-            stored_points.append({"x": x, "u": float(vary.u(x)),
+            u = float(vary.u(x)) if len(varies) == 1 else [float(v.u(c)) for v, c in zip(varies, x)]
+            stored_points.append({"x": x if len(varies) == 1 else list(x), "u": u,
                                   **{k: {"seeds": [float(v) for v in vals]} for k, vals in values.items()}})
             with open(points_path + ".tmp", "w") as fh:
                 json.dump({"plan": plan, "points": stored_points}, fh, indent=1, allow_nan=False)
             os.replace(points_path + ".tmp", points_path)
             return values
 
-        report = design(evaluated, vary, targets, seeds, budget, width, points=_as_design_points(points),
-                        on_point=lambda r: write_report(out_dir, r), strategy=strategy)
+        if len(varies) == 1:
+            report = design(evaluated, vary, targets, seeds, budget, width, points=_as_design_points(points),
+                            on_point=lambda r: write_report(out_dir, r), strategy=strategy)
+        else:
+            if width:
+                raise ValueError("--width is for one varied parameter: a design of two runs its --budget")
+            report = joint_design(evaluated, varies, targets, seeds, budget, points=_as_design_points(points),
+                                  on_point=lambda r: write_report(out_dir, r), strategy=strategy)
         report["plan"] = plan
         write_report(out_dir, report)
         draw_report(out_dir, report)
@@ -358,3 +498,42 @@ def _as_design_points(stored):
     """Design points from the stored seeds of points.json."""
     return [design_point(q["u"], q["x"], {k: v["seeds"] for k, v in q.items() if isinstance(v, dict) and "seeds" in v})
             for q in stored]
+
+
+def _draw_joint_report(out_dir, report, plt):
+    """report.png of two varied parameters: the posterior over both (the design points on it, the marginal
+    95 % intervals as lines) and, per target, the model's mean over both with the target's value as a contour."""
+    varies = [Vary(**v) for v in report["vary"]]
+    grid = np.asarray(report["model"]["grid_u"])
+    n = int(round(np.sqrt(len(grid))))
+    x1 = varies[0].x(grid[:, 0]).reshape(n, n)
+    x2 = varies[1].x(grid[:, 1]).reshape(n, n)
+    panels = [("posterior", np.asarray(report["model"]["posterior"]).reshape(n, n), None)]
+    panels += [(t["name"], np.asarray(report["model"]["prediction"][t["name"]]["mean"]).reshape(n, n), t["value"])
+               for t in report["targets"]]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 3.8), squeeze=False)
+    px = np.asarray([q["x"] for q in report["points"]])
+    for ax, (name, z, level) in zip(axes[0], panels):
+        im = ax.pcolormesh(x1, x2, z, shading="auto")
+        fig.colorbar(im, ax=ax, label=name)
+        if level is not None:
+            ax.contour(x1, x2, z, levels=[level], colors="w")
+        ax.plot(px[:, 0], px[:, 1], "r.", label="design points")
+        for k, (lo, hi) in enumerate(report["interval_95"]):
+            for b in (lo, hi):
+                (ax.axvline if k == 0 else ax.axhline)(b, color="r", lw=0.8, ls="--")
+        for k, v in enumerate(varies):
+            if v.log:
+                (ax.set_xscale if k == 0 else ax.set_yscale)("log")
+        ax.set_xlabel(varies[0].key)
+        ax.set_ylabel(varies[1].key)
+        ax.set_title(name, fontsize=9)
+    ridge = report["ridge"]
+    fig.suptitle(f"{report['simulations']} runs; 95 % intervals {report['interval_95'][0]} and "
+                 f"{report['interval_95'][1]}; ridge: along/across {ridge['extent_95_along_u']:.2f}/"
+                 f"{ridge['extent_95_across_u']:.2f}", fontsize=8)
+    fig.tight_layout()
+    path = os.path.join(out_dir, "report.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

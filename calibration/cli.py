@@ -249,6 +249,15 @@ def cmd_bulk(args):
     from calibration.bulk import calibrate
     rep = calibrate(args.case, args.vary, args.target, seeds=args.seeds, budget=args.budget, width=args.width,
                     out_dir=args.out, resume=args.resume, overrides=args.set, strategy=args.strategy)
+    if isinstance(rep["vary"], list):  # two parameters: each one's marginal interval, and the ridge
+        for v, est, (lo, hi), ok in zip(rep["vary"], rep["estimate"], rep["interval_95"], rep["identified"]):
+            print(f"{v['key']} = {est:.6g}, 95 % interval [{lo:.6g}, {hi:.6g}] ({'identified' if ok else 'not identified'})")
+        r = rep["ridge"]
+        print(f"posterior {'on a ridge' if r['on_a_ridge'] else 'not on a ridge'}: 95 % extent {r['extent_95_along_u']:.3g} "
+              f"along {[round(c, 3) for c in r['direction_u']]} and {r['extent_95_across_u']:.3g} across (scaled "
+              f"parameters), correlation {r['correlation']:+.2f}; {rep['simulations']} runs; "
+              f"{os.path.join(args.out, 'report.json')}")
+        return 0
     lo, hi = rep["interval_95"]
     print(f"{rep['vary']['key']} = {rep['estimate']:.6g}, 95 % interval [{lo:.6g}, {hi:.6g}] from {rep['simulations']} "
           f"runs ({len(rep['points'])} points x {rep['seeds']} seeds; stopped by {rep['stopped_by']}); "
@@ -488,7 +497,8 @@ def main(argv=None):
                                     "ratio) by a sequential design over seeded runs of a case")
     b.add_argument("case", help="the case (with [tapping] for tapped and hausner targets)")
     b.add_argument("--vary", action="append", required=True, metavar="SECTION.KEY=LO:HI",
-                   help="the parameter and its range, e.g. material.surface_energy=0.0004:0.004 (one)")
+                   help="the parameter and its range, e.g. material.surface_energy=0.0004:0.004; give two to "
+                        "calibrate two at once (each one's interval and the posterior's ridge; runs the --budget)")
     b.add_argument("--target", action="append", required=True, metavar="NAME=VALUE+-SD",
                    help="a measurement: poured, tapped (packing fractions) or hausner, with its standard deviation")
     b.add_argument("--seeds", type=int, default=3, help="insertion seeds per design point (one vmapped batch)")

@@ -75,8 +75,11 @@ def test_bulk_writes_its_report_resumes_from_its_points_and_names_bad_input(tmp_
         calibrate(str(case), vary, ["poured=0.40+-0.01"], budget=24, resume=True, **args)
     with pytest.raises(ValueError, match="holds a design already"):
         calibrate(str(case), vary, target, budget=12, **args)
-    with pytest.raises(ValueError, match="this design varies one parameter"):
-        calibrate(str(case), vary + ["material.friction=0.1:0.5"], target, out_dir=str(tmp_path / "two"))
+    with pytest.raises(ValueError, match="this design varies one or two parameters"):
+        calibrate(str(case), vary + ["material.friction=0.1:0.5", "material.restitution=0.2:0.5"], target,
+                  out_dir=str(tmp_path / "three"))
+    with pytest.raises(ValueError, match="is given twice"):
+        calibrate(str(case), vary + vary, target, out_dir=str(tmp_path / "twice"))
     with pytest.raises(ValueError, match="--budget 6 is not allowed: the first design needs 3 points of 3 seeds"):
         calibrate(str(case), vary, target, budget=6, seeds=3, out_dir=str(tmp_path / "small"), evaluate=evaluate)
     with pytest.raises(ValueError, match="surface_energy = -1.0 is not allowed"):
@@ -95,3 +98,48 @@ def test_a_range_over_more_than_a_factor_10_is_scaled_in_log():
     assert v.log and v.x(0.5) == pytest.approx(0.001, rel=1e-12)
     with pytest.raises(ValueError, match="need finite LO < HI"):
         parse_vary("material.friction=0.5:0.1")
+
+
+def test_two_parameters_on_a_ridge_are_not_identified_by_one_target_and_are_by_a_second():
+    """A stand-in response on which poured packing depends on x1 + x2 only (a ridge: either parameter can make
+    up for the other) and the Hausner ratio on x1 - x2: from poured density alone neither parameter is
+    identified and the posterior lies along the ridge; with the Hausner ratio both are, around the truth."""
+    from calibration.bulk import joint_design
+    rng = np.random.default_rng(5)
+    poured = lambda x: 0.60 - 0.05 * (x[0] + x[1])  # noqa: E731
+    ratio = lambda x: 1.10 + 0.10 * (x[0] - x[1])  # noqa: E731
+
+    def evaluate(x):
+        return {"poured": poured(x) + rng.normal(0, 0.002, 3), "hausner": ratio(x) + rng.normal(0, 0.004, 3)}
+    varies = [Vary("material.surface_energy", 0.0, 1.0, False), Vary("material.rolling_friction", 0.0, 1.0, False)]
+    truth = (0.3, 0.6)
+    one = joint_design(evaluate, varies, [Target("poured", poured(truth), 0.002)], 3, budget=30)
+    assert one["simulations"] == 30 and one["stopped_by"] == "budget"
+    assert one["identified"] == [False, False] and one["ridge"]["on_a_ridge"]
+    assert one["ridge"]["correlation"] < -0.8  # the ridge runs along x1 + x2 = const
+    assert abs(abs(one["ridge"]["direction_u"][0]) - abs(one["ridge"]["direction_u"][1])) < 0.2
+    two = joint_design(evaluate, varies, [Target("poured", poured(truth), 0.002),
+                                          Target("hausner", ratio(truth), 0.004)], 3, budget=30)
+    assert two["identified"] == [True, True] and not two["ridge"]["on_a_ridge"]
+    for (lo, hi), t in zip(two["interval_95"], truth):
+        assert lo <= t <= hi and hi - lo < 0.3
+
+
+def test_bulk_of_two_parameters_writes_its_report_and_figure_and_resumes(tmp_path):
+    case = tmp_path / "case.toml"
+    case.write_text(SMALL_CASE)
+    rng = np.random.default_rng(6)
+    calls = []
+
+    def evaluate(x):
+        calls.append(x)
+        return {"poured": 0.6 - 0.05 * (x[0] / 0.004 + x[1]) + rng.normal(0, 0.002, 3)}
+    vary = ["material.surface_energy=0:0.004", "material.friction=0.1:0.9"]
+    out = str(tmp_path / "b")
+    rep = calibrate(str(case), vary, ["poured=0.55+-0.004"], budget=18, out_dir=out, evaluate=evaluate)
+    assert len(calls) == 6 and all(len(x) == 2 for x in calls) and rep["simulations"] == 18
+    stored = json.load(open(tmp_path / "b" / "report.json"))
+    assert [v["key"] for v in stored["vary"]] == ["material.surface_energy", "material.friction"]
+    assert len(stored["interval_95"]) == 2 and "ridge" in stored and (tmp_path / "b" / "report.png").is_file()
+    again = calibrate(str(case), vary, ["poured=0.55+-0.004"], budget=24, out_dir=out, resume=True, evaluate=evaluate)
+    assert len(calls) == 8 and again["simulations"] == 24  # the 6 stored points reused, 2 new ones run
