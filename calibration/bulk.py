@@ -529,9 +529,9 @@ def _draw_joint_report(out_dir, report, plt):
         ax.set_ylabel(varies[1].key)
         ax.set_title(name, fontsize=9)
     ridge = report["ridge"]
-    fig.suptitle(f"{report['simulations']} runs; 95 % intervals {report['interval_95'][0]} and "
-                 f"{report['interval_95'][1]}; ridge: along/across {ridge['extent_95_along_u']:.2f}/"
-                 f"{ridge['extent_95_across_u']:.2f}", fontsize=8)
+    shown = "; ".join(f"{v.key} 95 % [{lo:.3g}, {hi:.3g}]" for v, (lo, hi) in zip(varies, report["interval_95"]))
+    fig.suptitle(f"{report['simulations']} runs; {shown}; posterior extent along/across its axis "
+                 f"{ridge['extent_95_along_u']:.2f}/{ridge['extent_95_across_u']:.2f} (scaled)", fontsize=8)
     fig.tight_layout()
     path = os.path.join(out_dir, "report.png")
     fig.savefig(path, dpi=110)
