@@ -414,6 +414,8 @@ def draw_report(out_dir, report):
         ax.axvline(report["estimate"], color="r")
         if report["vary"]["log"]:
             ax.set_xscale("log")
+        else:  # small values (surface energies ~1e-3): one exponent for the axis, not crowded decimals
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(-2, 3))
         ax.set_xlabel(report["vary"]["key"])
         ax.set_ylabel(t["name"])
         ax.legend(fontsize=7)
@@ -525,6 +527,8 @@ def _draw_joint_report(out_dir, report, plt):
         for k, v in enumerate(varies):
             if v.log:
                 (ax.set_xscale if k == 0 else ax.set_yscale)("log")
+            else:
+                ax.ticklabel_format(axis="x" if k == 0 else "y", style="sci", scilimits=(-2, 3))
         ax.set_xlabel(varies[0].key)
         ax.set_ylabel(varies[1].key)
         ax.set_title(name, fontsize=9)
