@@ -421,11 +421,7 @@ def draw_report(out_dir, report):
         ax.legend(fontsize=7)
     fig.suptitle(f"estimate {report['estimate']:.4g}, 95 % [{report['interval_95'][0]:.4g}, "
                  f"{report['interval_95'][1]:.4g}] from {report['simulations']} runs", fontsize=9)
-    fig.tight_layout()
-    path = os.path.join(out_dir, "report.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _saved(fig, plt, out_dir)
 
 
 def calibrate(case_path, vary_texts, target_texts, seeds=3, budget=30, width=0.0, out_dir="bulk_output",
@@ -502,6 +498,15 @@ def _as_design_points(stored):
             for q in stored]
 
 
+def _saved(fig, plt, out_dir):
+    """The figure written as out_dir/report.png (and closed); its path."""
+    fig.tight_layout()
+    path = os.path.join(out_dir, "report.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def _draw_joint_report(out_dir, report, plt):
     """report.png of two varied parameters: the posterior over both (the design points on it, the marginal
     95 % intervals as lines) and, per target, the model's mean over both with the target's value as a contour."""
@@ -536,8 +541,4 @@ def _draw_joint_report(out_dir, report, plt):
     shown = "; ".join(f"{v.key} 95 % [{lo:.3g}, {hi:.3g}]" for v, (lo, hi) in zip(varies, report["interval_95"]))
     fig.suptitle(f"{report['simulations']} runs; {shown}; posterior extent along/across its axis "
                  f"{ridge['extent_95_along_u']:.2f}/{ridge['extent_95_across_u']:.2f} (scaled)", fontsize=8)
-    fig.tight_layout()
-    path = os.path.join(out_dir, "report.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _saved(fig, plt, out_dir)
