@@ -101,6 +101,11 @@ gsd = 1.3
     assert (np.bincount(sid) == [24, 12, 12]).all()
     np.testing.assert_allclose(shape[sid == 0], np.tile([1.5e-6, 1.5e-6, 1.5e-6, 8, 8], (24, 1)))
     np.testing.assert_allclose(shape[sid == 1], np.tile([1.2e-6, 1.2e-6, 1.2e-6, 2, 2], (12, 1)))
+    kind = np.asarray(p.shape_id)  # the sphere species is made of spheres (the family's sphere pairs), the rest not
+    assert (kind[sid == 1] == 0).all() and (kind[sid != 1] == 1).all()
+    two = _case(species.split("[[species]]\nname = \"rods\"")[0].replace("number_fraction = 0.25", "number_fraction = 0.5"),
+                count=48, particles='shape = "superquadric"', **{"lx = 24e-6": "lx = 40e-6", "ly = 24e-6": "ly = 40e-6"})
+    assert shape_exponent_of(two) == 8  # cubes and spheres: the cubes' integer-power path
     rods = shape[sid == 2]
     np.testing.assert_allclose(rods[:, 0] / rods[:, 1], 3.0, rtol=1e-14)  # scaled at their aspect ratio
     assert rods[:, 0].std() > 0  # drawn sizes

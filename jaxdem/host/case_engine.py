@@ -9,7 +9,7 @@ from jaxdem.device.domain import Domain
 from jaxdem.device.engine import Engine, even_exponent, make_engine
 from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.walls import floor_and_lid
-from jaxdem.host.config import clump_geometry_of, largest_d_max, species_views
+from jaxdem.host.config import clump_geometry_of, largest_d_max, species_views, sphere_species
 
 
 def shape_exponent_of(spec):
@@ -17,7 +17,8 @@ def shape_exponent_of(spec):
     path), else None."""
     if spec["particles"]["shape"] != "superquadric":
         return None
-    found = {even_exponent(v["particles"]["n1"], v["particles"]["n2"]) for v in species_views(spec)}
+    found = {even_exponent(v["particles"]["n1"], v["particles"]["n2"]) for v in species_views(spec)
+             if not sphere_species(v)}  # made of spheres: not superquadrics
     return found.pop() if len(found) == 1 else None
 
 

@@ -398,6 +398,14 @@ class Species:
         return default  # a view has no species of its own
 
 
+def sphere_species(view) -> bool:
+    """True for a species of superquadric spheres (a = b = c, n1 = n2 = 2) in a case with [[species]]: its
+    particles are made as spheres (the superquadric family takes them; sphere pairs use the sphere geometry)."""
+    p = view["particles"]
+    return (view.name is not None and p["shape"] == "superquadric" and p["a"] == p["b"] == p["c"]
+            and p["n1"] == p["n2"] == 2.0)
+
+
 def species_views(case) -> tuple:
     """The case's species (``Species``), in the order of its [[species]] tables (a particle's species id is
     its index; the materials' ids too); a case without them: one view of [particles] and [material].

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxdem.device._pytree import replace
@@ -25,6 +27,7 @@ from jaxdem.host.config import (
     particle_radii,
     particle_volume_of,
     size_distribution_of,
+    sphere_species,
     species_views,
     stream_interval_of,
     time_step_of,
@@ -127,8 +130,15 @@ def _make_particles(case, pos, vel=None, orientation=None, active=None, scale=No
     shape = _of_slots(case, [[v["particles"][k] for k in ("a", "b", "c", "n1", "n2")] for v in views])
     if scale is not None:
         shape = np.column_stack([shape[:, :3] * scale[:, None], shape[:, 3:]])
-    return make_superquadrics(pos, shape, rho, velocity=vel, orientation=orientation, active=active,
-                              material_id=sid)
+    quadrics = make_superquadrics(pos, shape, rho, velocity=vel, orientation=orientation, active=active,
+                                  material_id=sid)
+    spheres = _of_slots(case, [sphere_species(v) for v in views]) if len(views) > 1 else None
+    if spheres is None or not spheres.any():
+        return quadrics
+    # a species of spheres (a = b = c, n1 = n2 = 2) is made of spheres: the family takes them (sphere pairs on the
+    # sphere geometry, the same forces as sphere-shaped superquadrics at a fraction of the cost)
+    balls = make_spheres(pos, shape[:, 0], rho, velocity=vel, active=active, material_id=sid)
+    return jax.tree.map(lambda q, b: jnp.where(spheres.reshape((-1,) + (1,) * (q.ndim - 1)), b, q), quadrics, balls)
 
 
 def initial_particles(case):
