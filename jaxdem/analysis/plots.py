@@ -21,12 +21,20 @@ from jaxdem.device.quaternion import quaternion_to_matrix
 from jaxdem.device.shapes.superquadric import bounding_radius
 
 
+def length_unit(values_m):
+    """(factor, name) to show lengths [m] in: um below a millimetre, else mm."""
+    v = np.asarray(values_m, float)
+    top = float(np.nanmax(np.abs(v))) if v.size and np.isfinite(v).any() else 0.0
+    return (1e6, "um") if top < 1e-3 else (1e3, "mm")
+
+
 def plot_packing_profile(analysis, ax=None, label=None):
-    """Packing fraction against height from the bottom [mm] (bed particles, slabs of 2 x 2a)."""
+    """Packing fraction against height from the bottom (bed particles, slabs of 2 x 2a), in um or mm."""
     ax = ax or plt.gca()
-    ax.plot(analysis["profile_phi"], np.asarray(analysis["profile_z_m"]) * 1e3, label=label)
+    f, unit = length_unit(analysis["profile_z_m"])
+    ax.plot(analysis["profile_phi"], np.asarray(analysis["profile_z_m"]) * f, label=label)
     ax.set_xlabel("packing fraction [-]")
-    ax.set_ylabel("height from the bottom [mm]")
+    ax.set_ylabel(f"height from the bottom [{unit}]")
     ax.set_xlim(0, 1)
     return ax
 
@@ -162,7 +170,7 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
 
     fig, ax = plt.subplots(figsize=(4, 5))
     plot_packing_profile(a, ax)
-    ax.set_title(f"{name}: bed phi = {a['bed_packing_fraction_robust']:.3f} (robust), "
+    ax.set_title(f"{name}\nbed phi = {a['bed_packing_fraction_robust']:.3f} (robust), "
                  f"{a['bed_packing_fraction']:.3f} (paper's)", fontsize=8)
     save(fig, "profile.png")
 
@@ -186,20 +194,22 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
         save(fig, "tapped.png")
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    plot_coordination(a, ax, "bed", label=f"bed ({a['bed_particles']})")
+    plot_coordination(a, ax, "bed", label=f"bed, last snapshot ({a['bed_particles']} particles)")
     if a["falling_count"]:
-        plot_coordination(a, ax, "falling", label=f"falling, in window ({a['falling_count']})")
+        plot_coordination(a, ax, "falling", label=f"falling, in the window ({a['falling_count']} particle samples "
+                          "over all snapshots)")
     ax.legend()
     save(fig, "coordination.png")
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
     t_ms = np.asarray(a["bed_height_time_s"]) * 1e3
-    ax.plot(t_ms, np.asarray(a["bed_height_series_m"]) * 1e3, marker=".", label="highest bed particle (paper)")
-    ax.plot(t_ms, np.asarray(a["bed_height_robust_series_m"], float) * 1e3, marker=".",
+    f, unit = length_unit(a["bed_height_series_m"])
+    ax.plot(t_ms, np.asarray(a["bed_height_series_m"]) * f, marker=".", label="highest bed particle (paper)")
+    ax.plot(t_ms, np.asarray(a["bed_height_robust_series_m"], float) * f, marker=".",
             label="robust (solid volume / core packing)")
     ax.legend(fontsize=8)
     ax.set_xlabel("time [ms]")
-    ax.set_ylabel("bed height [mm]")
+    ax.set_ylabel(f"bed height [{unit}]")
     save(fig, "bed_height.png")
 
     fig, ax = plt.subplots(figsize=(5, 6))
@@ -216,7 +226,11 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
 
     fig, axes = plt.subplots(3, 1, figsize=(6, 7), sharex=True)
     t = ts["time"] * 1e3
-    axes[0].semilogy(t, np.maximum(ts["kinetic_energy"], 1e-300))
+    ke = np.asarray(ts["kinetic_energy"], float)
+    moving = np.isfinite(ke) & (ke > 0)  # a log axis over the energies there are (at rest: none to show)
+    if moving.any():
+        axes[0].semilogy(t[moving], ke[moving])
+        axes[0].set_ylim(0.5 * ke[moving].min(), 2.0 * ke[moving].max())
     axes[0].set_ylabel("kinetic energy [J]")
     axes[1].plot(t, 2 * ts["contacts"] / np.maximum(ts["n_active"], 1))
     axes[1].set_ylabel("contacts per particle")
