@@ -86,15 +86,15 @@ def particle_scales_of(case):
     return scale
 
 
-def _of_slots(case, values):
-    """A per-species value (one per ``species_views``) for each slot."""
-    return np.asarray(values)[particle_species_of(case)]
+def _of_slots(sid, values):
+    """A per-species value (one per ``species_views``) for each slot of species ids ``sid``."""
+    return np.asarray(values)[sid]
 
 
 def particle_sizes_of(case):
     """The volume-equivalent diameters [m] of the case's particles, slot by slot."""
     scale = particle_scales_of(case)
-    d = _of_slots(case, [2.0 * nominal_radii_of(v)[0] for v in species_views(case)])
+    d = _of_slots(particle_species_of(case), [2.0 * nominal_radii_of(v)[0] for v in species_views(case)])
     return d if scale is None else d * scale
 
 
@@ -107,32 +107,33 @@ def body_of(case, scale=None) -> Body:
         if p["shape"] == "sphere":
             return Body(r_bound)
         return Body(r_bound, (0.5 * p["edge"],) * 3 if p["shape"] == "clump" else (p["a"], p["b"], p["c"]))
-    views = species_views(case)
-    r_bound = _of_slots(case, [nominal_radii_of(v)[1] for v in views]) * scale
+    views, sid = species_views(case), particle_species_of(case)
+    r_bound = _of_slots(sid, [nominal_radii_of(v)[1] for v in views]) * scale
     if p["shape"] == "sphere":
         return Body(r_bound)
-    return Body(r_bound, _of_slots(case, [[v["particles"][k] for k in "abc"] for v in views]) * scale[:, None])
+    return Body(r_bound, _of_slots(sid, [[v["particles"][k] for k in "abc"] for v in views]) * scale[:, None])
 
 
 def _make_particles(case, pos, vel=None, orientation=None, active=None, scale=None):
     p = case["particles"]
     views = species_views(case)
+    slots = particle_species_of(case)  # 0 everywhere without species
     if len(views) == 1:
         rho, sid = case["material"]["density"], None
     else:
-        rho, sid = _of_slots(case, [v["material"]["density"] for v in views]), particle_species_of(case)
+        rho, sid = _of_slots(slots, [v["material"]["density"] for v in views]), slots
     s = 1.0 if scale is None else scale
     if p["shape"] == "sphere":
-        return make_spheres(pos, _of_slots(case, [nominal_radii_of(v)[0] for v in views]) * s, rho, velocity=vel,
+        return make_spheres(pos, _of_slots(slots, [nominal_radii_of(v)[0] for v in views]) * s, rho, velocity=vel,
                             active=active, material_id=sid)
     if p["shape"] == "clump":
         return clump_geometry_of(p).particles(pos, rho, velocity=vel, orientation=orientation, active=active)
-    shape = _of_slots(case, [[v["particles"][k] for k in ("a", "b", "c", "n1", "n2")] for v in views])
+    shape = _of_slots(slots, [[v["particles"][k] for k in ("a", "b", "c", "n1", "n2")] for v in views])
     if scale is not None:
         shape = np.column_stack([shape[:, :3] * scale[:, None], shape[:, 3:]])
     quadrics = make_superquadrics(pos, shape, rho, velocity=vel, orientation=orientation, active=active,
                                   material_id=sid)
-    spheres = _of_slots(case, [sphere_species(v) for v in views]) if len(views) > 1 else None
+    spheres = _of_slots(slots, [sphere_species(v) for v in views]) if len(views) > 1 else None
     if spheres is None or not spheres.any():
         return quadrics
     # a species of spheres (a = b = c, n1 = n2 = 2) is made of spheres: the family takes them (sphere pairs on the
@@ -169,8 +170,8 @@ def stream_of(case) -> StreamInsertion | None:
     lo, hi = factory_of(case)
     scale = particle_scales_of(case)
     views = species_views(case)
-    masses = None if scale is None else _of_slots(case, [v["material"]["density"] * nominal_volume_of(v)
-                                                         for v in views]) * scale**3
+    masses = None if scale is None else _of_slots(
+        particle_species_of(case), [v["material"]["density"] * nominal_volume_of(v) for v in views]) * scale**3
     return StreamInsertion(domain_of(case), body_of(case, scale), 0.5 * (lo + hi), hi - lo, ins["mass_flow_rate"],
                            particle_mass_of(case), stream_interval_of(case)[0], case["particles"]["count"],
                            ins["v_ad"], ins["v_vf"], slot_masses=masses)
