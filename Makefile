@@ -12,7 +12,7 @@ FAST_TESTS := tests/test_contact_laws.py tests/test_dmt.py tests/test_neighbors.
 	tests/test_pair_geometry.py tests/test_processes.py tests/test_fit.py tests/test_size_distributions.py \
 	tests/test_bulk_procedures.py
 
-.PHONY: demo test test-fast bench clean
+.PHONY: demo test test-fast docs bench clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,10 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow" $(FAST_TESTS)
+
+# the documentation site (mkdocs, API pages from the docstrings) into build/site; a warning fails it
+docs: $(STAMP)
+	$(BIN)/mkdocs build --strict
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q lammps mpich

@@ -41,6 +41,7 @@ MIN_SPACING = 0.03  # a new point's least distance in u from the points run
 
 @dataclasses.dataclass(frozen=True)
 class Target:
+    """A bulk measurement to match: name (poured, tapped or hausner), value and its standard deviation."""
     name: str
     value: float
     sd: float
@@ -48,16 +49,20 @@ class Target:
 
 @dataclasses.dataclass(frozen=True)
 class Vary:
+    """A calibrated parameter ``section.key`` over [lo, hi] (in its units), mapped to u in [0, 1] linearly or,
+    with ``log``, in ln x."""
     key: str  # section.key
     lo: float
     hi: float
     log: bool  # scaled in ln x (a positive range spanning more than a factor 10)
 
     def x(self, u):
+        """The parameter value at design coordinate u in [0, 1]."""
         u = np.asarray(u, np.float64)
         return np.exp(np.log(self.lo) + u * np.log(self.hi / self.lo)) if self.log else self.lo + u * (self.hi - self.lo)
 
     def u(self, x):
+        """The design coordinate in [0, 1] of the parameter value x."""
         x = np.asarray(x, np.float64)
         return np.log(x / self.lo) / np.log(self.hi / self.lo) if self.log else (x - self.lo) / (self.hi - self.lo)
 
@@ -108,6 +113,7 @@ def fit_response(u, mean, se):
 
 
 def predict(model, u):
+    """The Gaussian process's (mean, standard deviation) of an observable at design coordinates u."""
     gp, centre, scale = model
     m, s = gp.predict(np.asarray(u, np.float64)[:, None], return_std=True)
     return centre + scale * m, scale * s
@@ -380,6 +386,7 @@ def case_evaluator(base, vary, seeds, out_dir, progress=False):
 
 
 def write_report(out_dir, report):
+    """Write report.json (strict JSON) into out_dir, atomically; returns its path."""
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, "report.json")
     with open(path + ".tmp", "w") as fh:

@@ -70,6 +70,8 @@ def _material_and_radius(args):
 
 
 def cmd_equivalent(args):
+    """`jaxdem-calibrate equivalent`: the equivalent surface energies [J/m^2] of the --gamma values (or per
+    pair of size classes of a case or run)."""
     from calibration.equivalent import equivalence_table, overlap_warnings
     if args.case or args.run:
         return _equivalent_over_sizes(args)
@@ -150,6 +152,7 @@ def _equivalent_over_sizes(args):
 
 
 def cmd_curves(args):
+    """`jaxdem-calibrate curves`: the pair-potential energy [J] against the overlap [m] of both models."""
     import jax.numpy as jnp
     import matplotlib
     matplotlib.use("Agg")
@@ -210,6 +213,7 @@ def ratio_and_sensitivity(param, values, gamma, material, radius, source="jkr+vd
 
 
 def cmd_sweep(args):
+    """`jaxdem-calibrate sweep`: the equivalent-energy ratio and its sensitivity against one material parameter."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -246,6 +250,7 @@ def cmd_sweep(args):
 
 
 def cmd_bulk(args):
+    """`jaxdem-calibrate bulk`: one or two parameters from poured and tapped packing and the Hausner ratio."""
     from calibration.bulk import calibrate
     rep = calibrate(args.case, args.vary, args.target, seeds=args.seeds, budget=args.budget, width=args.width,
                     out_dir=args.out, resume=args.resume, overrides=args.set, strategy=args.strategy)
@@ -266,6 +271,7 @@ def cmd_bulk(args):
 
 
 def cmd_verify(args):
+    """`jaxdem-calibrate verify`: a packing case run with both models at equivalent energies, compared over seeds."""
     from calibration.verify import verify_case
     check_values("--sigmas", [args.sigmas], lambda v: None if v > 0 else "must be > 0 (standard errors)")
     if args.jkr_surface_energy is not None:
@@ -318,6 +324,7 @@ def _assignments(items, option, material_only=True):
 
 
 def cmd_fit(args):
+    """`jaxdem-calibrate fit`: material parameters fitted to pair impacts or a pressed pair by gradients."""
     import jax
     import dataclasses
     import math
@@ -408,7 +415,8 @@ def cmd_fit(args):
     return 0
 
 
-def main(argv=None):
+def parser():
+    """The `jaxdem-calibrate` argument parser (every command and option; the CLI page of the docs is its help)."""
     ap = argparse.ArgumentParser(prog="jaxdem-calibrate",
                                  description="Equivalent JKR surface energy by pair-potential autodiff; fits of "
                                              "material parameters to pair impacts and to bulk measurements",
@@ -511,7 +519,12 @@ def main(argv=None):
                    help="sequential: each next point where it narrows the interval most; grid: the plain search "
                         "(the widest gap halved), for comparison")
     b.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="case overrides")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    """Run `jaxdem-calibrate` with ``argv``; returns the exit status (0 ok, 2 bad input, 3 a run stopped)."""
+    args = parser().parse_args(argv)
     from jaxdem.host.compilation import use_persistent_cache
     use_persistent_cache()  # before anything compiles (host/compilation.py: where, and how to turn it off)
     from calibration.equivalent import CalibrationError

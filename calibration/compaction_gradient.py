@@ -26,6 +26,8 @@ from jaxdem.host.strict_json import write_json
 
 
 def measure(seeds, gamma=0.0004, count=20, steps=4000, readings=8):
+    """Per seed: the compaction readings of a cohesive cluster and their pathwise derivative by the
+    surface energy [per J/m^2] (``jax.jacrev`` through the run), with the run's wall time [s]."""
     m = Material(surface_energy=gamma)
     out = []
     for seed in range(seeds):
@@ -45,6 +47,7 @@ def measure(seeds, gamma=0.0004, count=20, steps=4000, readings=8):
 
 
 def main(argv=None):
+    """The command line of this study: ``--seeds N --out FILE.json``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--out", required=True)

@@ -64,6 +64,7 @@ def dynamic_equivalent(gamma, speeds, steps=3000, material=None, radius=None, sc
 
 
 def main(argv=None):
+    """The command line of this study: the dynamic equivalent energy from pair impacts at the --speeds."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gamma", type=float, required=True, help="JKR + vdW surface energy [J/m^2]")
     ap.add_argument("--speeds", type=float, nargs="+", required=True, help="impact speeds [m/s]")

@@ -121,4 +121,5 @@ def equivalence_table(gammas, material: Material | None = None, radius=1.82e-6, 
 
 
 def material_with(material: Material, **changes) -> Material:
+    """A copy of the material with the given fields changed (a Material is frozen)."""
     return replace(material, **changes)

@@ -36,6 +36,7 @@ def noisy_restitution(truth=TRUTH, speeds=SPEEDS, noise=0.03, seed=0, model="jkr
 
 
 def write_csv(path, speeds, restitution):
+    """Write impact speeds [m/s] and restitution coefficients as a CSV with CSV_COLUMNS; returns the path."""
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(CSV_COLUMNS)
@@ -45,6 +46,7 @@ def write_csv(path, speeds, restitution):
 
 
 def main(argv=None):
+    """The command line: write the example restitution CSV (--out, --noise, --seed)."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--noise", type=float, default=0.03, help="relative standard deviation of the noise")

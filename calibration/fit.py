@@ -55,12 +55,14 @@ class Parameter:
                            f"({self.lo}, {self.hi})")
 
     def to_unbounded(self, x):
+        """x in (lo, hi) to the real line (logit of the scaled value; log(x - lo) without an upper bound)."""
         if math.isfinite(self.hi):
             t = (x - self.lo) / (self.hi - self.lo)
             return jnp.log(t) - jnp.log1p(-t)
         return jnp.log(x - self.lo)
 
     def from_unbounded(self, u):
+        """The inverse of ``to_unbounded``: a real u back to (lo, hi)."""
         if math.isfinite(self.hi):
             return self.lo + (self.hi - self.lo) * jax.nn.sigmoid(u)
         return self.lo + jnp.exp(u)
@@ -68,6 +70,8 @@ class Parameter:
 
 @dataclasses.dataclass
 class FitResult:
+    """The fit: parameters, fitted values and their standard errors (from the Gauss-Newton Hessian), the
+    loss before and after, iterations, the loss history, and the observed and target curves."""
     parameters: list
     fitted: dict
     standard_error: dict
@@ -79,6 +83,7 @@ class FitResult:
     target: np.ndarray
 
     def as_json(self):
+        """The result as plain JSON-ready Python (arrays as lists)."""
         return {"parameters": self.parameters, "fitted": self.fitted, "standard_error": self.standard_error,
                 "loss_initial": self.loss_initial, "loss_final": self.loss_final, "iterations": self.iterations,
                 "loss_history": self.loss_history, "observed": self.observed.tolist(), "target": self.target.tolist()}

@@ -36,6 +36,7 @@ from jaxdem.host.run_dir import prepare_run_dir, writing
 
 
 def default_case_path():
+    """The embedded laptop-scale case of `jaxdem-calibrate verify` (shipped with the package)."""
     return str(resources.files("calibration") / "cases" / "verify_default.toml")
 
 

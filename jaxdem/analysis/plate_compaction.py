@@ -13,6 +13,7 @@ import numpy as np
 
 
 def lid_compacts(case) -> bool:
+    """True when the case's lid moves down at a constant speed > 0 [m/s] (``[lid] motion = "velocity"``): a compaction run."""
     lid = case["lid"]
     return lid["motion"] == "velocity" and lid.get("speed", 0.0) > 0
 

@@ -78,6 +78,8 @@ class SlabState:
 
 @dataclasses.dataclass(frozen=True)
 class Capacities:
+    """The static buffer sizes of a slab decomposition (each a ``capacity_bucket``): owned rows L and halo
+    rows H per face of a device's slab, its pair list and cells, and the superquadric buffer (0: none)."""
     owned: int  # L
     halo: int  # H, per face
     pairs: int  # local pair list
@@ -85,6 +87,7 @@ class Capacities:
     near: int  # superquadric buffer (0: none)
 
     def grown(self, which, factor=1.5):
+        """These capacities with those that overflowed (``which``: the OVER_* flags) multiplied by ``factor``."""
         g = lambda c: capacity_bucket(math.ceil(c * factor))  # noqa: E731
         return Capacities(owned=g(self.owned) if which[OVER_ROWS] else self.owned,
                           halo=g(self.halo) if which[OVER_ROWS] else self.halo,
@@ -161,6 +164,8 @@ class SlabSpace:
         return jnp.arange(ctx.gid.shape[0]) < self.caps.owned
 
     def arrange(self, s: SlabState, sim, moved, motion):
+        """The owned and halo particles exchanged with the neighbouring slabs, migrated across the slab
+        bounds on a rebuild, and this device's neighbour list updated (``OneDevice.arrange``'s contract)."""
         slabs, caps, n_global, L = self.slabs, self.caps, self.n_global, self.caps.owned
         rows = Rows(moved, s.gid, sim.wall_tangential, jnp.zeros(s.gid.shape) if motion is None else motion)
         rows = slabs._exchange(rows, s.send, caps)
@@ -190,9 +195,11 @@ class SlabSpace:
                 pair_state, nbrs.did_overflow)
 
     def counted(self, s: SlabState, nbrs):
+        """(pairs, particles) counted by the contact counters: pairs whose first particle is owned, owned particles."""
         return nbrs.i < self.caps.owned, self._owned(s)
 
     def agree(self, s: SlabState, list_overflow, near_overflow, bad, max_ratio):
+        """The overflows, the bad values and the largest overlap ratio agreed over every device (one ``pmax``)."""
         bad = bad & self._owned(s)
         # one reduction per step for what every device must agree on: the overflows, a bad value, the overlap
         local = jnp.stack([s.overflow[OVER_ROWS], list_overflow, s.overflow[OVER_NEAR] | near_overflow,
@@ -202,6 +209,7 @@ class SlabSpace:
         return replace(s, overflow=over), jnp.any(over), bad, flags[3] > 0, flags[4]
 
     def culprit(self, s: SlabState, failed, bad, any_bad, fr, max_ratio):
+        """The global id of the particle that stopped the step (-1: none), from the device that holds it."""
         def culprit():  # the particle (global id) that stopped the run, from a device holding it
             at = jnp.where(jnp.any(bad), jnp.argmax(bad), fr.max_overlap_particle)
             mine = jnp.where(any_bad, jnp.any(bad), fr.max_overlap_ratio >= max_ratio)
@@ -224,6 +232,7 @@ class SlabDecomposition:
 
     @property
     def n_devices(self):
+        """The number of slabs (one per device)."""
         return len(self.devices)
 
     @property

@@ -33,10 +33,12 @@ class Domain:
 
     @property
     def height(self):
+        """z_top - z_bottom [m]."""
         return self.z_top - self.z_bottom
 
     @property
     def lengths(self):
+        """(lx, ly, height) [m]."""
         return (self.lx, self.ly, self.height)
 
     def displacement(self, r_i, r_j):

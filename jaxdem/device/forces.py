@@ -35,6 +35,9 @@ class Params:
 
 @pytree_dataclass
 class ForceResult:
+    """One force pass: force [N] and torque [N m] on every particle, the updated springs [m], the contact
+    counts, the largest overlap ratio and a particle of it, the family's pair state and statistics, whether its
+    pair buffer overflowed, and the force [N] of the particles on each wall."""
     force: jnp.ndarray  # (N, 3)
     torque: jnp.ndarray  # (N, 3)
     tangential: jnp.ndarray  # (P, 3 C) each listed pair's springs (C = geometry.contacts_per_pair)

@@ -55,6 +55,9 @@ def capacity_bucket(n) -> int:
 
 @pytree_dataclass(static=("capacity", "cell_capacity", "near_capacity"))
 class NeighborList:
+    """A padded list of candidate pairs (i < j; padding i = j = N) within cutoff + skin at the last build, the
+    positions of that build (a rebuild follows a displacement of skin / 2 [m]) and the static capacities
+    (pairs, particles per cell, superquadric buffer) that fix the compiled shapes."""
     i: jax.Array  # (capacity,) int32, first particle of each pair, padded with N
     j: jax.Array  # (capacity,) int32, second particle (j > i), padded with N
     n_pairs: jax.Array  # () int, pairs found at the last build (may exceed capacity on overflow)
@@ -69,6 +72,9 @@ class NeighborList:
 
 @dataclasses.dataclass(frozen=True)
 class NeighborFns:
+    """The neighbour-list functions of a domain and cutoff (``neighbor_list``, ``all_pairs_list``):
+    ``allocate`` (host: measures capacities), ``update`` (jitted: rebuild when needed), ``build`` and
+    ``needs_rebuild``; ``cutoff`` and ``skin`` [m]."""
     allocate: Callable
     update: Callable
     build: Callable

@@ -21,6 +21,8 @@ CLUMP = 2  # the shape ids of ``shape_id``: which family's particle each is
 
 @pytree_dataclass
 class ParticleState:
+    """Every particle slot (capacity N; ``active`` marks the inserted ones): kinematics, force and torque,
+    size, mass, inertia, material and shape. SI units, noted per field."""
     position: jnp.ndarray  # (N, 3) [m]
     velocity: jnp.ndarray  # (N, 3) [m/s]
     orientation: jnp.ndarray  # (N, 4) unit quaternion (w, x, y, z), body -> lab
@@ -39,6 +41,7 @@ class ParticleState:
 
     @property
     def capacity(self):
+        """N, the number of particle slots (active or not)."""
         return self.position.shape[0]
 
 

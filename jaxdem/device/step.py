@@ -29,6 +29,9 @@ STATUS_TEXT = {STATUS_OK: "ok", STATUS_NEIGHBOR_OVERFLOW: "neighbour list overfl
 
 @pytree_dataclass
 class SimState:
+    """The state a step maps to the next: the particles, the neighbour list with each pair's springs [m] and
+    geometry state, the wall springs, the step count, the last step's contact counts, largest overlap ratio
+    and wall forces [N], and the health status (which step and particle failed)."""
     particles: object  # ParticleState
     neighbors: NeighborList
     tangential: jnp.ndarray  # (P, 3 C) tangential springs of each listed pair's C contacts [m] (C: the family's
@@ -123,12 +126,15 @@ class OneDevice:
         return ctx, moved, motion, sim.wall_tangential, nbrs, tang, pair_state, nbrs.did_overflow
 
     def counted(self, ctx, nbrs):
+        """None: every pair and particle here is counted."""
         return None
 
     def agree(self, ctx, list_overflow, near_overflow, bad, max_ratio):
+        """The flags as they are (one device: nothing to agree with); list and buffer overflows combined."""
         return ctx, list_overflow | near_overflow, bad, jnp.any(bad), max_ratio
 
     def culprit(self, ctx, failed, bad, any_bad, fr, max_ratio):
+        """The particle that stopped a failed step: the first with a bad value, else the deepest overlap's (-1: none)."""
         return jnp.where(failed, jnp.where(any_bad, jnp.argmax(bad), fr.max_overlap_particle), -1)
 
 

@@ -51,6 +51,7 @@ class Motion:
 
     @property
     def moves(self) -> bool:
+        """True unless the wall is fixed."""
         return self.kind != "fixed"
 
     def at(self, t):

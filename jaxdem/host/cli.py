@@ -31,7 +31,8 @@ def _demo_case_path():
     return str(resources.files("jaxdem") / "cases" / "demo_stream_cubes.toml")
 
 
-def _parser():
+def parser():
+    """The `jaxdem` argument parser (every command and option; the CLI page of the docs is its help)."""
     ap = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for fine, cohesive powders")
     ap.add_argument("--debug", action="store_true", help="show full tracebacks (also: JAXDEM_DEBUG=1)")
     ap.add_argument("--version", action="version", version=f"jaxdem {jaxdem.__version__}")
@@ -278,7 +279,9 @@ def _failure_hint(args, exc):
 
 
 def main(argv=None):
-    args = _parser().parse_args(argv)
+    """Run the `jaxdem` command line with ``argv`` (default: sys.argv); returns the exit status (0 ok,
+    2 bad input, 3 a run stopped; the message names the key or the file)."""
+    args = parser().parse_args(argv)
     debug = args.debug or os.environ.get("JAXDEM_DEBUG", "") not in ("", "0")
     with interrupts.deferred() if args.cmd in ("run", "sweep", "demo") else contextlib.nullcontext():
         return _main(args, debug)

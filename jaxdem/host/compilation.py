@@ -35,6 +35,7 @@ _OFF = ("", "0", "off", "none", "false", "no")
 
 
 def default_cache_dir() -> str:
+    """Where compiled XLA programs are kept between processes: $XDG_CACHE_HOME/jaxdem/xla (default ~/.cache)."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(base, "jaxdem", "xla")
 
@@ -66,6 +67,7 @@ class CompileLog:
         self._hit = threading.local()
 
     def install(self):
+        """Start listening to JAX's compilation events (process-wide)."""
         jax.monitoring.register_event_listener(self._on_event)
         jax.monitoring.register_event_duration_secs_listener(self._on_duration)
 
@@ -80,6 +82,7 @@ class CompileLog:
             self.records.append((str(kwargs.get("fun_name", "?")), float(seconds), hit))
 
     def mark(self) -> int:
+        """The number of records so far (``since(mark)`` then gives the compilations after it)."""
         return len(self.records)
 
     def since(self, mark: int = 0) -> dict:

@@ -47,6 +47,8 @@ DENSEST_PACKING = {"sphere": math.pi / math.sqrt(18.0), "superquadric": 1.0,  # 
 
 @dataclass(frozen=True)
 class Key:
+    """One case-file key of the SCHEMA: its type, default, description, check (value -> error text or None),
+    unit and whether +-inf is allowed."""
     kind: type | tuple
     default: object
     doc: str
@@ -395,6 +397,7 @@ class Species:
         return {"particles": self.particles, "material": self.material}[section]
 
     def get(self, key, default=None):
+        """A view's table-like ``get``: a species has no species of its own (always ``default``)."""
         return default  # a view has no species of its own
 
 
@@ -712,10 +715,12 @@ def factory_of(spec):
 
 
 def particle_volume_of(spec):
+    """The case's number-mean particle volume [m^3] (from the typed spec)."""
     return spec.resolved.particle_volume
 
 
 def particle_mass_of(spec):
+    """The case's number-mean particle mass [kg] (from the typed spec)."""
     return spec.resolved.particle_mass
 
 
@@ -728,6 +733,7 @@ def stream_interval_of(spec):
 
 
 def rayleigh_time_of(spec):
+    """The case's shortest Rayleigh time [s] (the time-step scale; from the typed spec)."""
     return spec.resolved.rayleigh_time
 
 

@@ -55,16 +55,20 @@ class Body:
 
     @property
     def uniform(self):
+        """True when every body has the same bounding radius (one size)."""
         return np.ndim(self.bounding_radius) == 0
 
     @property
     def largest(self):
+        """The largest bounding radius [m]."""
         return float(np.max(self.bounding_radius))
 
     def radii(self, n):
+        """(n,) the bounding radii [m] of n bodies."""
         return np.broadcast_to(np.asarray(self.bounding_radius, np.float64), (n,))
 
     def halves(self, n):
+        """(n, 3) the half extents [m] of n bodies' boxes (None: placed by bounding sphere)."""
         return None if self.half_extents is None else np.broadcast_to(np.asarray(self.half_extents, np.float64), (n, 3))
 
     def take(self, idx):
@@ -320,10 +324,12 @@ class StreamInsertion:
 
     @property
     def z_range(self):
+        """(z_low, z_high) [m] of the insertion region."""
         return self.z_center - 0.5 * self.height, self.z_center + 0.5 * self.height
 
     @property
     def per_batch(self):
+        """Particles per insertion: mass flow rate [kg/s] x interval [s] / particle mass [kg]."""
         return self.mass_flow_rate * self.interval / self.particle_mass
 
     def due(self, t):

@@ -144,12 +144,15 @@ class UnwrittenRun:
         self.walls = walls
 
     def record(self, sim: SimState, dt):
+        """The time-series row of the state (nothing is written)."""
         return timeseries_row(sim, dt, self.walls)
 
     def snapshot(self, sim: SimState, dt):
+        """Nothing (a run without files keeps no snapshots)."""
         pass
 
     def store_case(self):
+        """Nothing (a run without files stores no case)."""
         pass
 
 
@@ -211,6 +214,8 @@ class RunWriter:
             self._store_case(f)
 
     def record(self, sim: SimState, dt):
+        """Append the state's time-series row (time [s], kinetic energy [J], contacts, wall forces [N], ...) to
+        run.h5 and return it."""
         row = timeseries_row(sim, dt, self.walls)
         try:
             self._append_row(row)
@@ -231,6 +236,7 @@ class RunWriter:
                 d[len(old)] = row[name]
 
     def snapshot(self, sim: SimState, dt):
+        """Append the state's particles (positions [m], velocities [m/s], orientations, ...) to run.h5."""
         try:
             self._snapshot(sim, dt)
         except (OSError, RuntimeError) as exc:

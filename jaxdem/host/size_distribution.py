@@ -34,22 +34,28 @@ def _sphere_volume(d):
 
 @dataclasses.dataclass(frozen=True)
 class Monodisperse:
+    """One diameter [m] (``size_distribution = "mono"``)."""
     diameter: float
 
     @property
     def support(self):
+        """(d_min, d_max) [m] that can be drawn: the one diameter."""
         return self.diameter, self.diameter
 
     @property
     def mean_volume(self):
+        """The particle volume [m^3] of the volume-equivalent sphere."""
         return float(_sphere_volume(self.diameter))
 
     def sample(self, n, rng=None):
+        """(n,) diameters [m]: all the one diameter."""
         return np.full(n, self.diameter)
 
 
 @dataclasses.dataclass(frozen=True)
 class Lognormal:
+    """A lognormal distribution of volume-equivalent diameters: median d50 [m] of the volume (or number)
+    distribution, geometric standard deviation gsd, truncated to lo <= d <= hi [m]."""
     d50: float
     gsd: float
     basis: str = "volume"  # "volume" or "number": what d50 is the median of
@@ -58,14 +64,17 @@ class Lognormal:
 
     @property
     def sigma(self):
+        """ln(gsd), the standard deviation of ln d."""
         return math.log(self.gsd)
 
     @property
     def number_median(self):
+        """The number-weighted median diameter [m] (Hatch-Choate: d50_volume exp(-3 sigma^2))."""
         return self.d50 * math.exp(-3.0 * self.sigma**2) if self.basis == "volume" else self.d50
 
     @property
     def support(self):
+        """(d_min, d_max) [m] that can be drawn: the truncation."""
         return self.lo, self.hi
 
     def _bounds(self):
@@ -90,6 +99,8 @@ class Lognormal:
 
 @dataclasses.dataclass(frozen=True)
 class SizeClasses:
+    """A table of size classes: class edges [m] and the volume fraction in each; within a class the number
+    is uniform in ln d."""
     edges: tuple  # ((d_low, d_high), ...) [m], non-overlapping, increasing
     volume_fractions: tuple  # the volume fraction in each class (normalised to 1)
 
@@ -105,14 +116,17 @@ class SizeClasses:
 
     @property
     def support(self):
+        """(d_min, d_max) [m] of the classes with a fraction > 0."""
         used = [e for e, f in zip(self.edges, self.volume_fractions) if f > 0]
         return used[0][0], used[-1][1]
 
     @property
     def mean_volume(self):
+        """The number-mean particle volume [m^3]."""
         return float(np.sum(self.number_fractions() * self._class_mean_volume()))
 
     def sample(self, n, rng):
+        """(n,) diameters [m]: a class by its number fraction, then uniform in ln d within it."""
         k = rng.choice(len(self.edges), size=n, p=self.number_fractions())
         lo, hi = np.asarray(self.edges, np.float64)[k].T
         return lo * (hi / lo) ** rng.uniform(0.0, 1.0, n)

@@ -101,6 +101,7 @@ def _frozen(v):
 
 
 def thawed(v):
+    """A frozen spec value as plain Python (dicts and lists), for TOML and JSON."""
     if isinstance(v, dict):
         return {k: thawed(x) for k, x in v.items()}
     return [thawed(x) for x in v] if isinstance(v, (list, tuple)) else v

@@ -36,6 +36,7 @@ def project_root():
 
 
 def case_path(study):
+    """The case file of a mini study by name (``ValueError`` naming the allowed studies otherwise)."""
     if study not in STUDIES:
         raise ValueError(f"study {study!r} is not known; allowed: {list(STUDIES)}")
     return os.path.join(project_root(), "cases", "mini", f"{study}.toml")

@@ -41,6 +41,7 @@ def parse_vary(text):
 
 
 def member_name(assign):
+    """A sweep member's directory name from its assignments, e.g. ``surface_energy=0.004__restitution=0.5``."""
     return "__".join(f"{k.split('.', 1)[1]}={v}" for k, v in assign)
 
 
@@ -147,6 +148,7 @@ def check_plan(out_dir, the_plan, members):
 
 
 def write_plan(out_dir, the_plan):
+    """Write the sweep's plan (members and their assignments) as strict JSON, atomically; returns its path."""
     path = os.path.join(out_dir, SWEEP_PLAN)
     with open(path + ".tmp", "w") as fh:
         json.dump(the_plan, fh, indent=1, allow_nan=False)

@@ -75,10 +75,12 @@ class ForceModel:
 
     @property
     def normal(self) -> NormalLaw:
+        """The registered normal law of the model name (``jkr``, ``dmt``, ``hertz``)."""
         return split_model(self.name)[0]
 
     @property
     def nonbonded(self) -> tuple[NonBondedLaw, ...]:
+        """The registered non-bonded laws of the model name (``vdw`` in ``jkr+vdw``), in order."""
         return split_model(self.name)[1]
 
     @property
@@ -105,6 +107,9 @@ class PairProperties:
 
 @pytree_dataclass
 class PairForce:
+    """What the contact laws give each listed pair (or body-wall pair): the force on i [N], the updated
+    tangential spring [m], whether it touches, the normal force F_n [N] (positive repulsive) and the load of
+    the Coulomb and rolling limits [N]."""
     force_i: jnp.ndarray  # (P, 3) [N] total force on i (on j: the negative)
     history: jnp.ndarray  # (P, 3) [m] updated tangential spring
     in_contact: jnp.ndarray  # (P,) bool, delta > 0

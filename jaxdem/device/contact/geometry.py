@@ -36,6 +36,8 @@ from jaxdem.device._pytree import pytree_dataclass
 
 @pytree_dataclass
 class ContactGeometry:
+    """The shape family's answer for each pair: overlap delta [m] (> 0 in contact), unit normal from i
+    towards j, and the arms [m] from each centre to the contact point (the moment arms of the torques)."""
     overlap: jnp.ndarray  # (P,) [m], > 0 in contact
     normal: jnp.ndarray  # (P, 3) unit, from i towards j (or towards the plate)
     arm_i: jnp.ndarray  # (P, 3) [m] centre of i -> contact (midway) point

@@ -117,14 +117,17 @@ class ClumpGeometry:
 
     @property
     def spheres(self) -> int:
+        """K, the spheres of one clump."""
         return len(self.radii)
 
     @property
     def contacts_per_pair(self) -> int:
+        """K^2: every sphere of one clump against every sphere of the other, each with its own spring."""
         return self.spheres**2
 
     @property
     def contacts_per_body(self) -> int:
+        """K: each sphere of a clump against a wall, each with its own spring."""
         return self.spheres
 
     # -- mass properties and the particle factory ----------------------------------------------------
@@ -173,9 +176,11 @@ class ClumpGeometry:
             overflow=jnp.asarray(False), radius=(r_a, r_b))
 
     def empty_stats(self):
+        """No statistics (``NoStats``): a clump's contacts are sphere contacts, solved in closed form."""
         return NoStats()
 
     def reduce_stats(self, stats, axis):
+        """The statistics as they are (there are none to sum over a batch or devices)."""
         return stats
 
     def wall_radius(self, particles):
@@ -187,11 +192,13 @@ class ClumpGeometry:
         return (particles.position[:, None, :] + u).reshape(-1, 3), u.reshape(-1, 3)
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
+        """Each sphere of each clump against the horizontal plate at z_plate [m] (``facing_up``: the floor)."""
         x, u = self._spheres(particles)
         g = sphere_plate(x[:, 2], self.wall_radius(particles), z_plate, facing_up)
         return dataclasses.replace(g, arm_i=g.arm_i + u)
 
     def plane(self, particles, point, normal) -> ContactGeometry:
+        """Each sphere of each clump against the plane through ``point`` [m] with unit ``normal`` into the box."""
         x, u = self._spheres(particles)
         g = sphere_plane(x, self.wall_radius(particles), point, normal)
         return dataclasses.replace(g, arm_i=g.arm_i + u)

@@ -29,6 +29,7 @@ def register_geometry(name: str, family) -> None:
 
 
 def geometry_names():
+    """The registered shape family names, sorted (``[particles] shape`` allows these)."""
     return tuple(sorted(_FAMILIES))
 
 

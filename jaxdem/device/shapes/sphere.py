@@ -84,23 +84,29 @@ class SphereGeometry:
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
+        """The sphere-sphere geometry of the listed pairs in closed form (``PairPass``; no pair state, no statistics)."""
         p = particles
         return PairPass(slot=None, ok=valid, geometry=sphere_sphere(d, p.radius[i], p.radius[j]), state=state,
                         stats=NoStats(), overflow=jnp.asarray(False))
 
     def empty_stats(self):
+        """No statistics (``NoStats``): sphere contacts are solved in closed form."""
         return NoStats()
 
     def reduce_stats(self, stats, axis):
+        """The statistics as they are (there are none to sum over a batch or devices)."""
         return stats
 
     def wall_radius(self, particles):
+        """(N,) the radius [m] a wall's van der Waals and contact laws see: the sphere's radius."""
         return particles.radius
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
+        """Each sphere against the horizontal plate at z_plate [m] (``facing_up``: the floor)."""
         return sphere_plate(particles.position[:, 2], particles.radius, z_plate, facing_up)
 
     def plane(self, particles, point, normal) -> ContactGeometry:
+        """Each sphere against the plane through ``point`` [m] with unit ``normal`` into the box."""
         return sphere_plane(particles.position, particles.radius, point, normal)
 
     def unsupported(self, shape_id, shape):

@@ -835,10 +835,13 @@ class SuperquadricGeometry:
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
+        """The listed pairs' geometry by the midway-point solve (warm-started from ``state``; far pairs
+        retired by their gap bound, the rest through the ``near_capacity`` buffer; ``PairPass``)."""
         return superquadric_pairs(particles, i, j, d, valid, state, motion, reach, near_capacity, batch_axis,
                                   staged, self.shape_exponent, self.stragglers)
 
     def empty_stats(self):
+        """Zero midway-solve counters (iterations, failures, pairs solved, pairs in the buffer), typed as a chunk returns them."""
         zero = jnp.zeros((), jnp.int64)  # typed as a chunk returns them: no retrace at chunk 2
         return MidwayStats(iterations=zero, failures=zero, solved=zero, near=zero)
 
@@ -852,14 +855,19 @@ class SuperquadricGeometry:
         return int(stats.near)
 
     def wall_radius(self, particles):
+        """(N,) the radius [m] a wall's van der Waals law sees: the volume-equivalent radius."""
         return particles.radius
 
     def plate(self, particles, z_plate, facing_up) -> ContactGeometry:
+        """Each body against the horizontal plate at z_plate [m]: the deepest surface point of a superquadric
+        (spheres of shape_id 0 in closed form)."""
         p = particles
         return select(p.shape_id == 0, sphere_plate(p.position[:, 2], p.radius, z_plate, facing_up),
                       superquadric_plate(p.position, p.orientation, p.shape, z_plate, facing_up))
 
     def plane(self, particles, point, normal) -> ContactGeometry:
+        """Each body against the plane through ``point`` [m] with unit ``normal``: the deepest surface point
+        (spheres of shape_id 0 in closed form)."""
         p = particles
         return select(p.shape_id == 0, sphere_plane(p.position, p.radius, point, normal),
                       superquadric_plane(p.position, p.orientation, p.shape, point, normal))

@@ -1,0 +1,55 @@
+"""The documentation: every public function and class documented, and the site built with no warning.
+
+The site (mkdocs + mkdocstrings, ``make docs``) reads the docstrings from the source without importing
+jaxdem and generates the case-file and CLI pages from the SCHEMA and the parsers (tools/docs_pages.py), so
+a key, an option or a docstring that breaks the build fails here.
+"""
+import ast
+import os
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def _public_definitions():
+    """(file, name, node) of every public module-level function and class, and of their public methods, in the
+    public modules of jaxdem and calibration."""
+    for package in ("jaxdem", "calibration"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            parts = path.relative_to(ROOT).parts
+            if "examples" in parts or any(p.startswith("_") and p != "__init__.py" for p in parts):
+                continue
+            tree = ast.parse(path.read_text())
+            for node in tree.body:
+                if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_"):
+                    yield path, node.name, node
+                    if isinstance(node, ast.ClassDef):
+                        for m in node.body:
+                            if isinstance(m, ast.FunctionDef) and not m.name.startswith("_"):
+                                yield path, f"{node.name}.{m.name}", m
+
+
+def test_every_public_function_and_class_has_a_docstring():
+    found = list(_public_definitions())
+    assert len(found) > 400  # the walk sees the packages
+    missing = [f"{p.relative_to(ROOT)}: {name}" for p, name, node in found if not ast.get_docstring(node)]
+    assert not missing, "public names without a docstring:\n" + "\n".join(missing)
+
+
+def test_the_site_builds_with_no_warning(tmp_path):
+    mkdocs = [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", str(tmp_path / "site")]
+    run = subprocess.run(mkdocs, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    assert run.returncode == 0, run.stdout + run.stderr
+    site = tmp_path / "site"
+    for page in ("index.html", "physics/index.html", "results/index.html", "case_file/index.html",
+                 "cli/index.html", "api/jaxdem.device.step/index.html", "api/calibration.bulk/index.html"):
+        assert (site / page).is_file(), page
+    step = (site / "api/jaxdem.device.step/index.html").read_text()
+    assert "jaxdem.device.step.make_step" in step and "jaxdem.device.step.SimState" in step  # docstrings rendered
+    cli = (site / "cli/index.html").read_text()
+    assert "--no-progress" in cli and "--observable" in cli  # both commands' options
+    keys = (site / "case_file/index.html").read_text()
+    assert "surface_energy" in keys and "size_distribution" in keys
