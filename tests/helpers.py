@@ -98,3 +98,18 @@ def build_superquadrics(positions, shape, orientations=None, velocities=None, mo
                      skin=skin, geometry=pair_geometry("superquadric", shape_exponent=shape_exponent))
     params = make_params(material, dt=dt, gravity=gravity)
     return sim, params, sim.initial_state(ps, params, near_capacity=near_capacity)
+
+
+def readme_blocks(language):
+    """The README's fenced code blocks of one language (``python``, or ``""`` for the unlabelled command
+    blocks), in order."""
+    import os
+    import re
+    text = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")).read()
+    return [b for lang, b in re.findall(r"^```(\w*)\n(.*?)^```", text, re.S | re.M) if lang == language]
+
+
+def readme_gradient_block():
+    """The README's ``jax.grad`` example (tests/test_differentiable.py runs it)."""
+    (block,) = [b for b in readme_blocks("python") if "jax.grad(" in b]
+    return block
