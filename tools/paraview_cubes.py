@@ -13,19 +13,24 @@ off uses M's columns as the glyph's axes). Spheres are stored as (r, r, r, 2, 2)
 and come out as spheres. The roundness is that of the first inserted particle
 (a case has one particle shape). Lengths are shown in micrometres (ParaView's
 glyph and camera code loses the micrometre-sized glyphs of a metre-scaled scene).
-Colour: height z. Camera: looking along +y at the column. Writes
+Colour: height z, on a range set by the bed (0 to the bed's height from
+RUN_DIR/summary.json, so that particles still falling do not stretch it; those
+above it take the top colour), with a colour bar; the box (summary.json's
+``box_m``) drawn as an outline up to the bed's top, or the whole column without
+a bed; the snapshot's time as a label. Camera: looking along +y at the column. Writes
 RUN_DIR/paraview.png unless --out is given and prints the path and the number of
 particles drawn. Run it with pvbatch (or pvpython); on a machine without a
 display, under xvfb-run.
 """
 import argparse
+import json
 import os
 import sys
 
 from paraview import servermanager
-from paraview.simple import (ColorBy, CreateView, Delete, GetColorTransferFunction, OpenDataFile, ProgrammableFilter,
-                             Render, SaveScreenshot, Show, Superquadric, TensorGlyph, Threshold, Transform,
-                             UpdatePipeline)
+from paraview.simple import (Box, ColorBy, CreateView, Delete, GetColorTransferFunction, GetScalarBar, OpenDataFile,
+                             ProgrammableFilter, Render, SaveScreenshot, Show, Superquadric, TensorGlyph, Text,
+                             Threshold, Transform, UpdatePipeline)
 
 MICROMETRE = 1e6
 
@@ -47,6 +52,15 @@ M = R * half[:, None, :]
 data.PointData.append(np.ascontiguousarray(M.transpose(0, 2, 1).reshape(-1, 9)), "body_axes")
 data.PointData.append(np.ascontiguousarray(np.asarray(data.Points)[:, 2]), "height_um")
 """ % MICROMETRE
+
+
+def _summary(run_dir):
+    """The run's summary.json ({} if it has none: a run still going)."""
+    try:
+        with open(os.path.join(run_dir, "summary.json")) as fh:
+            return json.load(fh)
+    except (OSError, ValueError):
+        return {}
 
 
 def main(argv=None):
@@ -96,8 +110,36 @@ def main(argv=None):
         pass
     shown = Show(glyphs, view)
     ColorBy(shown, ("POINTS", "height_um"))  # each glyph carries its centre's height
-    GetColorTransferFunction("height_um").ApplyPreset("Viridis (matplotlib)", True)
+    lut = GetColorTransferFunction("height_um")
+    lut.ApplyPreset("Viridis (matplotlib)", True)
+    summary = _summary(args.run_dir)
+    bed_top = summary.get("bed_height_m") or 0.0  # the paper's bed height: its highest particle linked to the floor
     b = glyphs.GetDataInformation().GetBounds()
+    if bed_top > 0:  # the colours span the bed, not the particles still falling above it
+        lut.AutomaticRescaleRangeMode = "Never"
+        lut.RescaleTransferFunction(0.0, bed_top * MICROMETRE)
+    shown.SetScalarBarVisibility(view, True)
+    bar = GetScalarBar(lut, view)
+    bar.Title = "height [um]"
+    bar.ComponentTitle = ""
+    bar.TitleColor = bar.LabelColor = [0.0, 0.0, 0.0]
+    if "box_m" in summary:  # the periodic box in x and y, up to the bed's top (the column without a bed)
+        lx, ly, lz = summary["box_m"]
+        top = min(lz, 1.2 * bed_top) if bed_top > 0 else lz
+        box = Box(XLength=lx * MICROMETRE, YLength=ly * MICROMETRE, ZLength=top * MICROMETRE,
+                  Center=[0.5 * lx * MICROMETRE, 0.5 * ly * MICROMETRE, 0.5 * top * MICROMETRE])
+        outline = Show(box, view)
+        outline.SetRepresentationType("Outline")
+        outline.AmbientColor = outline.DiffuseColor = [0.3, 0.3, 0.3]
+        b = (0.0, lx * MICROMETRE, 0.0, ly * MICROMETRE, 0.0, top * MICROMETRE)
+    label = Text(Text=f"t = {t * 1e3:.3f} ms, {n} particles")
+    label_shown = Show(label, view)
+    try:
+        label_shown.WindowLocation = "Upper Left Corner"  # ParaView >= 5.11
+    except ValueError:
+        label_shown.WindowLocation = "UpperLeftCorner"
+    label_shown.Color = [0.0, 0.0, 0.0]
+    label_shown.FontSize = 14
     cam = view.GetActiveCamera()
     focal = (0.5 * (b[0] + b[1]), 0.5 * (b[2] + b[3]), 0.5 * (b[4] + b[5]))
     cam.SetFocalPoint(*focal)

@@ -1,8 +1,9 @@
 """Figures of a run (matplotlib, Agg), of the kinds the paper shows.
 
 profile.png (Figs 7, 10, 12, 14, 18a, 19), coordination.png (Figs 17a, 21),
-bed_height.png (Fig. 15), snapshot.png (a slice coloured by coordination
-number, Figs 8, 11, 13, 15), clusters.png (Fig. 16 in numbers), timeseries.png;
+bed_height.png (Fig. 15), snapshot.png (the section y = ly / 2 coloured by coordination
+number, Figs 8, 11, 13, 15, beside a 3D view of the bed's particles as their true shapes),
+clusters.png (Fig. 16 in numbers), timeseries.png;
 ``plot_swept`` draws packing fraction against a swept parameter (Figs 17b, 18b).
 """
 from __future__ import annotations
@@ -22,10 +23,10 @@ from jaxdem.device.shapes.superquadric import bounding_radius
 
 
 def length_unit(values_m):
-    """(factor, name) to show lengths [m] in: um below a millimetre, else mm."""
+    """(factor, name) to show lengths [m] in: µm below a millimetre, else mm."""
     v = np.asarray(values_m, float)
     top = float(np.nanmax(np.abs(v))) if v.size and np.isfinite(v).any() else 0.0
-    return (1e6, "um") if top < 1e-3 else (1e3, "mm")
+    return (1e6, "µm") if top < 1e-3 else (1e3, "mm")
 
 
 def plot_packing_profile(analysis, ax=None, label=None):
@@ -119,10 +120,11 @@ def particle_sections(position, orientation, shape, y0, n_angles=72, grid=24, it
     return cut[keep], polys
 
 
-def plot_snapshot_slice(snap, case, coordination, ax=None):
+def plot_snapshot_slice(snap, case, coordination, ax=None, z_top=None):
     """The particles' true cross-sections with the plane y = ly / 2 in the x-z plane (rounded
     squares for the paper's cubes, Figs 8, 11, 13, 15), coloured by coordination number;
-    particles that straddle the periodic x boundary are drawn on both sides."""
+    particles that straddle the periodic x boundary are drawn on both sides. z_top [m]: the top of the
+    view (default: the highest section); the title names the plane and the particles it cuts."""
     ax = ax or plt.gca()
     act = np.asarray(snap["active"], bool)
     x = np.asarray(snap["position"])[act]
@@ -145,11 +147,75 @@ def plot_snapshot_slice(snap, case, coordination, ax=None):
     ax.add_collection(pc)
     ax.set_xlim(0, lx * 1e6)
     top = max(float(p[:, 1].max()) for p in polys) * 1e6 if polys else case["domain"]["lz"] * 1e6
-    ax.set_ylim(0, top)
+    ax.set_ylim(0, top if z_top is None else z_top * 1e6)
+    shown = sum(1 for p in polys if z_top is None or p[:, 1].min() < z_top)
+    ax.set_title(f"section y = ly / 2 = {0.5 * ly * 1e6:.1f} µm: {shown} particles cut", fontsize=8)
     ax.set_aspect("equal")
-    ax.set_xlabel("x [um]")
-    ax.set_ylabel("z [um]")
-    plt.colorbar(pc, ax=ax, label="coordination number")
+    ax.set_xlabel("x [µm]")
+    ax.set_ylabel("z [µm]")
+    plt.colorbar(pc, ax=ax, label="coordination number", shrink=0.6)
+    return ax
+
+
+def superquadric_surface(shape, n_eta=9, n_omega=12):
+    """(n_eta, n_omega, 3) body-frame points [m] on the surface of a superquadric (a, b, c, n1, n2)
+    (paper Eq. 4): x = a s(cos eta cos w) |cos eta|^(2/n1) |cos w|^(2/n2), y likewise with sin w and b,
+    z = c s(sin eta) |sin eta|^(2/n1), s the sign; eta from -pi/2 to pi/2, w around the full turn."""
+    a, b, c, n1, n2 = (float(v) for v in shape)
+    eta = np.linspace(-0.5 * np.pi, 0.5 * np.pi, n_eta)[:, None]
+    w = np.linspace(-np.pi, np.pi, n_omega)[None, :]
+
+    def power(t, e):
+        return np.sign(t) * np.abs(t) ** e
+
+    ce, se = np.cos(eta), np.sin(eta)
+    x = a * power(ce, 2.0 / n1) * power(np.cos(w), 2.0 / n2)
+    y = b * power(ce, 2.0 / n1) * power(np.sin(w), 2.0 / n2)
+    z = c * power(se, 2.0 / n1) * np.ones_like(w)
+    return np.stack([x, y, z], -1)
+
+
+def plot_bed_3d(snap, case, in_bed, ax, most=400):
+    """The bed's particles (``in_bed`` over the active ones) as their true shapes in 3D, oriented by their
+    quaternions and coloured by height, in the box outline (x, y the periodic lengths, z up to the bed's
+    top) [um]; at most ``most`` particles, the highest left out (the bed's lower part is what is shown)."""
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+    act = np.asarray(snap["active"], bool)
+    x = np.asarray(snap["position"])[act][in_bed]
+    n = len(x)
+    shape = np.asarray(snap["shape"])[act][in_bed] if "shape" in snap else \
+        np.column_stack([np.repeat(np.asarray(snap["radius"])[act][in_bed][:, None], 3, 1), np.full((n, 2), 2.0)])
+    q = np.asarray(snap["orientation"])[act][in_bed] if "orientation" in snap else np.tile([1.0, 0, 0, 0], (n, 1))
+    keep = np.argsort(x[:, 2])[:most]
+    x, shape, q = x[keep], shape[keep], q[keep]
+    lx, ly = case["domain"]["lx"], case["domain"]["ly"]
+    top = float(x[:, 2].max() + np.max(shape[:, :3])) if len(x) else case["domain"]["lz"]
+    faces, heights = [], []
+    R = _rotation_matrices(q) if len(x) else np.zeros((0, 3, 3))
+    for k in range(len(x)):
+        pts = superquadric_surface(shape[k]) @ R[k].T + x[k]
+        quads = np.stack([pts[:-1, :-1], pts[1:, :-1], pts[1:, 1:], pts[:-1, 1:]], 2).reshape(-1, 4, 3)
+        faces.append(quads * 1e6)
+        heights.append(np.full(len(quads), x[k, 2] * 1e6))
+    if faces:
+        pc = Poly3DCollection(np.concatenate(faces), cmap="viridis", edgecolor="none")
+        pc.set_array(np.concatenate(heights))
+        pc.set_clim(0.0, top * 1e6)
+        ax.add_collection3d(pc)
+        plt.colorbar(pc, ax=ax, label="height of the centre [µm]", shrink=0.6, pad=0.1)
+    X, Y, Z = lx * 1e6, ly * 1e6, top * 1e6
+    for (x0, y0), (x1, y1) in (((0, 0), (X, 0)), ((X, 0), (X, Y)), ((X, Y), (0, Y)), ((0, Y), (0, 0))):
+        for z in (0.0, Z):
+            ax.plot([x0, x1], [y0, y1], [z, z], color="0.4", lw=0.6)
+        ax.plot([x0, x0], [y0, y0], [0.0, Z], color="0.4", lw=0.6)
+    ax.set_xlim(0, X)
+    ax.set_ylim(0, Y)
+    ax.set_zlim(0, Z)
+    ax.set_box_aspect((X, Y, Z))
+    ax.set_xlabel("x [µm]")
+    ax.set_ylabel("y [µm]")
+    ax.set_zlabel("z [µm]")
+    ax.set_title(f"the bed in 3D ({len(x)} of {n} particles, true shapes)", fontsize=8)
     return ax
 
 
@@ -194,11 +260,12 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
         save(fig, "tapped.png")
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    plot_coordination(a, ax, "bed", label=f"bed, last snapshot ({a['bed_particles']} particles)")
+    plot_coordination(a, ax, "bed", label=f"bed at the last snapshot\n({a['bed_particles']} particles)")
     if a["falling_count"]:
-        plot_coordination(a, ax, "falling", label=f"falling, in the window ({a['falling_count']} particle samples "
-                          "over all snapshots)")
-    ax.legend()
+        plot_coordination(a, ax, "falling", label=f"falling, in the height window\n({a['falling_count']} particle "
+                          "samples over all snapshots)")
+    ax.set_title(f"{name}: coordination numbers", fontsize=8)
+    ax.legend(fontsize=7)
     save(fig, "coordination.png")
 
     fig, ax = plt.subplots(figsize=(5, 3.5))
@@ -210,11 +277,16 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
     ax.legend(fontsize=8)
     ax.set_xlabel("time [ms]")
     ax.set_ylabel(f"bed height [{unit}]")
+    ax.set_title(f"{name}: bed height", fontsize=8)
     save(fig, "bed_height.png")
 
-    fig, ax = plt.subplots(figsize=(5, 6))
-    plot_snapshot_slice(snap, case, bed["coordination"], ax)
-    ax.set_title(f"t = {snap['time'] * 1e3:.3f} ms", fontsize=9)
+    fig = plt.figure(figsize=(10, 6))
+    ax = fig.add_subplot(1, 2, 1)
+    in_bed = np.asarray(bed["mask"], bool)
+    bed_top = float(np.max(bed["position"][in_bed, 2] + bed["bounding_radius"][in_bed])) if in_bed.any() else None
+    plot_snapshot_slice(snap, case, bed["coordination"], ax, z_top=None if bed_top is None else 1.2 * bed_top)
+    fig.suptitle(f"{name}, t = {snap['time'] * 1e3:.3f} ms: the bed (particles linked to the floor)", fontsize=9)
+    plot_bed_3d(snap, case, in_bed, fig.add_subplot(1, 2, 2, projection="3d"))
     save(fig, "snapshot.png")
 
     if a["falling_cluster_size"]:
@@ -222,6 +294,7 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
         ax.bar(a["falling_cluster_size"], a["falling_cluster_fraction"])
         ax.set_xlabel("cluster size (particles)")
         ax.set_ylabel("fraction of falling particles")
+        ax.set_title(f"{name}: clusters of falling particles (in the height window, all snapshots)", fontsize=8)
         save(fig, "clusters.png")
 
     fig, axes = plt.subplots(3, 1, figsize=(6, 7), sharex=True)
@@ -232,6 +305,7 @@ def draw_run_figures(out_dir, case, a, snap, bed, ts) -> list:
         axes[0].semilogy(t[moving], ke[moving])
         axes[0].set_ylim(0.5 * ke[moving].min(), 2.0 * ke[moving].max())
     axes[0].set_ylabel("kinetic energy [J]")
+    axes[0].set_title(f"{name}: time series", fontsize=8)
     axes[1].plot(t, 2 * ts["contacts"] / np.maximum(ts["n_active"], 1))
     axes[1].set_ylabel("contacts per particle")
     axes[2].plot(t, ts["n_active"])

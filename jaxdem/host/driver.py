@@ -353,5 +353,6 @@ def summarize(case, state, dt, wall, steps_run, regrowths=0) -> dict:
         "neighbour_builds": int(state.neighbors.n_builds),
         "neighbour_reallocations": regrowths, "wall_time_s": wall,
         "shape": case["particles"]["shape"], "insertion": case["insertion"]["kind"],
+        "box_m": [case["domain"]["lx"], case["domain"]["ly"], case["domain"]["lz"]],
         "particle_steps_per_s": n * steps_run / max(wall, 1e-9),
     }
