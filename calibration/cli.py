@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 
+from jaxdem.host.cli import ShowDefaults
 from jaxdem.host.strict_json import strict_json, write_json
 
 # The commands import JAX, the engine and the observables inside the functions: `--help` and a bad argument
@@ -420,54 +421,54 @@ def parser():
     ap = argparse.ArgumentParser(prog="jaxdem-calibrate",
                                  description="Equivalent JKR surface energy by pair-potential autodiff; fits of "
                                              "material parameters to pair impacts and to bulk measurements",
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                 formatter_class=ShowDefaults)
     sub = ap.add_subparsers(dest="cmd", required=True)
 
     def common(p):
         p.add_argument("--material", help="TOML with a [material] table (default: the paper's Table 1)")
         p.add_argument("--from", dest="source", default="jkr+vdw", choices=("jkr+vdw", "jkr"),
-                       help="the model whose surface energies are given (default: jkr+vdw)")
+                       help="the model whose surface energies are given")
         p.add_argument("--to", dest="target", default="jkr", choices=("jkr+vdw", "jkr"),
-                       help="the model whose equivalent energies are solved for (default: jkr)")
+                       help="the model whose equivalent energies are solved for")
         p.add_argument("--radius", type=float, default=None, help="volume-equivalent particle radius [m]")
         p.add_argument("--superquadric", type=float, nargs=5, metavar=("A", "B", "C", "N1", "N2"), default=None,
                        help="particle shape; its volume-equivalent radius is used (paper cube: 1.5e-6 x3, 8 8)")
 
-    e = sub.add_parser("equivalent", formatter_class=argparse.ArgumentDefaultsHelpFormatter, help="equivalent surface energies (paper Table 3); with --case or --run, per "
+    e = sub.add_parser("equivalent", formatter_class=ShowDefaults, help="equivalent surface energies (paper Table 3); with --case or --run, per "
                                           "pair of size classes of a size distribution")
     e.add_argument("--gamma", type=float, nargs="+", default=None,
                    help="surface energies of the --from model [J/m^2] (with --case/--run: default the case's)")
-    e.add_argument("--json", action="store_true")
+    e.add_argument("--json", action="store_true", help="print the table as JSON")
     e.add_argument("--case", default=None, help="a case with a size distribution: its material and the sizes it "
                                                 "draws (its seed); the pair classes weighted as in a random bed")
     e.add_argument("--run", default=None, help="a run directory: its case, and its bed's touching pairs (last "
                                                "snapshot) as the pair classes' weights")
     e.add_argument("--classes", type=int, default=6, help="size classes (equal widths in ln d) for --case/--run")
     common(e)
-    c = sub.add_parser("curves", formatter_class=argparse.ArgumentDefaultsHelpFormatter, help="potential-energy curves of both models (paper Fig. 5)")
-    c.add_argument("--gamma", type=float, nargs="+", required=True)
-    c.add_argument("--out", required=True)
+    c = sub.add_parser("curves", formatter_class=ShowDefaults, help="potential-energy curves of both models (paper Fig. 5)")
+    c.add_argument("--gamma", type=float, nargs="+", required=True, help="surface energies of the --from model [J/m^2]")
+    c.add_argument("--out", required=True, help="directory for the curves (PNG and CSV)")
     c.add_argument("--min-gap", type=float, default=5e-9, help="most negative overlap plotted [m]")
     c.add_argument("--max-overlap", type=float, default=1.5e-7, help="largest overlap plotted [m]")
     common(c)
-    s = sub.add_parser("sweep", formatter_class=argparse.ArgumentDefaultsHelpFormatter, help="how the ratio moves with a material parameter, with its sensitivity")
+    s = sub.add_parser("sweep", formatter_class=ShowDefaults, help="how the ratio moves with a material parameter, with its sensitivity")
     s.add_argument("--param", required=True, help=f"one of {PARAMS} (aliases {list(ALIASES)})")
-    s.add_argument("--values", type=float, nargs="+", required=True)
-    s.add_argument("--gamma", type=float, default=0.004)
-    s.add_argument("--out", required=True)
+    s.add_argument("--values", type=float, nargs="+", required=True, help="the parameter's values (its SI unit)")
+    s.add_argument("--gamma", type=float, default=0.004, help="surface energy of the --from model [J/m^2]")
+    s.add_argument("--out", required=True, help="directory for the ratio's figure and CSV")
     common(s)
-    v = sub.add_parser("verify", formatter_class=argparse.ArgumentDefaultsHelpFormatter, help="run a packing case with both models at equivalent energies and compare")
+    v = sub.add_parser("verify", formatter_class=ShowDefaults, help="run a packing case with both models at equivalent energies and compare")
     v.add_argument("case", nargs="?", default=None, help="case file (default: the embedded laptop-scale case)")
-    v.add_argument("--out", default="verify_output")
+    v.add_argument("--out", default="verify_output", help="directory for both models' runs and report.json")
     v.add_argument("--seeds", type=int, default=3, help="insertion seeds per model (one vmapped batch each)")
     v.add_argument("--sigmas", type=float, default=2.0,
                    help="equivalent when |difference of the means| <= sigmas x combined standard error")
-    v.add_argument("--set", action="append", default=[])
+    v.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="case overrides")
     v.add_argument("--force", action="store_true", help="replace the runs of an earlier verify in --out")
     v.add_argument("--jkr-surface-energy", type=float, default=None, metavar="GAMMA",
                    help="the JKR-only surface energy to check [J/m^2] (e.g. the dynamic equivalent); "
                         "default: the static equivalent of the pair potentials")
-    f = sub.add_parser("fit", formatter_class=argparse.ArgumentDefaultsHelpFormatter, help="fit material parameters to pair impacts or a pressed pair by gradients "
+    f = sub.add_parser("fit", formatter_class=ShowDefaults, help="fit material parameters to pair impacts or a pressed pair by gradients "
                                    "through DEM runs")
     f.add_argument("--observable", default="pair_impact", choices=("pair_impact", "pressed_pair"),
                    type=lambda v: v.replace("-", "_"),  # pair-impact is read as pair_impact
@@ -496,12 +497,12 @@ def parser():
     f.add_argument("--speeds", type=float, nargs="+", default=[0.05, 0.1, 0.3, 1.0], help="impact speeds [m/s]")
     f.add_argument("--model", default="jkr", help="force model of the simulated pairs (e.g. jkr, jkr+vdw, hertz)")
     f.add_argument("--steps", type=int, default=3000, help="steps per impact run (the slowest pair must separate)")
-    f.add_argument("--max-iterations", type=int, default=50)
+    f.add_argument("--max-iterations", type=int, default=50, help="L-BFGS iterations at most")
     f.add_argument("--out", default=None, help="directory for fit.json and fit.png")
     f.add_argument("--json", action="store_true", help="print parameters, fitted, standard_error, loss_initial, "
                    "loss_final, iterations as JSON")
     common(f)
-    b = sub.add_parser("bulk", formatter_class=argparse.ArgumentDefaultsHelpFormatter, help="calibrate a parameter from bulk measurements (poured, tapped packing, Hausner "
+    b = sub.add_parser("bulk", formatter_class=ShowDefaults, help="calibrate a parameter from bulk measurements (poured, tapped packing, Hausner "
                                     "ratio) by a sequential design over seeded runs of a case")
     b.add_argument("case", help="the case (with [tapping] for tapped and hausner targets)")
     b.add_argument("--vary", action="append", required=True, metavar="SECTION.KEY=LO:HI",

@@ -53,3 +53,34 @@ def test_the_site_builds_with_no_warning(tmp_path):
     assert "--no-progress" in cli and "--observable" in cli  # both commands' options
     keys = (site / "case_file/index.html").read_text()
     assert "surface_energy" in keys and "size_distribution" in keys
+
+
+def _actions(parser, prog):
+    import argparse
+    yield prog, parser, None
+    for action in parser._actions:  # argparse keeps its options and subcommands here
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _actions(sub, f"{prog} {name}")
+        elif action.dest != "help" and not isinstance(action, argparse._VersionAction):
+            yield prog, parser, action
+
+
+def test_every_cli_option_has_help_and_shows_its_default():
+    from calibration.cli import parser as calibrate_parser
+    from jaxdem.host.cli import ShowDefaults
+    from jaxdem.host.cli import parser as jaxdem_parser
+    seen = 0
+    for top, prog in ((jaxdem_parser(), "jaxdem"), (calibrate_parser(), "jaxdem-calibrate")):
+        for where, parser, action in _actions(top, prog):
+            if action is None:
+                assert parser.formatter_class is ShowDefaults, where
+                continue
+            seen += 1
+            assert action.help, f"{where}: {action.option_strings or action.dest} has no help"
+            shown = parser.formatter_class(prog)._get_help_string(action) % vars(action)
+            if action.option_strings and not action.required and action.default not in (None, False, []):
+                assert "default" in shown, (where, action.option_strings, shown)
+    assert seen > 80
+    help_text = " ".join(calibrate_parser()._subparsers._group_actions[0].choices["fit"].format_help().split())
+    assert "(default: 0.01)" in help_text and "(default: pair_impact)" in help_text

@@ -203,17 +203,22 @@ def _upright(q):
     return float(jnp.max(jnp.abs(quaternion_to_matrix(q)[2, :])))
 
 
+# The cube on the floor under G = 100 g: a rigid body's falls, rocking and settling take times in proportion to
+# sqrt(a / g) and its contact overlaps stay ~1e-9 a, so the motion is that under 1 g in a tenth of the steps.
+G = 100 * 9.81
+
+
 def test_dropped_cube_comes_to_rest_face_down_at_height_a():
     th = 0.1
     q = [[math.cos(th / 2), math.sin(th / 2), 0.0, 0.0]]
     sim, params, s = build_superquadrics([[20e-6, 20e-6, 1.02 * A * (math.cos(th) + math.sin(th))]], CUBE,
                                          orientations=q, model="hertz",
                                          material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
-                                         gravity=(0, 0, -9.81), shape_exponent=8)
-    s = run_until(sim, params, s, 100_000, chunk=20_000)
-    weight_scale = float(s.particles.mass[0]) * 9.81 * A  # tipping over an edge costs 0.41 of this
-    for _ in range(3):  # at rest: stays face-down at height a over the last 40 000 steps
-        s = run_until(sim, params, s, 20_000, chunk=20_000)
+                                         gravity=(0, 0, -G), shape_exponent=8)
+    s = run_until(sim, params, s, 10_000, chunk=2_000)
+    weight_scale = float(s.particles.mass[0]) * G * A  # tipping over an edge costs 0.41 of this
+    for _ in range(3):  # at rest: stays face-down at height a over the last 6 000 steps
+        s = run_until(sim, params, s, 2_000, chunk=2_000)
         p = s.particles
         assert float(p.position[0, 2]) == pytest.approx(A, rel=0.01)
         assert _upright(p.orientation[0]) > math.cos(math.radians(2))
@@ -227,9 +232,9 @@ def test_cube_balanced_on_an_edge_topples_onto_a_face():
     tip = float(-np.asarray(support_point(jnp.asarray(R0.T @ [0, 0, -1.0]), CUBE)) @ R0[2])  # centre height on the edge
     sim, params, s = build_superquadrics([[20e-6, 20e-6, tip]], CUBE, orientations=q, model="hertz",
                                          material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
-                                         gravity=(0, 0, -9.81), shape_exponent=8)
+                                         gravity=(0, 0, -G), shape_exponent=8)
     assert _upright(s.particles.orientation[0]) < 0.75  # starts on the edge
-    s = run_until(sim, params, s, 160_000, chunk=20_000)
+    s = run_until(sim, params, s, 16_000, chunk=2_000)
     # it fell onto a face (edge-balanced the centre sits at 1.30 a); the rocking that remains
     # decays slowly because the rounded face rolls (no rolling resistance, as in the paper)
     assert _upright(s.particles.orientation[0]) > math.cos(math.radians(15))

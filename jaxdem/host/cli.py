@@ -31,13 +31,30 @@ def _demo_case_path():
     return str(resources.files("jaxdem") / "cases" / "demo_stream_cubes.toml")
 
 
+class ShowDefaults(argparse.HelpFormatter):
+    """Help that ends each option's text with its default where it has one to show (not for a required
+    option, a flag that is off, an empty list, None, or a help that already names its default)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if (not action.option_strings or action.required or "default" in text
+                or action.default in (None, False, [], argparse.SUPPRESS)):
+            return text
+        return text + " (default: %(default)s)"
+
+
+SHOW_DEFAULTS = ShowDefaults  # every command's --help shows its options' defaults
+
+
 def parser():
     """The `jaxdem` argument parser (every command and option; the CLI page of the docs is its help)."""
-    ap = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for fine, cohesive powders")
+    ap = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for fine, cohesive powders",
+                                 formatter_class=SHOW_DEFAULTS)
     ap.add_argument("--debug", action="store_true", help="show full tracebacks (also: JAXDEM_DEBUG=1)")
     ap.add_argument("--version", action="version", version=f"jaxdem {jaxdem.__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run a case file")
+    r = sub.add_parser("run", formatter_class=SHOW_DEFAULTS,
+                        help="run a case file")
     r.add_argument("case", help="the case file (TOML; `jaxdem keys` lists its sections and keys)")
     r.add_argument("--out", required=True, help="run directory (run.h5, summary.json, figures, checkpoint.h5)")
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case key")
@@ -49,17 +66,22 @@ def parser():
                    help="cut the column into N z-slabs, one per device (default: one device; over several "
                         "processes: every device of every process)")
     _process_flags(r, "run")
-    i = sub.add_parser("info", help="print derived quantities of a case")
+    i = sub.add_parser("info", formatter_class=SHOW_DEFAULTS,
+                        help="print derived quantities of a case")
     i.add_argument("case", help="the case file (TOML)")
     i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case key")
     i.add_argument("--json", action="store_true", help="print them as JSON")
-    d = sub.add_parser("demo", help="run the embedded default job (a mini stream-insertion pour of cohesive cubes)")
+    d = sub.add_parser("demo", formatter_class=SHOW_DEFAULTS,
+                        help="run the embedded default job (a mini stream-insertion pour of cohesive cubes)")
     d.add_argument("--out", default="demo_output", help="run directory; an earlier demo run there is replaced")
-    p = sub.add_parser("plot", help="remake the figures (and run.xdmf) of a run directory")
+    p = sub.add_parser("plot", formatter_class=SHOW_DEFAULTS,
+                        help="remake the figures (and run.xdmf) of a run directory")
     p.add_argument("run_dir", help="a run directory (its run.h5)")
-    a = sub.add_parser("analyze", help="bed, profile, coordination and clusters of a saved run -> analysis.json")
+    a = sub.add_parser("analyze", formatter_class=SHOW_DEFAULTS,
+                        help="bed, profile, coordination and clusters of a saved run -> analysis.json")
     a.add_argument("run_dir", help="a run directory (its run.h5)")
-    w = sub.add_parser("sweep", help="run a case for several values of some keys (vmapped where shapes agree)")
+    w = sub.add_parser("sweep", formatter_class=SHOW_DEFAULTS,
+                        help="run a case for several values of some keys (vmapped where shapes agree)")
     w.add_argument("case", help="the base case file (TOML)")
     w.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
                    help="a key and its values (repeat for a product; default: the case's [sweep] vary)")
@@ -74,8 +96,9 @@ def parser():
                    "started ones continue from their checkpoints (a longer run.duration is allowed)")
     w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
     _process_flags(w, "sweep")
-    sub.add_parser("keys", help="print the case-file reference")
-    e = sub.add_parser("examples", help="copy the example case files, notebooks and saved mini results into a "
+    sub.add_parser("keys", formatter_class=SHOW_DEFAULTS, help="print the case-file reference")
+    e = sub.add_parser("examples", formatter_class=SHOW_DEFAULTS,
+                        help="copy the example case files, notebooks and saved mini results into a "
                        "folder (or --list the example cases, which run, info and sweep also take by name)")
     e.add_argument("dir", nargs="?", help="a new folder for cases/, notebooks/ and docs/mini_results/")
     e.add_argument("--list", action="store_true", help="print the example cases by name")
