@@ -180,22 +180,35 @@ def test_fallback_of_an_unconverged_solve_stays_close_to_the_converged_overlap()
 
 
 def test_torque_free_asymmetric_body_conserves_energy_and_angular_momentum():
+    """The step's rigid-body rotation (body-frame splitting: ``rotation_step_rigid`` in kick_drift, then
+    ``half_kick_rigid`` in kick_after) of a free asymmetric body, run as the step runs it with no torque: the
+    kinetic energy and the lab angular momentum stay, over ~3 turns of a tumbling motion. (The engine's use of
+    it, contacts included, is what the cube tests below exercise.)"""
+    from jaxdem.device.integrate import half_kick_rigid, rotation_step_rigid
     q = np.array([[0.8, 0.2, -0.4, 0.4]])
     q /= np.linalg.norm(q)
-    sim, params, s = build_superquadrics([[20e-6, 20e-6, 20e-6]], [1.0e-6, 1.5e-6, 2.2e-6, 4.0, 3.0], orientations=q,
-                                         model="hertz", dt=5e-8)
-    s = replace(s, particles=replace(s.particles, angular_velocity=jnp.asarray([[3000.0, -5000.0, 8000.0]])))
+    p = make_superquadrics(np.array([[20e-6, 20e-6, 20e-6]]), [1.0e-6, 1.5e-6, 2.2e-6, 4.0, 3.0], 2730.0,
+                           orientation=q)
+    inertia, active, dt = p.inertia, p.active, 5e-8
+    none = jnp.zeros((1, 3))
 
-    def ang_mom(s):
-        p = s.particles
-        R = quaternion_to_matrix(p.orientation[0])
-        return np.asarray(R @ (p.inertia[0] * (R.T @ p.angular_velocity[0])))
+    def turn(c, _):
+        q, w = rotation_step_rigid(*c, none, inertia, dt, active, quaternion_to_matrix)
+        return (q, half_kick_rigid(q, w, none, inertia, dt, active, quaternion_to_matrix)), None
 
-    e0, l0 = kinetic_energy(s), ang_mom(s)
-    s = run_until(sim, params, s, 40_000, chunk=20_000)  # 2 ms: ~3 turns at |omega| = 9.9e3 rad/s
-    assert kinetic_energy(s) == pytest.approx(e0, rel=1e-6)
-    np.testing.assert_allclose(ang_mom(s), l0, rtol=0, atol=1e-6 * np.linalg.norm(l0))
-    assert float(jnp.linalg.norm(s.particles.orientation[0])) == pytest.approx(1.0, abs=1e-12)
+    def energy_and_momentum(q, w):
+        R = quaternion_to_matrix(q[0])
+        w_body = R.T @ w[0]
+        return float(0.5 * jnp.sum(inertia[0] * w_body**2)), np.asarray(R @ (inertia[0] * w_body))
+
+    q0, w0 = jnp.asarray(q), jnp.asarray([[3000.0, -5000.0, 8000.0]])
+    (q1, w1), _ = jax.jit(lambda c: jax.lax.scan(turn, c, None, length=40_000))((q0, w0))  # 2 ms: ~3 turns
+    e0, l0 = energy_and_momentum(q0, w0)
+    e1, l1 = energy_and_momentum(q1, w1)
+    assert e1 == pytest.approx(e0, rel=1e-6)
+    np.testing.assert_allclose(l1, l0, rtol=0, atol=1e-6 * np.linalg.norm(l0))
+    assert float(jnp.linalg.norm(q1[0])) == pytest.approx(1.0, abs=1e-12)
+    assert float(jnp.abs(jnp.dot(q1[0], q0[0]))) < 0.99  # it did turn
 
 
 def _upright(q):
