@@ -12,7 +12,7 @@ FAST_TESTS := tests/test_contact_laws.py tests/test_dmt.py tests/test_neighbors.
 	tests/test_pair_geometry.py tests/test_processes.py tests/test_fit.py tests/test_size_distributions.py \
 	tests/test_bulk_procedures.py
 
-.PHONY: demo test test-fast docs bench clean
+.PHONY: demo test test-fast docs notebooks bench clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,11 @@ test-fast: $(STAMP)
 # the documentation site (mkdocs, API pages from the docstrings) into build/site; a warning fails it
 docs: $(STAMP)
 	$(BIN)/mkdocs build --strict
+
+# JupyterLab (the `notebooks` extra) and the notebooks opened in it
+notebooks: $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[dev,notebooks]"
+	$(BIN)/jupyter lab notebooks/
 
 bench: $(STAMP)
 	$(BIN)/python -m pip install -q lammps mpich

@@ -77,7 +77,7 @@ def test_command_line_runs(line, scratch):
 def test_setup_block_names_make_targets():
     (block,) = readme_blocks("sh")
     targets = [line.split()[1] for line in block.splitlines() if line.startswith("make ")]
-    assert targets == ["demo", "test", "docs", "test-fast"]
+    assert targets == ["demo", "test", "notebooks", "docs", "test-fast"]
     for t in targets:
         dry = subprocess.run(["make", "-n", t], cwd=ROOT, capture_output=True, text=True)
         assert dry.returncode == 0, (t, dry.stderr)
