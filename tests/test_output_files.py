@@ -150,6 +150,19 @@ def test_snapshot_sections_are_the_true_cross_sections():
     assert list(idx) == [0] and _polygon_area(polys[0]) == pytest.approx(math.pi * (r * r - d * d), rel=1e-3)
 
 
+
+def test_the_3d_view_draws_points_on_each_true_surface():
+    """snapshot.png's 3D view: every point of a body's mesh lies on its surface (the inside function of paper
+    Eq. 4 equals 1), for the paper's cube, an elongated n = (4, 3) body and a sphere; the mesh spans the
+    half-axes."""
+    from jaxdem.analysis.plots import _inside, superquadric_surface
+    for shape in ([1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0], [1.0e-6, 1.5e-6, 2.2e-6, 4.0, 3.0], [1.8e-6] * 3 + [2.0, 2.0]):
+        pts = superquadric_surface(shape, n_eta=13, n_omega=17)
+        f = _inside(pts, np.asarray(shape)[None, None, :])
+        np.testing.assert_allclose(f, 1.0, rtol=0, atol=1e-9)
+        for k in range(3):
+            assert np.abs(pts[..., k]).max() == pytest.approx(shape[k], rel=1e-9)
+
 @pytestmark_cube
 @pytest.mark.slow
 def test_every_dataset_of_run_h5_says_its_unit_and_what_it_holds(cube_run):

@@ -178,7 +178,7 @@ def superquadric_surface(shape, n_eta=9, n_omega=12):
 def plot_bed_3d(snap, case, in_bed, ax, most=400):
     """The bed's particles (``in_bed`` over the active ones) as their true shapes in 3D, oriented by their
     quaternions and coloured by height, in the box outline (x, y the periodic lengths, z up to the bed's
-    top) [um]; at most ``most`` particles, the highest left out (the bed's lower part is what is shown)."""
+    top) [µm]; at most ``most`` particles, the highest left out (the bed's lower part is what is shown)."""
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
     act = np.asarray(snap["active"], bool)
     x = np.asarray(snap["position"])[act][in_bed]
