@@ -4,9 +4,13 @@ Work: N superquadric cubes (a = b = c = 1.5 um, n1 = n2 = 8) or N spheres (r = 1
 the cubes' volume-equivalent radius), JKR + vdW, gamma = 0.004 J/m^2, the same centres
 (random, bounding spheres not overlapping, volume fraction 0.15), random orientations,
 random velocities sigma 0.3 m/s, fully periodic box, dt = 0.2 Rayleigh time, neighbour
-rebuilds included, compile excluded, median of repeats. Reports particle-steps/s, the
-cube/sphere cost ratio (cubes on the n1 = n2 = 8 integer-power path that runs use, and on
-the any-n path) and the mean midway-point Newton iterations per pair per step.
+rebuilds included, compile excluded. Every engine is built and warmed up first, then the
+variants are timed in turns (spheres, cubes, cubes with stragglers "solve", cubes any-n; one
+chunk each, `--repeats` rounds), so that the machine's load changes hit all of them alike; the
+cost ratio is the median over the rounds of each round's sphere/cube time ratio. Reports
+particle-steps/s (medians), the cube/sphere cost ratio (cubes on the n1 = n2 = 8 integer-power
+path that runs use, and on the any-n path) and the mean midway-point Newton iterations per pair
+per step.
 
     python benchmarks/bench_cubes.py [--sizes 4000 32000] [--steps 100] [--repeats 3]
 """
@@ -45,7 +49,9 @@ DT = 0.2 * rayleigh_time(R_EQ, MAT.density, MAT.youngs_modulus, MAT.poisson_rati
 PHI = 0.15
 
 
-def run(n, cubes, steps, repeats, seed=0, shape_exponent=None, stragglers=DEFAULT_STRAGGLERS):
+def prepare(n, cubes, steps, seed=0, shape_exponent=None, stragglers=DEFAULT_STRAGGLERS):
+    """A variant built, compiled and warmed up: returns ``chunk()``, which advances it one chunk of ``steps``
+    and returns (seconds, its state, buffer regrowths)."""
     L = (n * 4 / 3 * np.pi * R_EQ**3 / PHI) ** (1 / 3)
     dom = Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
     rng = np.random.default_rng(seed)
@@ -61,21 +67,37 @@ def run(n, cubes, steps, repeats, seed=0, shape_exponent=None, stragglers=DEFAUL
                       geometry=pair_geometry("superquadric", shape_exponent=shape_exponent, stragglers=stragglers)
                       if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
-    s = sim.initial_state(ps, params)
+    box = {"state": sim.initial_state(ps, params)}
     for _ in range(2):  # compile, and let the buffers settle (a regrown buffer recompiles)
-        s = jax.block_until_ready(sim.advance(s, params, steps))
-    grown = 0
-    times, its, pairs = [], [], []
-    for _ in range(repeats):
+        box["state"] = jax.block_until_ready(sim.advance(box["state"], params, steps))
+
+    def chunk():
         t = time.perf_counter()
-        (s,), k = advance(sim, [s], params, steps)
-        s = jax.block_until_ready(s)
-        grown += k
-        times.append(time.perf_counter() - t)
-        its.append(int(getattr(s.pair_stats, "iterations", 0)))  # spheres: no midway solve (NoStats)
-        pairs.append(max(int(getattr(s.pair_stats, "solved", 1)), 1))
-    return (n * steps / np.median(times), np.sum(its) / np.sum(pairs), 2 * int(s.contacts) / n,
-            int(getattr(s.pair_stats, "failures", 0)), grown)
+        (s,), grown = advance(sim, [box["state"]], params, steps)
+        box["state"] = jax.block_until_ready(s)
+        return time.perf_counter() - t, box["state"], grown
+
+    return chunk
+
+
+def timed_in_turns(chunks, repeats):
+    """Each variant's chunk times and last state, timed in turns: round 1 runs every variant once, then
+    round 2, ... (the variants see the same load). Returns {name: (times, last state, regrowths)}."""
+    out = {k: ([], None, 0) for k in chunks}
+    for _ in range(repeats):
+        for k, chunk in chunks.items():
+            dt, s, grown = chunk()
+            times, _, g = out[k]
+            out[k] = (times + [dt], s, g + grown)
+    return out
+
+
+def stats(s):
+    """(mean Newton iterations per pair solved, contacts per particle, fallbacks) of a state's last step."""
+    its = int(getattr(s.pair_stats, "iterations", 0))  # spheres: no midway solve (NoStats)
+    pairs = max(int(getattr(s.pair_stats, "solved", 1)), 1)
+    n = s.particles.position.shape[0]
+    return its / pairs, 2 * int(s.contacts) / n, int(getattr(s.pair_stats, "failures", 0))
 
 
 def main():
@@ -92,13 +114,16 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         steps = args.steps if n <= 8000 else max(10, args.steps // 4)
-        sph, _, _, _, g0 = run(n, False, steps, args.repeats)
-        cub, iters, z, fails, g1 = run(n, True, steps, args.repeats, shape_exponent=8)
-        solve, _, _, _, g3 = run(n, True, steps, args.repeats, shape_exponent=8, stragglers="solve")
-        gen, _, _, _, g2 = run(n, True, steps, args.repeats)
-        print(f"| {n} | {sph:.3g} | {cub:.3g} | {sph / cub:.2f} | {solve:.3g} | {gen:.3g} | {sph / gen:.2f} | {iters:.2f} "
-              f"| {z:.2f} | {fails} | {g0} / {g1} / {g3} / {g2} |", flush=True)
-
+        chunks = {"spheres": prepare(n, False, steps), "cubes": prepare(n, True, steps, shape_exponent=8),
+                  "solve": prepare(n, True, steps, shape_exponent=8, stragglers="solve"),
+                  "any_n": prepare(n, True, steps)}
+        res = timed_in_turns(chunks, args.repeats)
+        rate = {k: n * steps / np.median(t) for k, (t, _, _) in res.items()}
+        ratio = {k: float(np.median(np.asarray(res[k][0]) / np.asarray(res["spheres"][0]))) for k in res}
+        iters, z, fails = stats(res["cubes"][1])
+        grown = " / ".join(str(res[k][2]) for k in ("spheres", "cubes", "solve", "any_n"))
+        print(f"| {n} | {rate['spheres']:.3g} | {rate['cubes']:.3g} | {ratio['cubes']:.2f} | {rate['solve']:.3g} "
+              f"| {rate['any_n']:.3g} | {ratio['any_n']:.2f} | {iters:.2f} | {z:.2f} | {fails} | {grown} |", flush=True)
 
 if __name__ == "__main__":
     main()
