@@ -7,7 +7,8 @@ random velocities sigma 0.3 m/s, fully periodic box, dt = 0.2 Rayleigh time, nei
 rebuilds included, compile excluded. Every engine is built and warmed up first, then the
 variants are timed in turns (spheres, cubes, cubes with stragglers "solve", cubes any-n; one
 chunk each, `--repeats` rounds), so that the machine's load changes hit all of them alike; the
-cost ratio is the median over the rounds of each round's sphere/cube time ratio. Reports
+cost ratio is the median over the rounds of each round's cube/sphere time ratio (a chunk that regrew
+a buffer, and so recompiled, is left out of the medians). Reports
 particle-steps/s (medians), the cube/sphere cost ratio (cubes on the n1 = n2 = 8 integer-power
 path that runs use, and on the any-n path) and the mean midway-point Newton iterations per pair
 per step.
@@ -82,13 +83,14 @@ def prepare(n, cubes, steps, seed=0, shape_exponent=None, stragglers=DEFAULT_STR
 
 def timed_in_turns(chunks, repeats):
     """Each variant's chunk times and last state, timed in turns: round 1 runs every variant once, then
-    round 2, ... (the variants see the same load). Returns {name: (times, last state, regrowths)}."""
+    round 2, ... (the variants see the same load). A chunk that regrew a buffer (and so recompiled) has its
+    time set to NaN: the medians leave it out. Returns {name: (times, last state, regrowths)}."""
     out = {k: ([], None, 0) for k in chunks}
     for _ in range(repeats):
         for k, chunk in chunks.items():
             dt, s, grown = chunk()
             times, _, g = out[k]
-            out[k] = (times + [dt], s, g + grown)
+            out[k] = (times + [float("nan") if grown else dt], s, g + grown)
     return out
 
 
@@ -118,8 +120,8 @@ def main():
                   "solve": prepare(n, True, steps, shape_exponent=8, stragglers="solve"),
                   "any_n": prepare(n, True, steps)}
         res = timed_in_turns(chunks, args.repeats)
-        rate = {k: n * steps / np.median(t) for k, (t, _, _) in res.items()}
-        ratio = {k: float(np.median(np.asarray(res[k][0]) / np.asarray(res["spheres"][0]))) for k in res}
+        rate = {k: n * steps / np.nanmedian(t) for k, (t, _, _) in res.items()}
+        ratio = {k: float(np.nanmedian(np.asarray(res[k][0]) / np.asarray(res["spheres"][0]))) for k in res}
         iters, z, fails = stats(res["cubes"][1])
         grown = " / ".join(str(res[k][2]) for k in ("spheres", "cubes", "solve", "any_n"))
         print(f"| {n} | {rate['spheres']:.3g} | {rate['cubes']:.3g} | {ratio['cubes']:.2f} | {rate['solve']:.3g} "
