@@ -43,17 +43,14 @@ class ShowDefaults(argparse.HelpFormatter):
         return text + " (default: %(default)s)"
 
 
-SHOW_DEFAULTS = ShowDefaults  # every command's --help shows its options' defaults
-
-
 def parser():
     """The `jaxdem` argument parser (every command and option; the CLI page of the docs is its help)."""
     ap = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for fine, cohesive powders",
-                                 formatter_class=SHOW_DEFAULTS)
+                                 formatter_class=ShowDefaults)
     ap.add_argument("--debug", action="store_true", help="show full tracebacks (also: JAXDEM_DEBUG=1)")
     ap.add_argument("--version", action="version", version=f"jaxdem {jaxdem.__version__}")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", formatter_class=SHOW_DEFAULTS,
+    r = sub.add_parser("run", formatter_class=ShowDefaults,
                         help="run a case file")
     r.add_argument("case", help="the case file (TOML; `jaxdem keys` lists its sections and keys)")
     r.add_argument("--out", required=True, help="run directory (run.h5, summary.json, figures, checkpoint.h5)")
@@ -66,21 +63,21 @@ def parser():
                    help="cut the column into N z-slabs, one per device (default: one device; over several "
                         "processes: every device of every process)")
     _process_flags(r, "run")
-    i = sub.add_parser("info", formatter_class=SHOW_DEFAULTS,
+    i = sub.add_parser("info", formatter_class=ShowDefaults,
                         help="print derived quantities of a case")
     i.add_argument("case", help="the case file (TOML)")
     i.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a case key")
     i.add_argument("--json", action="store_true", help="print them as JSON")
-    d = sub.add_parser("demo", formatter_class=SHOW_DEFAULTS,
+    d = sub.add_parser("demo", formatter_class=ShowDefaults,
                         help="run the embedded default job (a mini stream-insertion pour of cohesive cubes)")
     d.add_argument("--out", default="demo_output", help="run directory; an earlier demo run there is replaced")
-    p = sub.add_parser("plot", formatter_class=SHOW_DEFAULTS,
+    p = sub.add_parser("plot", formatter_class=ShowDefaults,
                         help="remake the figures (and run.xdmf) of a run directory")
     p.add_argument("run_dir", help="a run directory (its run.h5)")
-    a = sub.add_parser("analyze", formatter_class=SHOW_DEFAULTS,
+    a = sub.add_parser("analyze", formatter_class=ShowDefaults,
                         help="bed, profile, coordination and clusters of a saved run -> analysis.json")
     a.add_argument("run_dir", help="a run directory (its run.h5)")
-    w = sub.add_parser("sweep", formatter_class=SHOW_DEFAULTS,
+    w = sub.add_parser("sweep", formatter_class=ShowDefaults,
                         help="run a case for several values of some keys (vmapped where shapes agree)")
     w.add_argument("case", help="the base case file (TOML)")
     w.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
@@ -96,8 +93,8 @@ def parser():
                    "started ones continue from their checkpoints (a longer run.duration is allowed)")
     w.add_argument("--force", action="store_true", help="replace a sweep (or runs) already in OUT")
     _process_flags(w, "sweep")
-    sub.add_parser("keys", formatter_class=SHOW_DEFAULTS, help="print the case-file reference")
-    e = sub.add_parser("examples", formatter_class=SHOW_DEFAULTS,
+    sub.add_parser("keys", formatter_class=ShowDefaults, help="print the case-file reference")
+    e = sub.add_parser("examples", formatter_class=ShowDefaults,
                         help="copy the example case files, notebooks and saved mini results into a "
                        "folder (or --list the example cases, which run, info and sweep also take by name)")
     e.add_argument("dir", nargs="?", help="a new folder for cases/, notebooks/ and docs/mini_results/")
