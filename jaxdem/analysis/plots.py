@@ -120,18 +120,25 @@ def particle_sections(position, orientation, shape, y0, n_angles=72, grid=24, it
     return cut[keep], polys
 
 
-def plot_snapshot_slice(snap, case, coordination, ax=None, z_top=None):
-    """The particles' true cross-sections with the plane y = ly / 2 in the x-z plane (rounded
-    squares for the paper's cubes, Figs 8, 11, 13, 15), coloured by coordination number;
-    particles that straddle the periodic x boundary are drawn on both sides. z_top [m]: the top of the
-    view (default: the highest section); the title names the plane and the particles it cuts."""
-    ax = ax or plt.gca()
+def _active_bodies(snap):
+    """(positions [m], shape rows (a, b, c, n1, n2), quaternions) of a snapshot's active particles; a snapshot
+    without shapes or orientations holds spheres: (r, r, r, 2, 2), unrotated."""
     act = np.asarray(snap["active"], bool)
     x = np.asarray(snap["position"])[act]
     n = len(x)
     shape = np.asarray(snap["shape"])[act] if "shape" in snap else \
         np.column_stack([np.repeat(np.asarray(snap["radius"])[act][:, None], 3, 1), np.full((n, 2), 2.0)])
     q = np.asarray(snap["orientation"])[act] if "orientation" in snap else np.tile([1.0, 0, 0, 0], (n, 1))
+    return x, shape, q
+
+
+def plot_snapshot_slice(snap, case, coordination, ax=None, z_top=None):
+    """The particles' true cross-sections with the plane y = ly / 2 in the x-z plane (rounded
+    squares for the paper's cubes, Figs 8, 11, 13, 15), coloured by coordination number;
+    particles that straddle the periodic x boundary are drawn on both sides. z_top [m]: the top of the
+    view (default: the highest section); the title names the plane and the particles it cuts."""
+    ax = ax or plt.gca()
+    x, shape, q = _active_bodies(snap)
     lx, ly = case["domain"]["lx"], case["domain"]["ly"]
     idx, polys = particle_sections(x, q, shape, 0.5 * ly)
     patches, colours = [], []
@@ -180,12 +187,8 @@ def plot_bed_3d(snap, case, in_bed, ax, most=400):
     quaternions and coloured by height, in the box outline (x, y the periodic lengths, z up to the bed's
     top) [µm]; at most ``most`` particles, the highest left out (the bed's lower part is what is shown)."""
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-    act = np.asarray(snap["active"], bool)
-    x = np.asarray(snap["position"])[act][in_bed]
+    x, shape, q = (v[in_bed] for v in _active_bodies(snap))
     n = len(x)
-    shape = np.asarray(snap["shape"])[act][in_bed] if "shape" in snap else \
-        np.column_stack([np.repeat(np.asarray(snap["radius"])[act][in_bed][:, None], 3, 1), np.full((n, 2), 2.0)])
-    q = np.asarray(snap["orientation"])[act][in_bed] if "orientation" in snap else np.tile([1.0, 0, 0, 0], (n, 1))
     keep = np.argsort(x[:, 2])[:most]
     x, shape, q = x[keep], shape[keep], q[keep]
     lx, ly = case["domain"]["lx"], case["domain"]["ly"]
