@@ -4,7 +4,7 @@ makes the suite slow).
     PYTHONPATH=benchmarks COMPILELOG=/tmp/compile.jsonl JAX_COMPILATION_CACHE_DIR=/tmp/empty_cache \\
         .venv/bin/python -m pytest -n 2 --dist loadgroup -p pytest_compile_log
 
-One JSON line per test: wall seconds (setup + call + teardown), backend compile seconds and count (as
+One JSON line per test: its worker, start (epoch seconds) and wall seconds (setup + call + teardown), backend compile seconds and count (as
 ``jax.monitoring`` reports them in the test's own process; compilations in subprocesses are not seen),
 trace seconds: how much of the suite's test time is compilation; and the programs compiled (by name, with
 their seconds, from JAX's compile log), so a test that compiles one program twice shows.
@@ -58,7 +58,8 @@ def pytest_runtest_protocol(item, nextitem):
     _programs.clear()
     start = time.time()
     yield
-    record = {"test": item.nodeid, "wall": round(time.time() - start, 1),
+    record = {"test": item.nodeid, "worker": os.environ.get("PYTEST_XDIST_WORKER", "main"),
+              "start": round(start, 1), "wall": round(time.time() - start, 1),
               "backend_compile_s": round(_seconds[_BACKEND], 1), "compiles": _count[_BACKEND],
               "trace_s": round(_seconds[_TRACE], 1), "programs": list(_programs)}
     with open(os.environ.get("COMPILELOG", "compile_log.jsonl"), "a") as f:
