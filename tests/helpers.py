@@ -1,4 +1,7 @@
 """Small builders shared by the tests."""
+import os
+import re
+
 import jax
 import numpy as np
 
@@ -103,8 +106,6 @@ def build_superquadrics(positions, shape, orientations=None, velocities=None, mo
 def readme_blocks(language):
     """The README's fenced code blocks of one language (``python``, or ``""`` for the unlabelled command
     blocks), in order."""
-    import os
-    import re
     text = open(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "README.md")).read()
     return [b for lang, b in re.findall(r"^```(\w*)\n(.*?)^```", text, re.S | re.M) if lang == language]
 

@@ -15,20 +15,20 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 def _public_definitions():
     """(file, name, node) of every public module-level function and class, and of their public methods, in the
-    public modules of jaxdem and calibration."""
-    for package in ("jaxdem", "calibration"):
-        for path in sorted((ROOT / package).rglob("*.py")):
-            parts = path.relative_to(ROOT).parts
-            if "examples" in parts or any(p.startswith("_") and p != "__init__.py" for p in parts):
-                continue
-            tree = ast.parse(path.read_text())
-            for node in tree.body:
-                if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_"):
-                    yield path, node.name, node
-                    if isinstance(node, ast.ClassDef):
-                        for m in node.body:
-                            if isinstance(m, ast.FunctionDef) and not m.name.startswith("_"):
-                                yield path, f"{node.name}.{m.name}", m
+    modules the site gives an API page (``tools/docs_pages.public_modules``: one notion of public for both)."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    from docs_pages import public_modules
+    for module in public_modules():
+        path = ROOT.joinpath(*module.split("."))
+        path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+        tree = ast.parse(path.read_text())
+        for node in tree.body:
+            if isinstance(node, (ast.FunctionDef, ast.ClassDef)) and not node.name.startswith("_"):
+                yield path, node.name, node
+                if isinstance(node, ast.ClassDef):
+                    for m in node.body:
+                        if isinstance(m, ast.FunctionDef) and not m.name.startswith("_"):
+                            yield path, f"{node.name}.{m.name}", m
 
 
 def test_every_public_function_and_class_has_a_docstring():

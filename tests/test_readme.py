@@ -33,9 +33,12 @@ def _env():
                 JAX_PLATFORMS="cpu")
 
 
-@pytest.mark.parametrize("k", range(len([b for b in readme_blocks("python") if "jax.grad(" not in b])))
+PYTHON_BLOCKS = [b for b in readme_blocks("python") if "jax.grad(" not in b]  # the gradient's: test_differentiable
+
+
+@pytest.mark.parametrize("k", range(len(PYTHON_BLOCKS)))
 def test_python_block_runs(k, scratch):
-    block = [b for b in readme_blocks("python") if "jax.grad(" not in b][k]
+    block = PYTHON_BLOCKS[k]
     run = subprocess.run([sys.executable, "-c", block], cwd=scratch, env=_env(), capture_output=True, text=True,
                          timeout=600)
     assert run.returncode == 0, block + "\n" + run.stderr[-3000:]

@@ -23,12 +23,12 @@ PACKAGES = ("jaxdem", "calibration")
 
 def public_modules():
     """Dotted names of the modules of jaxdem and calibration whose path has no part starting with ``_``
-    (the bundled examples folder left out)."""
+    (the bundled examples folder, jaxdem/examples/, left out)."""
     names = []
     for package in PACKAGES:
         for path in sorted((ROOT / package).rglob("*.py")):
             parts = path.relative_to(ROOT).with_suffix("").parts
-            if "examples" in parts:
+            if parts[:2] == ("jaxdem", "examples"):  # the bundled case files and notebooks (a build's copy)
                 continue
             if parts[-1] == "__init__":
                 parts = parts[:-1]
