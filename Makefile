@@ -5,6 +5,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 # test processes (pytest-xdist): JAX compiles on one core, so two processes use a 2-core machine better
 TEST_WORKERS ?= 2
+# the project's packages installed by uv into .venv (from PyPI, about 15 s
+# against a minute for pip from a fresh machine here)
+INSTALL := $(BIN)/uv pip install -q --python $(BIN)/python
 
 # the fast tier: closed-form laws, neighbour search, case validation and errors, analysis, calibration (no runs)
 FAST_TESTS := tests/test_contact_laws.py tests/test_dmt.py tests/test_neighbors.py tests/test_analysis.py tests/test_calibration.py \
@@ -16,8 +19,8 @@ FAST_TESTS := tests/test_contact_laws.py tests/test_dmt.py tests/test_neighbors.
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[dev]"
+	$(BIN)/python -m pip install -q uv
+	$(INSTALL) -e ".[dev]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -36,11 +39,11 @@ docs: $(STAMP)
 
 # JupyterLab (the `notebooks` extra) and the notebooks opened in it
 notebooks: $(STAMP)
-	$(BIN)/python -m pip install -q -e ".[dev,notebooks]"
+	$(INSTALL) -e ".[dev,notebooks]"
 	$(BIN)/jupyter lab notebooks/
 
 bench: $(STAMP)
-	$(BIN)/python -m pip install -q lammps mpich
+	$(INSTALL) lammps mpich
 	$(BIN)/python benchmarks/bench_spheres.py
 
 clean:
