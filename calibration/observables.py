@@ -120,7 +120,8 @@ def _pair_state(engine, params, shape, material, radius, cube, pos, vel, orienta
         ps = make_spheres(pos, radius, material.density, velocity=vel)
     else:
         ps = make_superquadrics(pos, cube, material.density, velocity=vel, orientation=np.stack([orientation] * 2))
-    return engine.initial_state(ps, params, pair_capacity=8, cell_capacity=8, near_capacity=8)
+    # the callers compute the forces at t = 0 in their own programs (of the parameters observed)
+    return engine.initial_state(ps, params, pair_capacity=8, cell_capacity=8, near_capacity=8, forces=False)
 
 
 def pair_impact(material: Material, speeds, model="jkr", radius=1.82e-6, gap=2e-8, steps=3000, chunk=100,
@@ -330,7 +331,7 @@ def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6
     engine = make_engine(domain, ForceModel(model), max_radius=radius, d_max=material.d_max, skin=0.3 * radius,
                          all_pairs=True)  # every pair listed: a compacting cluster can never overflow its list
     params = make_params(material, dt=dt, gravity=(0.0, 0.0, 0.0))
-    state0 = engine.initial_state(make_spheres(pos, radius, material.density), params)
+    state0 = engine.initial_state(make_spheres(pos, radius, material.density), params, forces=False)  # observe's
 
     def plate_force(sim):  # force of the particles on the lid at the last step, + up [N]
         return sim.wall_force[1, 2]

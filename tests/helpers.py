@@ -42,9 +42,10 @@ RHO = 2730.0
 def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravity=(0, 0, 0),
           box=(40e-6, 40e-6, 40e-6), periodic_z=False, radius=R, skin=None, capacity_factor=1.25,
           max_overlap_fraction=0.5, damping_stiffness="overlap", capacities=(None, None), all_pairs=None,
-          precision="double"):
+          precision="double", chunk_steps=None):
     """(engine, params, state) of spheres; all_pairs (default: for 4 spheres or fewer, given no capacities):
-    every pair listed, no cell search (``neighbors.all_pairs_list``)."""
+    every pair listed, no cell search (``neighbors.all_pairs_list``). chunk_steps: the chunk length the test
+    advances by (its program then gives the forces at t = 0: one compile fewer; ``Engine.initial_state``)."""
     material = material or Material()
     positions = np.asarray(positions, float)
     if all_pairs is None:
@@ -55,7 +56,7 @@ def build(positions, velocities, model="jkr+vdw", material=None, dt=2e-9, gravit
                      max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor, all_pairs=all_pairs)
     params = make_params(material, dt=dt, gravity=gravity)
     ps = make_spheres(np.asarray(positions, float), radius, material.density, velocity=np.asarray(velocities, float))
-    return sim, params, sim.initial_state(ps, params, *capacities)
+    return sim, params, sim.initial_state(ps, params, *capacities, chunk_steps=chunk_steps)
 
 
 def kinetic_energy(state):

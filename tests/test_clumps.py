@@ -21,7 +21,7 @@ BOX = (40e-6, 40e-6, 40e-6)
 
 
 def clump_engine(template, positions, velocities, material, model="jkr+vdw", dt=2e-9, gravity=(0, 0, 0),
-                 orientations=None, angular_velocities=None):
+                 orientations=None, angular_velocities=None, chunk_steps=None):
     geometry = pair_geometry("clump", offsets=template[0], radii=template[1])
     dom = Domain(lx=BOX[0], ly=BOX[1], z_bottom=0.0, z_top=BOX[2])
     ps = geometry.particles(np.asarray(positions, float), material.density, velocity=np.asarray(velocities, float),
@@ -32,7 +32,7 @@ def clump_engine(template, positions, velocities, material, model="jkr+vdw", dt=
     eng = make_engine(dom, ForceModel(model), max_radius=geometry.bounding_radius(), d_max=material.d_max,
                       skin=0.3 * geometry.bounding_radius(), geometry=geometry, all_pairs=len(positions) <= 4)
     params = make_params(material, dt=dt, gravity=gravity)
-    return eng, params, eng.initial_state(ps, params)
+    return eng, params, eng.initial_state(ps, params, chunk_steps=chunk_steps)
 
 
 def test_a_clump_of_one_sphere_moves_as_the_sphere():
@@ -46,7 +46,7 @@ def test_a_clump_of_one_sphere_moves_as_the_sphere():
     from jaxdem.device._pytree import replace
     s = sph.refresh_forces(replace(s, particles=replace(s.particles, angular_velocity=np.asarray(w))), params)
     clu, cparams, c = clump_engine((((0.0, 0.0, 0.0),), (R,)), pos, vel, mat, gravity=(0, 0, -9.81),
-                                   angular_velocities=w)
+                                   angular_velocities=w, chunk_steps=1500)
     s, c = sph.advance(s, params, 1500), clu.advance(c, cparams, 1500)
     assert int(s.contacts) >= 1 and int(s.wall_contacts) >= 1  # pair and floor contacts were made
     assert (int(c.contacts), int(c.wall_contacts)) == (int(s.contacts), int(s.wall_contacts))
@@ -102,7 +102,7 @@ def _face_down_cube(material, speed, dt=1e-9):
     r = template[1][0]
     z = 0.5 * 3e-6 + 2e-9
     eng, params, s = clump_engine(template, [[20e-6, 20e-6, z]], [[0.0, 0.0, -speed]], material, model="hertz",
-                                  dt=dt)
+                                  dt=dt, chunk_steps=100)  # _bounce's chunk
     s, most = _bounce(eng, params, s)
     return float(s.particles.velocity[0, 2]), np.abs(np.asarray(s.particles.angular_velocity)).max(), most, r
 

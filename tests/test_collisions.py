@@ -16,7 +16,7 @@ def _separated(state):
 
 def test_jkr_collision_without_damping_conserves_energy():
     mat = Material(restitution=1.0, surface_energy=0.004)
-    sim, params, s = head_on_pair(0.2, model="jkr", material=mat, dt=1e-9)
+    sim, params, s = head_on_pair(0.2, model="jkr", material=mat, dt=1e-9, chunk_steps=500)
     ke0 = kinetic_energy(s)
     s = run_until(sim, params, s, 6000)
     assert _separated(s)
@@ -26,7 +26,7 @@ def test_jkr_collision_without_damping_conserves_energy():
 @pytest.mark.parametrize("speed", [0.05, 0.5, 2.0])
 def test_restitution_equals_input_without_adhesion(speed):
     mat = Material(restitution=0.3, surface_energy=0.0)
-    sim, params, s = head_on_pair(speed, model="jkr", material=mat, dt=1e-9)
+    sim, params, s = head_on_pair(speed, model="jkr", material=mat, dt=1e-9, chunk_steps=500)
     n = int(3.0e-6 / speed * 1e-0 / 1e-9) + 2000 if speed < 0.1 else 4000
     s = run_until(sim, params, s, n)
     assert _separated(s)
@@ -50,7 +50,7 @@ def _settled_overlap_reference(mat, r, g_acc):
 def test_sphere_settles_on_plate_where_jkr_vdw_and_weight_balance():
     mat = Material(surface_energy=0.004)
     sim, params, s = build([[20e-6, 20e-6, R + 5e-9]], [[0, 0, 0]], model="jkr+vdw", material=mat,
-                           dt=2e-9, gravity=(0, 0, -9.81))
+                           dt=2e-9, gravity=(0, 0, -9.81), chunk_steps=5000)
     s = run_until(sim, params, s, 40000, chunk=5000)
     overlap = R - float(s.particles.position[0, 2])
     assert abs(float(s.particles.velocity[0, 2])) < 1e-6
@@ -76,7 +76,7 @@ def test_sliding_sphere_ends_rolling_at_five_sevenths():
     v0 = 2e-3
     z0 = R - 2.7e-11  # about the static Hertz overlap under its own weight
     sim, params, s = build([[5e-6, 20e-6, z0]], [[v0, 0, 0]], model="hertz", material=mat, dt=2e-8,
-                           gravity=(0, 0, -9.81))
+                           gravity=(0, 0, -9.81), chunk_steps=5000)
     t_slip = 2 * v0 / (7 * 0.5 * 9.81)
     s = run_until(sim, params, s, int(3 * t_slip / 2e-8), chunk=5000)
     vx = float(s.particles.velocity[0, 0])
@@ -92,7 +92,8 @@ def test_sphere_on_tilted_plate_rolls_or_slips(theta_deg):
     g = 9.81
     grav = (g * math.sin(th), 0.0, -g * math.cos(th))  # tilting gravity = tilting the plate
     sim, params, s = build([[5e-6, 20e-6, R - 2e-11]], [[0, 0, 0]], model="hertz",
-                           material=Material(surface_energy=0.0, friction=mu), dt=2e-8, gravity=grav)
+                           material=Material(surface_energy=0.0, friction=mu), dt=2e-8, gravity=grav,
+                           chunk_steps=500)
     s = run_until(sim, params, s, 2000)
     t1, v1 = 2000 * 2e-8, float(s.particles.velocity[0, 0])
     s = run_until(sim, params, s, 20000, chunk=5000)

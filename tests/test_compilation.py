@@ -79,3 +79,39 @@ def test_the_first_allocation_holds_the_bed_of_all_particles_whatever_the_insert
     nbrs = state.neighbors
     assert nbrs.capacity >= pair_capacity_of(case) and nbrs.cell_capacity >= cell_capacity_of(case)
     assert int(nbrs.n_pairs) < 0.2 * nbrs.capacity  # the start lists far fewer pairs than the bed will
+
+
+def test_the_forces_at_t0_from_the_chunk_program_are_the_force_pass_and_compile_nothing_more():
+    """``Engine.initial_state(chunk_steps=n)``: the forces at t = 0 from the chunk's own program (a step of
+    dt = 0) for spheres in contact with each other and the floor (JKR + vdW, sliding): forces, torques, counts
+    and wall forces bit for bit those of the force pass, no force pass compiled, and the chunks after it
+    compile nothing more; three chunks later both states are bit for bit the same."""
+    import jax
+    from jaxdem.device.shapes.sphere import make_spheres
+    from jaxdem.device.materials import Material
+    from jaxdem.host.compilation import CHUNK_NAME, compile_log
+    from helpers import R, build
+    rng = np.random.default_rng(3)
+    pos = np.array([[10e-6, 10e-6, R - 2e-9], [10e-6 + 2 * R - 4e-9, 10e-6, R - 1e-9], [10e-6, 10e-6 + 2 * R - 3e-9, R],
+                    [10e-6 + R, 10e-6 + R, 2.6 * R], [25e-6, 25e-6, 8e-6]])
+    vel = rng.normal(0, 0.3, pos.shape)
+    sim, params, by_pass = build(pos, vel, gravity=(0, 0, -9.81e3), capacities=(16, 8))
+    log = compile_log()
+    mark = log.mark()
+    by_chunk = sim.initial_state(make_spheres(pos, R, Material().density, velocity=vel), params, 16, 8,
+                                 chunk_steps=50)
+    for _ in range(3):
+        by_chunk = sim.advance(by_chunk, params, 50)
+    names = [r[0] for r in log.records[mark:]]
+    assert not [n for n in names if "force_pass" in n] and sum(CHUNK_NAME in n for n in names) <= 1, names
+    first = sim.initial_state(make_spheres(pos, R, Material().density, velocity=vel), params, 16, 8, chunk_steps=50)
+    assert int(first.contacts) >= 2 and int(first.wall_contacts) >= 2 and int(first.step) == 0
+    for a, b in ((first.particles.force, by_pass.particles.force), (first.particles.torque, by_pass.particles.torque),
+                 (first.wall_force, by_pass.wall_force), (first.contacts, by_pass.contacts),
+                 (first.max_overlap_ratio, by_pass.max_overlap_ratio), (first.particles.position, pos),
+                 (first.particles.velocity, vel)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for _ in range(3):
+        by_pass = sim.advance(by_pass, params, 50)
+    for a, b in zip(jax.tree.leaves(by_chunk), jax.tree.leaves(by_pass)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

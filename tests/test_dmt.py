@@ -81,7 +81,7 @@ def test_dmt_coulomb_limit_takes_its_own_pull_off_force():
 def test_sphere_settles_on_plate_where_dmt_and_weight_balance():
     mat = Material(surface_energy=GAMMA)
     sim, params, s = build([[20e-6, 20e-6, R + 5e-9]], [[0, 0, 0]], model="dmt", material=mat,
-                           dt=2e-9, gravity=(0, 0, -9.81))
+                           dt=2e-9, gravity=(0, 0, -9.81), chunk_steps=5000)
     s = run_until(sim, params, s, 40000, chunk=5000)
     E = effective_youngs_modulus(mat.youngs_modulus, mat.poisson_ratio, mat.youngs_modulus, mat.poisson_ratio)
     weight = sphere_mass(R, mat.density) * 9.81

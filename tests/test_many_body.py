@@ -23,7 +23,7 @@ def _gas(n=60, seed=1, sigma=0.3):
 def test_momentum_is_conserved_in_a_fully_periodic_box():
     pos, vel = _gas()
     sim, params, s = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
-                           box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9)
+                           box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, chunk_steps=1000)
     p0 = np.asarray(s.particles.mass)[:, None] * np.asarray(s.particles.velocity)
     s = run_until(sim, params, s, 3000, chunk=1000)
     assert int(s.neighbors.n_builds) > 2 and int(s.contacts) > 0
@@ -36,7 +36,7 @@ def _final(capacity_factor=1.25, skin=0.3 * R, n_steps=1500, capacities=(None, N
     pos, vel = _gas(seed=2)
     sim, params, s = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
                            box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=skin,
-                           capacity_factor=capacity_factor, capacities=capacities)
+                           capacity_factor=capacity_factor, capacities=capacities, chunk_steps=500)
     return s.neighbors.capacity, run_until(sim, params, s, n_steps, chunk=500)
 
 
@@ -54,10 +54,11 @@ def test_overflow_recovery_matches_a_run_with_ample_capacity():
 def test_overflow_mid_run_is_redone_from_the_chunk_start():
     pos, vel = _gas(seed=2)
     sim, params, s = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
-                           box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=0.3 * R)
+                           box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=0.3 * R, chunk_steps=500)
     exact = int(s.neighbors.n_pairs)  # no margin at all: the first new pair overflows
     sim_t, params, tight = build(pos, vel, model="jkr+vdw", material=Material(surface_energy=0.004),
-                                 box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=0.3 * R, capacities=(exact, None))
+                                 box=(BOX, BOX, BOX), periodic_z=True, dt=4e-9, skin=0.3 * R, capacities=(exact, None),
+                                 chunk_steps=500)
     assert tight.neighbors.capacity == exact
     ample_capacity = s.neighbors.capacity
     tight = run_until(sim_t, params, tight, 1500, chunk=500)
@@ -83,7 +84,7 @@ def test_tangential_history_survives_rebuilds():
     pos = [[10e-6, 10e-6, 10e-6], [10e-6 + 2 * R - 2e-8, 10e-6, 10e-6]]
     vel = [[0, -0.01, 0], [0, 0.01, 0]]
     sim, params, s = build(pos, vel, model="jkr", material=mat, box=(BOX, BOX, BOX), periodic_z=True,
-                           dt=2e-9, skin=0.3 * R)
+                           dt=2e-9, skin=0.3 * R, chunk_steps=200)
     s = run_until(sim, params, s, 200)
     xi = np.asarray(s.tangential)
     assert np.abs(xi).max() > 0

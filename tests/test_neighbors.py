@@ -127,7 +127,7 @@ def test_the_all_pairs_list_gives_the_cell_lists_run():
     vel = rng.normal(0.0, 0.5, pos.shape)
     ends = []
     for all_pairs in (False, True):
-        sim, params, s = build(pos, vel, all_pairs=all_pairs)
+        sim, params, s = build(pos, vel, all_pairs=all_pairs, chunk_steps=100)
         assert (sim.neighbor_fns.build.__qualname__.startswith("all_pairs_list")) == all_pairs
         ends.append(run_until(sim, params, s, 300, chunk=100))
     a, b = ends

@@ -69,12 +69,13 @@ def _restitutions(pair, steps):
 @pytest.mark.parametrize("model, gamma", [("jkr+vdw", 0.0005), ("hertz", 0.0)])
 def test_a_sphere_pairs_restitution_is_the_doubles_within_1e_4(model, gamma):
     e = _restitutions(lambda precision: head_on_pair(0.5, model=model, material=Material(
-        restitution=0.3, surface_energy=gamma), dt=1e-9, precision=precision), 3000)
+        restitution=0.3, surface_energy=gamma), dt=1e-9, precision=precision, chunk_steps=3000), 3000)
     assert abs(e["mixed"] / e["double"] - 1) < 1e-4, e
 
 
 def test_an_elastic_collision_keeps_its_energy_to_1e_5_in_mixed_precision():
-    sim, params, s = head_on_pair(0.5, model="hertz", material=Material(restitution=1.0), dt=1e-9, precision="mixed")
+    sim, params, s = head_on_pair(0.5, model="hertz", material=Material(restitution=1.0), dt=1e-9, precision="mixed",
+                                  chunk_steps=3000)
     ke0 = kinetic_energy(s)
     s = run_until(sim, params, s, 3000, chunk=3000)
     assert int(s.contacts) == 0
@@ -88,7 +89,8 @@ def test_an_oblique_impact_spins_the_pair_as_in_double_precision():
     for precision in ("double", "mixed"):
         pos = [[20e-6 - R - 1e-8, 20e-6, 20e-6], [20e-6 + R + 1e-8, 20e-6 + 0.8 * R, 20e-6]]
         sim, params, s = build(pos, [[0.25, 0.0, 0.0], [-0.25, 0.0, 0.0]], model="jkr",
-                               material=Material(surface_energy=0.001), dt=1e-9, precision=precision)
+                               material=Material(surface_energy=0.001), dt=1e-9, precision=precision,
+                               chunk_steps=4000)
         s = run_until(sim, params, s, 4000, chunk=4000)
         out[precision] = (np.asarray(s.particles.angular_velocity), np.asarray(s.particles.velocity))
     (w_d, v_d), (w_m, v_m) = out["double"], out["mixed"]

@@ -55,7 +55,7 @@ def test_a_sphere_sliding_onto_the_floor_rolls_and_stops_where_the_laws_predict(
                       skin=0.3 * R, all_pairs=True)
     dt = 0.2 * rayleigh_time(R, m.density, m.youngs_modulus, m.poisson_ratio)
     prm = make_params(m, dt=dt, gravity=(0.0, 0.0, -g))
-    s = eng.initial_state(make_spheres(np.array([[20 * R, 20 * R, R]]), R, m.density), prm)
+    s = eng.initial_state(make_spheres(np.array([[20 * R, 20 * R, R]]), R, m.density), prm, chunk_steps=3000)
     s = eng.advance(s, prm, 3000)  # settled on the floor
     assert float(jnp.abs(s.particles.velocity).max()) < 1e-6 * v0
     s = replace(s, particles=replace(s.particles, velocity=s.particles.velocity.at[0, 0].set(v0)))

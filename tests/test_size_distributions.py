@@ -173,7 +173,7 @@ def test_two_sizes_of_ratio_5_list_every_pair_within_its_own_distance_and_no_oth
     pos, radius = pos[keep], radius[keep]
     vel = rng.normal(0, 2.0, pos.shape)
     sim, params, s = build(pos, vel, radius=radius, gravity=(0, 0, -9.81e5), box=(36e-6, 36e-6, 40e-6), dt=1e-9,
-                           all_pairs=False)
+                           all_pairs=False, chunk_steps=300)
     s = sim.advance(s, params, 300)
     nb = s.neighbors
     assert int(nb.n_builds) >= 2 and int(s.contacts) > 0  # rebuilt inside the chunk, with contacts

@@ -64,9 +64,9 @@ def test_a_sphere_on_a_tapped_floor_rides_it_and_the_floor_records_its_weight():
     eng = make_engine(domain, ForceModel("hertz"), max_radius=R, d_max=m.d_max, skin=0.3 * R)
     dt = 2e-8
     prm = make_params(m, dt=dt, gravity=(0.0, 0.0, -g))
-    sim = eng.initial_state(make_spheres(np.array([[10 * R, 10 * R, R]]), R, m.density), prm)
-    weight = float(sphere_mass(R, m.density)) * g
     chunk = 100  # 2e-6 s
+    sim = eng.initial_state(make_spheres(np.array([[10 * R, 10 * R, R]]), R, m.density), prm, chunk_steps=chunk)
+    weight = float(sphere_mass(R, m.density)) * g
     rows = []
     for _ in range(120):  # 2.4e-4 s: rest, two taps, rest
         sim = eng.advance(sim, prm, chunk)

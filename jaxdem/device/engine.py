@@ -81,11 +81,16 @@ class Engine:
 
     # -- state ---------------------------------------------------------------------------------
     def initial_state(self, particles, params: Params, pair_capacity=None, cell_capacity=None,
-                      near_capacity=None) -> SimState:
+                      near_capacity=None, chunk_steps=None, forces=True) -> SimState:
         """One member's state at t = 0: the neighbour list allocated, the forces evaluated.
 
         pair_capacity, cell_capacity, near_capacity (superquadric midway-solve buffer): fixed
         capacities instead of measured ones (too small ones overflow and are grown by ``advance``).
+        chunk_steps: the chunk length the state is advanced by next; when given (one member, a family
+        without a pair buffer), the forces come from that chunk's program (``forces_by_chunk``) rather
+        than a force pass compiled for them alone. forces=False: the forces and contact counts left at zero,
+        for a caller that computes them in its own program (``refresh_forces`` inside a traced observable;
+        superquadrics still take their first pass: it sizes the buffer and gives each pair its warm start).
         """
         self.check_shapes(particles)
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
@@ -97,11 +102,15 @@ class Engine:
                        pair_state=jnp.zeros((nbrs.capacity, g.pair_state)), pair_stats=g.empty_stats(),
                        wall_tangential=jnp.zeros((n, len(self.domain.wall_list), 3 * g.contacts_per_body)),
                        wall_force=jnp.zeros((len(self.domain.wall_list), 3)), step=jnp.asarray(0, jnp.int64),
-                       contacts=jnp.asarray(0), wall_contacts=jnp.asarray(0),
-                       max_overlap_ratio=jnp.asarray(0.0), status=jnp.asarray(STATUS_OK, jnp.int32),
+                       contacts=jnp.zeros((), jnp.int64), wall_contacts=jnp.zeros((), jnp.int64),
+                       max_overlap_ratio=jnp.zeros((), jnp.float64), status=jnp.asarray(STATUS_OK, jnp.int32),
                        failed_step=jnp.asarray(-1, jnp.int64), failed_particle=jnp.asarray(-1, jnp.int64))
         while bool(sim.neighbors.did_overflow):  # forces must never see a truncated list
             sim = self.reallocate(sim, grow_near=False)
+        if not forces and not self.geometry.buffered:
+            return sim
+        if chunk_steps and self.batch_size == 1 and not self.geometry.buffered:
+            return self.forces_by_chunk(sim, params, chunk_steps)
         sim = self.refresh_forces(sim, params)
         if self.geometry.buffered:
             # the first evaluation solves every pair in range and leaves each its gap bound; a second
@@ -126,6 +135,22 @@ class Engine:
         return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), pair_state=fr.pair_state,
                        pair_stats=fr.pair_stats, wall_force=fr.wall_force,
                        contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
+
+    def forces_by_chunk(self, sim: SimState, params: Params, n_steps: int) -> SimState:
+        """``refresh_forces`` computed by the program of ``run_chunk(., ., n_steps)``: one step of dt = 0
+        taken (``end_step`` = step + 1; the other n_steps - 1 are computed and not taken), its forces, torques,
+        pair state, contact counts and wall forces kept, everything else as it was. A force pass costs about
+        as much to compile as half a chunk; this costs one chunk's run instead (worth it when the next chunk
+        is that program and a chunk is cheap; the forces equal the force pass's, bit for bit in the tests).
+        One member; a family with a pair buffer (superquadrics) needs its first pass (``initial_state``)."""
+        # every leaf strongly typed, as a chunk returns them (a weak-typed leaf, e.g. of particles made from Python
+        # scalars, would make the next chunk compile again)
+        sim = jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), sim)
+        prm = replace(params, dt=jnp.zeros_like(params.dt), end_step=jnp.asarray(float(sim.step) + 1.0, jnp.float64))
+        out = self.run_chunk(sim, prm, n_steps)
+        return replace(sim, particles=replace(sim.particles, force=out.particles.force, torque=out.particles.torque),
+                       pair_state=out.pair_state, pair_stats=out.pair_stats, wall_force=out.wall_force,
+                       contacts=out.contacts, wall_contacts=out.wall_contacts, max_overlap_ratio=out.max_overlap_ratio)
 
     def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
         """A new neighbour list with larger capacities at the current positions; history carried over.

@@ -87,6 +87,7 @@ class _Batch:
         return out[:self.members]
 
 
+FORCES_BY_CHUNK_AT_MOST = 1_000_000  # particle-steps of a chunk whose program may give the forces at t = 0
 QUATERNION_TOLERANCE = 1e-6  # | |q| - 1 | of a loaded orientation (the integrator keeps ~1e-15)
 
 
@@ -220,7 +221,10 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     n_chunks, chunk = steps_of(cases[0])
     run = cases[0]["run"]
     if states is None:
-        states = [initial_state_of(c, engine, p) for c, p in zip(cases, params)]
+        # one member on one device, a chunk cheaper than compiling a force pass (about 2 s here): the forces at
+        # t = 0 from the chunk's own program (one compile fewer; a bigger chunk's run would cost more than that)
+        cheap = b == 1 and slabs is None and cases[0]["particles"]["count"] * chunk <= FORCES_BY_CHUNK_AT_MOST
+        states = [initial_state_of(c, engine, p, chunk_steps=chunk if cheap else None) for c, p in zip(cases, params)]
     batch = _Batch(engine, params, chunk, len(cases), slabs)
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
