@@ -11,13 +11,12 @@ must be set before JAX starts), which prints one JSON line of measurements:
   Their positions are compared with what round-off does to the one-device run itself: the same run with
   every velocity multiplied by 1 + 1e-15 (a midway-solve decision taken one way or the other moves a cube
   by ~1e-4 of its radius within 100 steps; measured), so the decomposed run must stay within twice that;
-- a run that blows up stops with the same step and particle on 2 devices as on one;
-- the small poured case through ``run_batch`` (the driver, insertion, outputs) on one device: the
-  reference of the run over two processes below.
+- a run that blows up stops with the same step and particle on 2 devices as on one.
 
 And one run over two processes (``jaxdem run --coordinator ... --num-processes 2``, one CPU device each,
-gloo collectives, the driver's slab decomposition over 2 devices): the small case's end state as on one
-device (its step, contacts and positions to 1e-9 of the radius), its files written once, by process 0.
+gloo collectives, the driver's slab decomposition over 2 devices): the small poured case's end state as
+the one-device run's through ``run_batch`` (the driver, insertion, outputs) in the test's own process (its
+step, contacts and positions to 1e-9 of the radius), its files written once, by process 0.
 """
 import json
 import os
@@ -31,7 +30,7 @@ import pytest
 from helpers import R, SMALL_CASE
 
 SCRIPT = textwrap.dedent('''
-    import json, os, sys
+    import json
     import numpy as np, jax
     from helpers import build, build_superquadrics, R
     from jaxdem.device._pytree import replace
@@ -75,13 +74,14 @@ SCRIPT = textwrap.dedent('''
     pos = (g + 0.5) * 2.3 * R + rng.uniform(-0.1, 0.1, g.shape) * R
     pos[:, 2] += 0.2 * R
     pos[:, 0] = (pos[:, 0] - 1.1 * R) % box[0]  # a row of spheres on the periodic seam
-    eng, params, s0 = build(pos, rng.normal(0, 2.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9)
+    eng, params, s0 = build(pos, rng.normal(0, 2.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9,
+                            chunk_steps=50)
     ref = one_device(eng, params, s0, 4, 50)
     out["spheres"] = {d: compare(eng, params, ref, d, 50) for d in (2, 4)}
     out["sphere_contacts"] = int(ref[-1].contacts)
 
     # a blow-up: the same step and particle
-    fast = build(pos, rng.normal(0, 4.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9)
+    fast = build(pos, rng.normal(0, 4.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9, chunk_steps=50)
     stops = {}
     for d in (0, 2):
         try:
@@ -109,24 +109,14 @@ SCRIPT = textwrap.dedent('''
                                   for a, b in zip(ref, nudged))
     out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (2,)}  # 4 slabs: the spheres' check
     out["cube_contacts"] = int(ref[-1].contacts)
-
-    # the driver: the poured case on one device, the reference of the two-process run
-    from jaxdem.host.config import load_case
-    from jaxdem.host.driver import run_batch
-    case = load_case(sys.argv[1], is_text=True)
-    run = os.path.join(sys.argv[2], "d1")
-    os.makedirs(run)
-    run_batch([case], [run], progress=False, devices=1)
-    out["one_device_run"] = run
     print(json.dumps(out))
 ''')
 
 
 @pytest.fixture(scope="module")
-def measured(tmp_path_factory):
+def measured():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    tmp = tmp_path_factory.mktemp("slabs")
-    out = subprocess.run([sys.executable, "-c", SCRIPT, SMALL_CASE, str(tmp)], env=env, capture_output=True,
+    out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True,
                          text=True, timeout=1500, cwd=os.path.dirname(__file__))
     assert out.returncode == 0, out.stderr[-4000:]
     print(out.stdout.strip().splitlines()[-1])
@@ -159,9 +149,15 @@ def test_a_blow_up_stops_at_the_same_step_and_particle_on_two_devices(measured):
     assert "0" in stops and stops["0"] == stops["2"], stops
 
 
-def test_one_run_over_two_processes_is_the_one_device_run(measured, tmp_path):
+@pytest.mark.xdist_group("two_processes")  # needs no four-device measurement: any worker
+def test_one_run_over_two_processes_is_the_one_device_run(tmp_path):
+    from jaxdem.host.config import load_case
+    from jaxdem.host.driver import run_batch
     from jaxdem.host.io import read_checkpoint
     import numpy as np
+    one = tmp_path / "one"
+    one.mkdir()
+    run_batch([load_case(SMALL_CASE, is_text=True)], [str(one)], progress=False, devices=1)
     case = tmp_path / "case.toml"
     case.write_text(SMALL_CASE)
     with socket.socket() as s:
@@ -180,7 +176,7 @@ def test_one_run_over_two_processes_is_the_one_device_run(measured, tmp_path):
     assert "summary:" in outs[0][0] and "summary:" not in outs[1][0]  # process 0 writes and reports
     summary = json.load(open(out / "summary.json"))
     assert summary["devices"] == 2 and summary["decomposition"] == "z-slabs" and summary["migrations"] > 0
-    a = read_checkpoint(os.path.join(measured["one_device_run"], "checkpoint.h5"))[0]
+    a = read_checkpoint(str(one / "checkpoint.h5"))[0]
     b = read_checkpoint(str(out / "checkpoint.h5"))[0]
     assert int(a.step) == int(b.step) and int(a.contacts) == int(b.contacts)
     assert np.abs(np.asarray(a.particles.position) - np.asarray(b.particles.position)).max() <= 1e-9 * R
