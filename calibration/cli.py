@@ -326,7 +326,6 @@ def _assignments(items, option, material_only=True):
 
 def cmd_fit(args):
     """`jaxdem-calibrate fit`: material parameters fitted to pair impacts or a pressed pair by gradients."""
-    import jax
     import dataclasses
     import math
     from calibration.equivalent import material_with
@@ -364,10 +363,10 @@ def cmd_fit(args):
                 parameters[k] = dataclasses.replace(p, initial=start)
                 print(f"note: {p.name} starts at the target value {truth[p.name]:g}; fitting from {start:g} "
                       f"instead (give {p.name}=START to choose)", file=sys.stderr)
-        target = np.asarray(jax.jit(obs)(truth))
+        target = np.asarray(obs(truth))  # (each observable is compiled as one program)
     if args.target_model:
         model = ref.pop("force_model.model", args.model)
-        target = np.asarray(jax.jit(_observable(args, material_with(mat, **ref), r, model))({}))
+        target = np.asarray(_observable(args, material_with(mat, **ref), r, model)({}))
 
     def progress(i, loss, values):
         if not args.json:
