@@ -66,10 +66,12 @@ def test_mixed_sphere_cube_collision_rebounds_with_the_restitution_and_conserves
     centre-line contact puts no torque on either body."""
     speed, r, gap = 0.2, 1.82e-6, 2e-8
     mat = Material(restitution=0.3, surface_energy=0.0)
+    # one buffer size for both states (the pair within reach needs 18): one chunk program gives both their forces
     sim, params, _ = build_superquadrics([[10e-6, 20e-6, 20e-6], [30e-6, 20e-6, 20e-6]], CUBE, model="hertz",
-                                         material=mat, dt=1e-9)
+                                         material=mat, dt=1e-9, near_capacity=18, chunk_steps=2000)
     ps = _mixed_state(20e-6 - r - gap / 2, 20e-6 + A + gap / 2, speed, r, mat.density)
-    s = sim.initial_state(ps, params)
+    s = sim.initial_state(ps, params, near_capacity=18, chunk_steps=2000)
+    assert s.neighbors.near_capacity == 18
     p0 = np.asarray(s.particles.mass)[:, None] * np.asarray(s.particles.velocity)
     s = run_until(sim, params, s, 6000, chunk=2000)
     assert int(s.status) == 0 and int(s.contacts) == 0

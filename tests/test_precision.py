@@ -105,7 +105,7 @@ def test_a_cube_pairs_restitution_is_the_doubles_within_1e_4():
     e = _restitutions(lambda precision: build_superquadrics(
         [[20e-6 - a - 1e-8, 20e-6, 20e-6], [20e-6 + a + 1e-8, 20e-6, 20e-6]], [a, a, a, 8, 8],
         velocities=[[0.25, 0, 0], [-0.25, 0, 0]], model="jkr", material=Material(restitution=0.3, surface_energy=0.0002),
-        dt=2e-9, shape_exponent=8, precision=precision), 2000)
+        dt=2e-9, shape_exponent=8, precision=precision, chunk_steps=2000), 2000)
     assert abs(e["mixed"] / e["double"] - 1) < 1e-4, e
 
 

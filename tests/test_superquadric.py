@@ -221,13 +221,14 @@ def _upright(q):
 G = 100 * 9.81
 
 
+@pytest.mark.xdist_group("one_cube_on_the_floor")  # one worker: the second test loads the first's programs
 def test_dropped_cube_comes_to_rest_face_down_at_height_a():
     th = 0.1
     q = [[math.cos(th / 2), math.sin(th / 2), 0.0, 0.0]]
     sim, params, s = build_superquadrics([[20e-6, 20e-6, 1.02 * A * (math.cos(th) + math.sin(th))]], CUBE,
                                          orientations=q, model="hertz",
                                          material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
-                                         gravity=(0, 0, -G), shape_exponent=8)
+                                         gravity=(0, 0, -G), shape_exponent=8, chunk_steps=2_000)
     s = run_until(sim, params, s, 10_000, chunk=2_000)
     weight_scale = float(s.particles.mass[0]) * G * A  # tipping over an edge costs 0.41 of this
     for _ in range(3):  # at rest: stays face-down at height a over the last 6 000 steps
@@ -238,6 +239,7 @@ def test_dropped_cube_comes_to_rest_face_down_at_height_a():
         assert kinetic_energy(s) < 1e-2 * weight_scale
 
 
+@pytest.mark.xdist_group("one_cube_on_the_floor")
 def test_cube_balanced_on_an_edge_topples_onto_a_face():
     th = math.pi / 4 + 0.05  # an edge down, slightly off balance
     q = [[math.cos(th / 2), math.sin(th / 2), 0.0, 0.0]]
@@ -245,7 +247,7 @@ def test_cube_balanced_on_an_edge_topples_onto_a_face():
     tip = float(-np.asarray(support_point(jnp.asarray(R0.T @ [0, 0, -1.0]), CUBE)) @ R0[2])  # centre height on the edge
     sim, params, s = build_superquadrics([[20e-6, 20e-6, tip]], CUBE, orientations=q, model="hertz",
                                          material=Material(surface_energy=0.0, friction=0.5), dt=4.6e-8,
-                                         gravity=(0, 0, -G), shape_exponent=8)
+                                         gravity=(0, 0, -G), shape_exponent=8, chunk_steps=2_000)
     assert _upright(s.particles.orientation[0]) < 0.75  # starts on the edge
     s = run_until(sim, params, s, 16_000, chunk=2_000)
     # it fell onto a face (edge-balanced the centre sits at 1.30 a); the rocking that remains

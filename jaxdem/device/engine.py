@@ -86,9 +86,11 @@ class Engine:
 
         pair_capacity, cell_capacity, near_capacity (superquadric midway-solve buffer): fixed
         capacities instead of measured ones (too small ones overflow and are grown by ``advance``).
-        chunk_steps: the chunk length the state is advanced by next; when given (one member, a family
-        without a pair buffer), the forces come from that chunk's program (``forces_by_chunk``) rather
-        than a force pass compiled for them alone. forces=False: the forces and contact counts left at zero,
+        chunk_steps: the chunk length the state is advanced by next; when given (one member), the forces
+        come from that chunk's program (``forces_by_chunk``) rather than a force pass compiled for them
+        alone; bit for bit the force pass's but for superquadric pairs within reach, which that step solves as
+        the time step does (a few warm-startable Newton iterations, where the pass solves them to convergence),
+        their buffer sized for every listed pair within reach. forces=False: the forces and contact counts left at zero,
         for a caller that computes them in its own program (``refresh_forces`` inside a traced observable;
         superquadrics still take their first pass: it sizes the buffer and gives each pair its warm start).
         """
@@ -109,7 +111,16 @@ class Engine:
             sim = self.reallocate(sim, grow_near=False)
         if not forces and not self.geometry.buffered:
             return sim
-        if chunk_steps and self.batch_size == 1 and not self.geometry.buffered:
+        if chunk_steps and self.batch_size == 1:
+            if self.geometry.buffered:  # sized for every listed pair within reach (none retired before a pass)
+                nb, p = sim.neighbors, sim.particles
+                valid = nb.i < n
+                i, j = jnp.where(valid, nb.i, 0), jnp.where(valid, nb.j, 0)
+                need = self.geometry.start_buffer_need(p, i, j, self.domain.displacement(p.position[i], p.position[j]),
+                                                       valid, self.reach)
+                q = int(math.ceil(need * self.capacity_factor * 1.25)) + 16
+                q = q if near_capacity is None else max(q, int(near_capacity))
+                sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
             return self.forces_by_chunk(sim, params, chunk_steps)
         sim = self.refresh_forces(sim, params)
         if self.geometry.buffered:
@@ -141,8 +152,9 @@ class Engine:
         taken (``end_step`` = step + 1; the other n_steps - 1 are computed and not taken), its forces, torques,
         pair state, contact counts and wall forces kept, everything else as it was. A force pass costs about
         as much to compile as half a chunk; this costs one chunk's run instead (worth it when the next chunk
-        is that program and a chunk is cheap; the forces equal the force pass's, bit for bit in the tests).
-        One member; a family with a pair buffer (superquadrics) needs its first pass (``initial_state``)."""
+        is that program and a chunk is cheap; the forces equal the force pass's, bit for bit in the tests, but
+        for superquadric pairs within reach: see ``initial_state``). One member; a superquadric state's buffer
+        must be sized (``initial_state`` does it)."""
         # every leaf strongly typed, as a chunk returns them (a weak-typed leaf, e.g. of particles made from Python
         # scalars, would make the next chunk compile again)
         sim = jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), sim)

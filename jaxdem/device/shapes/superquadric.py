@@ -742,6 +742,11 @@ def superquadric_plane(position, q, shape, point, normal):
     return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))
 
 
+def within_reach(p, i, j, d, valid, reach):
+    """(P,) the listed pairs whose bounding spheres are within ``reach`` [m] (d: x_j - x_i, minimum image)."""
+    return valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+
+
 def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
                        shape_exponent, stragglers=DEFAULT_STRAGGLERS) -> PairPass:
     """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
@@ -755,7 +760,7 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
     need = valid & ~both_spheres
     clearance = midway[:, MID_CLEARANCE] - (0.0 if motion is None else motion[i] + motion[j])
-    within = valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+    within = within_reach(p, i, j, d, valid, reach)
     retired = within & need & (clearance > reach)
     candidate = within & ~retired
     n_near = jnp.sum(candidate)
@@ -853,6 +858,10 @@ class SuperquadricGeometry:
     def buffer_need(self, stats) -> int:
         """Pairs the midway-solve buffer must hold (those in range and not retired at the last pass)."""
         return int(stats.near)
+
+    def start_buffer_need(self, particles, i, j, d, valid, reach) -> int:
+        """Pairs the buffer must hold at a first pass (none retired yet): every listed pair within reach."""
+        return int(jnp.sum(within_reach(particles, i, j, d, valid, reach)))
 
     def wall_radius(self, particles):
         """(N,) the radius [m] a wall's van der Waals law sees: the volume-equivalent radius."""
