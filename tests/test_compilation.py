@@ -115,3 +115,32 @@ def test_the_forces_at_t0_from_the_chunk_program_are_the_force_pass_and_compile_
         by_pass = sim.advance(by_pass, params, 50)
     for a, b in zip(jax.tree.leaves(by_chunk), jax.tree.leaves(by_pass)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_batch_takes_its_forces_at_t0_from_its_chunk_as_each_member_would_alone():
+    """``engine.forces_by_chunk`` over a vmapped batch of 2 members (the driver's sweeps): each member's counts
+    those of its own force pass and its forces, torques and wall forces at t = 0 too, to the round-off of the
+    vectorised sums (measured: 1.6e-15 relative)."""
+    import dataclasses
+    from jaxdem.device.engine import forces_by_chunk, make_engine, stack
+    from jaxdem.device.shapes.sphere import make_spheres
+    from jaxdem.device.materials import Material
+    from helpers import R, build
+    pos = np.array([[10e-6, 10e-6, R - 2e-9], [10e-6 + 2 * R - 4e-9, 10e-6, R - 1e-9], [25e-6, 25e-6, 8e-6]])
+    vel = np.random.default_rng(4).normal(0, 0.3, pos.shape)
+    single, params, _ = build(pos, vel, gravity=(0, 0, -9.81e3), capacities=(16, 8))
+    batch = make_engine(single.domain, single.model, max_radius=R, d_max=single.d_max, skin=single.skin,
+                        batch_size=2)
+    members = [make_spheres(pos, R, Material().density, velocity=v) for v in (vel, -vel)]
+    alone = [single.initial_state(m, params, 16, 8) for m in members]
+    states = forces_by_chunk(batch, [batch.initial_state(m, params, 16, 8, forces=False) for m in members],
+                             stack([params, dataclasses.replace(params)]), 20)
+    for a, b in zip(states, alone):
+        assert int(a.step) == 0 and int(a.contacts) >= 1
+        assert (int(a.contacts), int(a.wall_contacts)) == (int(b.contacts), int(b.wall_contacts))
+        np.testing.assert_array_equal(np.asarray(a.particles.position), pos)
+        for x, y in ((a.particles.force, b.particles.force), (a.particles.torque, b.particles.torque),
+                     (a.wall_force, b.wall_force)):
+            y = np.asarray(y)
+            np.testing.assert_allclose(np.asarray(x), y, rtol=0, atol=1e-13 * np.abs(y).max())
+    assert not np.array_equal(np.asarray(states[0].particles.force), np.asarray(states[1].particles.force))

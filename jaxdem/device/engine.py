@@ -155,14 +155,12 @@ class Engine:
         is that program and a chunk is cheap; the forces equal the force pass's, bit for bit in the tests, but
         for superquadric pairs within reach: see ``initial_state``). One member; a superquadric state's buffer
         must be sized (``initial_state`` does it)."""
-        # every leaf strongly typed, as a chunk returns them (a weak-typed leaf, e.g. of particles made from Python
-        # scalars, would make the next chunk compile again)
-        sim = jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), sim)
+        if self.batch_size != 1:
+            raise ValueError("Engine.forces_by_chunk takes one member; for a batch: engine.forces_by_chunk(engine, "
+                             "states, stacked_params, n_steps)")
+        sim = _strongly_typed(sim)
         prm = replace(params, dt=jnp.zeros_like(params.dt), end_step=jnp.asarray(float(sim.step) + 1.0, jnp.float64))
-        out = self.run_chunk(sim, prm, n_steps)
-        return replace(sim, particles=replace(sim.particles, force=out.particles.force, torque=out.particles.torque),
-                       pair_state=out.pair_state, pair_stats=out.pair_stats, wall_force=out.wall_force,
-                       contacts=out.contacts, wall_contacts=out.wall_contacts, max_overlap_ratio=out.max_overlap_ratio)
+        return _with_forces_of(sim, self.run_chunk(sim, prm, n_steps))
 
     def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
         """A new neighbour list with larger capacities at the current positions; history carried over.
@@ -289,6 +287,40 @@ def unstack(tree, n, sharding=None):
         return _split(tree, n)
     host = jax.tree.map(np.asarray, tree)  # members back on the default device, as single runs have them
     return [jax.tree.map(lambda x, k=k: jnp.asarray(x[k]), host) for k in range(n)]
+
+
+def _strongly_typed(tree):
+    """Every leaf strongly typed, as a chunk returns them (a weak-typed leaf, e.g. of particles made from Python
+    scalars, would make the next chunk compile again)."""
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), tree)
+
+
+def _with_forces_of(sim: SimState, out: SimState) -> SimState:
+    """sim with the forces, torques, pair state and statistics, contact counts and wall forces of out."""
+    return replace(sim, particles=replace(sim.particles, force=out.particles.force, torque=out.particles.torque),
+                   pair_state=out.pair_state, pair_stats=out.pair_stats, wall_force=out.wall_force,
+                   contacts=out.contacts, wall_contacts=out.wall_contacts, max_overlap_ratio=out.max_overlap_ratio)
+
+
+def forces_by_chunk(engine: Engine, states, params, n_steps: int):
+    """``Engine.forces_by_chunk`` of the ``engine.batch_size`` member states (``params``: one Params, or the
+    members' stacked as ``advance`` takes them): their forces at their common step from one dt = 0 step of the
+    batch's chunk program, the members given common capacities first (``equalise``); each member's its own
+    force pass's to the round-off of the vectorised sums. Families without a pair buffer (a superquadric
+    batch's buffer is sized by its first pass: ``Engine.initial_state``)."""
+    b = engine.batch_size
+    if len(states) != b:
+        raise ValueError(f"forces_by_chunk: {len(states)} states for an engine built for {b} members")
+    if b == 1:
+        return [engine.forces_by_chunk(states[0], params, n_steps)]
+    if engine.geometry.buffered:
+        raise ValueError("forces_by_chunk: a batch of superquadrics takes its first force pass (initial_state)")
+    states = [_strongly_typed(s) for s in equalise(engine, states)]
+    (step,) = {int(s.step) for s in states}
+    prm = replace(params, dt=jnp.zeros_like(params.dt), end_step=jnp.zeros_like(params.end_step) + (step + 1.0))
+    out = unstack(engine.run_chunk(stack(states, engine.member_sharding), prm, int(n_steps)), b,
+                  engine.member_sharding)
+    return [_with_forces_of(s, o) for s, o in zip(states, out)]
 
 
 def _capacities(s):

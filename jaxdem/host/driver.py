@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 import jaxdem
 from jaxdem.device.decomposition import slab_decomposition
-from jaxdem.device.engine import SimulationFailure, advance, member_devices, stack
+from jaxdem.device.engine import SimulationFailure, advance, forces_by_chunk, member_devices, stack
 from jaxdem.host.case_engine import build, domain_of, geometry_of
 from jaxdem.device.state import kinetic_energy
 from jaxdem.device.step import SimState
@@ -64,6 +64,11 @@ class _Batch:
         self.pad = engine.batch_size - members
         params = list(params) + [params[-1]] * self.pad
         self.params = params[0] if engine.batch_size == 1 else stack(params, engine.member_sharding)
+
+    def initial_forces(self, states):
+        """The members' forces at t = 0 from the chunk's program (``engine.forces_by_chunk``)."""
+        padded = list(states) + [states[-1]] * self.pad
+        return forces_by_chunk(self.engine, padded, self.params, self.chunk)[:self.members]
 
     def advance(self, states, end_step):
         """The member states one chunk later, or at ``end_step`` if that comes first (``engine.advance``:
@@ -220,12 +225,16 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     dt = float(params[0].dt)
     n_chunks, chunk = steps_of(cases[0])
     run = cases[0]["run"]
-    if states is None:
-        # one member on one device, a chunk cheaper than compiling a force pass (about 2 s here): the forces at
-        # t = 0 from the chunk's own program (one compile fewer; a bigger chunk's run would cost more than that)
-        cheap = b == 1 and slabs is None and cases[0]["particles"]["count"] * chunk <= FORCES_BY_CHUNK_AT_MOST
-        states = [initial_state_of(c, engine, p, chunk_steps=chunk if cheap else None) for c, p in zip(cases, params)]
     batch = _Batch(engine, params, chunk, len(cases), slabs)
+    if states is None:
+        # no slabs, no superquadrics (whose first pass sizes their buffer), a chunk of the batch cheaper than
+        # compiling a force pass (about 2 s here): the forces at t = 0 from the chunk's own program (one compile
+        # fewer; a bigger chunk's run would cost more than that compile)
+        by_chunk = (slabs is None and not engine.geometry.buffered
+                    and engine.batch_size * cases[0]["particles"]["count"] * chunk <= FORCES_BY_CHUNK_AT_MOST)
+        states = [initial_state_of(c, engine, p, forces=not by_chunk) for c, p in zip(cases, params)]
+        if by_chunk:
+            states = batch.initial_forces(states)
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)
     walls = engine.domain.wall_list
