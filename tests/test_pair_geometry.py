@@ -51,6 +51,10 @@ def test_spheres_carry_no_pair_state_and_superquadrics_carry_the_midway_warm_sta
     np.testing.assert_array_equal(np.asarray(back.pair_state), np.asarray(c.pair_state))
 
 
+def _capacities(s):
+    return s.neighbors.capacity, s.neighbors.cell_capacity, s.neighbors.near_capacity
+
+
 def _mixed_state(sphere_x, cube_x, speed, r, density):
     """A sphere at sphere_x moving +x and a face-on cube at cube_x moving -x (one particle state)."""
     sph = make_spheres(np.array([[sphere_x, 20e-6, 20e-6]]), r, density, velocity=np.array([[speed / 2, 0, 0]]))
@@ -66,12 +70,13 @@ def test_mixed_sphere_cube_collision_rebounds_with_the_restitution_and_conserves
     centre-line contact puts no torque on either body."""
     speed, r, gap = 0.2, 1.82e-6, 2e-8
     mat = Material(restitution=0.3, surface_energy=0.0)
-    # one buffer size for both states (the pair within reach needs 18): one chunk program gives both their forces
-    sim, params, _ = build_superquadrics([[10e-6, 20e-6, 20e-6], [30e-6, 20e-6, 20e-6]], CUBE, model="hertz",
-                                         material=mat, dt=1e-9, near_capacity=18, chunk_steps=2000)
-    ps = _mixed_state(20e-6 - r - gap / 2, 20e-6 + A + gap / 2, speed, r, mat.density)
-    s = sim.initial_state(ps, params, near_capacity=18, chunk_steps=2000)
-    assert s.neighbors.near_capacity == 18
+    x = [20e-6 - r - gap / 2, 20e-6 + A + gap / 2]
+    # the engine's own state two cubes where the pair will be (0.33 um apart): the pair's capacities, so one chunk
+    # program gives both states their forces at t = 0 and runs the collision
+    sim, params, cubes = build_superquadrics([[x[0], 20e-6, 20e-6], [x[1], 20e-6, 20e-6]], CUBE, model="hertz",
+                                             material=mat, dt=1e-9, chunk_steps=2000)
+    s = sim.initial_state(_mixed_state(x[0], x[1], speed, r, mat.density), params, chunk_steps=2000)
+    assert _capacities(s) == _capacities(cubes)
     p0 = np.asarray(s.particles.mass)[:, None] * np.asarray(s.particles.velocity)
     s = run_until(sim, params, s, 6000, chunk=2000)
     assert int(s.status) == 0 and int(s.contacts) == 0

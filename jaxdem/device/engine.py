@@ -88,11 +88,12 @@ class Engine:
         capacities instead of measured ones (too small ones overflow and are grown by ``advance``).
         chunk_steps: the chunk length the state is advanced by next; when given (one member), the forces
         come from that chunk's program (``forces_by_chunk``) rather than a force pass compiled for them
-        alone; bit for bit the force pass's but for superquadric pairs within reach, which that step solves as
-        the time step does (a few warm-startable Newton iterations, where the pass solves them to convergence),
-        their buffer sized for every listed pair within reach. forces=False: the forces and contact counts left at zero,
-        for a caller that computes them in its own program (``refresh_forces`` inside a traced observable;
-        superquadrics still take their first pass: it sizes the buffer and gives each pair its warm start).
+        alone; bit for bit the force pass's but for superquadric pairs within reach, which that step solves
+        as the time step does (a few Newton iterations, where the pass solves them to convergence), their
+        buffer sized for every listed pair within reach. forces=False: the forces and contact counts left
+        at zero, for a caller that computes them in its own program (``refresh_forces`` inside a traced
+        observable; superquadrics still take their first pass: it sizes the buffer and gives each pair its
+        warm start).
         """
         self.check_shapes(particles)
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
@@ -156,8 +157,8 @@ class Engine:
         for superquadric pairs within reach: see ``initial_state``). One member; a superquadric state's buffer
         must be sized (``initial_state`` does it)."""
         if self.batch_size != 1:
-            raise ValueError("Engine.forces_by_chunk takes one member; for a batch: engine.forces_by_chunk(engine, "
-                             "states, stacked_params, n_steps)")
+            raise ValueError("Engine.forces_by_chunk takes one member; for a batch: "
+                             "jaxdem.device.engine.forces_by_chunk(engine, states, stacked_params, n_steps)")
         sim = _strongly_typed(sim)
         prm = replace(params, dt=jnp.zeros_like(params.dt), end_step=jnp.asarray(float(sim.step) + 1.0, jnp.float64))
         return _with_forces_of(sim, self.run_chunk(sim, prm, n_steps))
