@@ -119,18 +119,14 @@ class Engine:
                 i, j = jnp.where(valid, nb.i, 0), jnp.where(valid, nb.j, 0)
                 need = self.geometry.start_buffer_need(p, i, j, self.domain.displacement(p.position[i], p.position[j]),
                                                        valid, self.reach)
-                q = int(math.ceil(need * self.capacity_factor * 1.25)) + 16
-                q = q if near_capacity is None else max(q, int(near_capacity))
-                sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
+                sim = _with_buffer_for(sim, need, self.capacity_factor, near_capacity)
             return self.forces_by_chunk(sim, params, chunk_steps)
         sim = self.refresh_forces(sim, params)
         if self.geometry.buffered:
             # the first evaluation solves every pair in range and leaves each its gap bound; a second
             # one counts the pairs not retired by it, which sizes the midway-solve buffer
             sim = self.refresh_forces(sim, params)
-            q = int(math.ceil(self.geometry.buffer_need(sim.pair_stats) * self.capacity_factor * 1.25)) + 16
-            q = q if near_capacity is None else max(q, int(near_capacity))
-            sim = replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
+            sim = _with_buffer_for(sim, self.geometry.buffer_need(sim.pair_stats), self.capacity_factor, near_capacity)
         return sim
 
     def check_shapes(self, particles):
@@ -288,6 +284,14 @@ def unstack(tree, n, sharding=None):
         return _split(tree, n)
     host = jax.tree.map(np.asarray, tree)  # members back on the default device, as single runs have them
     return [jax.tree.map(lambda x, k=k: jnp.asarray(x[k]), host) for k in range(n)]
+
+
+def _with_buffer_for(sim: SimState, need: int, capacity_factor: float, at_least=None) -> SimState:
+    """sim with a superquadric buffer for ``need`` pairs and a margin (ceil(need x factor x 1.25) + 16), at least
+    ``at_least`` (a caller's capacity; None: none)."""
+    q = int(math.ceil(need * capacity_factor * 1.25)) + 16
+    q = q if at_least is None else max(q, int(at_least))
+    return replace(sim, neighbors=dataclasses.replace(sim.neighbors, near_capacity=q))
 
 
 def _strongly_typed(tree):
