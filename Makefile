@@ -20,7 +20,7 @@ FAST_TESTS := tests/test_contact_laws.py tests/test_dmt.py tests/test_neighbors.
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q uv
-	$(INSTALL) -e ".[dev]"
+	$(INSTALL) -e ".[dev]" || $(BIN)/python -m pip install -q -e ".[dev]"  # pip where uv cannot reach its index
 	touch $(STAMP)
 
 demo: $(STAMP)
