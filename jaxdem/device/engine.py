@@ -140,9 +140,7 @@ class Engine:
         nb = sim.neighbors
         fr = self._forces(sim.particles, nb.i, nb.j, sim.tangential, sim.wall_tangential, sim.pair_state, params,
                           sim.step)
-        return replace(sim, particles=replace(sim.particles, force=fr.force, torque=fr.torque), pair_state=fr.pair_state,
-                       pair_stats=fr.pair_stats, wall_force=fr.wall_force,
-                       contacts=fr.contacts, wall_contacts=fr.wall_contacts, max_overlap_ratio=fr.max_overlap_ratio)
+        return _with_forces(sim, fr.force, fr.torque, fr)
 
     def forces_by_chunk(self, sim: SimState, params: Params, n_steps: int) -> SimState:
         """``refresh_forces`` computed by the program of ``run_chunk(., ., n_steps)``: one step of dt = 0
@@ -157,7 +155,8 @@ class Engine:
                              "jaxdem.device.engine.forces_by_chunk(engine, states, stacked_params, n_steps)")
         sim = _strongly_typed(sim)
         prm = replace(params, dt=jnp.zeros_like(params.dt), end_step=jnp.asarray(float(sim.step) + 1.0, jnp.float64))
-        return _with_forces_of(sim, self.run_chunk(sim, prm, n_steps))
+        out = self.run_chunk(sim, prm, n_steps)
+        return _with_forces(sim, out.particles.force, out.particles.torque, out)
 
     def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
         """A new neighbour list with larger capacities at the current positions; history carried over.
@@ -300,11 +299,12 @@ def _strongly_typed(tree):
     return jax.tree.map(lambda x: jnp.asarray(x, dtype=x.dtype), tree)
 
 
-def _with_forces_of(sim: SimState, out: SimState) -> SimState:
-    """sim with the forces, torques, pair state and statistics, contact counts and wall forces of out."""
-    return replace(sim, particles=replace(sim.particles, force=out.particles.force, torque=out.particles.torque),
-                   pair_state=out.pair_state, pair_stats=out.pair_stats, wall_force=out.wall_force,
-                   contacts=out.contacts, wall_contacts=out.wall_contacts, max_overlap_ratio=out.max_overlap_ratio)
+def _with_forces(sim: SimState, force, torque, src) -> SimState:
+    """sim with these forces and torques and the pair state and statistics, contact counts, largest overlap
+    ratio and wall forces of ``src`` (a ForceResult, or the SimState a step left)."""
+    return replace(sim, particles=replace(sim.particles, force=force, torque=torque), pair_state=src.pair_state,
+                   pair_stats=src.pair_stats, wall_force=src.wall_force, contacts=src.contacts,
+                   wall_contacts=src.wall_contacts, max_overlap_ratio=src.max_overlap_ratio)
 
 
 def forces_by_chunk(engine: Engine, states, params, n_steps: int):
@@ -325,7 +325,7 @@ def forces_by_chunk(engine: Engine, states, params, n_steps: int):
     prm = replace(params, dt=jnp.zeros_like(params.dt), end_step=jnp.zeros_like(params.end_step) + (step + 1.0))
     out = unstack(engine.run_chunk(stack(states, engine.member_sharding), prm, int(n_steps)), b,
                   engine.member_sharding)
-    return [_with_forces_of(s, o) for s, o in zip(states, out)]
+    return [_with_forces(s, o.particles.force, o.particles.torque, o) for s, o in zip(states, out)]
 
 
 def _capacities(s):
