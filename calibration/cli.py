@@ -198,6 +198,7 @@ def ratio_and_sensitivity(param, values, gamma, material, radius, source="jkr+vd
 
     from calibration.equivalent import equivalent_surface_energy
     from jaxdem.device._pytree import replace
+    from jaxdem.device.compiler import jit
 
     def ratio(v):
         mat, r = material, radius
@@ -208,7 +209,7 @@ def ratio_and_sensitivity(param, values, gamma, material, radius, source="jkr+vd
         return equivalent_surface_energy(gamma, mat, r, source, target, check=False) / gamma
 
     vals = jnp.asarray(values, dtype=jnp.float64)
-    f = jax.jit(jax.vmap(jax.value_and_grad(ratio)))
+    f = jit(jax.vmap(jax.value_and_grad(ratio)))
     rat, sens = f(vals)
     return np.asarray(rat), np.asarray(sens)
 

@@ -21,6 +21,7 @@ import numpy as np
 
 import jaxdem  # noqa: F401  (float64)
 from calibration.observables import cluster_compaction
+from jaxdem.device.compiler import jit
 from jaxdem.device.materials import Material
 from jaxdem.host.strict_json import write_json
 
@@ -33,8 +34,8 @@ def measure(seeds, gamma=0.0004, count=20, steps=4000, readings=8):
     for seed in range(seeds):
         t = time.time()
         o = cluster_compaction(m, count=count, steps=steps, readings=readings, seed=seed)
-        f = jax.jit(lambda x: o({"surface_energy": x}))
-        g = jax.jit(jax.jacrev(lambda x: o({"surface_energy": x})))
+        f = jit(lambda x: o({"surface_energy": x}))
+        g = jit(jax.jacrev(lambda x: o({"surface_energy": x})))
         row = {"seed": seed, "F": np.asarray(f(gamma)).tolist(), "pathwise": np.asarray(g(gamma)).tolist(),
                "travel_m": o.abscissa.tolist(), "plate_speed": o.plate_speed}
         for rel in (1e-4, 1e-2):

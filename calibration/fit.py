@@ -27,6 +27,7 @@ import numpy as np
 import optax
 
 from calibration.observables import ObservableError
+from jaxdem.device.compiler import jit
 from jaxdem.device.materials import Material
 
 FITTABLE = tuple(f.name for f in dataclasses.fields(Material))
@@ -117,14 +118,14 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
     def residual_of(u):
         return (observe(values_of(u)) - target) / scale
 
-    residual = jax.jit(residual_of)
+    residual = jit(residual_of)
     if getattr(observe, "differentiation", "reverse") == "forward":
         def loss_and_grad(u):  # one tangent per parameter, the residuals computed once beside them
             r, J = jax.vmap(lambda t: jax.jvp(residual_of, (u,), (t,)), out_axes=(None, 1))(jnp.eye(u.shape[0]))
             return jnp.mean(r ** 2), 2.0 * (J.T @ r) / r.shape[0]
-        value_and_grad = jax.jit(loss_and_grad)
+        value_and_grad = jit(loss_and_grad)
     else:
-        value_and_grad = jax.jit(jax.value_and_grad(lambda u: jnp.mean(residual_of(u) ** 2)))
+        value_and_grad = jit(jax.value_and_grad(lambda u: jnp.mean(residual_of(u) ** 2)))
     u = jnp.asarray([float(p.to_unbounded(p.initial)) for p in parameters])
     opt = optax.lbfgs(learning_rate=1.0, linesearch=None)
     state = opt.init(u)

@@ -36,6 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxdem.device._pytree import replace
+from jaxdem.device.compiler import jit
 from jaxdem.device.contact.force_model import ForceModel
 from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.domain import Domain
@@ -188,7 +189,7 @@ def pair_impact(material: Material, speeds, model="jkr", radius=1.82e-6, gap=2e-
     def observe(values):
         e = jax.vmap(one, in_axes=(0, None, 0))(batch, _with_values(params, values), v_all)
         return jnp.mean(jnp.reshape(e, (-1, phases)), axis=1)
-    observe = jax.jit(observe)  # one program for a call from the host (not op by op)
+    observe = jit(observe)  # one program for a call from the host (not op by op)
 
     observe.differentiation = "reverse" if shape == "sphere" else "forward"
     observe.labels = labels
@@ -266,7 +267,7 @@ def pressed_pair(material: Material, overlaps, model="jkr", radius=1.82e-6, shap
 
     def observe(values):
         return forces_along(_with_values(params, values))[pick]
-    observe = jax.jit(observe)  # one program for a call from the host (not op by op)
+    observe = jit(observe)  # one program for a call from the host (not op by op)
 
     observe.differentiation = "reverse" if shape == "sphere" else "forward"
     observe.labels = [f"loading {o:.3g} m" for o in overlaps] + [f"unloading {o:.3g} m" for o in overlaps]
@@ -350,7 +351,7 @@ def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6
         end, f = jax.lax.scan(body, sim, None, length=n_chunks)
         f = jnp.mean(jnp.reshape(f, (readings, -1)), axis=1)
         return jnp.where(end.status == 0, f, jnp.nan)  # a run that stopped (overlap beyond the limit) reads NaN
-    observe = jax.jit(observe)  # one program for a call from the host (not op by op)
+    observe = jit(observe)  # one program for a call from the host (not op by op)
 
     observe.differentiation = "reverse"
     observe.labels = [f"plate travel {(k + 0.5) / readings * travel:.3g} m" for k in range(readings)]

@@ -22,4 +22,7 @@ def __getattr__(name):
     if name in ("Material", "PAPER_MATERIAL"):  # jaxdem.Material: the material properties (paper Table 1)
         from jaxdem.device import materials
         return getattr(materials, name)
+    if name == "jit":  # jaxdem.jit: jax.jit with the XLA options jaxdem compiles its own programs with
+        from jaxdem.device import compiler
+        return compiler.jit
     raise AttributeError(f"module 'jaxdem' has no attribute {name!r}")

@@ -16,6 +16,7 @@ from jaxdem.device.quaternion import rotation_angle
 from jaxdem.device.materials import Material, rayleigh_time
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius
 from jaxdem.device.state import random_orientations
+from jaxdem.device.compiler import jit
 
 A = 1.5e-6
 CUBE = jnp.array([A, A, A, 8.0, 8.0])
@@ -34,7 +35,7 @@ def _random_pairs(p, seed, lo, hi):
 def _solve(d, qa, qb, reach=1e-6):
     p = d.shape[0]
     sh, rb = jnp.tile(CUBE, (p, 1)), jnp.full(p, RB)
-    return jax.jit(superquadric_pair, static_argnames=("exponent", "max_iterations"))(
+    return jit(superquadric_pair, static_argnames=("exponent", "max_iterations"))(
         d, qa, sh, rb, qb, sh, rb, reach, jnp.zeros((p, MIDWAY_STATE)), max_iterations=40, exponent=8)
 
 

@@ -1,11 +1,11 @@
 """Sorted-cell neighbour list: exact against brute force, memory independent of the column height."""
-import jax
 import numpy as np
 import pytest
 
 import jaxdem  # noqa: F401
 from jaxdem.device.domain import Domain
 from jaxdem.device.neighbors import neighbor_list, remap_pair_history
+from jaxdem.device.compiler import jit
 
 R = 1.82e-6
 
@@ -50,7 +50,7 @@ def test_overflow_is_flagged_not_silent():
     pos = rng.uniform(0, 20e-6, (300, 3))
     fns = neighbor_list(dom, cutoff=2 * R, skin=0.3e-6)
     full = fns.allocate(pos, np.ones(300, bool))
-    build = jax.jit(fns.build, static_argnums=(2, 3))
+    build = jit(fns.build, static_argnums=(2, 3))
     *_, overflow = build(pos, np.ones(300, bool), full.capacity, full.cell_capacity)
     assert not bool(overflow)
     *_, overflow = build(pos, np.ones(300, bool), 2, full.cell_capacity)
@@ -69,7 +69,7 @@ def test_memory_does_not_grow_with_empty_column_height():
     for height in (40 * edge, 13333 * edge):
         dom = Domain(lx=20 * edge, ly=20 * edge, z_bottom=0.0, z_top=height)
         fns = neighbor_list(dom, cutoff=2 * R + 1e-6, skin=0.7e-6)
-        compiled = jax.jit(fns.build, static_argnums=(2, 3)).lower(pos, act, 4000, 8).compile()
+        compiled = jit(fns.build, static_argnums=(2, 3)).lower(pos, act, 4000, 8).compile()
         mem = compiled.memory_analysis()
         sizes.append(mem.temp_size_in_bytes + mem.output_size_in_bytes)
     assert sizes[1] == sizes[0]

@@ -16,6 +16,7 @@ from jaxdem.device.contact.damping.tsuji import damping_coefficient, normal_stif
 from jaxdem.device.contact.normal.jkr import normal_force_jkr
 from jaxdem.device.contact.nonbonded.vdw import force_vdw
 from jaxdem.device.materials import Material, effective_youngs_modulus, rayleigh_time, sphere_mass
+from jaxdem.device.compiler import jit
 
 R = 1.82e-6
 
@@ -40,7 +41,7 @@ def test_pressed_pair_is_the_contact_law_plus_its_damping(model):
     ov = np.array([-5e-9, 2e-9, 5e-9, 1e-8, 1.5e-8])
     for rate in (0.01, 0.1):
         obs = pressed_pair(m, ov, model=model, radius=R, rate=rate)
-        f = np.asarray(jax.jit(obs)({}))
+        f = np.asarray(jit(obs)({}))
         k = len(ov)
         read = obs.path_overlaps[:k]
         assert np.allclose(obs.path_overlaps[k:], read, rtol=0, atol=1e-20)
@@ -58,8 +59,8 @@ def test_pressed_pair_gradients_match_central_differences():
     m = Material(surface_energy=0.0004)
     obs = pressed_pair(m, [2e-9, 1e-8], model="jkr+vdw", radius=R, rate=0.05)
     x0 = {"surface_energy": 0.0004, "youngs_modulus": 5e6, "restitution": 0.3}
-    J = jax.jit(jax.jacrev(lambda x: obs(x) / obs.scale))(x0)
-    f = jax.jit(lambda x: obs(x) / obs.scale)
+    J = jit(jax.jacrev(lambda x: obs(x) / obs.scale))(x0)
+    f = jit(lambda x: obs(x) / obs.scale)
     for k, v in x0.items():
         h = 1e-4 * v
         fd = (np.asarray(f({**x0, k: v + h})) - np.asarray(f({**x0, k: v - h}))) / (2 * h)
@@ -69,7 +70,7 @@ def test_pressed_pair_gradients_match_central_differences():
 def test_pressed_pair_fit_recovers_surface_energy_and_modulus():
     m = Material()
     obs = pressed_pair(m, [2e-9, 5e-9, 1e-8, 2e-8], model="jkr", radius=R)
-    target = np.asarray(jax.jit(obs)({"surface_energy": 0.0004, "youngs_modulus": 5e6}))
+    target = np.asarray(jit(obs)({"surface_energy": 0.0004, "youngs_modulus": 5e6}))
     res = fit(obs, target, [Parameter("surface_energy", 0.002), Parameter("youngs_modulus", 1e7)])
     assert res.fitted["surface_energy"] == pytest.approx(0.0004, rel=1e-3)
     assert res.fitted["youngs_modulus"] == pytest.approx(5e6, rel=1e-3)
@@ -95,7 +96,7 @@ def test_sphere_impact_reverse_gradients_match_central_differences():
     obs = pair_impact(m, [2.0], model="jkr+vdw", radius=R, steps=400, phases=2)  # parted: 800 steps' to 1e-13
     assert obs.differentiation == "reverse"
     x0 = {"surface_energy": 0.0004, "restitution": 0.3, "youngs_modulus": 5e6}
-    value_and_grad = jax.jit(jax.value_and_grad(lambda x: obs(x)[0]))  # one program: the values and the gradient
+    value_and_grad = jit(jax.value_and_grad(lambda x: obs(x)[0]))  # one program: the values and the gradient
     _, J = value_and_grad(x0)
     for k, v in x0.items():
         h = 1e-6 * v
@@ -113,7 +114,7 @@ def test_phase_averaging_shrinks_the_time_step_stair():
     rises = []
     for M in (1, 8):
         obs = pair_impact(m, [3.0], model="jkr", radius=R, steps=400, phases=M)  # parted: 3 000 steps' to 1e-13
-        f = jax.jit(lambda e: obs({"restitution": e})[0])
+        f = jit(lambda e: obs({"restitution": e})[0])
         rises.append(np.max(np.diff([float(f(e)) for e in grid])))
     assert rises[0] > 0.008
     assert rises[1] < rises[0] / 5
@@ -131,7 +132,7 @@ def test_cube_impacts_face_edge_corner_alike_tilted_not_and_forward_derivatives(
     assert obs.differentiation == "forward"
     assert obs.labels == ["face 1 m/s", "edge 1 m/s", "corner 1 m/s", "tilted 1 m/s"]
     # one compiled program, the forward-mode product (value, dE/dx . t): the values and each column of the Jacobian
-    jvp = jax.jit(lambda x, t: jax.jvp(lambda y: obs({"surface_energy": y[0], "restitution": y[1]}), (x,), (t,)))
+    jvp = jit(lambda x, t: jax.jvp(lambda y: obs({"surface_energy": y[0], "restitution": y[1]}), (x,), (t,)))
     x0 = jnp.array([0.0004, 0.3])
     e, _ = (np.asarray(a) for a in jvp(x0, jnp.zeros(2)))
     assert 0.1 < e[0] < 0.35
@@ -201,10 +202,10 @@ def test_cluster_compaction_first_window_gradient_matches_central_differences():
     from calibration.observables import cluster_compaction
     m = Material(surface_energy=0.0004)
     obs = cluster_compaction(m, count=8, steps=400, readings=2, seed=1)
-    f = jax.jit(lambda g: obs({"surface_energy": g}))
+    f = jit(lambda g: obs({"surface_energy": g}))
     F = np.asarray(f(0.0004))
     assert np.all(np.isfinite(F)) and F[1] > F[0] >= 0
-    d = float(jax.jit(jax.grad(lambda g: obs({"surface_energy": g})[0]))(0.0004))
+    d = float(jit(jax.grad(lambda g: obs({"surface_energy": g})[0]))(0.0004))
     h = 1e-8  # the central difference converges on d as h shrinks (measured: 6.5e-4 apart at 4e-8, 4e-5 at 1e-8)
     fd = (float(f(0.0004 + h)[0]) - float(f(0.0004 - h)[0])) / (2 * h)
     assert d == pytest.approx(fd, rel=1e-4, abs=1e-6 * abs(F[0]) / 0.0004)
@@ -238,7 +239,7 @@ def test_a_resting_sphere_weighs_on_the_bottom_plate():
     dt = 0.2 * rayleigh_time(R, m.density, m.youngs_modulus, m.poisson_ratio)
     prm = make_params(m, dt=dt, gravity=(0.0, 0.0, -9.81))
     sim = eng.initial_state(make_spheres(np.array([[10 * R, 10 * R, R]]), R, m.density), prm)
-    sim = jax.jit(lambda s: rollout(eng.step, s, prm, 40, 100))(sim)
+    sim = jit(lambda s: rollout(eng.step, s, prm, 40, 100))(sim)
     nb = sim.neighbors
     fr = compute_forces(domain, eng.model, eng.geometry, sim.particles, nb.i, nb.j, sim.tangential,
                         sim.wall_tangential, prm, 0.0)

@@ -58,8 +58,10 @@ def test_a_sweep_over_two_processes_equals_the_one_process_sweep(tmp_path):
     case.write_text(SMALL_CASE)
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     jaxdem = [sys.executable, "-m", "jaxdem.host.cli", "sweep", str(case), "--vary", VARY]
-    one = subprocess.run(jaxdem + ["--out", str(tmp_path / "one")], env=env, capture_output=True, text=True,
-                         timeout=900)
+    # the reference runs its members one by one: its one program (a batch of 1) is then process 1's, loaded
+    # from the compile cache, and process 0's batch of 2 is checked against members run alone
+    one = subprocess.run(jaxdem + ["--out", str(tmp_path / "one"), "--no-batch"], env=env, capture_output=True,
+                         text=True, timeout=900)
     assert one.returncode == 0, one.stderr[-3000:]
     port = _free_port()
     procs = [subprocess.Popen(jaxdem + ["--out", str(tmp_path / "two"), "--coordinator", f"127.0.0.1:{port}",
@@ -74,12 +76,12 @@ def test_a_sweep_over_two_processes_equals_the_one_process_sweep(tmp_path):
     ref = {r["member"]: r for r in json.load(open(tmp_path / "one" / "sweep.json"))}
     assert sorted(recs) == sorted(ref) and len(recs) == 3
     assert sorted(r["ensemble_size"] for r in recs.values()) == [1, 2, 2]  # 3 members: shares of 2 and 1
-    assert all(r["ensemble_size"] == 3 for r in ref.values())
+    assert all(r["ensemble_size"] == 1 for r in ref.values())
     for m in ref:
         a = read_checkpoint(os.path.join(ref[m]["dir"], "checkpoint.h5"))[0]
         b = read_checkpoint(os.path.join(recs[m]["dir"], "checkpoint.h5"))[0]
         assert int(a.step) == int(b.step) > 0 and int(a.contacts) == int(b.contacts)
-        # a member of a batch of 3 against the same member in a batch of 1 or 2: the same physics
+        # a member run alone against the same member in a batch of 2 or 1: the same physics
         # (vectorised sums may differ in the last bits)
         dx = np.abs(np.asarray(a.particles.position) - np.asarray(b.particles.position)).max()
         assert dx <= 1e-9 * R

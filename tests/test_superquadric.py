@@ -20,11 +20,12 @@ from jaxdem.device.shapes.superquadric import (bounding_radius, superquadric_ine
 from jaxdem.device.shapes.sphere import make_spheres
 from jaxdem.device.shapes.superquadric import make_superquadrics
 from jaxdem.device.state import random_orientations
+from jaxdem.device.compiler import jit
 
 A = 1.5e-6
 CUBE = jnp.array([A, A, A, 8.0, 8.0])
 RB = float(bounding_radius(A, A, A, 8.0, 8.0))
-pair = jax.jit(superquadric_pair)
+pair = jit(superquadric_pair)
 
 
 def _cubes(d, qa=None, qb=None, shape=CUBE, warm=None):
@@ -73,7 +74,7 @@ def test_sphere_shaped_superquadric_equals_sphere_path():
     i, j = np.triu_indices(n, 1)
     out = []
     for p, family in ((sph, "sphere"), (sq, "superquadric")):
-        fr = jax.jit(lambda p, family=family: compute_forces(
+        fr = jit(lambda p, family=family: compute_forces(
             dom, ForceModel("jkr+vdw"), pair_geometry(family), p, jnp.asarray(i), jnp.asarray(j),
             jnp.zeros((len(i), 3)), jnp.zeros((n, 2, 3)), params, params.dt, reach=1e-6))(p)
         out.append(fr)
@@ -161,7 +162,7 @@ def test_fallback_of_an_unconverged_solve_stays_close_to_the_converged_overlap()
     p = 4000
     qa, qb, sh, Ra, Rb, d = _pairs_near_contact(p, 3, 0.0, 0.1 * A)
     rb = jnp.full(p, RB)
-    capped = jax.jit(superquadric_pair, static_argnames="max_iterations")
+    capped = jit(superquadric_pair, static_argnames="max_iterations")
     g, _, conv, _ = capped(d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=60)
     true = np.asarray(g.overlap)
     touching = np.asarray(conv) & (true > 1e-9)
@@ -202,7 +203,7 @@ def test_torque_free_asymmetric_body_conserves_energy_and_angular_momentum():
         return float(0.5 * jnp.sum(inertia[0] * w_body**2)), np.asarray(R @ (inertia[0] * w_body))
 
     q0, w0 = jnp.asarray(q), jnp.asarray([[3000.0, -5000.0, 8000.0]])
-    (q1, w1), _ = jax.jit(lambda c: jax.lax.scan(turn, c, None, length=40_000))((q0, w0))  # 2 ms: ~3 turns
+    (q1, w1), _ = jit(lambda c: jax.lax.scan(turn, c, None, length=40_000))((q0, w0))  # 2 ms: ~3 turns
     e0, l0 = energy_and_momentum(q0, w0)
     e1, l1 = energy_and_momentum(q1, w1)
     assert e1 == pytest.approx(e0, rel=1e-6)
@@ -275,7 +276,7 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
     p = 4000
     qa, qb, d, sh, rb = _pairs_at_distance(p, 7, 3.2e-6, 4.4e-6)
     args = (sh, rb)
-    solve = jax.jit(superquadric_pair,
+    solve = jit(superquadric_pair,
                     static_argnames=("max_iterations", "max_iterations_warm", "staged", "stragglers"))
     _, warm, conv, _ = solve(d, qa, sh, rb, qb, *args, 1e-6, jnp.zeros((p, MIDWAY_STATE)), max_iterations=12,
                              max_iterations_warm=6)  # cold: 12 iterations, the time step's cap
@@ -320,7 +321,7 @@ def test_integer_power_path_equals_the_general_path():
     qa, qb, d, sh, rb = _pairs_at_distance(p, 11, 3.0e-6, 4.6e-6)
     out = {}
     for e in (None, 8):
-        g, warm, conv, it = jax.jit(superquadric_pair, static_argnames="exponent")(
+        g, warm, conv, it = jit(superquadric_pair, static_argnames="exponent")(
             d, qa, sh, rb, qb, sh, rb, 1e-6, jnp.zeros((p, MIDWAY_STATE)), exponent=e)
         out[e] = (g, warm, conv, it)
     (g0, w0, c0, i0), (g1, w1, c1, i1) = out[None], out[8]
@@ -354,10 +355,10 @@ def test_fallback_is_computed_for_exactly_the_pairs_that_need_it():
     d = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True) * rng.uniform(3e-6, 4e-6, p)[:, None])
     sh = jnp.tile(CUBE, (p, 1))
     mid = (jnp.asarray(rng.normal(size=p)), jnp.asarray(rng.normal(size=(p, 3))), jnp.asarray(rng.normal(size=(p, 3))))
-    direct = jax.jit(_support_fallback)(d, Ra, sh, Rb, sh, mid[1])
+    direct = jit(_support_fallback)(d, Ra, sh, Rb, sh, mid[1])
     for k in (0, 7, 20, 200):  # none; one pass of p / 32 = 20 slots, partly and wholly filled; ten passes
         need = jnp.zeros(p, bool).at[rng.choice(p, k, replace=False)].set(True)
-        got = jax.jit(_fallback_where_needed)(need, d, Ra, sh, Rb, sh, mid)
+        got = jit(_fallback_where_needed)(need, d, Ra, sh, Rb, sh, mid)
         for g, f, m in zip(got, direct, mid):
             w = need.reshape(need.shape + (1,) * (g.ndim - 1))
             np.testing.assert_allclose(np.asarray(jnp.where(w, g, 0.0)), np.asarray(jnp.where(w, f, 0.0)),

@@ -46,6 +46,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from jaxdem.device._pytree import pytree_dataclass, replace
+from jaxdem.device.compiler import jit
 from jaxdem.device.engine import regrowth_loop
 from jaxdem.device.neighbors import NeighborList, capacity_bucket, pair_keys, remap_by_key
 from jaxdem.device.step import SimState, make_advance, running
@@ -402,7 +403,7 @@ class SlabDecomposition:
             def dem_chunk(s, prm):  # the name compilation logs show (host/compilation.CHUNK_NAME)
                 return body(s, prm)
             f = dem_chunk
-        self._programs[key] = jax.jit(f)
+        self._programs[key] = jit(f, self.engine.geometry.xla_default_emitters)  # as the one-device chunk
         return self._programs[key]
 
     # ---- host ----------------------------------------------------------------------------------------

@@ -28,6 +28,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxdem.device._pytree import replace
+from jaxdem.device.compiler import jit
 from jaxdem.device.contact.force_model import ForceModel, interaction_range
 from jaxdem.device.shapes import pair_geometry
 from jaxdem.device.domain import Domain
@@ -231,11 +232,12 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
     else:
         def dem_chunk(s, prm, n):
             return run_chunk(step, s, prm, n)
-    chunk = jax.jit(dem_chunk, static_argnums=2)  # a static count: a traced one ran ~5 % slower here
+    own = geometry.xla_default_emitters  # the family's choice of XLA fusion emitters (device/compiler.py)
+    chunk = jit(dem_chunk, own, static_argnums=2)  # a static count: a traced one ran ~5 % slower here
     def force_pass(p, pi, pj, t, wt, state, prm, step=0):  # all listed pairs (walls where they are at step)
         return compute_forces(domain, model, geometry, p, pi, pj, t, wt, prm, jnp.zeros_like(prm.dt),
                               pair_state=state, reach=reach, staged=False, time=step * prm.dt)
-    forces = jax.jit(force_pass)
+    forces = jit(force_pass, own)
     sharding = None
     if batch_size > 1 and devices is not None and len(devices) > 1:
         if batch_size % len(devices):
@@ -246,7 +248,7 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
                   max_overlap_fraction=max_overlap_fraction, capacity_factor=capacity_factor,
                   geometry=geometry, batch_size=batch_size, reach=reach,
                   cutoff=cutoff, neighbor_fns=nfns, step=step, run_chunk=chunk,
-                  _build=jax.jit(nfns.build, static_argnums=(2, 3)), _forces=forces, member_sharding=sharding)
+                  _build=jit(nfns.build, static_argnums=(2, 3)), _forces=forces, member_sharding=sharding)
 
 
 def even_exponent(n1, n2):

@@ -34,6 +34,7 @@ import numpy as np
 
 from jaxdem.device._batch import any_over
 from jaxdem.device._pytree import pytree_dataclass
+from jaxdem.device.compiler import jit
 from jaxdem.device.domain import Domain
 
 
@@ -208,7 +209,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
         do = any_over(moved | force, batch_axis)
         return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
 
-    _count_cells = jax.jit(lambda p, a: _max_cell_occupancy(p, a))
+    _count_cells = jit(lambda p, a: _max_cell_occupancy(p, a))
 
     def _max_cell_occupancy(position, active):
         cx, cy, cz = cell_coords(position)
@@ -218,7 +219,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
         last = jnp.searchsorted(sk, sk, side="right")
         return jnp.max(jnp.where(sk < sentinel, last - first, 0), initial=0)
 
-    _build_jit = jax.jit(build, static_argnums=(2, 3))
+    _build_jit = jit(build, static_argnums=(2, 3))
 
     def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
                  cell_capacity=None, radius=None):

@@ -15,6 +15,8 @@ force model. It declares
     contacts_per_pair  contacts of one listed pair (1; K^2 for clumps of K spheres): each has its own
                     tangential spring, the pair's springs a row of 3 contacts_per_pair doubles
     contacts_per_body  contacts of one body with one wall (1; K for clumps)
+    xla_default_emitters  True: its step runs faster compiled with XLA's default CPU fusion emitters
+                    than with the LLVM-IR ones jaxdem compiles with otherwise (``jaxdem.device.compiler``)
 
 and provides ``pairs(...) -> PairPass`` (the geometry of the listed pairs that may interact),
 ``plate(particles, z_plate, facing_up)`` and ``plane(particles, point, normal) -> ContactGeometry``

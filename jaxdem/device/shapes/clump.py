@@ -98,6 +98,7 @@ class ClumpGeometry:
     rigid_rotation: bool = True
     tracks_motion: bool = False
     buffered: bool = False
+    xla_default_emitters = False  # its sphere contacts compile faster and run as fast with the LLVM-IR emitters
 
     def __post_init__(self):
         o = np.asarray(self.offsets, dtype=np.float64)

@@ -81,6 +81,7 @@ class SphereGeometry:
     buffered: bool = False
     contacts_per_pair: int = 1
     contacts_per_body: int = 1
+    xla_default_emitters = False  # the LLVM-IR emitters compile it faster and run it as fast (device/compiler.py)
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:

@@ -838,6 +838,12 @@ class SuperquadricGeometry:
     def __post_init__(self):
         check_stragglers(self.stragglers)
 
+    @property
+    def xla_default_emitters(self) -> bool:
+        """The any-n path (fractional powers) runs faster compiled with XLA's default CPU fusion emitters; the
+        integer-power path with the LLVM-IR ones (``jaxdem.device.compiler``; benchmarks/bench_compile.py)."""
+        return self.shape_exponent is None
+
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
               staged=True) -> PairPass:
         """The listed pairs' geometry by the midway-point solve (warm-started from ``state``; far pairs
