@@ -207,7 +207,7 @@ def executed(sim, params, s0, n_steps, functions=False):
     import jax
     s1 = jax.block_until_ready(sim.advance(s0, params, n_steps))  # grow what overflows, warm starts
     s1 = jax.block_until_ready(sim.advance(s1, params, n_steps))
-    chunk = jax.jit(sim.run_chunk, static_argnums=2)
+    chunk = sim.run_chunk  # the engine's own program (its compile options: jaxdem/device/compiler.py)
     jax.block_until_ready(chunk(s1, params, n_steps))  # compile outside the profile
     where = tempfile.mkdtemp(prefix="step_kernels_")
     try:

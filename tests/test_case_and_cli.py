@@ -58,6 +58,14 @@ def test_cli_info_and_errors(tmp_path, capsys):
     assert "poisson_ratio = 0.7" in capsys.readouterr().err
 
 
+def test_a_bad_choice_of_xla_emitters_is_refused_by_name(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("JAXDEM_XLA_EMITTERS", "mlir")
+    assert main(["run", str(tmp_path / "none.toml"), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "JAXDEM_XLA_EMITTERS = 'mlir' is not allowed" in err and "auto, llvm, xla" in err
+    assert not (tmp_path / "out").exists()  # refused before anything was read or written
+
+
 @pytest.mark.slow
 def test_run_writes_outputs_and_restart_is_bit_identical(tmp_path):
     c = case()

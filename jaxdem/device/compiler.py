@@ -63,9 +63,37 @@ def compiler_options(xla_default_emitters: bool = False) -> dict:
     return dict(_accepted(jax.default_backend()))
 
 
+def _top_level(args, kwargs) -> bool:
+    """True when called outside any trace (JAX takes compiler options only for a top-level program)."""
+    try:
+        from jax._src.core import trace_state_clean  # no public equivalent in jax 0.10
+    except ImportError:  # a JAX without it: nested when any argument is traced
+        return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs)))
+    return trace_state_clean()
+
+
+class Jitted:
+    """``fun`` compiled with jaxdem's options where it is a top-level program, and as a plain ``jax.jit``
+    where it is called inside another trace (an outer ``jit``, ``grad`` or ``vmap``: the outer program's
+    options hold for it). ``lower``, ``trace``, ``eval_shape`` and the rest are the top-level program's."""
+
+    def __init__(self, fun, options, kwargs):
+        self._nested = jax.jit(fun, **kwargs)
+        self._top = jax.jit(fun, compiler_options=options, **kwargs) if options else self._nested
+        functools.update_wrapper(self, fun)
+
+    def __call__(self, *args, **kwargs):
+        f = self._top if self._top is self._nested or _top_level(args, kwargs) else self._nested
+        return f(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._top, name)
+
+
 def jit(fun, xla_default_emitters: bool = False, **kwargs):
-    """``jax.jit(fun, **kwargs)`` with ``compiler_options(xla_default_emitters)`` (fixed when this is called)."""
-    return jax.jit(fun, compiler_options=compiler_options(xla_default_emitters) or None, **kwargs)
+    """``jax.jit(fun, **kwargs)`` with ``compiler_options(xla_default_emitters)`` (fixed when this is called)
+    where it runs as a program of its own (``Jitted``)."""
+    return Jitted(fun, compiler_options(xla_default_emitters), kwargs)
 
 
 @contextlib.contextmanager

@@ -317,6 +317,7 @@ def _main(args, debug):
         from jaxdem.host.run_dir import RunDirectoryError
         from jaxdem.host.driver import RunInterrupted
         from jaxdem.device.engine import SimulationFailure
+        from jaxdem.device.compiler import emitters
     except KeyboardInterrupt:
         if debug:
             raise
@@ -333,6 +334,11 @@ def _main(args, debug):
         ((Exception,), 1, lambda e: f"error: internal error ({type(e).__name__}: {e}); rerun with --debug for the "
                                     "traceback and report it"),  # a bug: one line, the traceback behind --debug
     )
+    try:
+        emitters()  # JAXDEM_XLA_EMITTERS checked before anything is read or compiled
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         return _command(args)
     except BrokenPipeError:  # the output went to a reader that stopped (`| head`): nothing to say
