@@ -100,7 +100,7 @@ SCRIPT = textwrap.dedent('''
                                           orientations=random_orientations(len(pos), rng),
                                           velocities=rng.normal(0, 0.3, pos.shape), gravity=(0, 0, -9.81e4),
                                           box=(nx * sp, nx * sp, nz * sp + 10e-6), dt=4.66e-8, shape_exponent=8,
-                                          near_capacity=2000, chunk_steps=50)
+                                          near_capacity=2000)  # no chunk named: its capacities change next
     s0 = eng.reallocate(s0, grow=3.0)  # ample capacities: no regrowth rebuild shifts the one-device schedule
     ref = one_device(eng, params, s0, 4, 50)
     nudged = one_device(eng, params, replace(s0, particles=replace(s0.particles,
