@@ -13,19 +13,16 @@ No persistent compile cache is used (every compile is a real one).
 """
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
-import platform
 import sys
 
-import jax
 import jax.monitoring as monitoring
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from bench_cubes import prepare, timed_in_turns  # noqa: E402
+from bench_cubes import arguments, prepare, timed_in_turns  # noqa: E402
 from jaxdem.device.compiler import compiler_options, xla_defaults  # noqa: E402
 
 _compile = [0.0]
@@ -51,13 +48,8 @@ def built(n, steps, options, kw):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="+", default=[4000])
-    ap.add_argument("--steps", type=int, default=40)
-    ap.add_argument("--repeats", type=int, default=7)
-    args = ap.parse_args()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
-          f"{jax.devices()[0].platform}; jaxdem's options: {compiler_options() or 'none (XLA defaults)'}")
+    args = arguments([4000], 40, 7)
+    print(f"jaxdem's options: {compiler_options() or 'none (XLA defaults)'}")
     print("| N | variant | compile, XLA defaults [s] | compile, jaxdem [s] | p-steps/s, XLA defaults | "
           "p-steps/s, jaxdem | jaxdem speed / defaults |")
     print("|---|---|---|---|---|---|---|")

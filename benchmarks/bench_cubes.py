@@ -102,14 +102,20 @@ def stats(s):
     return its / pairs, 2 * int(s.contacts) / n, int(getattr(s.pair_stats, "failures", 0))
 
 
-def main():
+def arguments(sizes, steps, repeats):
+    """--sizes, --steps (a chunk), --repeats (rounds in turns) with these defaults, parsed; the machine printed."""
     ap = argparse.ArgumentParser()
-    ap.add_argument("--sizes", type=int, nargs="+", default=[4000, 32000])
-    ap.add_argument("--steps", type=int, default=100)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sizes", type=int, nargs="+", default=sizes)
+    ap.add_argument("--steps", type=int, default=steps)
+    ap.add_argument("--repeats", type=int, default=repeats)
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
           f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
+    return args
+
+
+def main():
+    args = arguments([4000, 32000], 100, 3)
     print("| N | spheres [p-steps/s] | cubes, n = 8 path [p-steps/s] | cube / sphere cost | cubes, n = 8, stragglers "
           "solve [p-steps/s] | cubes, any-n path [p-steps/s] | any-n cube / sphere cost | Newton iterations per "
           "pair per step (last step) | contacts/particle (cubes) | fallbacks | buffer regrowths while timed |")

@@ -26,6 +26,25 @@ def test_capacity_ladder_holds_every_need_with_at_most_9_percent_margin():
     assert [capacity_bucket(k) for k in (9, 17, 33, 100)] == [9, 18, 35, 108]
 
 
+def test_the_compile_options_follow_the_emitters_choice_and_nested_programs_take_none(monkeypatch):
+    import jax
+    from jaxdem.device.compiler import CPU_OPTIONS, compiler_options, jit, xla_defaults
+    llvm = dict(CPU_OPTIONS)  # this CPU's jaxlib accepts the option (else jaxdem gives none)
+    for mode, plain, family_prefers_xla in (("auto", llvm, {}), ("llvm", llvm, llvm), ("xla", {}, {})):
+        monkeypatch.setenv("JAXDEM_XLA_EMITTERS", mode)
+        assert compiler_options() == plain and compiler_options(True) == family_prefers_xla, mode
+    monkeypatch.setenv("JAXDEM_XLA_EMITTERS", "llvm")
+    with xla_defaults():
+        assert compiler_options() == {}
+    twice = jit(lambda x: 2.0 * x)
+    assert float(twice(1.5)) == 3.0
+    # inside another trace it is a plain jit (JAX takes compile options for a top-level program only)
+    assert float(jax.jit(lambda x: twice(x) + 1.0)(1.5)) == 4.0 and float(jax.grad(twice)(1.5)) == 2.0
+    monkeypatch.setenv("JAXDEM_XLA_EMITTERS", "fast")
+    with pytest.raises(ValueError, match="JAXDEM_XLA_EMITTERS = 'fast' is not allowed; allowed: auto, llvm, xla"):
+        compiler_options()
+
+
 def test_persistent_cache_directory_follows_the_environment(monkeypatch, tmp_path):
     import jax
     before = (jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs)
