@@ -1,12 +1,14 @@
-"""XLA's CPU fusion emitters: jaxdem's compile options (``jaxdem.device.compiler``) against XLA's defaults.
+"""XLA's CPU fusion emitters: the LLVM-IR emitters jaxdem compiles with (``jaxdem.device.compiler``) against
+XLA's defaults (its MLIR emitters), for every variant (``JAXDEM_XLA_EMITTERS=llvm`` in this process: the
+measurement behind each family's ``xla_default_emitters``).
 
 The work is bench_cubes.py's (spheres of the cubes' volume-equivalent radius, the paper's cubes on the
 n = 8 path and on the any-n path, JKR + vdW, volume fraction 0.15, fully periodic, rebuilds included).
 Each variant is built twice in this one process: once with XLA's default options
-(``compiler.xla_defaults()``), once with jaxdem's; the XLA compile seconds of each build (its engine, its
+(``compiler.xla_defaults()``), once with the LLVM-IR emitters; the XLA compile seconds of each build (its engine, its
 first passes and two warm-up chunks: the backend compile time JAX reports) are summed, then all the
 engines are timed in turns (one chunk each per round), so load changes hit both alike. The speed ratio is
-the median over the rounds of each round's defaults/jaxdem time ratio (> 1: jaxdem's options run faster).
+the median over the rounds of each round's defaults/LLVM-IR time ratio (> 1: the LLVM-IR emitters run faster).
 No persistent compile cache is used (every compile is a real one).
 
     python benchmarks/bench_compile.py [--sizes 4000] [--steps 40] [--repeats 7]
@@ -20,6 +22,7 @@ import sys
 import jax.monitoring as monitoring
 import numpy as np
 
+os.environ["JAXDEM_XLA_EMITTERS"] = "llvm"  # the LLVM-IR emitters for every variant (the any-n step too)
 sys.path.insert(0, os.path.dirname(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from bench_cubes import arguments, prepare, timed_in_turns  # noqa: E402
@@ -40,7 +43,7 @@ VARIANTS = {"spheres": dict(cubes=False), "cubes, n = 8 path": dict(cubes=True, 
 
 
 def built(n, steps, options, kw):
-    """(chunk, XLA compile seconds of its build): a bench_cubes variant built with jaxdem's options or XLA's."""
+    """(chunk, XLA compile seconds of its build): a bench_cubes variant built with the LLVM-IR emitters or XLA's defaults."""
     _compile[0] = 0.0
     with (contextlib.nullcontext() if options else xla_defaults()):
         chunk = prepare(n, steps=steps, **kw)
@@ -49,9 +52,9 @@ def built(n, steps, options, kw):
 
 def main():
     args = arguments([4000], 40, 7)
-    print(f"jaxdem's options: {compiler_options() or 'none (XLA defaults)'}")
-    print("| N | variant | compile, XLA defaults [s] | compile, jaxdem [s] | p-steps/s, XLA defaults | "
-          "p-steps/s, jaxdem | jaxdem speed / defaults |")
+    print(f"the LLVM-IR emitters' options: {compiler_options() or 'none (not accepted here: both are XLA defaults)'}")
+    print("| N | variant | compile, XLA defaults [s] | compile, LLVM-IR emitters [s] | p-steps/s, XLA defaults | "
+          "p-steps/s, LLVM-IR | LLVM-IR speed / defaults |")
     print("|---|---|---|---|---|---|---|")
     for n in args.sizes:
         chunks, seconds = {}, {}
