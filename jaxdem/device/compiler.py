@@ -24,6 +24,11 @@ import os
 import jax
 import jax.numpy as jnp
 
+try:
+    from jax._src.core import trace_state_clean as _trace_state_clean  # no public equivalent in jax 0.10
+except ImportError:  # a JAX without it: _top_level looks for traced arguments instead
+    _trace_state_clean = None
+
 CPU_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
 EMITTERS_ENV = "JAXDEM_XLA_EMITTERS"
 EMITTERS = ("auto", "llvm", "xla")
@@ -65,11 +70,9 @@ def compiler_options(xla_default_emitters: bool = False) -> dict:
 
 def _top_level(args, kwargs) -> bool:
     """True when called outside any trace (JAX takes compiler options only for a top-level program)."""
-    try:
-        from jax._src.core import trace_state_clean  # no public equivalent in jax 0.10
-    except ImportError:  # a JAX without it: nested when any argument is traced
+    if _trace_state_clean is None:  # nested when any argument is traced
         return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs)))
-    return trace_state_clean()
+    return _trace_state_clean()
 
 
 class Jitted:
