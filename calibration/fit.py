@@ -94,9 +94,11 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
         progress=None, se_step=1e-2):
     """Fit ``parameters`` (a list of Parameter) so that ``observe(values)`` matches ``target``.
 
-    Two compiled programs: the residuals and the loss with its gradient (reverse mode through the
-    rollout, or forward mode with one tangent per parameter where ``observe.differentiation`` is
-    "forward"). Residuals are divided by ``observe.scale`` (default 1). optax's L-BFGS proposes each step in the unbounded variables; a step
+    Two compiled programs: the residuals (the observable's own program where it is compiled, as those of
+    ``calibration.observables`` are) and the loss with its gradient (reverse mode through the rollout, or
+    forward mode with one tangent per parameter where ``observe.differentiation`` is "forward").
+    Residuals are divided by ``observe.scale`` (default 1). optax's L-BFGS proposes each step in the
+    unbounded variables; a step
     that does not lower the loss is halved (up to 30 times); where the L-BFGS direction does not
     descend at all its memory is reset and the step taken along the negative gradient. Returns a FitResult;
     ``progress(iteration, loss, values)`` is called after every iteration. The standard errors take
@@ -118,7 +120,11 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
     def residual_of(u):
         return (observe(values_of(u)) - target) / scale
 
-    residual = jit(residual_of)
+    if getattr(observe, "compiled", False):  # an observable of calibration.observables: its own program
+        def residual(u):
+            return (observe(values_of(u)) - target) / scale
+    else:
+        residual = jit(residual_of)
     if getattr(observe, "differentiation", "reverse") == "forward":
         def loss_and_grad(u):  # one tangent per parameter, the residuals computed once beside them
             r, J = jax.vmap(lambda t: jax.jvp(residual_of, (u,), (t,)), out_axes=(None, 1))(jnp.eye(u.shape[0]))

@@ -29,6 +29,7 @@ crossings evenly over a step, and averages: the stairs are M times smaller and M
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -47,7 +48,7 @@ from jaxdem.device.quaternion import quaternion_to_matrix
 from jaxdem.device.shapes.superquadric import bounding_radius, support_point, volume_equivalent_radius
 from jaxdem.device.shapes.sphere import make_spheres
 from jaxdem.device.shapes.superquadric import make_superquadrics
-from jaxdem.device.step import rollout, run_chunk
+from jaxdem.device.step import run_chunk
 from jaxdem.device.walls import Motion, floor_and_lid
 
 PAPER_CUBE = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)  # a, b, c [m], n1, n2 (paper Table 1)
@@ -56,6 +57,20 @@ SHAPES = ("sphere", "cube")
 
 class ObservableError(ValueError):
     """Bad observable input: names the argument, the value and what is allowed."""
+
+
+def _compiled(observe):
+    """``observe`` as one compiled program for every caller: the values cast to float64 arrays first, so
+    that a call with Python numbers and one with the arrays a fit passes run the same program (JAX compiles
+    a weakly typed Python float and a float64 array as two signatures). Inside another trace (a caller's
+    ``grad``, ``jvp`` or ``jit``) it is traced into that program."""
+    program = jit(observe)
+
+    @functools.wraps(observe)
+    def compiled(values):
+        return program({k: jnp.asarray(v, jnp.float64) for k, v in values.items()})
+    compiled.compiled = True  # calibration.fit calls it as it is (no program of its own around it)
+    return compiled
 
 
 def _axis_angle(axis, angle):
@@ -172,24 +187,24 @@ def pair_impact(material: Material, speeds, model="jkr", radius=1.82e-6, gap=2e-
     batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
     n_chunks = steps // chunk
     tail = max(1, n_chunks // 4)
+    chunk_run = jax.checkpoint(lambda s, prm: run_chunk(engine.step, s, prm, chunk))  # as every rollout chunk
 
     def one(state, prm, v):
         state = engine.refresh_forces(state, prm)  # the forces at t = 0 of these parameters
-        state = rollout(engine.step, state, prm, n_chunks - tail, chunk)
 
-        def body(s, _):
-            s = rollout(engine.step, s, prm, 1, chunk)  # one chunk, under jax.checkpoint as every rollout chunk
+        def body(s, _):  # one loop over the chunks, the step in the program once: the relative velocity at each end
+            s = chunk_run(s, prm)
             vel = s.particles.velocity
             return s, vel[1, 0] - vel[0, 0]
-        _, rel = jax.lax.scan(body, state, None, length=tail)
-        return jnp.mean(rel) / v
+        _, rel = jax.lax.scan(body, state, None, length=n_chunks)
+        return jnp.mean(rel[n_chunks - tail:]) / v
 
     v_all = jnp.asarray(vs)
 
     def observe(values):
         e = jax.vmap(one, in_axes=(0, None, 0))(batch, _with_values(params, values), v_all)
         return jnp.mean(jnp.reshape(e, (-1, phases)), axis=1)
-    observe = jit(observe)  # one program for a call from the host (not op by op)
+    observe = _compiled(observe)  # one program for a call from the host (not op by op)
 
     observe.differentiation = "reverse" if shape == "sphere" else "forward"
     observe.labels = labels
@@ -267,7 +282,7 @@ def pressed_pair(material: Material, overlaps, model="jkr", radius=1.82e-6, shap
 
     def observe(values):
         return forces_along(_with_values(params, values))[pick]
-    observe = jit(observe)  # one program for a call from the host (not op by op)
+    observe = _compiled(observe)  # one program for a call from the host (not op by op)
 
     observe.differentiation = "reverse" if shape == "sphere" else "forward"
     observe.labels = [f"loading {o:.3g} m" for o in overlaps] + [f"unloading {o:.3g} m" for o in overlaps]
@@ -282,18 +297,30 @@ def pressed_pair(material: Material, overlaps, model="jkr", radius=1.82e-6, shap
     return observe
 
 
-def _loose_cluster(count, radius, width, z_low, z_high, rng, tries_per_sphere=2000):
+def _loose_cluster(count, radius, width, z_low, z_high, rng, tries_per_sphere=2000, block=1024):
     """``count`` non-overlapping sphere centres by random sequential addition in the periodic square of side
-    ``width`` and z in [z_low, z_high] [m] (gaps of at least 2 % of the radius)."""
+    ``width`` and z in [z_low, z_high] [m] (gaps of at least 2 % of the radius): each candidate drawn in turn
+    is kept if it is clear of every centre kept before it, up to ``tries_per_sphere`` x ``count`` candidates.
+    Candidates are drawn ``block`` at a time (the same stream as one at a time) and tested against the
+    centres kept before the block at once."""
+    low, high = np.array([0.0, 0.0, z_low]), np.array([width, width, z_high])
+
+    def clear(x, centres):  # (k,) bool: each of the k candidates x clear of every centre
+        d = x[:, None, :] - centres[None, :, :]
+        d[..., :2] -= width * np.round(d[..., :2] / width)
+        return ~np.any(np.einsum("kij,kij->ki", d, d) < (2.04 * radius) ** 2, axis=1)
+
     pos = np.empty((0, 3))
-    for _ in range(tries_per_sphere * count):
-        x = rng.uniform([0.0, 0.0, z_low], [width, width, z_high])
-        d = x - pos
-        d[:, :2] -= width * np.round(d[:, :2] / width)
-        if not np.any(np.einsum("ij,ij->i", d, d) < (2.04 * radius) ** 2):
-            pos = np.vstack([pos, x])
-            if len(pos) == count:
-                return pos
+    tries = tries_per_sphere * count
+    while tries > 0:
+        xs = rng.uniform(low, high, size=(min(block, tries), 3))
+        tries -= len(xs)
+        before = len(pos)
+        for x in xs[clear(xs, pos)]:  # in the order drawn; each also clear of those kept from this block
+            if len(pos) == before or clear(x[None], pos[before:])[0]:
+                pos = np.vstack([pos, x])
+                if len(pos) == count:
+                    return pos
     raise ObservableError(f"count = {count} spheres do not fit loosely in a {width:g} m square column "
                           f"{z_high - z_low:g} m tall: give fewer or a wider column")
 
@@ -351,7 +378,7 @@ def cluster_compaction(material: Material, count=20, model="jkr", radius=1.82e-6
         end, f = jax.lax.scan(body, sim, None, length=n_chunks)
         f = jnp.mean(jnp.reshape(f, (readings, -1)), axis=1)
         return jnp.where(end.status == 0, f, jnp.nan)  # a run that stopped (overlap beyond the limit) reads NaN
-    observe = jit(observe)  # one program for a call from the host (not op by op)
+    observe = _compiled(observe)  # one program for a call from the host (not op by op)
 
     observe.differentiation = "reverse"
     observe.labels = [f"plate travel {(k + 0.5) / readings * travel:.3g} m" for k in range(readings)]

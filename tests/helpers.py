@@ -89,9 +89,10 @@ def jax_tree_close(a, b, rtol):
 def build_superquadrics(positions, shape, orientations=None, velocities=None, model="jkr+vdw", material=None,
                         dt=2e-9, gravity=(0, 0, 0), box=(40e-6, 40e-6, 40e-6), periodic_z=False, skin=0.5e-6,
                         shape_exponent=None, angular_velocities=None, near_capacity=None, precision="double",
-                        chunk_steps=None):
+                        chunk_steps=None, capacities=(None, None)):
     """(engine, params, state) of superquadrics (shape: (a, b, c, n1, n2) of each, or one for all); chunk_steps:
-    as ``build``'s (the first step then solves the pairs within reach as a time step does)."""
+    as ``build``'s (the first step then solves the pairs within reach as a time step does); capacities:
+    (pair list, cell) instead of the measured ones."""
     from jaxdem.device.shapes.superquadric import make_superquadrics
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)
@@ -104,7 +105,7 @@ def build_superquadrics(positions, shape, orientations=None, velocities=None, mo
                       d_max=material.d_max,
                      skin=skin, geometry=pair_geometry("superquadric", shape_exponent=shape_exponent))
     params = make_params(material, dt=dt, gravity=gravity)
-    return sim, params, sim.initial_state(ps, params, near_capacity=near_capacity, chunk_steps=chunk_steps)
+    return sim, params, sim.initial_state(ps, params, *capacities, near_capacity=near_capacity, chunk_steps=chunk_steps)
 
 
 def readme_blocks(language):

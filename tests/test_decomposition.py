@@ -3,15 +3,16 @@
 Every check runs in one subprocess with four forced CPU devices (``--xla_force_host_platform_device_count``
 must be set before JAX starts), which prints one JSON line of measurements:
 
-- a falling column of 350 spheres, 4 chunks of 50 steps, on 2 and 4 devices: the same neighbour pairs
-  and contacts as the one-device run after every chunk, positions equal to 1e-9 of the radius, particles
+- a falling column of 350 spheres, 4 chunks of 50 steps, on 4 devices: the same neighbour pairs and
+  contacts as the one-device run after every chunk, positions equal to 1e-9 of the radius, particles
   handed between devices and across the periodic seam on the way;
-- 128 paper cubes (n = 8) in the same way on 2 devices (one and four slabs are the spheres' checks: the
-  exchange and migration code is the same for every shape): the same contacts after every chunk.
+- 128 paper cubes (n = 8) in the same way on 2 devices, where a slab's two neighbours are one slab (four
+  slabs are the spheres' check: the exchange and migration code is the same for every shape; two slabs of
+  spheres are the two-process run's below): the same contacts after every chunk.
   Their positions are compared with what round-off does to the one-device run itself: the same run with
   every velocity multiplied by 1 + 1e-15 (a midway-solve decision taken one way or the other moves a cube
   by ~1e-4 of its radius within 100 steps; measured), so the decomposed run must stay within twice that;
-- a run that blows up stops with the same step and particle on 2 devices as on one.
+- a run that blows up stops with the same step and particle on 4 devices as on one.
 
 And one run over two processes (``jaxdem run --coordinator ... --num-processes 2``, one CPU device each,
 gloo collectives, the driver's slab decomposition over 2 devices): the small poured case's end state as
@@ -77,13 +78,13 @@ SCRIPT = textwrap.dedent('''
     eng, params, s0 = build(pos, rng.normal(0, 2.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9,
                             chunk_steps=50)
     ref = one_device(eng, params, s0, 4, 50)
-    out["spheres"] = {d: compare(eng, params, ref, d, 50) for d in (2, 4)}
+    out["spheres"] = {d: compare(eng, params, ref, d, 50) for d in (4,)}
     out["sphere_contacts"] = int(ref[-1].contacts)
 
     # a blow-up: the same step and particle
     fast = build(pos, rng.normal(0, 4.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9, chunk_steps=50)
     stops = {}
-    for d in (0, 2):
+    for d in (0, 4):
         try:
             one_device(fast[0], fast[1], fast[2], 4, 50) if d == 0 else \\
                 compare(fast[0], fast[1], [fast[2]] * 5, d, 50)
@@ -100,8 +101,8 @@ SCRIPT = textwrap.dedent('''
                                           orientations=random_orientations(len(pos), rng),
                                           velocities=rng.normal(0, 0.3, pos.shape), gravity=(0, 0, -9.81e4),
                                           box=(nx * sp, nx * sp, nz * sp + 10e-6), dt=4.66e-8, shape_exponent=8,
-                                          near_capacity=2000)  # no chunk named: its capacities change next
-    s0 = eng.reallocate(s0, grow=3.0)  # ample capacities: no regrowth rebuild shifts the one-device schedule
+                                          capacities=(1449, 27), near_capacity=6317, chunk_steps=50)
+    # ample capacities (3x those measured at the start): no regrowth rebuild shifts the one-device schedule
     ref = one_device(eng, params, s0, 4, 50)
     nudged = one_device(eng, params, replace(s0, particles=replace(s0.particles,
                                              velocity=s0.particles.velocity * (1 + 1e-15))), 4, 50)
@@ -126,7 +127,7 @@ def measured():
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("slabs")]
 
 
-def test_a_sphere_column_on_2_and_4_devices_is_the_one_device_run(measured):
+def test_a_sphere_column_on_4_devices_is_the_one_device_run(measured):
     assert measured["devices"] == 4 and measured["sphere_contacts"] > 100
     for d, rec in measured["spheres"].items():
         assert rec["same_pairs"] and rec["same_contacts"], (d, rec)
@@ -144,9 +145,9 @@ def test_cubes_on_2_devices_stay_within_the_one_device_runs_round_off(measured):
         assert rec["migrated"] > 0, (d, rec)
 
 
-def test_a_blow_up_stops_at_the_same_step_and_particle_on_two_devices(measured):
+def test_a_blow_up_stops_at_the_same_step_and_particle_on_four_devices(measured):
     stops = measured["failure"]
-    assert "0" in stops and stops["0"] == stops["2"], stops
+    assert "0" in stops and stops["0"] == stops["4"], stops
 
 
 @pytest.mark.xdist_group("two_processes")  # needs no four-device measurement: any worker

@@ -9,7 +9,6 @@ import pytest
 from calibration.cli import main
 from calibration.fit import FitError, Parameter, parse_vary, read_restitution_csv
 from jaxdem.device.materials import Material
-from jaxdem.device.compiler import jit
 
 
 def test_bounded_parameters_never_leave_their_bounds_and_round_trip():
@@ -128,7 +127,7 @@ def test_fit_recovers_a_jkr_surface_energy_of_0_004_through_impacts():
     from calibration.fit import fit
     from calibration.observables import pair_impact
     observe = pair_impact(Material(), [2.5, 3.0, 3.5], model="jkr", radius=1.8228e-6, steps=400)
-    target = np.asarray(jit(observe)({"surface_energy": 0.004}))
+    target = np.asarray(observe({"surface_energy": 0.004}))  # the fit's residuals run this program too
     assert np.all(target > 0.05)  # rebounds: the speeds see the surface energy
     res = fit(observe, target, [Parameter("surface_energy", 0.008, 0.0, 0.1)])
     assert res.fitted["surface_energy"] == pytest.approx(0.004, rel=0.01)

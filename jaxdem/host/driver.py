@@ -227,13 +227,17 @@ def run_batch(cases, out_dirs, resume=False, progress=None, devices=None, writes
     run = cases[0]["run"]
     batch = _Batch(engine, params, chunk, len(cases), slabs)
     if states is None:
-        # no slabs, no superquadrics (whose first pass sizes their buffer), a chunk of the batch cheaper than
-        # compiling a force pass (about 2 s here): the forces at t = 0 from the chunk's own program (one compile
-        # fewer; a bigger chunk's run would cost more than that compile)
-        by_chunk = (slabs is None and not engine.geometry.buffered
+        # no slabs, a chunk of the batch cheaper than compiling a force pass (2-5 s here): the forces at t = 0
+        # from the chunk's own program (one compile fewer; a bigger chunk's run would cost more than that
+        # compile). Superquadrics so only alone (a batch's first pass sizes its members' common buffer), their
+        # buffer then sized for every listed pair within reach (Engine.initial_state)
+        buffered = engine.geometry.buffered
+        by_chunk = (slabs is None and (not buffered or engine.batch_size == 1)
                     and engine.batch_size * cases[0]["particles"]["count"] * chunk <= FORCES_BY_CHUNK_AT_MOST)
-        states = [initial_state_of(c, engine, p, forces=not by_chunk) for c, p in zip(cases, params)]
-        if by_chunk:
+        states = [initial_state_of(c, engine, p, forces=not by_chunk or buffered,
+                                   chunk_steps=chunk if by_chunk and buffered else None)
+                  for c, p in zip(cases, params)]
+        if by_chunk and not buffered:
             states = batch.initial_forces(states)
     tomls = [to_toml(c) for c in cases]
     start = int(states[0].step)

@@ -228,16 +228,17 @@ def cell_capacity_of(case):
                                          * case["neighbors"]["capacity_factor"])) + 2)
 
 
-def initial_state_of(case, engine, params, forces=True):
+def initial_state_of(case, engine, params, forces=True, chunk_steps=None):
     """SimState at t = 0, its capacities allocated once for the bed of all ``count`` particles (or what
     the initial positions need, if more). Sized for the start alone, an at-once pour of sparse particles
     listed a few pairs and grew 1.5x at each overflow as its bed formed: 12-13 chunk recompiles
-    (400-570 s of compiling) in each mini 4_1_2 run. forces: as ``Engine.initial_state``'s."""
+    (400-570 s of compiling) in each mini 4_1_2 run. forces, chunk_steps: as ``Engine.initial_state``'s."""
     particles = initial_particles(case)
     n = case["particles"]["count"]
     near = capacity_bucket(3 * n + 16) if case["particles"]["shape"] == "superquadric" else None
     return engine.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
-                                 cell_capacity=cell_capacity_of(case), near_capacity=near, forces=forces)
+                                 cell_capacity=cell_capacity_of(case), near_capacity=near, forces=forces,
+                                 chunk_steps=chunk_steps)
 
 
 def insert_batch(state, stream, t, case):
