@@ -9,6 +9,7 @@ import pytest
 from jaxdem.host.cli import main
 from jaxdem.host.config import ConfigError, check_resume, load_case, stored_case, to_toml
 from jaxdem.host.io import load_run, read_checkpoint
+from jaxdem.host.run_dir import RUN_FIGURES
 from jaxdem.host.runner import run_case
 from jaxdem.host.config import replace
 
@@ -201,6 +202,7 @@ def test_a_run_computes_each_bed_once_and_writes_its_summary_once(tmp_path, monk
     stored = json.load(open(out / "summary.json"))
     assert set(stored) == set(summary) and stored["bed_particles"] == summary["bed_particles"]
     assert summary["figures"] and json.load(open(out / "analysis.json"))["bed_particles"] == summary["bed_particles"]
+    assert {os.path.basename(f) for f in summary["figures"]} <= set(RUN_FIGURES)  # what --force and a resume clear
 
 
 def test_no_file_of_the_project_dates_its_text_by_rounds_of_work_or_cites_issue_numbers():

@@ -16,7 +16,7 @@ import pytest
 
 from jaxdem.host.cli import main
 from jaxdem.host.io import read_checkpoint
-from jaxdem.host.run_dir import RUN_FILES, RunDirectoryError, clear_sweep, prepare_run_dir
+from jaxdem.host.run_dir import RUN_FIGURES, RUN_FILES, RunDirectoryError, clear_sweep, prepare_run_dir
 
 from helpers import SMALL_CASE as SMALL
 
@@ -247,10 +247,15 @@ def test_resume_with_another_case_is_refused(base_run, tmp_path, capsys, sets, w
 @on_base_run
 @pytest.mark.slow
 def test_resume_to_a_longer_duration_stores_one_case_everywhere(base_run, tmp_path, capsys):
+    """The longer case stored in every file; resumed with --no-figures, the run leaves none of the figures (nor
+    run.xdmf) of its part before the resume: they would show an earlier state."""
     path, _ = base_run
     d = copy_run(base_run, tmp_path)
-    rc, _, err = cli(capsys, "run", path, "--out", d, "--resume", "--no-progress", "--set", "run.duration=3e-5")
+    assert (d / "profile.png").is_file() and (d / "run.xdmf").is_file()
+    rc, _, err = cli(capsys, "run", path, "--out", d, "--resume", "--no-progress", "--set", "run.duration=3e-5",
+                     "--no-figures")
     assert rc == 0, err
+    assert not any((d / name).exists() for name in RUN_FIGURES + ("run.xdmf",))
     state, attrs = read_checkpoint(str(d / "checkpoint.h5"))
     with h5py.File(d / "run.h5") as f:
         stored = f.attrs["case"]
@@ -259,6 +264,7 @@ def test_resume_to_a_longer_duration_stores_one_case_everywhere(base_run, tmp_pa
     summary = json.load(open(d / "summary.json"))
     assert summary["steps"] == int(state.step) == int(steps[-1]) and summary["time_s"] >= 3e-5
     assert np.all(np.diff(steps) > 0)  # one row per chunk, none repeated
+    assert "figures" not in summary
 
 
 @on_base_run
@@ -321,7 +327,7 @@ def test_ctrl_c_writes_a_checkpoint_that_resumes_bit_for_bit(tmp_path):
     n_chunks, chunk = steps_of(case)
     assert 5 * chunk <= int(cut.step) < n_chunks * chunk  # stopped inside the run, at a chunk boundary
     assert int(cut.step) % chunk == 0
-    resumed = _jaxdem("run", path, "--out", d, "--no-progress", "--resume")
+    resumed = _jaxdem("run", path, "--out", d, "--no-progress", "--resume", "--no-figures")
     _, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err
     a, _ = read_checkpoint(str(d / "checkpoint.h5"))

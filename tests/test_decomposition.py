@@ -168,7 +168,8 @@ def test_one_run_over_two_processes_is_the_one_device_run(tmp_path):
     env.pop("XLA_FLAGS", None)
     out = tmp_path / "two"
     procs = [subprocess.Popen([sys.executable, "-m", "jaxdem.host.cli", "run", str(case), "--out", str(out),
-                               "--no-progress", "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2",
+                               "--no-progress", "--no-figures", "--coordinator", f"127.0.0.1:{port}",
+                               "--num-processes", "2",
                                "--process-id", str(k)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for k in range(2)]
     outs = [p.communicate(timeout=900) for p in procs]

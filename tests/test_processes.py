@@ -57,7 +57,7 @@ def test_a_sweep_over_two_processes_equals_the_one_process_sweep(tmp_path):
     case = tmp_path / "case.toml"
     case.write_text(SMALL_CASE)
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    jaxdem = [sys.executable, "-m", "jaxdem.host.cli", "sweep", str(case), "--vary", VARY]
+    jaxdem = [sys.executable, "-m", "jaxdem.host.cli", "sweep", str(case), "--vary", VARY, "--no-figures"]
     # the reference runs its members one by one: its one program (a batch of 1) is then process 1's, loaded
     # from the compile cache, and process 0's batch of 2 is checked against members run alone
     one = subprocess.run(jaxdem + ["--out", str(tmp_path / "one"), "--no-batch"], env=env, capture_output=True,

@@ -59,6 +59,8 @@ def parser():
                    "run.duration is the one change allowed)")
     r.add_argument("--force", action="store_true", help="replace a run already in OUT (its files are removed first)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar (as [run] progress = false)")
+    r.add_argument("--no-figures", action="store_true", help="draw no figures and write no run.xdmf (`jaxdem plot "
+                   "OUT` draws them later)")
     r.add_argument("--devices", type=int, default=None, metavar="N",
                    help="cut the column into N z-slabs, one per device (default: one device; over several "
                         "processes: every device of every process)")
@@ -86,6 +88,8 @@ def parser():
     w.add_argument("--out", required=True, help="sweep directory: one run directory per member, sweep.json/png")
     w.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="override a base-case key")
     w.add_argument("--no-batch", action="store_true", help="run members one by one instead of as vmapped ensembles")
+    w.add_argument("--no-figures", action="store_true", help="draw no figures (the members' nor sweep.png; "
+                   "`jaxdem plot` draws a member's later)")
     w.add_argument("--devices", type=int, default=None, metavar="N",
                    help="spread each batch's members over N local devices (default: all; members padded to a "
                         "multiple of N)")
@@ -130,7 +134,7 @@ def _run_over_processes(args, case, group):
         barrier("jaxdem run: directory prepared", group)
         if group.leader:
             return run_case(case, args.out, resume=args.resume, progress=False if args.no_progress else None,
-                            devices=n)
+                            devices=n, make_figures=not args.no_figures)
         run_batch([case], [args.out], resume=args.resume, progress=False, devices=n, writes=False)
     return None
 
@@ -202,7 +206,7 @@ def _command(args):
         interrupts.stop_if_requested()  # pressed during start-up: nothing has been written
         recs = run_sweep(args.case, args.vary, args.out, args.set, batch=not args.no_batch, progress=True,
                          zip_lists=args.zip, force=args.force, resume=args.resume, devices=args.devices,
-                         processes=group)
+                         processes=group, make_figures=not args.no_figures)
         for r in recs:
             s_ = r["summary"]
             print(f"{r['member']:<40} bed phi {s_.get('bed_packing_fraction_robust', float('nan')):.4f} robust, "
@@ -243,7 +247,8 @@ def _command(args):
             return 0
         return _print_run(args.out, summary)
     _check_devices(args.devices)
-    summary = run_case(case, args.out, resume=args.resume, progress=prog, force=args.force, devices=args.devices)
+    summary = run_case(case, args.out, resume=args.resume, progress=prog, force=args.force, devices=args.devices,
+                       make_figures=not args.no_figures)
     return _print_run(args.out, summary)
 
 

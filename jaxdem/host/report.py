@@ -17,6 +17,7 @@ import numpy as np
 from jaxdem.analysis.plate_compaction import compaction_curve
 from jaxdem.analysis.run_analysis import bed_summary, run_analysis, snapshot_bed
 from jaxdem.host.io import RunFileError, load_run, read_checkpoint, write_json, write_summary, write_xdmf
+from jaxdem.host.run_dir import RUN_FIGURES
 
 SNAPSHOT_FROM_STATE = ("position", "radius", "bounding_radius", "shape", "orientation", "active")
 
@@ -42,7 +43,9 @@ def report_run(run_dir, case=None, summary=None, figures=True, analysis=True) ->
     """The post-run report of the run in ``run_dir`` (see the module docstring). case: the validated case
     (default: the one stored in run.h5); summary: the driver's summary, to which the final bed is added and
     which is written as summary.json (None: summary.json is left as it is); figures: draw the figures and
-    run.xdmf (when the run has snapshots); analysis: write analysis.json (when it has snapshots)."""
+    run.xdmf (when the run has snapshots; after a run that draws none, those an earlier part of it drew
+    before a resume are removed: they would show another state); analysis: write analysis.json (when it
+    has snapshots)."""
     run = load_run(run_dir)
     case = run.case if case is None else case
     a = snap = bed = None
@@ -62,6 +65,10 @@ def report_run(run_dir, case=None, summary=None, figures=True, analysis=True) ->
         from jaxdem.analysis.plots import draw_run_figures  # matplotlib: only where figures are drawn
         write_xdmf(run_dir)
         paths = draw_run_figures(run_dir, case, a, snap, bed, run.timeseries)
+    elif summary is not None:
+        for name in RUN_FIGURES + ("run.xdmf",):
+            if os.path.isfile(os.path.join(run_dir, name)):
+                os.remove(os.path.join(run_dir, name))
     if summary is not None:
         summary = {**summary, **bed_summary(bed)}
         if paths:

@@ -27,9 +27,11 @@ import socket
 import sys
 import time
 
+RUN_FIGURES = ("profile.png", "compaction.png", "tapped.png", "coordination.png", "bed_height.png", "snapshot.png",
+               "clusters.png", "timeseries.png")  # what the post-run report draws (analysis.plots.draw_run_figures)
 RUN_FILES = ("run.h5", "run.xdmf", "checkpoint.h5", "checkpoint.h5.tmp", "checkpoint_failure.h5",
-             "checkpoint_failure.h5.tmp", "summary.json", "summary.json.tmp", "analysis.json", "profile.png", "coordination.png",
-             "bed_height.png", "snapshot.png", "clusters.png", "timeseries.png", "paraview.png")
+             "checkpoint_failure.h5.tmp", "summary.json", "summary.json.tmp", "analysis.json") + RUN_FIGURES + (
+             "paraview.png",)
 RUN_MARKERS = ("run.h5", "checkpoint.h5")  # a directory with one of these holds a run
 SWEEP_PLAN = "sweep_plan.json"  # a sweep's members, base case and overrides, written before its first batch
 SWEEP_FILES = ("sweep.json", SWEEP_PLAN, "sweep_stats.json", "sweep.png", "sweep_profiles.png")
