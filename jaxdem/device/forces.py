@@ -157,7 +157,9 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     k = jnp.argmax(ratio_pair)
     max_ratio, culprit = ratio_pair[k], i[k]
 
-    # walls: each a partner of infinite radius and mass (the floor attracts, the lid is contact only)
+    # walls: each a partner of infinite radius and mass (the floor attracts, the lid is contact only). Their
+    # geometry wall by wall, their contact laws once for the contacts of every wall together (one copy of the
+    # laws in the program, not one per wall), their sums onto the bodies wall by wall in the walls' order
     n_wall = jnp.asarray(0)
     walls = domain.wall_list
     on_walls = []
@@ -165,34 +167,50 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
         per_body = geometry.contacts_per_body  # contacts of a body with a wall (particle-major)
         body = slice(None) if per_body == 1 else jnp.repeat(jnp.arange(n), per_body)  # each contact's body
         pb = p if per_body == 1 else jax.tree.map(lambda x: x[body], p)
+        m = n * per_body  # contacts with one wall
         def per_particle(x):  # (N per_body, ...) contact values summed per body
             return x if per_body == 1 else x.reshape((n, per_body) + x.shape[1:]).sum(axis=1)
         wprops = _pair_properties(_material_of(params.material, pb.material_id), params.wall, geometry.wall_radius(p),
                                   jnp.inf, pb.mass, jnp.inf)
-        hist = []
-        for w, wall in enumerate(walls):
+        geoms, v_rels = [], []
+        for wall in walls:
             point, v_wall = wall.position_at(time)
             if wall.z_facing is not None:  # horizontal: the closed form along z (a fixed one's height a constant)
                 wg = geometry.plate(p, point[2] if wall.motion.moves else wall.point[2], wall.z_facing > 0)
             else:
                 wg = geometry.plane(p, point, jnp.asarray(wall.normal))
             v_contact = _velocity_at(pb.velocity, pb.angular_velocity, wg.arm_i)
-            v_rel = v_wall - v_contact if wall.motion.moves else -v_contact
-            wf = pair_force(model, wg, v_rel, wprops, wall_tangential[:, w].reshape(-1, 3), dt, attraction=wall.attracts)
-            fw = jnp.where(pb.active[:, None], wf.force_i, 0.0)
-            fw_body = per_particle(fw)
+            geoms.append(wg)
+            v_rels.append(v_wall - v_contact if wall.motion.moves else -v_contact)
+        n_w = len(walls)
+        stacked = lambda xs: xs[0] if n_w == 1 else jnp.concatenate(xs)  # noqa: E731  (wall-major)
+        wg_all = jax.tree.map(lambda *xs: stacked(xs), *geoms)
+        props_all = jax.tree.map(lambda x: stacked([jnp.broadcast_to(x, (m,))] * n_w), wprops)
+        attracts = [bool(wall.attracts) for wall in walls]  # all alike: the laws' static path
+        attraction = attracts[0] if len(set(attracts)) == 1 else jnp.repeat(jnp.asarray(attracts), m)
+        history = jnp.swapaxes(wall_tangential, 0, 1).reshape(n_w * m, 3)  # wall-major, as wall_tangential[:, w]
+        active = stacked([pb.active] * n_w)
+        wf = pair_force(model, wg_all, stacked(v_rels), props_all, history, dt, attraction=attraction)
+        fw_all = jnp.where(active[:, None], wf.force_i, 0.0)
+        torque_all = jnp.cross(wg_all.arm_i, fw_all)
+        roll_all = rolling_torque(model, wg_all, stacked([pb.angular_velocity] * n_w), props_all, wf.load,
+                                  stacked([_inverse_inertia(p, body)] * n_w), dt, wf.in_contact & active)
+        cw_all = wf.in_contact & active
+        ratio_all = jnp.where(cw_all, wg_all.overlap / props_all.r_eff, 0.0)
+        hist = []
+        for w in range(n_w):
+            k = slice(w * m, (w + 1) * m)
+            fw_body = per_particle(fw_all[k])
             on_walls.append(-jnp.sum(fw_body if counted is None else jnp.where(counted[1][:, None], fw_body, 0.0),
                                      axis=0))
             force = force + fw_body
-            torque = torque + per_particle(jnp.cross(wg.arm_i, fw))
-            roll = rolling_torque(model, wg, pb.angular_velocity, wprops, wf.load, _inverse_inertia(p, body),
-                                  dt, wf.in_contact & pb.active)
-            if roll is not None:  # a wall does not turn
-                torque = torque + per_particle(roll)
-            hist.append(jnp.where(pb.active[:, None], wf.history, 0.0).reshape(n, -1))
-            cw = wf.in_contact & pb.active
+            torque = torque + per_particle(torque_all[k])
+            if roll_all is not None:  # a wall does not turn
+                torque = torque + per_particle(roll_all[k])
+            hist.append(jnp.where(active[k, None], wf.history[k], 0.0).reshape(n, -1))
+            cw = cw_all[k]
             n_wall = n_wall + jnp.sum(cw if counted is None else cw & counted[1][body])
-            ratio_w = jnp.where(cw, wg.overlap / wprops.r_eff, 0.0)
+            ratio_w = ratio_all[k]
             kw = jnp.argmax(ratio_w)
             culprit = jnp.where(ratio_w[kw] > max_ratio, kw if per_body == 1 else kw // per_body, culprit)
             max_ratio = jnp.maximum(max_ratio, ratio_w[kw])

@@ -134,7 +134,8 @@ def pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairPrope
 
     v_rel: velocity of j relative to i at the contact point [m/s], (P, 3).
     history: tangential spring xi [m], (P, 3). ``attraction=False`` switches
-    adhesion and van der Waals off (the top plate). ``model.precision = "mixed"``: evaluated in float32
+    adhesion and van der Waals off (the top plate); a (P,) bool array does so per pair (the contacts of
+    several walls evaluated together). ``model.precision = "mixed"``: evaluated in float32
     in each pair's own units (``reduced_pair_force``); "double": in float64 and SI units.
     """
     if model.precision == "mixed":
@@ -173,7 +174,11 @@ def _pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairProp
     delta = geom.overlap
     n = geom.normal
     in_contact = delta > 0
-    gamma = props.gamma if attraction else jnp.zeros_like(props.gamma)
+    per_pair = not isinstance(attraction, bool)  # a mask over the pairs
+    if per_pair:
+        gamma = jnp.where(attraction, props.gamma, 0.0)
+    else:
+        gamma = props.gamma if attraction else jnp.zeros_like(props.gamma)
     props = dataclasses.replace(props, gamma=gamma)
     f_el, a = elastic_normal_force(model, delta, props)
     a_overlap = safe_sqrt(props.r_eff * delta)
@@ -181,7 +186,9 @@ def _pair_force(model: ForceModel, geom: ContactGeometry, v_rel, props: PairProp
     eta_n = damping_coefficient(props.restitution, normal_stiffness(a_damp, props.E_eff), props.m_eff)
     v_n = dot(v_rel, n)
     f_n = jnp.where(in_contact, f_el - eta_n * v_n, 0.0)
-    if attraction:
+    if per_pair and model.nonbonded:
+        f_n = jnp.where(attraction, f_n - nonbonded_attraction(model, delta, props), f_n)
+    elif attraction is True:
         f_n = f_n - nonbonded_attraction(model, delta, props)
     # tangential
     v_t = v_rel - v_n[..., None] * n
