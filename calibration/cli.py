@@ -279,7 +279,7 @@ def cmd_verify(args):
     if args.jkr_surface_energy is not None:
         check_values("--jkr-surface-energy", [args.jkr_surface_energy], *_key_check("material", "surface_energy"))
     report = verify_case(args.case, args.out, seeds=args.seeds, sigmas=args.sigmas, overrides=args.set,
-                         force=args.force, jkr_surface_energy=args.jkr_surface_energy)
+                         force=args.force, jkr_surface_energy=args.jkr_surface_energy, figures=not args.no_figures)
     print(json.dumps(report, indent=2, allow_nan=False))
     a, b = report["runs"]["jkr+vdw"], report["runs"]["jkr"]
     se = report["combined_standard_error"]
@@ -465,6 +465,8 @@ def parser():
                    help="equivalent when |difference of the means| <= sigmas x combined standard error")
     v.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="case overrides")
     v.add_argument("--force", action="store_true", help="replace the runs of an earlier verify in --out")
+    v.add_argument("--no-figures", action="store_true", help="draw no figures of the runs (`jaxdem plot RUN_DIR` "
+                   "draws them later)")
     v.add_argument("--jkr-surface-energy", type=float, default=None, metavar="GAMMA",
                    help="the JKR-only surface energy to check [J/m^2] (e.g. the dynamic equivalent); "
                         "default: the static equivalent of the pair potentials")

@@ -41,7 +41,7 @@ def default_case_path():
 
 
 def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, overrides=(), progress=False,
-                force=False, jkr_surface_energy=None):
+                force=False, jkr_surface_energy=None, figures=True):
     """Run both models over ``seeds`` insertion seeds and compare; returns the report (also report.json).
 
     jkr_surface_energy [J/m^2]: the JKR-only value to check (e.g. the dynamic equivalent of
@@ -52,16 +52,17 @@ def verify_case(case_path=None, out_dir="verify_output", seeds=3, sigmas=2.0, ov
     (``packing_profile.robust_bed``). Verdict: "equivalent" when the difference of the two
     means is within ``sigmas`` combined standard errors sqrt(se_a^2 + se_b^2), else "not
     equivalent"; with one seed there is no standard error and the verdict is "undecided".
-    Runs already in out_dir are refused unless ``force`` (they are replaced)."""
+    Runs already in out_dir are refused unless ``force`` (they are replaced). figures: each run's figures
+    and run.xdmf (the post-run report's; False: none, ``jaxdem plot`` draws them later)."""
     if not (isinstance(seeds, int) and seeds >= 1):
         raise ValueError(f"seeds = {seeds!r} is not allowed: must be an integer >= 1")
     if not (isinstance(sigmas, (int, float)) and np.isfinite(sigmas) and sigmas > 0):
         raise ValueError(f"sigmas = {sigmas!r} is not allowed: a finite number > 0 (standard errors)")
     with writing(out_dir):  # one writer: a second verify into out_dir is refused
-        return _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_surface_energy)
+        return _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_surface_energy, figures)
 
 
-def _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_surface_energy):
+def _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_surface_energy, figures):
     base = load_case(case_path or default_case_path(), list(overrides))
     gamma = base["material"]["surface_energy"]
     mat = material_of(base)
@@ -83,7 +84,7 @@ def _verify(case_path, out_dir, seeds, sigmas, overrides, progress, force, jkr_s
             prepare_run_dir(d, force=force)
         per_seed, zs = [], []
         for c, d, summ in zip(cases, dirs, run_batch(cases, dirs, progress=progress)):
-            rep = report_run(d, c, summ)  # one bed per run: its summary and its coordination numbers
+            rep = report_run(d, c, summ, figures=figures)  # one bed per run: its summary and coordination numbers
             summ, bed = rep.summary, rep.bed
             z = bed["coordination"][bed["mask"]]  # touching bounding spheres
             zs.append(z)

@@ -130,7 +130,7 @@ def test_verify_runs_both_models_and_reports(tmp_path):
                                  if line.split("=")[0].strip() not in ("a", "b", "c", "n1", "n2")))
     rep = verify_case(str(spheres), str(tmp_path / "out"), seeds=3, overrides=[
         'particles.shape="sphere"', "particles.radius=1.8228e-6", "particles.count=40", "domain.lz=70e-6", "run.duration=1.4e-4",
-        "run.chunk_steps=500"])
+        "run.chunk_steps=500"], figures=False)  # the report's numbers (the figures: the run and sweep tests)
     assert rep["gamma_jkr_equivalent"] == pytest.approx(0.0105, rel=0.01)
     assert set(rep["runs"]) == {"jkr+vdw", "jkr"}
     for r in rep["runs"].values():
