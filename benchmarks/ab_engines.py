@@ -5,12 +5,13 @@ out of sys.modules before the second is imported; the compiled chunks of both st
 the same work is timed A, B, A, B, ... so that drifts of a shared machine fall on both alike.
 
 Work: N_s JKR + vdW spheres at packing 0.3 and N_c paper cubes (n1 = n2 = 8 path) at 0.15 in
-fully periodic boxes with random velocities (as bench_spheres.py / bench_cubes.py), one chunk
+fully periodic boxes with random velocities (as bench_spheres.py / bench_cubes.py; ``--walls``: between a
+floor and a lid under gravity, the walls' contacts in the step too), one chunk
 of `--steps` steps from the same start state each repeat, compile excluded. Prints per-chunk
 medians, the B/A ratio per pair (median, min, max) and whether the two trees' end states agree.
 
     python benchmarks/ab_engines.py --a /path/to/old/checkout --b . [--spheres 4000] [--cubes 300]
-        [--stragglers-a solve] [--stragglers-b next_step]  (the cube geometry's option, per tree)
+        [--stragglers-a solve] [--stragglers-b next_step]  (the cube geometry's option, per tree) [--walls]
 """
 from __future__ import annotations
 
@@ -61,9 +62,10 @@ def _load(tree):
     return mods
 
 
-def _setup(mods, n, cubes, seed=0, stragglers=None):
+def _setup(mods, n, cubes, seed=0, stragglers=None, walls=False):
     """(engine, params, state at t = 0) of the work: N spheres or paper cubes in a periodic box
-    (stragglers: the cube geometry's option, trees that have it; None: its default)."""
+    (stragglers: the cube geometry's option, trees that have it; None: its default; walls: between a floor
+    and a lid, periodic in x and y only, under gravity)."""
     M = mods
     mat = M["materials"].Material(surface_energy=0.004)
     cube = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
@@ -72,7 +74,7 @@ def _setup(mods, n, cubes, seed=0, stragglers=None):
     phi = 0.15 if cubes else 0.3
     dt = 0.2 * M["materials"].rayleigh_time(r_eq, mat.density, mat.youngs_modulus, mat.poisson_ratio)
     L = (n * 4 / 3 * np.pi * r_eq**3 / phi) ** (1 / 3)
-    dom = M["domain"].Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
+    dom = M["domain"].Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=not walls)
     rng = np.random.default_rng(seed)
     pos = M["insertion"].random_positions(dom, n, r_b, 0.0, L, rng)
     vel = rng.normal(0.0, 0.3, (n, 3))
@@ -89,13 +91,13 @@ def _setup(mods, n, cubes, seed=0, stragglers=None):
         shape = {"superquadric": cubes, "shape_exponent": 8 if cubes else None}
     sim = M["make_engine"](dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
                            skin=(0.4 if cubes else 0.3) * r_eq, **shape)
-    params = M["forces"].make_params(mat, dt, gravity=(0, 0, 0))
+    params = M["forces"].make_params(mat, dt, gravity=(0, 0, -9.81 if walls else 0))
     return sim, params, sim.initial_state(ps, params)
 
 
-def _workload(mods, n, cubes, steps, seed=0, stragglers=None):
+def _workload(mods, n, cubes, steps, seed=0, stragglers=None, walls=False):
     import jax
-    sim, params, s0 = _setup(mods, n, cubes, seed, stragglers)
+    sim, params, s0 = _setup(mods, n, cubes, seed, stragglers, walls)
     s1 = jax.block_until_ready(sim.advance(s0, params, steps))  # compile; grow what overflows
     s1 = jax.block_until_ready(sim.advance(s1, params, steps))
     start = s1
@@ -117,14 +119,16 @@ def main():
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--stragglers-a", default=None, help="tree A's cube geometry option stragglers (default: its default)")
     ap.add_argument("--stragglers-b", default=None, help="the same for tree B (e.g. next_step)")
+    ap.add_argument("--walls", action="store_true", help="between a floor and a lid (z not periodic, gravity on)")
     args = ap.parse_args()
     work = {}
     for label, tree, option in (("A", args.a, args.stragglers_a), ("B", args.b, args.stragglers_b)):
         mods = _load(tree)
-        work[label] = {"spheres": _workload(mods, args.spheres, False, args.steps),
-                       "cubes": _workload(mods, args.cubes, True, args.steps, stragglers=option)}
+        work[label] = {"spheres": _workload(mods, args.spheres, False, args.steps, walls=args.walls),
+                       "cubes": _workload(mods, args.cubes, True, args.steps, stragglers=option, walls=args.walls)}
     print(f"A = {args.a} (stragglers {args.stragglers_a or 'default'}), B = {args.b} (stragglers "
-          f"{args.stragglers_b or 'default'}); {args.steps} steps a chunk, {args.repeats} interleaved repeats")
+          f"{args.stragglers_b or 'default'}); {args.steps} steps a chunk, {args.repeats} interleaved repeats"
+          + ("; floor and lid" if args.walls else "; periodic box"))
     for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
         ta, tb, ends = [], [], {}
         for _ in range(args.repeats):
