@@ -197,7 +197,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
                                   stacked([_inverse_inertia(p, body)] * n_w), dt, wf.in_contact & active)
         cw_all = wf.in_contact & active
         ratio_all = jnp.where(cw_all, wg_all.overlap / props_all.r_eff, 0.0)
-        hist = []
+        wall_tangential = jnp.swapaxes(jnp.where(active[:, None], wf.history, 0.0).reshape(n_w, n, -1), 0, 1)
         for w in range(n_w):
             k = slice(w * m, (w + 1) * m)
             fw_body = per_particle(fw_all[k])
@@ -207,14 +207,12 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
             torque = torque + per_particle(torque_all[k])
             if roll_all is not None:  # a wall does not turn
                 torque = torque + per_particle(roll_all[k])
-            hist.append(jnp.where(active[k, None], wf.history[k], 0.0).reshape(n, -1))
             cw = cw_all[k]
             n_wall = n_wall + jnp.sum(cw if counted is None else cw & counted[1][body])
             ratio_w = ratio_all[k]
             kw = jnp.argmax(ratio_w)
             culprit = jnp.where(ratio_w[kw] > max_ratio, kw if per_body == 1 else kw // per_body, culprit)
             max_ratio = jnp.maximum(max_ratio, ratio_w[kw])
-        wall_tangential = jnp.stack(hist, axis=1)
     wall_force = jnp.stack(on_walls) if on_walls else jnp.zeros((0, 3))
     force = force + jnp.where(p.active[:, None], p.mass[:, None] * params.gravity, 0.0)
     return ForceResult(force=force, torque=torque, tangential=spring,
