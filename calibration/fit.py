@@ -120,11 +120,8 @@ def fit(observe, target, parameters, max_iterations=50, loss_tolerance=1e-12, st
     def residual_of(u):
         return (observe(values_of(u)) - target) / scale
 
-    if getattr(observe, "compiled", False):  # an observable of calibration.observables: its own program
-        def residual(u):
-            return (observe(values_of(u)) - target) / scale
-    else:
-        residual = jit(residual_of)
+    # an observable of calibration.observables runs its own program: called as it is, not compiled around
+    residual = residual_of if getattr(observe, "compiled", False) else jit(residual_of)
     if getattr(observe, "differentiation", "reverse") == "forward":
         def loss_and_grad(u):  # one tangent per parameter, the residuals computed once beside them
             r, J = jax.vmap(lambda t: jax.jvp(residual_of, (u,), (t,)), out_axes=(None, 1))(jnp.eye(u.shape[0]))

@@ -17,7 +17,7 @@ import numpy as np
 from jaxdem.analysis.plate_compaction import compaction_curve
 from jaxdem.analysis.run_analysis import bed_summary, run_analysis, snapshot_bed
 from jaxdem.host.io import RunFileError, load_run, read_checkpoint, write_json, write_summary, write_xdmf
-from jaxdem.host.run_dir import RUN_FIGURES
+from jaxdem.host.run_dir import RUN_FIGURES, clear_run
 
 SNAPSHOT_FROM_STATE = ("position", "radius", "bounding_radius", "shape", "orientation", "active")
 
@@ -66,9 +66,7 @@ def report_run(run_dir, case=None, summary=None, figures=True, analysis=True) ->
         write_xdmf(run_dir)
         paths = draw_run_figures(run_dir, case, a, snap, bed, run.timeseries)
     elif summary is not None:
-        for name in RUN_FIGURES + ("run.xdmf",):
-            if os.path.isfile(os.path.join(run_dir, name)):
-                os.remove(os.path.join(run_dir, name))
+        clear_run(run_dir, RUN_FIGURES + ("run.xdmf",))
     if summary is not None:
         summary = {**summary, **bed_summary(bed)}
         if paths:

@@ -157,10 +157,11 @@ def holds_run(path) -> list:
     return [f for f in RUN_MARKERS + SWEEP_MARKERS if os.path.exists(os.path.join(path, f))]
 
 
-def clear_run(path):
-    """Remove the files a run writes in ``path`` (nothing else); return the names removed."""
+def clear_run(path, names=RUN_FILES):
+    """Remove the files a run writes in ``path`` (nothing else; ``names``: those of them only); return the
+    names removed."""
     gone = []
-    for name in RUN_FILES:
+    for name in names:
         f = os.path.join(path, name)
         if os.path.isfile(f):
             os.remove(f)
