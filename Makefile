@@ -27,11 +27,13 @@ demo: $(STAMP)
 	$(BIN)/jaxdem demo --out demo_output
 	$(BIN)/jaxdem-calibrate equivalent --gamma 0.0004 0.004
 
+# PYTHONDONTWRITEBYTECODE emptied: the suite's ~30 Python processes (workers, CLI runs, notebook kernels) read the
+# bytecode the first one wrote (uv installs none) instead of compiling jax, numpy, scipy and matplotlib each: ~3 s each
 test: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=15
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow" $(FAST_TESTS)
+	PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest -n $(TEST_WORKERS) -m "not slow" $(FAST_TESTS)
 
 # the documentation site (mkdocs, API pages from the docstrings) into build/site; a warning fails it
 docs: $(STAMP)

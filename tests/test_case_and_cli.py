@@ -229,17 +229,20 @@ def test_no_file_of_the_project_dates_its_text_by_rounds_of_work_or_cites_issue_
     assert not hits, "\n".join(hits)
 
 
-@pytest.mark.slow  # a wheel build (~10 s): not the fast tier
+@pytest.mark.slow  # a wheel build (seconds): not the fast tier
 def test_the_wheel_bundles_the_examples_and_a_case_runs_by_name_from_elsewhere(tmp_path):
-    """`pip wheel` (no dependencies, seconds) holds the case files, the notebooks and the saved results' JSON;
-    unpacked outside any checkout, `jaxdem info NAME` finds the bundled case from another directory, and
-    `jaxdem examples DIR` copies them out (the notebooks then find them there)."""
+    """The wheel (the venv's `uv build`, or `pip wheel` where there is no uv: the same setuptools backend) holds
+    the case files, the notebooks and the saved results' JSON; unpacked outside any checkout, `jaxdem info NAME`
+    finds the bundled case from another directory, and `jaxdem examples DIR` copies them out (the notebooks then
+    find them there)."""
     import subprocess
     import sys
     import zipfile
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    out = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", root, "-w", str(tmp_path / "whl")],
-                         capture_output=True, text=True, timeout=300)
+    uv = os.path.join(os.path.dirname(sys.executable), "uv")  # `make` installs it: 2 s against pip's 7-24 s here
+    build = [uv, "build", "--wheel", "-q", "-o"] if os.path.exists(uv) else \
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w"]
+    out = subprocess.run(build + [str(tmp_path / "whl"), root], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     (wheel,) = (tmp_path / "whl").glob("jaxdem-*.whl")
     names = zipfile.ZipFile(wheel).namelist()

@@ -73,7 +73,7 @@ def test_a_second_identical_run_loads_its_compiled_step(tmp_path):
     for k in (1, 2):
         out = tmp_path / f"run{k}"
         r = subprocess.run([sys.executable, "-m", "jaxdem.host.cli", "run", str(case), "--out", str(out),
-                            "--no-progress"], env=env, capture_output=True, text=True, timeout=600)
+                            "--no-progress", "--no-figures"], env=env, capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stderr
         summaries.append(json.load(open(out / "summary.json")))
     first, second = summaries

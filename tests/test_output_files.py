@@ -206,3 +206,22 @@ def test_results_files_hold_null_for_an_undefined_number_and_read_back_nan(tmp_p
                                                              "nested": {"share": None, "z": [1.0, None]}}
     back = read_json(tmp_path / "r.json")
     assert math.isnan(back["phi"]) and back["series"][0] == 0.5 and math.isnan(back["nested"]["z"][1])
+
+
+def test_time_series_rows_append_and_a_resume_drops_the_rows_past_its_checkpoint(tmp_path):
+    """run.h5's series grow by one row per record; a resumed writer's first row (step 300 after rows to step
+    500) replaces the rows from step 300 on, and a cut-short write (one series a row longer) is trimmed."""
+    from jaxdem.host.io import TIMESERIES, RunWriter
+    w = RunWriter(str(tmp_path), "[run]\n", 1e-9)
+    row = lambda step: {name: float(step) for name in TIMESERIES}  # noqa: E731
+    for step in range(100, 600, 100):
+        w._append_row(row(step))
+    with h5py.File(w.path, "a") as f:
+        assert list(f["timeseries"]["step"][()]) == [100, 200, 300, 400, 500]
+        f["timeseries"]["time"].resize((6,))  # a write cut short after one series
+    resumed = RunWriter(str(tmp_path), "[run]\n", 1e-9, append=True, resume_step=200)
+    resumed._append_row(row(300))
+    resumed._append_row(row(400))
+    with h5py.File(w.path) as f:
+        for name in TIMESERIES:
+            assert list(f["timeseries"][name][()]) == [100, 200, 300, 400], name

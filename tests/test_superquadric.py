@@ -294,9 +294,9 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
         np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(ref.overlap)[ok], rtol=0, atol=1e-15)
         np.testing.assert_array_equal(np.asarray(it_got), np.asarray(it_ref))
         assert np.asarray(it_ref)[::stride].mean() > 3  # the cold ones did need the second stage
-    # the stragglers left to the next step: the configuration held fixed, the warm state carried from call to call
-    full, _, conv_full, it_full = solve(moved, qa, sh, rb, qb, *args, 1e-6, cold, max_iterations=30,
-                                        max_iterations_warm=30)
+    # the stragglers left to the next step: the configuration held fixed, the warm state carried from call to call,
+    # against the one-stage solve of the last configuration (its program, not one more with other caps)
+    full, conv_full, it_full = ref, conv_ref, it_ref
     ok = np.asarray(conv_full)
     within = ok & (np.asarray(it_full) <= 3)
     state = cold

@@ -224,16 +224,19 @@ class RunWriter:
         return row
 
     def _append_row(self, row):
+        """The row written after the rows of earlier steps (the series' steps increase; a resumed run's rows
+        past its checkpoint are dropped here, and any tail a cut-short write left): one element per series,
+        whatever the length of the run."""
         with h5py.File(self.path, "a") as f:
             ts = f["timeseries"]
             rows = min(ts[name].shape[0] for name in TIMESERIES)  # equal unless a write was cut short
-            keep = ts["step"][:rows] < row["step"]  # on resume, drop rows past the checkpoint
+            n = rows
+            if rows and ts["step"][rows - 1] >= row["step"]:  # a resume: the rows from this step on go
+                n = int(np.searchsorted(ts["step"][:rows], row["step"], side="left"))
             for name in TIMESERIES:
                 d = ts[name]
-                old = d[:rows][keep]
-                d.resize((len(old) + 1,))
-                d[: len(old)] = old
-                d[len(old)] = row[name]
+                d.resize((n + 1,))
+                d[n] = row[name]
 
     def snapshot(self, sim: SimState, dt):
         """Append the state's particles (positions [m], velocities [m/s], orientations, ...) to run.h5."""
