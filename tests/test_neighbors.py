@@ -1,4 +1,9 @@
 """Sorted-cell neighbour list: exact against brute force, memory independent of the column height."""
+import importlib
+import importlib.util
+import sys
+import types
+
 import numpy as np
 import pytest
 
@@ -94,12 +99,31 @@ def test_remap_keeps_history_of_surviving_pairs():
     np.testing.assert_array_equal(out[4], 0)  # padding
 
 
+@pytest.fixture(scope="module")
+def jax_md_lists():
+    """jax-md's ``partition`` and ``space`` modules, imported without the package's ``__init__`` where jax_md is
+    not loaded yet: that imports every jax-md module (``rigid_body`` computes for 4-5 s at import here; the two
+    modules alone take 0.05 s). The stand-in package entry is removed afterwards (the modules stay)."""
+    spec = importlib.util.find_spec("jax_md")
+    if spec is None:
+        pytest.skip("jax-md (a dev dependency) is not installed")
+    stand_in = "jax_md" not in sys.modules
+    if stand_in:
+        pkg = types.ModuleType("jax_md")
+        pkg.__path__, pkg.__spec__ = list(spec.submodule_search_locations), spec
+        sys.modules["jax_md"] = pkg
+    try:
+        yield importlib.import_module("jax_md.partition"), importlib.import_module("jax_md.space")
+    finally:
+        if stand_in:
+            del sys.modules["jax_md"]
+
+
 @pytest.mark.parametrize("box", [(20e-6, 20e-6, 20e-6), (11e-6, 13e-6, 25e-6)])
-def test_list_equals_jax_md_partition(box):
+def test_list_equals_jax_md_partition(box, jax_md_lists):
     """The same pairs as jax-md's cell list (its OrderedSparse format: each pair once) in a fully
     periodic box, for a cut-off and a skin like a cube run's (2 r_b + D_max, 0.4 r)."""
-    partition = pytest.importorskip("jax_md.partition")
-    space = pytest.importorskip("jax_md.space")
+    partition, space = jax_md_lists
     rng = np.random.default_rng(7)
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=True)
     n = 200
