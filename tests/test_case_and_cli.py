@@ -205,6 +205,64 @@ def test_a_run_computes_each_bed_once_and_writes_its_summary_once(tmp_path, monk
     assert {os.path.basename(f) for f in summary["figures"]} <= set(RUN_FIGURES)  # what --force and a resume clear
 
 
+# the layers from the bottom up: a module may import its own layer and those below, never one above
+LAYERS = ("jaxdem.device", "jaxdem.analysis", "jaxdem.host", "calibration")
+
+
+def _project_imports():
+    """{module: the project modules it imports}, every import statement counted (a function's too), read from
+    the source by ``ast`` (nothing imported)."""
+    import ast
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    paths = {}
+    for top in ("jaxdem", "calibration"):
+        for d, _, names in os.walk(os.path.join(root, top)):
+            for f in (f for f in names if f.endswith(".py")):
+                name = os.path.relpath(os.path.join(d, f), root)[:-3].replace(os.sep, ".")
+                paths[name.removesuffix(".__init__")] = os.path.join(d, f)
+    graph = {}
+    for name, path in paths.items():
+        package = name if path.endswith("__init__.py") else name.rpartition(".")[0]
+        got = set()
+        for node in ast.walk(ast.parse(open(path, encoding="utf-8").read())):
+            if isinstance(node, ast.Import):
+                got |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = package.split(".")[:len(package.split(".")) - node.level + 1]
+                    base = ".".join(parts + ([base] if base else []))
+                got |= {base} | {f"{base}.{a.name}" for a in node.names}
+        graph[name] = {m for m in got if m in paths and m != name}
+    return graph
+
+
+def test_no_module_imports_a_layer_above_its_own_and_no_imports_run_in_a_circle():
+    """device < analysis < host < calibration: device imports nothing of the other three, analysis nothing of
+    host or calibration, host nothing of calibration; and no chain of imports comes back to where it started
+    (a package importing its own modules is not a chain)."""
+    graph = _project_imports()
+    assert len(graph) > 60 and graph["jaxdem.host.driver"]  # the source was read
+    layer = lambda m: next((k for k, top in enumerate(LAYERS) if m == top or m.startswith(top + ".")), None)  # noqa
+    upward = [(m, t) for m, ts in graph.items() for t in ts
+              if layer(m) is not None and layer(t) is not None and layer(t) > layer(m)]
+    assert not upward, upward
+    state, circles = {}, []
+
+    def visit(m, path):
+        state[m] = "open"
+        for t in sorted(t for t in graph[m] if not t.startswith(m + ".")):
+            if state.get(t) == "open":
+                circles.append(path[path.index(t):] + [m, t] if t in path else [m, t])
+            elif t not in state:
+                visit(t, path + [m])
+        state[m] = "done"
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [])
+    assert not circles, circles
+
+
 def test_no_file_of_the_project_dates_its_text_by_rounds_of_work_or_cites_issue_numbers():
     """README, docs, results, code and tests say what the project is and measures now; when what happened
     goes in CHANGELOG.md and git (the one file left out here)."""
