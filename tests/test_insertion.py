@@ -59,6 +59,9 @@ def test_spheres_do_not_overlap_across_periodic_boundaries_and_respect_the_regio
     assert dist.min() >= 2 * r * (1 - 1e-12)
     assert x[:, 2].min() >= 10e-6 + r and x[:, 2].max() <= 50e-6 - r
     np.testing.assert_array_equal(q, np.tile([1.0, 0, 0, 0], (60, 1)))
+    for body in (Body(r), Body(2.26e-6, (1.5e-6, 1.5e-6, 1.5e-6))):  # none to place: empty arrays, not an error
+        x0, q0 = place_particles(dom, 0, body, 10e-6, 50e-6, np.random.default_rng(0), existing=x)
+        assert x0.shape == (0, 3) and q0.shape == (0, 4)
 
 
 def test_impossible_insertion_says_how_many_and_where():
