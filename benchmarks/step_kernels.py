@@ -244,6 +244,8 @@ def main(argv=None):
     out = {"tree": os.path.abspath(args.tree)}
     out["stragglers"] = args.stragglers or "default"
     for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
+        if n <= 0:  # --spheres 0 / --cubes 0: that kind left out
+            continue
         sim, params, s0 = ab_engines._setup(mods, n, kind == "cubes", stragglers=args.stragglers if kind == "cubes"
                                             else None)
         text = sim.run_chunk.lower(s0, params, 10).compile().as_text()
