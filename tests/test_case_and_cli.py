@@ -229,9 +229,9 @@ def _project_imports():
                 got |= {a.name for a in node.names}
             elif isinstance(node, ast.ImportFrom):
                 base = node.module or ""
-                if node.level:
-                    parts = package.split(".")[:len(package.split(".")) - node.level + 1]
-                    base = ".".join(parts + ([base] if base else []))
+                if node.level:  # from . / .. import: relative to the module's package
+                    parts = package.split(".")
+                    base = ".".join(parts[:len(parts) - node.level + 1] + ([base] if base else []))
                 got |= {base} | {f"{base}.{a.name}" for a in node.names}
         graph[name] = {m for m in got if m in paths and m != name}
     return graph
@@ -252,8 +252,8 @@ def test_no_module_imports_a_layer_above_its_own_and_no_imports_run_in_a_circle(
     def visit(m, path):
         state[m] = "open"
         for t in sorted(t for t in graph[m] if not t.startswith(m + ".")):
-            if state.get(t) == "open":
-                circles.append(path[path.index(t):] + [m, t] if t in path else [m, t])
+            if state.get(t) == "open":  # t is on the chain that led to m
+                circles.append(path[path.index(t):] + [m, t])
             elif t not in state:
                 visit(t, path + [m])
         state[m] = "done"
