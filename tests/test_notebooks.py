@@ -24,7 +24,7 @@ def kernel():
     km = KernelManager(kernel_name="python3")
     km.start_kernel(cwd=HERE, env=dict(os.environ, JAXDEM_NOTEBOOK_TINY="1"))
     yield km
-    km.shutdown_kernel(now=True)
+    km.shutdown_kernel()  # asked, not killed: the kernel's exit removes its tiny runs (studies.tiny_runs_dir)
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
@@ -39,3 +39,17 @@ def test_notebook_executes(path, kernel):
             client.kc.stop_channels()
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
     assert not errors
+
+
+def test_tiny_runs_without_a_folder_are_removed_when_the_process_exits():
+    """``study_records(tiny=True)`` without ``out_dir`` runs into ``tiny_runs_dir``: one temporary folder per
+    process, there while the process draws from it and removed when it exits (not one left per run)."""
+    import subprocess
+    import sys
+    code = ("import os; from jaxdem.host.studies import tiny_runs_dir; a, b = tiny_runs_dir('x'), tiny_runs_dir('y'); "
+            "open(os.path.join(a, 'run.h5'), 'w').write('-'); assert os.path.dirname(a) == os.path.dirname(b); print(a)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=HERE)
+    assert out.returncode == 0, out.stderr[-2000:]
+    made = out.stdout.strip().splitlines()[-1]
+    assert os.path.basename(os.path.dirname(made)).startswith("jaxdem_tiny_runs_")
+    assert not os.path.exists(os.path.dirname(made))

@@ -12,7 +12,9 @@ once for all of them.
 """
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 import tomllib
 
@@ -108,11 +110,24 @@ def run_study(study, out_dir, tiny=False, vary=()):
     return records
 
 
+_TINY_RUNS = []  # the process's one folder of tiny re-runs given no out_dir (removed when the process exits)
+
+
+def tiny_runs_dir(study):
+    """A new folder for a tiny re-run of ``study`` in the process's temporary folder of tiny runs, which is
+    removed when the process exits (the records point into it while the process draws them)."""
+    if not _TINY_RUNS:
+        _TINY_RUNS.append(tempfile.mkdtemp(prefix="jaxdem_tiny_runs_"))
+        atexit.register(shutil.rmtree, _TINY_RUNS[0], ignore_errors=True)
+    return tempfile.mkdtemp(prefix=f"{study}_", dir=_TINY_RUNS[0])
+
+
 def study_records(study, tiny=False, out_dir=None, run_missing=False):
-    """What a notebook draws: a tiny re-run, else the saved mini results, else (run_missing)
-    a full mini run; [] when the study has not been run and run_missing is False."""
+    """What a notebook draws: a tiny re-run (into ``out_dir``; None: ``tiny_runs_dir``, gone when the process
+    exits), else the saved mini results, else (run_missing) a full mini run; [] when the study has not been run
+    and run_missing is False."""
     if tiny:
-        return run_study(study, out_dir or tempfile.mkdtemp(prefix=f"tiny_{study}_"), tiny=True)
+        return run_study(study, out_dir or tiny_runs_dir(study), tiny=True)
     saved = load_study(study)
     if saved is not None:
         return saved
