@@ -13,6 +13,7 @@ once for all of them.
 from __future__ import annotations
 
 import atexit
+import functools
 import os
 import shutil
 import tempfile
@@ -110,16 +111,18 @@ def run_study(study, out_dir, tiny=False, vary=()):
     return records
 
 
-_TINY_RUNS = []  # the process's one folder of tiny re-runs given no out_dir (removed when the process exits)
+@functools.cache
+def _tiny_runs_root():
+    """The process's one temporary folder of tiny re-runs, removed when the process exits."""
+    root = tempfile.mkdtemp(prefix="jaxdem_tiny_runs_")
+    atexit.register(shutil.rmtree, root, ignore_errors=True)
+    return root
 
 
 def tiny_runs_dir(study):
     """A new folder for a tiny re-run of ``study`` in the process's temporary folder of tiny runs, which is
     removed when the process exits (the records point into it while the process draws them)."""
-    if not _TINY_RUNS:
-        _TINY_RUNS.append(tempfile.mkdtemp(prefix="jaxdem_tiny_runs_"))
-        atexit.register(shutil.rmtree, _TINY_RUNS[0], ignore_errors=True)
-    return tempfile.mkdtemp(prefix=f"{study}_", dir=_TINY_RUNS[0])
+    return tempfile.mkdtemp(prefix=f"{study}_", dir=_tiny_runs_root())
 
 
 def study_records(study, tiny=False, out_dir=None, run_missing=False):
