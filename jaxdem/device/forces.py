@@ -193,9 +193,9 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
         wf = pair_force(model, wg_all, stacked(v_rels), props_all, history, dt, attraction=attraction)
         fw_all = jnp.where(active[:, None], wf.force_i, 0.0)
         torque_all = jnp.cross(wg_all.arm_i, fw_all)
-        roll_all = rolling_torque(model, wg_all, stacked([pb.angular_velocity] * n_w), props_all, wf.load,
-                                  stacked([_inverse_inertia(p, body)] * n_w), dt, wf.in_contact & active)
         cw_all = wf.in_contact & active
+        roll_all = rolling_torque(model, wg_all, stacked([pb.angular_velocity] * n_w), props_all, wf.load,
+                                  stacked([_inverse_inertia(p, body)] * n_w), dt, cw_all)
         ratio_all = jnp.where(cw_all, wg_all.overlap / props_all.r_eff, 0.0)
         wall_tangential = jnp.swapaxes(jnp.where(active[:, None], wf.history, 0.0).reshape(n_w, n, -1), 0, 1)
         for w in range(n_w):

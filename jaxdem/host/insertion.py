@@ -139,7 +139,7 @@ def place_particles(domain: Domain, n: int, body: Body, z_min: float, z_max: flo
     Raises InsertionError naming how many could not be placed and where.
     """
     if n == 0:  # nothing to place (the region is not checked)
-        return np.zeros((0, 3)), np.tile([1.0, 0.0, 0.0, 0.0], (0, 1))
+        return np.zeros((0, 3)), np.zeros((0, 4))
     sphere = body.half_extents is None
     rb, hb = body.radii(n).copy(), body.halves(n)
     ex = np.zeros((0, 3)) if existing is None else np.asarray(existing, np.float64).reshape(-1, 3)
