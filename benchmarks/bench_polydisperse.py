@@ -1,4 +1,4 @@
-"""The neighbour search under size ratios: pairs listed and cell slots examined per particle, and
+"""The neighbour search under size ratios: pairs listed and cell-search candidates examined per particle, and
 particle-steps/s, for a lognormal bed (d90/d10 about 3) and a bimodal blend (size ratio 5) against a
 monodisperse bed of the same count, interleaved in one process.
 
@@ -8,7 +8,7 @@ Each bed: N JKR + vdW spheres placed at once (overlap-free, random) at a solid f
 periodic box, small random velocities, no gravity (a loose bed's neighbourhoods without the minutes a pour
 takes); the cell list's cells have the edge of the largest particle's reach (2 r_max + D_max + skin).
 Prints one markdown row per bed:
-| bed | N | d_max/d_min | listed pairs / particle | cell slots / particle | needed pairs / particle | list builds / 1000 steps
+| bed | N | d_max/d_min | listed pairs / particle | candidates / particle | needed pairs / particle | list builds / 1000 steps
 | p-steps/s | / mono |
 (needed: pairs within r_i + r_j + D_max + skin of each other, what a list of per-pair reaches would hold).
 """
@@ -92,7 +92,7 @@ def main():
             states[name] = eng.advance(states[name], params, STEPS)
             states[name].particles.position.block_until_ready()
             times[name].append(time.perf_counter() - t)
-    rows = ["| bed | N | d_max/d_min | listed pairs / particle | cell slots / particle | needed pairs / particle "
+    rows = ["| bed | N | d_max/d_min | listed pairs / particle | candidates / particle | needed pairs / particle "
             "| list builds / 1000 steps | p-steps/s | / mono |", "|---|---|---|---|---|---|---|---|---|"]
     mono = None
     for name, (case, eng, params, _) in beds.items():
@@ -101,9 +101,9 @@ def main():
         rate = N * STEPS / float(np.median(times[name]))
         mono = mono or rate
         listed = int(s.neighbors.n_pairs) / N
-        cells = 27 * s.neighbors.cell_capacity
+        cands = s.neighbors.candidate_capacity / N
         builds = (int(s.neighbors.n_builds) - builds0[name]) * 1000 / (REPEATS * STEPS)
-        rows.append(f"| {name} | {N} | {r.max() / r.min():.2f} | {listed:.1f} | {cells} | "
+        rows.append(f"| {name} | {N} | {r.max() / r.min():.2f} | {listed:.1f} | {cands:.0f} | "
                     f"{needed_pairs(case, s) / N:.1f} | {builds:.1f} | {rate:.3g} | {rate / mono:.2f} |")
     print("\n".join(rows))
 

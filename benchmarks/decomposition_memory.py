@@ -36,7 +36,7 @@ from jaxdem.host.config import load_case  # noqa: E402
 from jaxdem.host.initial_state import params_of  # noqa: E402
 
 
-def abstract_sim(n, pairs, cells, near, pair_state, lead=(), sharding=None):
+def abstract_sim(n, pairs, candidates, near, pair_state, lead=(), sharding=None):
     """A SimState of ShapeDtypeStructs: n particles, a list of ``pairs`` slots (leading axes ``lead``)."""
     f, i32, i64, b = jnp.float64, jnp.int32, jnp.int64, jnp.bool_
 
@@ -48,7 +48,7 @@ def abstract_sim(n, pairs, cells, near, pair_state, lead=(), sharding=None):
                       shape=a((n, 5), f), bounding_radius=a((n,), f), active=a((n,), b))
     nb = NeighborList(i=a((pairs,), i32), j=a((pairs,), i32), n_pairs=a((), i64), reference_position=a((n, 3), f),
                       reference_active=a((n,), b), did_overflow=a((), b), n_builds=a((), i64), capacity=pairs,
-                      cell_capacity=cells, near_capacity=near)
+                      candidate_capacity=candidates, near_capacity=near)
     scalar = a((), i64)
     return SimState(particles=p, neighbors=nb, tangential=a((pairs, 3), f), pair_state=a((pairs, pair_state), f),
                     wall_tangential=a((n, 2, 3), f), step=scalar, contacts=scalar, wall_contacts=scalar,
@@ -58,7 +58,7 @@ def abstract_sim(n, pairs, cells, near, pair_state, lead=(), sharding=None):
 
 
 def measured_density(case_path, bed):
-    """(pairs, near buffer, cell occupancy) per particle of a settled bed of the case's particles."""
+    """(pairs, near buffer, cell-search candidates) per particle of a settled bed of the case's particles."""
     from jaxdem.host.case_engine import build as build_engine
     from jaxdem.host.io import read_checkpoint
     state, _ = read_checkpoint(os.path.join(bed, "checkpoint.h5"))
@@ -66,7 +66,7 @@ def measured_density(case_path, bed):
     engine = build_engine(case)
     n = int(np.sum(np.asarray(state.particles.active)))
     nb = engine.neighbor_fns.allocate(state.particles.position, state.particles.active, 1.0)
-    return int(nb.n_pairs) / n, int(state.neighbors.near_capacity) / max(state.neighbors.capacity, 1), nb.cell_capacity
+    return int(nb.n_pairs) / n, int(state.neighbors.near_capacity) / max(state.neighbors.capacity, 1), nb.candidate_capacity / n
 
 
 def memory(compiled):
@@ -89,11 +89,11 @@ def main(argv=None):
     case = load_case(args.case)
     engine = build(case)
     params = params_of(case)
-    pairs_pp, near_frac, cells = measured_density(args.case, args.bed)
+    pairs_pp, near_frac, cands_pp = measured_density(args.case, args.bed)
     f = engine.capacity_factor
     n = args.particles
     ps = engine.geometry.pair_state
-    one = dict(pairs=capacity_bucket(math.ceil(n * pairs_pp * f)), cells=capacity_bucket(math.ceil(cells * f) + 1))
+    one = dict(pairs=capacity_bucket(math.ceil(n * pairs_pp * f)), candidates=capacity_bucket(math.ceil(n * cands_pp * f) + 16))
     one["near"] = capacity_bucket(math.ceil(one["pairs"] * near_frac)) if engine.geometry.buffered else 0
     a = case["particles"]["a"] * 2
     width = halo_width_of(engine)
@@ -102,19 +102,20 @@ def main(argv=None):
     L = capacity_bucket(math.ceil(n / d * 1.05) + 8)  # as SlabDecomposition._first_capacities
     H = capacity_bucket(math.ceil(halo * f) + 8)
     local_pairs = capacity_bucket(math.ceil((L + 2 * H) * pairs_pp * f) + 16)
-    caps = Capacities(owned=L, halo=H, pairs=local_pairs, cells=one["cells"],
+    caps = Capacities(owned=L, halo=H, pairs=local_pairs,
+                      candidates=capacity_bucket(math.ceil((L + 2 * H) * cands_pp * f) + 16),
                       near=capacity_bucket(math.ceil(local_pairs * near_frac) + 16) if one["near"] else 0)
     out = dict(particles=n, devices=d, pairs_per_particle=pairs_pp, near_fraction=near_frac,
                one_device_capacities=one, slab_capacities=caps.__dict__, halo_per_face=halo,
                halo_width_m=width, jax=jax.__version__, platform=jax.devices()[0].platform)
-    single = engine.run_chunk.lower(abstract_sim(n, one["pairs"], one["cells"], one["near"], ps), params,
+    single = engine.run_chunk.lower(abstract_sim(n, one["pairs"], one["candidates"], one["near"], ps), params,
                                     args.steps).compile()
     out["one_device"] = memory(single)
     print(json.dumps(out["one_device"]), flush=True)
     slabs = slab_decomposition(engine, jax.devices()[:d])
     sh = NamedSharding(slabs.mesh, P(SPACE))
     nl = L + 2 * H
-    sim = abstract_sim(nl, caps.pairs, caps.cells, caps.near, ps, lead=(d,), sharding=sh)
+    sim = abstract_sim(nl, caps.pairs, caps.candidates, caps.near, ps, lead=(d,), sharding=sh)
     a_ = lambda shape, dt: jax.ShapeDtypeStruct((d,) + shape, dt, sharding=sh)  # noqa: E731
     state = SlabState(sim=sim, gid=a_((nl,), jnp.int32), send=a_((2, H), jnp.int32), bounds=a_((2,), jnp.float64),
                       overflow=a_((3,), jnp.bool_), migrated=a_((), jnp.int64))

@@ -137,7 +137,7 @@ def _pair_state(engine, params, shape, material, radius, cube, pos, vel, orienta
     else:
         ps = make_superquadrics(pos, cube, material.density, velocity=vel, orientation=np.stack([orientation] * 2))
     # the callers compute the forces at t = 0 in their own programs (of the parameters observed)
-    return engine.initial_state(ps, params, pair_capacity=8, cell_capacity=8, near_capacity=8, forces=False)
+    return engine.initial_state(ps, params, pair_capacity=8, candidate_capacity=8, near_capacity=8, forces=False)
 
 
 def pair_impact(material: Material, speeds, model="jkr", radius=1.82e-6, gap=2e-8, steps=3000, chunk=100,

@@ -88,15 +88,16 @@ def test_a_second_identical_run_loads_its_compiled_step(tmp_path):
 def test_the_first_allocation_holds_the_bed_of_all_particles_whatever_the_insertion(kind):
     """Sized for its sparse start, an at-once pour listed a handful of pairs and grew 1.5x at each
     overflow as its bed formed (12 chunk recompiles in a mini 4_1_2 run); now, as a stream run, its
-    first pair list and cells hold the bed of all particles at a solid fraction of 0.3."""
+    first pair list and cell-search candidates hold the bed of all particles at a solid fraction of 0.3."""
     from jaxdem.host.case_engine import build
     from jaxdem.host.config import load_case
-    from jaxdem.host.initial_state import cell_capacity_of, initial_state_of, pair_capacity_of, params_of
+    from jaxdem.host.initial_state import candidate_capacity_of, initial_state_of, pair_capacity_of, params_of
     case = load_case(SMALL_CASE + f'kind = "{kind}"\n' + ("mass_flow_rate = 1.0e-9\n" if kind == "stream" else ""),
                      is_text=True)
-    state = initial_state_of(case, build(case), params_of(case))
+    engine = build(case)
+    state = initial_state_of(case, engine, params_of(case))
     nbrs = state.neighbors
-    assert nbrs.capacity >= pair_capacity_of(case) and nbrs.cell_capacity >= cell_capacity_of(case)
+    assert nbrs.capacity >= pair_capacity_of(case) and nbrs.candidate_capacity >= candidate_capacity_of(case, engine)
     assert int(nbrs.n_pairs) < 0.2 * nbrs.capacity  # the start lists far fewer pairs than the bed will
 
 

@@ -56,12 +56,14 @@ def test_overflow_is_flagged_not_silent():
     fns = neighbor_list(dom, cutoff=2 * R, skin=0.3e-6)
     full = fns.allocate(pos, np.ones(300, bool))
     build = jit(fns.build, static_argnums=(2, 3))
-    *_, overflow = build(pos, np.ones(300, bool), full.capacity, full.cell_capacity)
+    *_, overflow = build(pos, np.ones(300, bool), full.capacity, full.candidate_capacity)
     assert not bool(overflow)
-    *_, overflow = build(pos, np.ones(300, bool), 2, full.cell_capacity)
+    *_, overflow = build(pos, np.ones(300, bool), 2, full.candidate_capacity)
     assert bool(overflow)
-    *_, overflow = build(pos, np.ones(300, bool), full.capacity, 1)
-    assert bool(overflow)
+    need = int(jit(fns.build, static_argnums=(2, 3))(pos, np.ones(300, bool), full.capacity, 10 ** 6)[2])
+    assert need == int(full.n_pairs)
+    *_, overflow = build(pos, np.ones(300, bool), full.capacity, full.candidate_capacity // 4)
+    assert bool(overflow)  # candidates cut short: flagged, though the pairs found fit
 
 
 def test_memory_does_not_grow_with_empty_column_height():
@@ -74,7 +76,7 @@ def test_memory_does_not_grow_with_empty_column_height():
     for height in (40 * edge, 13333 * edge):
         dom = Domain(lx=20 * edge, ly=20 * edge, z_bottom=0.0, z_top=height)
         fns = neighbor_list(dom, cutoff=2 * R + 1e-6, skin=0.7e-6)
-        compiled = jit(fns.build, static_argnums=(2, 3)).lower(pos, act, 4000, 8).compile()
+        compiled = jit(fns.build, static_argnums=(2, 3)).lower(pos, act, 4000, 40000).compile()
         mem = compiled.memory_analysis()
         sizes.append(mem.temp_size_in_bytes + mem.output_size_in_bytes)
     assert sizes[1] == sizes[0]
@@ -86,7 +88,7 @@ def test_remap_keeps_history_of_surviving_pairs():
     def nl(i, j):
         return NeighborList(i=np.array(i, np.int32), j=np.array(j, np.int32), n_pairs=len(i),
                             reference_position=np.zeros((4, 3)), reference_active=np.ones(4, bool),
-                            did_overflow=False, n_builds=1, capacity=len(i), cell_capacity=1)
+                            did_overflow=False, n_builds=1, capacity=len(i), candidate_capacity=1)
 
     old = nl([0, 0, 1, 4], [1, 2, 3, 4])  # N = 4 padding
     new = nl([0, 0, 1, 2, 4], [2, 3, 3, 3, 4])

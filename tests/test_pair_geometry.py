@@ -52,7 +52,7 @@ def test_spheres_carry_no_pair_state_and_superquadrics_carry_the_midway_warm_sta
 
 
 def _capacities(s):
-    return s.neighbors.capacity, s.neighbors.cell_capacity, s.neighbors.near_capacity
+    return s.neighbors.capacity, s.neighbors.candidate_capacity, s.neighbors.near_capacity
 
 
 def _mixed_state(sphere_x, cube_x, speed, r, density):

@@ -30,7 +30,7 @@ skin/2 from its build position, a chunk may start half-way between builds (its f
 global list's reference positions, so it is the one-device list), and a particle that changes owner takes
 all its listed pairs with it.
 
-Overflow of any capacity (owned L, halo H, local pairs and cells, superquadric buffer) stops the chunk
+Overflow of any capacity (owned L, halo H, local pairs and cell-search candidates, superquadric buffer) stops the chunk
 like a neighbour overflow on one device: ``advance`` grows what overflowed and redoes the chunk from
 the global state. The first forces (``Engine.initial_state``) are computed on one device.
 """
@@ -52,7 +52,7 @@ from jaxdem.device.neighbors import NeighborList, capacity_bucket, pair_keys, re
 from jaxdem.device.step import SimState, make_advance, running
 
 SPACE = "space"  # the mesh axis the slabs are spread over
-OVER_ROWS, OVER_LIST, OVER_NEAR = 0, 1, 2  # which capacity overflowed: owned/halo, local pairs/cells, buffer
+OVER_ROWS, OVER_LIST, OVER_NEAR = 0, 1, 2  # which capacity overflowed: owned/halo, local pairs/candidates, buffer
 
 
 @pytree_dataclass
@@ -80,11 +80,12 @@ class SlabState:
 @dataclasses.dataclass(frozen=True)
 class Capacities:
     """The static buffer sizes of a slab decomposition (each a ``capacity_bucket``): owned rows L and halo
-    rows H per face of a device's slab, its pair list and cells, and the superquadric buffer (0: none)."""
+    rows H per face of a device's slab, its pair list and cell-search candidates, and the superquadric buffer
+    (0: none)."""
     owned: int  # L
     halo: int  # H, per face
     pairs: int  # local pair list
-    cells: int
+    candidates: int  # the local build's cell-search candidates
     near: int  # superquadric buffer (0: none)
 
     def grown(self, which, factor=1.5):
@@ -93,7 +94,7 @@ class Capacities:
         return Capacities(owned=g(self.owned) if which[OVER_ROWS] else self.owned,
                           halo=g(self.halo) if which[OVER_ROWS] else self.halo,
                           pairs=g(self.pairs) if which[OVER_LIST] else self.pairs,
-                          cells=g(self.cells) if which[OVER_LIST] else self.cells,
+                          candidates=g(self.candidates) if which[OVER_LIST] else self.candidates,
                           near=g(self.near) if which[OVER_NEAR] and self.near else self.near)
 
 
@@ -283,19 +284,20 @@ class SlabDecomposition:
         each pair oriented lower global id first."""
         e = self.engine
         act = rows.particles.active
-        pi, pj, n_pairs, overflow = e.neighbor_fns.build(position, act, caps.pairs, caps.cells,
+        pi, pj, n_pairs, overflow = e.neighbor_fns.build(position, act, caps.pairs, caps.candidates,
                                                          rows.particles.bounding_radius)
         n = position.shape[0]
         valid = pi < n
         gi, gj = rows.gid[jnp.where(valid, pi, 0)], rows.gid[jnp.where(valid, pj, 0)]
         swap = valid & (gi > gj)
         pi, pj = jnp.where(swap, pj, pi), jnp.where(swap, pi, pj)
-        # in the order of the one-device list (by global ids): every particle's forces summed in the same order
+        # by global ids: the order the pairs (and so each particle's forces) are summed in does not depend on
+        # the slots the slab's rows hold
         order = jnp.argsort(pair_keys(pi, pj, n_global, ids=rows.gid))
         pi, pj = pi[order], pj[order]
         return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position,
                             reference_active=act if reference_active is None else reference_active,
-                            did_overflow=overflow, n_builds=n_builds, capacity=caps.pairs, cell_capacity=caps.cells,
+                            did_overflow=overflow, n_builds=n_builds, capacity=caps.pairs, candidate_capacity=caps.candidates,
                             near_capacity=caps.near)
 
     def _keys(self, nbrs, gid, n_global):
@@ -426,7 +428,8 @@ class SlabDecomposition:
         """Capacities for the whole run, so that a growing stream recompiles rarely: owned for every slot
         of the state (inactive ones included) spread evenly plus 5 %, a halo of at least a dense layer (packing
         fraction 0.64) of the halo width over the cross-section, pairs at least 4.5 per local particle
-        (a settled bed of cubes lists ~4.5 within cutoff + skin); more where the state has more now."""
+        (a settled bed of cubes lists ~4.5 within cutoff + skin) and 8 candidates per pair; more where the state has
+        more now."""
         e = self.engine
         x = np.asarray(g.particles.position)
         act = np.asarray(g.particles.active)
@@ -447,7 +450,11 @@ class SlabDecomposition:
         near = g.neighbors.near_capacity
         if near:
             near = capacity_bucket(math.ceil(pairs * max(near / max(g.neighbors.capacity, 1), 0.4)) + 16)
-        return Capacities(owned=L, halo=H, pairs=pairs, cells=g.neighbors.cell_capacity, near=near)
+        # a cell search examines >= 6.7 candidates per listed pair (14 cells of edge >= the list reach
+        # against half its sphere)
+        per_candidates = max(g.neighbors.candidate_capacity / max(int(act.sum()), 1), 8.0 * per_particle)
+        candidates = capacity_bucket(math.ceil(per_candidates * (L + 2 * H) * f) + 16)
+        return Capacities(owned=L, halo=H, pairs=pairs, candidates=candidates, near=near)
 
     def decompose(self, g: SimState, caps=None):
         """(stacked SlabState, capacities, ``held``) of the global state ``g``, capacities grown until it fits;
@@ -473,7 +480,7 @@ class SlabDecomposition:
         nbrs = NeighborList(i=out["i"], j=out["j"], n_pairs=out["n_pairs"],
                             reference_position=out["reference_position"], reference_active=out["reference_active"],
                             did_overflow=jnp.asarray(False), n_builds=out["n_builds"],
-                            capacity=int(out["i"].shape[0]), cell_capacity=held.neighbors.cell_capacity,
+                            capacity=int(out["i"].shape[0]), candidate_capacity=held.neighbors.candidate_capacity,
                             near_capacity=held.neighbors.near_capacity)
         return replace(held, particles=out["particles"], neighbors=nbrs, tangential=out["tangential"],
                        pair_state=out["pair_state"], wall_tangential=out["wall_tangential"], **sc)

@@ -81,11 +81,11 @@ class Engine:
     member_sharding: object = None  # NamedSharding of the member axis over devices (None: one device)
 
     # -- state ---------------------------------------------------------------------------------
-    def initial_state(self, particles, params: Params, pair_capacity=None, cell_capacity=None,
+    def initial_state(self, particles, params: Params, pair_capacity=None, candidate_capacity=None,
                       near_capacity=None, chunk_steps=None, forces=True) -> SimState:
         """One member's state at t = 0: the neighbour list allocated, the forces evaluated.
 
-        pair_capacity, cell_capacity, near_capacity (superquadric midway-solve buffer): fixed
+        pair_capacity, candidate_capacity, near_capacity (superquadric midway-solve buffer): fixed
         capacities instead of measured ones (too small ones overflow and are grown by ``advance``).
         chunk_steps: the chunk length the state is advanced by next; when given (one member), the forces
         come from that chunk's program (``forces_by_chunk``) rather than a force pass compiled for them
@@ -98,7 +98,7 @@ class Engine:
         """
         self.check_shapes(particles)
         nbrs = self.neighbor_fns.allocate(particles.position, particles.active, self.capacity_factor,
-                                          capacity=pair_capacity, cell_capacity=cell_capacity,
+                                          capacity=pair_capacity, candidate_capacity=candidate_capacity,
                                           radius=particles.bounding_radius)
         n = particles.position.shape[0]
         g = self.geometry
@@ -162,9 +162,9 @@ class Engine:
     def reallocate(self, sim: SimState, grow=1.5, at_least=(0, 0, 0), grow_list=True, grow_near=True) -> SimState:
         """A new neighbour list with larger capacities at the current positions; history carried over.
 
-        grow_list / grow_near: multiply the pair-list and cell capacities / the superquadric buffer
-        by ``grow`` (grow what overflowed: every slot costs work on every step); each is also at
-        least what the current positions need. at_least: (pair, cell, force-buffer) capacities not
+        grow_list / grow_near: multiply the pair-list and candidate capacities / the superquadric buffer
+        by ``grow`` (grow what overflowed: every slot costs work on every step or rebuild); each is also at
+        least what the current positions need. at_least: (pair, candidate, force-buffer) capacities not
         to go below (a batch's members share one set).
         """
         old: NeighborList = sim.neighbors
@@ -173,13 +173,13 @@ class Engine:
         list_grow = grow if grow_list else 1.0
         near_grow = grow if grow_near else 1.0
         m = capacity_bucket(max(fresh.capacity, int(math.ceil(old.capacity * list_grow)), at_least[0]))
-        c = capacity_bucket(max(fresh.cell_capacity, int(math.ceil(old.cell_capacity * list_grow)), at_least[1]))
+        c = capacity_bucket(max(fresh.candidate_capacity, int(math.ceil(old.candidate_capacity * list_grow)), at_least[1]))
         pi, pj, n_pairs, overflow = self._build(p.position, p.active, m, c, p.bounding_radius)
         near = 0 if not old.near_capacity else capacity_bucket(max(
             int(math.ceil(old.near_capacity * near_grow)),
             int(math.ceil(self.geometry.buffer_need(sim.pair_stats) * 1.25)) + 16, at_least[2]))
         nbrs = NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=p.position, reference_active=p.active,
-                            did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, cell_capacity=c,
+                            did_overflow=overflow, n_builds=old.n_builds + 1, capacity=m, candidate_capacity=c,
                             near_capacity=near)
         tang = remap_pair_history(old, nbrs, sim.tangential)
         state = remap_pair_history(old, nbrs, sim.pair_state)
@@ -332,7 +332,7 @@ def forces_by_chunk(engine: Engine, states, params, n_steps: int):
 
 def _capacities(s):
     nb = s.neighbors
-    return nb.capacity, nb.cell_capacity, nb.near_capacity
+    return nb.capacity, nb.candidate_capacity, nb.near_capacity
 
 
 def equalise(engine: Engine, states):

@@ -3,18 +3,21 @@
 ``neighbor_list(domain, cutoff, skin)`` returns functions ``allocate`` (host:
 measures the capacities it needs) and ``update`` (jittable, static shapes).
 The list is a compacted *half* pair list: ``i[p] < j[p]`` for every pair of
-active particles closer than ``cutoff + skin``, each pair once, sorted by (i, j), padded with
-i = j = N up to a static ``capacity``. Only listed pairs cost force work.
+active particles closer than ``cutoff + skin``, each pair once, grouped by the particle whose
+cell search found it (in particle order: locality for the force pass), padded with i = j = N up
+to a static ``capacity``. Only listed pairs cost force work.
 
 Why not a dense cell grid: the paper's columns are 13 333 cube edges tall and
 mostly empty, so a grid over the full height would cost memory in proportion
 to empty space. Here each active particle gets an integer cell key
-(cz * ncy + cy) * ncx + cx, the particles are sorted by key and the 27 cells
-around a particle are found by binary search in the sorted keys. Memory is
-O(N * 27 * cell_capacity) whatever the height of the domain.
+(cz * ncy + cy) * ncx + cx, the particles are sorted by key and the cells
+around a particle (its own and the 13 ahead of it: each pair is found from one side)
+are found by binary search in the sorted keys; the particles of those cells are the
+build's candidates, laid end to end in a buffer of ``candidate_capacity`` slots.
+Memory is O(N * 14 + candidate_capacity) whatever the height of the domain.
 
-Overflow: a cell holding more than ``cell_capacity`` particles, or more pairs
-than ``capacity``, sets ``did_overflow``; the host must then
+Overflow: more candidates than ``candidate_capacity``, or more pairs than ``capacity``,
+sets ``did_overflow``; the host must then
 reallocate (larger capacities) and redo the work. Nothing is silently lost.
 
 Capacities that are grown after an overflow (``engine.Engine.reallocate``) and a stream run's
@@ -54,11 +57,11 @@ def capacity_bucket(n) -> int:
     return int(math.ceil(2.0 ** (k / BUCKETS_PER_DOUBLING)))
 
 
-@pytree_dataclass(static=("capacity", "cell_capacity", "near_capacity"))
+@pytree_dataclass(static=("capacity", "candidate_capacity", "near_capacity"))
 class NeighborList:
     """A padded list of candidate pairs (i < j; padding i = j = N) within cutoff + skin at the last build, the
     positions of that build (a rebuild follows a displacement of skin / 2 [m]) and the static capacities
-    (pairs, particles per cell, superquadric buffer) that fix the compiled shapes."""
+    (pairs, the cell search's candidates, superquadric buffer) that fix the compiled shapes."""
     i: jax.Array  # (capacity,) int32, first particle of each pair, padded with N
     j: jax.Array  # (capacity,) int32, second particle (j > i), padded with N
     n_pairs: jax.Array  # () int, pairs found at the last build (may exceed capacity on overflow)
@@ -67,7 +70,7 @@ class NeighborList:
     did_overflow: jax.Array  # () bool
     n_builds: jax.Array  # () int, builds since allocation
     capacity: int
-    cell_capacity: int
+    candidate_capacity: int  # the cell search's candidate pairs (particles in each particle's stencil cells, summed)
     near_capacity: int = 0  # superquadric pairs in range and not retired solved per step (0: all listed)
 
 
@@ -82,6 +85,7 @@ class NeighborFns:
     needs_rebuild: Callable  # (position, active, reference_position, reference_active) -> bool
     cutoff: float
     skin: float
+    candidates_per_particle: Callable  # (number density [1/m^3]) -> candidates a build examines per particle
 
 
 def _offsets(n_cells):
@@ -118,6 +122,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
     else:
         full = [(0, 0, 0)] + [o for o in full if o != (0, 0, 0)]
     stencil = np.array(full, dtype=np.int64)
+    n_stencil = len(full)
     sentinel = np.iinfo(np.int64).max
 
     def cell_coords(position):
@@ -131,61 +136,73 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
     def key_of(cx, cy, cz):
         return (cz * ncy + cy) * ncx + cx
 
-    def candidates(position, active, cell_capacity):
-        """(N, S*C) candidate neighbour ids (N = none) and whether a cell overflowed."""
+    def candidates(position, active, candidate_capacity):
+        """The cell search's candidate pairs as flat (candidate_capacity,) arrays: ``row`` (the particle whose
+        stencil holds the candidate), ``cand`` (the other particle), ``own`` (found in the row's own cell),
+        ``valid`` (a real candidate, not padding), and whether the candidates outnumbered the slots.
+
+        Ragged, not padded per cell: the particles in the S stencil cells of every particle, counted
+        (N, S) from the cell ranges of the sorted keys, are laid end to end, row by row; slot t belongs
+        to the (row, cell) entry whose range of slots holds it (a cumulative sum of marks at the
+        entries' first slots) and is the k-th particle of that cell. So a build examines the particles
+        near each particle (~17 per particle for spheres at a solid fraction of 0.3), not S times the
+        fullest cell's count (~126 there)."""
         n = position.shape[0]
         cx, cy, cz = cell_coords(position)
         key = jnp.where(active, key_of(cx, cy, cz), sentinel)
-        order = jnp.argsort(key)
+        order = jnp.argsort(key).astype(jnp.int32)
         sorted_key = key[order]
         st = jnp.asarray(stencil)
-        ncx_ = (cx[:, None] + st[None, :, 0]) % ncx
-        ncy_ = (cy[:, None] + st[None, :, 1]) % ncy
         ncz_ = cz[:, None] + st[None, :, 2]
         if domain.periodic_z:
             ncz_ = ncz_ % ncz
-        nkey = key_of(ncx_, ncy_, ncz_)
-        ok = jnp.broadcast_to(active[:, None], nkey.shape)
-        nkey = jnp.where(ok, nkey, sentinel - 1)
-        start = jnp.searchsorted(sorted_key, nkey, side="left")
-        stop = jnp.searchsorted(sorted_key, nkey, side="right")
-        count = jnp.where(ok, stop - start, 0)
-        overflow = jnp.any(count > cell_capacity)
-        k = jnp.arange(cell_capacity)
-        slot = start[:, :, None] + k[None, None, :]
-        valid = k[None, None, :] < count[:, :, None]
-        cand = jnp.where(valid, order[jnp.clip(slot, 0, n - 1)], n)
-        return cand.reshape(n, -1), overflow
+        nkey = key_of((cx[:, None] + st[None, :, 0]) % ncx, (cy[:, None] + st[None, :, 1]) % ncy, ncz_)
+        nkey = jnp.where(active[:, None], nkey, sentinel - 1)
+        start = jnp.searchsorted(sorted_key, nkey, side="left").reshape(-1)
+        count = jnp.where(active[:, None], jnp.searchsorted(sorted_key, nkey, side="right").reshape(n, -1)
+                          - start.reshape(n, -1), 0).reshape(-1)
+        ends = jnp.cumsum(count)
+        total = ends[-1]
+        first = ends - count  # each (row, cell) entry's first slot; empty entries share the next one's
+        marks = jnp.zeros(candidate_capacity + 1, jnp.int32).at[first].add(1, mode="drop")
+        entry = jnp.minimum(jnp.cumsum(marks)[:candidate_capacity] - 1, n * n_stencil - 1)
+        slot = jnp.arange(candidate_capacity)
+        k = slot - first[entry]
+        cand = order[jnp.clip(start[entry] + k, 0, n - 1)]
+        row = (entry // n_stencil).astype(jnp.int32)
+        return row, cand, entry % n_stencil == 0, slot < total, total > candidate_capacity
 
-    def pair_mask(position, active, cand, cell_capacity, radius=None):
+    def candidate_count(position, active):
+        """The candidates a build examines at these positions (what ``candidate_capacity`` must hold)."""
+        cx, cy, cz = cell_coords(position)
+        sorted_key = jnp.sort(jnp.where(active, key_of(cx, cy, cz), sentinel))
+        st = jnp.asarray(stencil)
+        ncz_ = cz[:, None] + st[None, :, 2]
+        if domain.periodic_z:
+            ncz_ = ncz_ % ncz
+        nkey = key_of((cx[:, None] + st[None, :, 0]) % ncx, (cy[:, None] + st[None, :, 1]) % ncy, ncz_)
+        count = jnp.searchsorted(sorted_key, nkey, side="right") - jnp.searchsorted(sorted_key, nkey, side="left")
+        return jnp.sum(jnp.where(active[:, None], count, 0))
+
+    def build(position, active, capacity, candidate_capacity, radius=None):
+        """Fresh pair list (jittable); returns (i, j, n_pairs, overflow). radius: the bounding radii (N,).
+        The pairs come grouped by the particle whose cell search found them, in particle order."""
         n = position.shape[0]
-        i = jnp.arange(n)[:, None]
-        j_safe = jnp.where(cand < n, cand, 0)
-        d = domain.displacement(position[:, None, :], position[j_safe])
+        row, cand, own, valid, cand_overflow = candidates(position, active, candidate_capacity)
+        d = domain.displacement(position[row], position[cand])
+        dist2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]  # written out: XLA's reduce is slower
         if radius is None or pair_reach is None:
-            close = jnp.sum(d * d, axis=-1) < r_list**2
+            close = dist2 < r_list**2
         else:
-            close = jnp.sum(d * d, axis=-1) < ((radius[:, None] + radius[j_safe]) + pair_reach + skin) ** 2
-        own_cell = jnp.arange(cand.shape[1])[None, :] < cell_capacity  # stencil entry 0 is (0, 0, 0)
-        once = (cand > i) if not half else ((cand > i) | ~own_cell)
-        return (cand < n) & once & close & active[:, None]
-
-    def build(position, active, capacity, cell_capacity, radius=None):
-        """Fresh pair list (jittable); returns (i, j, n_pairs, overflow). radius: the bounding radii (N,)."""
-        n = position.shape[0]
-        cand, cell_overflow = candidates(position, active, cell_capacity)
-        mask = pair_mask(position, active, cand, cell_capacity, radius).reshape(-1)
+            close = dist2 < ((radius[row] + radius[cand]) + pair_reach + skin) ** 2
+        once = (cand > row) if not half else ((cand > row) | ~own)  # each pair from one side
+        mask = valid & once & close
         pos = jnp.cumsum(mask) - 1
         n_pairs = jnp.sum(mask)
         dest = jnp.where(mask & (pos < capacity), pos, capacity)
-        rows = jnp.broadcast_to(jnp.arange(n, dtype=jnp.int32)[:, None], cand.shape).reshape(-1)
-        cols = cand.reshape(-1).astype(jnp.int32)
-        pi = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.minimum(rows, cols))
-        pj = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.maximum(rows, cols))
-        pi, pj = pi[:capacity], pj[:capacity]
-        order = jnp.argsort(pi.astype(jnp.int64) * (n + 1) + pj)  # by i, then j: locality for the force pass
-        overflow = cell_overflow | (n_pairs > capacity)
-        return pi[order], pj[order], n_pairs, overflow
+        pi = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.minimum(row, cand))
+        pj = jnp.full((capacity + 1,), n, dtype=jnp.int32).at[dest].set(jnp.maximum(row, cand))
+        return pi[:capacity], pj[:capacity], n_pairs, cand_overflow | (n_pairs > capacity)
 
     def needs_rebuild(position, active, reference_position, reference_active):
         """True when a particle moved more than skin/2 since the reference positions or the active set changed."""
@@ -200,7 +217,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
         axis name of an ensemble (every member rebuilds when one must).
         """
         def rebuild(_):
-            pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.cell_capacity, radius)
+            pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.candidate_capacity, radius)
             return dataclasses.replace(
                 nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                 did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
@@ -209,39 +226,35 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
         do = any_over(moved | force, batch_axis)
         return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
 
-    _count_cells = jit(lambda p, a: _max_cell_occupancy(p, a))
-
-    def _max_cell_occupancy(position, active):
-        cx, cy, cz = cell_coords(position)
-        key = jnp.where(active, key_of(cx, cy, cz), sentinel)
-        sk = jnp.sort(key)
-        first = jnp.searchsorted(sk, sk, side="left")
-        last = jnp.searchsorted(sk, sk, side="right")
-        return jnp.max(jnp.where(sk < sentinel, last - first, 0), initial=0)
-
+    _count_candidates = jit(candidate_count)
     _build_jit = jit(build, static_argnums=(2, 3))
 
-    def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
-                 cell_capacity=None, radius=None):
+    def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_candidates=16, capacity=None,
+                 candidate_capacity=None, radius=None):
         """Host: measure the capacities this configuration needs (times a margin) and build.
 
-        capacity, cell_capacity: use these instead (too small ones flag overflow).
+        capacity, candidate_capacity: use these instead (too small ones flag overflow).
         """
         position = jnp.asarray(position)
         active = jnp.asarray(active, dtype=bool)
-        if cell_capacity is None:
-            occ = int(_count_cells(position, active))
-            cell_capacity = max(min_cell, int(math.ceil(occ * capacity_factor)) + 1)
+        if candidate_capacity is None:
+            need = int(_count_candidates(position, active))
+            candidate_capacity = max(min_candidates, int(math.ceil(need * capacity_factor)) + 16)
         if capacity is None:
-            _, _, n_pairs, _ = _build_jit(position, active, 1, cell_capacity, radius)
+            _, _, n_pairs, _ = _build_jit(position, active, 1, candidate_capacity, radius)
             capacity = max(min_pairs, int(math.ceil(int(n_pairs) * capacity_factor)) + 8)
-        pi, pj, n_pairs, overflow = _build_jit(position, active, capacity, cell_capacity, radius)
+        pi, pj, n_pairs, overflow = _build_jit(position, active, capacity, candidate_capacity, radius)
         return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                             did_overflow=overflow, n_builds=jnp.asarray(1),
-                            capacity=capacity, cell_capacity=cell_capacity)
+                            capacity=capacity, candidate_capacity=candidate_capacity)
+
+    def candidates_per_particle(number_density):
+        """Candidates a build examines per particle in a bed of ``number_density`` [1/m^3]: the particles of its
+        stencil cells (host estimate for sizing ``candidate_capacity``)."""
+        return n_stencil * wx * wy * wz * number_density
 
     return NeighborFns(allocate=allocate, update=update, build=build, needs_rebuild=needs_rebuild, cutoff=cutoff,
-                       skin=skin)
+                       skin=skin, candidates_per_particle=candidates_per_particle)
 
 
 def all_pairs_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
@@ -252,7 +265,7 @@ def all_pairs_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
     two bodies compile in a fraction of the time. The forces are those of the cell list's (it lists a
     subset of these pairs; the others are beyond every law's range)."""
 
-    def build(position, active, capacity, cell_capacity, radius=None):
+    def build(position, active, capacity, candidate_capacity, radius=None):
         n = position.shape[0]
         a, b = np.triu_indices(n, 1)
         if not len(a):  # one body: one empty slot (a list is never empty)
@@ -267,21 +280,21 @@ def all_pairs_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
         return jnp.asarray(False)
 
     def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None):
-        pi, pj, n_pairs, _ = build(position, active, nbrs.capacity, nbrs.cell_capacity)
+        pi, pj, n_pairs, _ = build(position, active, nbrs.capacity, nbrs.candidate_capacity)
         return dataclasses.replace(nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_active=active), jnp.asarray(False)
 
-    def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_cell=2, capacity=None,
-                 cell_capacity=None, radius=None):
+    def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_candidates=16, capacity=None,
+                 candidate_capacity=None, radius=None):
         position = jnp.asarray(position)
         active = jnp.asarray(active, dtype=bool)
         n = position.shape[0]
         pi, pj, n_pairs, overflow = build(position, active, 0, 0)
         return NeighborList(i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                             did_overflow=overflow, n_builds=jnp.asarray(1), capacity=max(1, n * (n - 1) // 2),
-                            cell_capacity=1)
+                            candidate_capacity=1)
 
     return NeighborFns(allocate=allocate, update=update, build=build, needs_rebuild=needs_rebuild, cutoff=cutoff,
-                       skin=skin)
+                       skin=skin, candidates_per_particle=lambda number_density: 1.0)
 
 
 def remap_pair_history(old: NeighborList, new: NeighborList, history, fill=0.0):

@@ -221,11 +221,13 @@ def listed_pairs_per_particle(case, solid_fraction):
     return 0.5 * solid_fraction * float(np.mean(d**3) / np.mean(r_eq**3))
 
 
-def cell_capacity_of(case):
-    """Particles per neighbour cell (edge = list reach) in a bed at a solid fraction of 0.8
-    (cells are few and cheap, so they are sized for the densest bed)."""
-    return capacity_bucket(int(math.ceil(0.8 * case.resolved.list_reach ** 3 / particle_volume_of(case)
-                                         * case["neighbors"]["capacity_factor"])) + 2)
+def candidate_capacity_of(case, engine):
+    """The cell search's candidate slots for a bed of all ``count`` particles at the solid fraction the pair
+    list is sized for (``BED_FRACTION_FOR_CAPACITY``): the particles of each particle's stencil cells
+    (``NeighborFns.candidates_per_particle``). A denser bed overflows them as it does the list, and both grow."""
+    per_particle = engine.neighbor_fns.candidates_per_particle(BED_FRACTION_FOR_CAPACITY / particle_volume_of(case))
+    return capacity_bucket(int(math.ceil(case["particles"]["count"] * per_particle
+                                         * case["neighbors"]["capacity_factor"])) + 64)
 
 
 def initial_state_of(case, engine, params, forces=True, chunk_steps=None):
@@ -237,7 +239,7 @@ def initial_state_of(case, engine, params, forces=True, chunk_steps=None):
     n = case["particles"]["count"]
     near = capacity_bucket(3 * n + 16) if case["particles"]["shape"] == "superquadric" else None
     return engine.initial_state(particles, params, pair_capacity=pair_capacity_of(case),
-                                 cell_capacity=cell_capacity_of(case), near_capacity=near, forces=forces,
+                                 candidate_capacity=candidate_capacity_of(case, engine), near_capacity=near, forces=forces,
                                  chunk_steps=chunk_steps)
 
 
