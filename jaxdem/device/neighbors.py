@@ -207,7 +207,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
     def needs_rebuild(position, active, reference_position, reference_active):
         """True when a particle moved more than skin/2 since the reference positions or the active set changed."""
         d = domain.displacement(reference_position, position)
-        moved = jnp.max(jnp.where(active, jnp.sum(d * d, axis=-1), 0.0), initial=0.0)
+        moved = jnp.max(jnp.where(active, d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2], 0.0), initial=0.0)
         return (moved > (0.5 * skin) ** 2) | jnp.any(active != reference_active)
 
     def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None):

@@ -5,8 +5,8 @@ On the CPU, XLA lowers a reduction over a last axis of length 3 (``jnp.sum(a * b
 ``jnp.linalg.norm``) to a separate library kernel that costs about as much as a whole shape
 function evaluation per pair (measured 0.13 ms per reduction over 6620 pairs); written out,
 the sum fuses with its neighbours into elementwise work. The same values to round-off, the same
-gradients. Not everywhere faster: in tangential/spring_history.py and neighbors.py the written-out
-form made the sphere step slower (measured), so those keep ``jnp.sum``.
+gradients. Each use was kept where an interleaved A/B of the step showed it faster (the tangential
+spring's norms and projection: spheres 0.935x, cubes 0.945x the time; benchmarks/ab_engines.py).
 """
 import jax.numpy as jnp
 

@@ -11,17 +11,18 @@ der Waals force enters it.
 """
 import jax.numpy as jnp
 
+from jaxdem.device.small_vectors import dot
+
 
 def _norm(v):
-    # jnp.sum, not small_vectors.dot: written out, this file made the sphere step 17 % slower (XLA CPU)
-    sq = jnp.sum(v * v, axis=-1, keepdims=True)
+    sq = dot(v, v)[..., None]
     return jnp.where(sq > 0, jnp.sqrt(jnp.where(sq > 0, sq, 1.0)), 0.0)
 
 
 def project_to_tangent_plane(xi, normal):
     """Rotate xi into the plane normal to `normal`, keeping |xi| [m]."""
     length = _norm(xi)
-    xi_t = xi - jnp.sum(xi * normal, axis=-1, keepdims=True) * normal
+    xi_t = xi - dot(xi, normal)[..., None] * normal
     length_t = _norm(xi_t)
     scale = jnp.where(length_t > 0, length / jnp.where(length_t > 0, length_t, 1.0), 0.0)
     return xi_t * scale
