@@ -151,7 +151,8 @@ SCOPED = {  # module -> functions traced under a named scope for --by-function (
     "jaxdem.device.shapes.superquadric": (
         "superquadric_pairs", "superquadric_pair", "_newton", "_residual", "_surface_parameter",
         "_fallback_where_needed", "_on_flagged", "obb_gap", "midway_gap_bound", "quaternion_to_matrix"),
-    "jaxdem.device.step": ("kick_drift", "kick_after", "non_finite", "compute_forces", "remap_pair_history"),
+    "jaxdem.device.step": ("kick_drift", "kick_after", "non_finite", "compute_forces"),
+    "jaxdem.device.neighbors": ("remap_pair_history",),
     "jaxdem.device.forces": ("pair_force",),
     "jaxdem.device.compaction": ("prefix_count",),
 }

@@ -210,21 +210,25 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
         moved = jnp.max(jnp.where(active, d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2], 0.0), initial=0.0)
         return (moved > (0.5 * skin) ** 2) | jnp.any(active != reference_active)
 
-    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None):
+    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None, history=()):
         """Rebuild if any particle moved more than skin/2 (or the active set changed).
 
-        Returns (new list, rebuilt flag). Static shapes; jittable. batch_axis: the vmap
+        Returns (new list, rebuilt flag, history): ``history``, per-pair arrays of ``nbrs``'s slots, carried
+        to the new list's slots on a rebuild (``remap_pair_history``; in the rebuild's branch, so a step
+        that does not rebuild passes them through untouched). Static shapes; jittable. batch_axis: the vmap
         axis name of an ensemble (every member rebuilds when one must).
         """
         def rebuild(_):
             pi, pj, n_pairs, overflow = build(position, active, nbrs.capacity, nbrs.candidate_capacity, radius)
-            return dataclasses.replace(
+            new = dataclasses.replace(
                 nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_position=position, reference_active=active,
                 did_overflow=nbrs.did_overflow | overflow, n_builds=nbrs.n_builds + 1)
+            return new, tuple(remap_pair_history(nbrs, new, h) for h in history)
 
         moved = needs_rebuild(position, active, nbrs.reference_position, nbrs.reference_active)
         do = any_over(moved | force, batch_axis)
-        return jax.lax.cond(do, rebuild, lambda _: nbrs, None), do
+        new, carried = jax.lax.cond(do, rebuild, lambda _: (nbrs, tuple(history)), None)
+        return new, do, carried
 
     _count_candidates = jit(candidate_count)
     _build_jit = jit(build, static_argnums=(2, 3))
@@ -279,9 +283,10 @@ def all_pairs_list(domain: Domain, cutoff: float, skin: float) -> NeighborFns:
     def needs_rebuild(position, active, reference_position, reference_active):
         return jnp.asarray(False)
 
-    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None):
+    def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None, history=()):
         pi, pj, n_pairs, _ = build(position, active, nbrs.capacity, nbrs.candidate_capacity)
-        return dataclasses.replace(nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_active=active), jnp.asarray(False)
+        return (dataclasses.replace(nbrs, i=pi, j=pj, n_pairs=n_pairs, reference_active=active), jnp.asarray(False),
+                tuple(history))
 
     def allocate(position, active, capacity_factor=1.25, min_pairs=16, min_candidates=16, capacity=None,
                  candidate_capacity=None, radius=None):

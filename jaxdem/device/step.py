@@ -16,7 +16,7 @@ from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.integrate import (drift, half_kick, half_kick_rigid, half_kick_rotation_isotropic, rotate_orientation,
                                      rotation_step_rigid, surface_motion_bound)
 from jaxdem.device.quaternion import quaternion_to_matrix
-from jaxdem.device.neighbors import NeighborList, remap_pair_history
+from jaxdem.device.neighbors import NeighborList
 
 STATUS_OK = 0
 STATUS_NEIGHBOR_OVERFLOW = 1
@@ -117,12 +117,9 @@ class OneDevice:
 
     def arrange(self, ctx, sim, moved, motion):
         """The neighbour list updated (rebuilt on skin/2 displacement), the pairs' history carried over."""
-        nbrs, rebuilt = self.neighbor_fns.update(moved.position, sim.particles.active, sim.neighbors,
-                                                 batch_axis=self.batch_axis, radius=moved.bounding_radius)
-        tang, pair_state = jax.lax.cond(
-            rebuilt, lambda: (remap_pair_history(sim.neighbors, nbrs, sim.tangential),
-                              remap_pair_history(sim.neighbors, nbrs, sim.pair_state)),
-            lambda: (sim.tangential, sim.pair_state))
+        nbrs, _, (tang, pair_state) = self.neighbor_fns.update(
+            moved.position, sim.particles.active, sim.neighbors, batch_axis=self.batch_axis,
+            radius=moved.bounding_radius, history=(sim.tangential, sim.pair_state))
         return ctx, moved, motion, sim.wall_tangential, nbrs, tang, pair_state, nbrs.did_overflow
 
     def counted(self, ctx, nbrs):
