@@ -1,14 +1,17 @@
 """Throughput of the sphere engine: particle-steps per second (not a timed test).
 
-Work: N JKR + vdW spheres of the paper's material (r = 1.82 um, gamma = 0.004 J/m^2) at
-packing fraction 0.3 in a fully periodic box, random velocities (sigma 0.3 m/s),
-dt = 0.2 Rayleigh time, neighbour rebuilds included, compile excluded, median of repeats.
-References on the same positions and velocities, in the same run:
-  * jax-md soft-sphere neighbour-list force with NVE (a floor for the neighbour machinery);
+Work: N spheres of the paper's material (r = 1.82 um, gamma = 0.004 J/m^2) at packing fraction
+0.3 in a fully periodic box, random velocities (sigma 0.3 m/s), dt = 0.2 Rayleigh time, neighbour
+rebuilds included, compile excluded. jaxdem runs two models: JKR + vdW (its list reaches
+2r + D_max + skin) and JKR alone (full physics: damping, tangential spring, rolling; reach 2r + skin,
+as the references'). References on the same positions and velocities, in the same run:
+  * jax-md soft-sphere neighbour-list force with NVE (the floor of an XLA neighbour-list step),
+    timed in turns with jaxdem's two engines, one chunk each per round: the ratios are medians of
+    the rounds' time ratios, so a drift of the shared machine falls on all three alike;
   * LAMMPS pair_style granular (jkr, damping viscoelastic, tangential mindlin) on 1 and 2
     MPI ranks, if `lmp` and `mpiexec` are found (pip install lammps mpich).
 
-    python benchmarks/bench_spheres.py [--sizes 4000 32000] [--steps 200] [--repeats 3]
+    python benchmarks/bench_spheres.py [--sizes 4000 32000] [--steps 200] [--repeats 5] [--no-lammps]
 """
 from __future__ import annotations
 
@@ -50,22 +53,34 @@ def system(n, seed=0):
     return dom, pos, vel - vel.mean(axis=0)
 
 
-def bench_jaxdem(dom, pos, vel, steps, repeats):
-    sim = make_engine(dom, ForceModel("jkr+vdw"), R, MAT.d_max, skin=0.4 * R)
+def jaxdem_chunk(dom, pos, vel, steps, model):
+    """(run: () -> seconds of one chunk of ``steps``, stats: () -> dict) of jaxdem's engine for ``model``:
+    "jkr+vdw" (the list reaches 2r + D_max + skin) or "jkr" (2r + skin: jax-md's and LAMMPS's reach).
+    Overflow recovered (``advance``); compiled and warmed up before it is returned."""
+    sim = make_engine(dom, ForceModel(model), R, MAT.d_max, skin=0.4 * R)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
-    s = sim.initial_state(make_spheres(pos, R, MAT.density, velocity=vel), params)
-    s = jax.block_until_ready(sim.advance(s, params, steps))  # compile + warm-up
-    times, builds0 = [], int(s.neighbors.n_builds)
-    for _ in range(repeats):
+    box = [sim.initial_state(make_spheres(pos, R, MAT.density, velocity=vel), params)]
+    for _ in range(2):  # compile, grow what the first chunks need
+        box[0] = jax.block_until_ready(sim.advance(box[0], params, steps))
+    builds0 = int(box[0].neighbors.n_builds)
+    done = [0]
+
+    def run():
         t = time.perf_counter()
-        s = jax.block_until_ready(sim.advance(s, params, steps))
-        times.append(time.perf_counter() - t)
-    builds = (int(s.neighbors.n_builds) - builds0) / (repeats * steps)
-    return len(pos) * steps / np.median(times), 2 * int(s.contacts) / len(pos), builds, s.neighbors.capacity
+        box[0] = jax.block_until_ready(sim.advance(box[0], params, steps))
+        done[0] += steps
+        return time.perf_counter() - t
+
+    def stats():
+        s = box[0]
+        return {"contacts_per_particle": 2 * int(s.contacts) / len(pos),
+                "rebuilds_per_step": (int(s.neighbors.n_builds) - builds0) / max(done[0], 1)}
+    return run, stats
 
 
-def bench_jax_md(dom, pos, vel, steps, repeats):
-    from jax_md import energy, partition, simulate, space
+def jax_md_chunk(dom, pos, vel, steps):
+    """run: () -> seconds of one chunk of jax-md's soft-sphere neighbour-list NVE step (reach 2r + skin)."""
+    from jax_md import energy, simulate, space
     L = dom.lx
     disp, shift = space.periodic(L)
     sigma = 2 * R
@@ -85,14 +100,22 @@ def bench_jax_md(dom, pos, vel, steps, repeats):
             return (st, nbrs.update(st.position)), None
         return jax.lax.scan(body, (st, nbrs), None, length=steps)[0]
 
-    st, nbrs = jax.block_until_ready(chunk(st, nbrs))
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        st, nbrs = jax.block_until_ready(chunk(st, nbrs))
-        times.append(time.perf_counter() - t)
-    assert not bool(nbrs.did_buffer_overflow)
-    return len(pos) * steps / np.median(times)
+    box = [jax.block_until_ready(chunk(st, nbrs))]
+
+    def run():
+        start = box[0]
+        for attempt in range(1, 6):
+            t = time.perf_counter()
+            out = jax.block_until_ready(chunk(*start))
+            took = time.perf_counter() - t
+            if not bool(out[1].did_buffer_overflow):
+                box[0] = out
+                return took
+            # overflowed: a larger list at the chunk's start, compiled by an untimed run, then the chunk redone
+            start = (start[0], nbr_fn.allocate(start[0].position, extra_capacity=4 * attempt))
+            jax.block_until_ready(chunk(*start))
+        raise RuntimeError("jax-md's neighbour list kept overflowing")
+    return run
 
 
 LAMMPS_IN = """units si
@@ -150,7 +173,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--sizes", type=int, nargs="+", default=[4000, 32000])
     ap.add_argument("--steps", type=int, default=200)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--no-lammps", action="store_true")
     args = ap.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} "
@@ -159,10 +182,22 @@ def main():
     for n in args.sizes:
         dom, pos, vel = system(n)
         steps = args.steps if n <= 8000 else max(20, args.steps // 4)
-        rate, z, builds, m = bench_jaxdem(dom, pos, vel, steps, args.repeats)
-        md = bench_jax_md(dom, pos, vel, steps, args.repeats)
+        runs = {"jkr+vdw": jaxdem_chunk(dom, pos, vel, steps, "jkr+vdw"), "jkr": jaxdem_chunk(dom, pos, vel, steps, "jkr")}
+        md = jax_md_chunk(dom, pos, vel, steps)
+        times = {"jkr+vdw": [], "jkr": [], "jax_md": []}
+        for _ in range(args.repeats):  # interleaved: a drift of the machine falls on all three alike
+            for k, (run, _) in runs.items():
+                times[k].append(run())
+            times["jax_md"].append(md())
+        rate = {k: n * steps / float(np.median(v)) for k, v in times.items()}
+        ratio = {k: float(np.median(np.asarray(times["jax_md"]) / np.asarray(times[k]))) for k in runs}
         lmp = {} if args.no_lammps else {k: bench_lammps(dom, pos, vel, steps, k) for k in (1, 2)}
-        row = {"N": n, "jaxdem": rate, "contacts_per_particle": z, "rebuilds_per_step": builds, "jax_md": md,
+        row = {"N": n, "jaxdem": rate["jkr+vdw"], "jaxdem_jkr": rate["jkr"], "jax_md": rate["jax_md"],
+               "jaxdem_over_jax_md": ratio["jkr+vdw"], "jkr_over_jax_md": ratio["jkr"],
+               "contacts_per_particle": runs["jkr+vdw"][1]()["contacts_per_particle"],
+               "rebuilds_per_step": runs["jkr+vdw"][1]()["rebuilds_per_step"],
+               "jkr_contacts_per_particle": runs["jkr"][1]()["contacts_per_particle"],
+               "jkr_rebuilds_per_step": runs["jkr"][1]()["rebuilds_per_step"],
                "lammps_1": lmp.get(1, (None,))[0], "lammps_2": lmp.get(2, (None,))[0],
                "lammps_neighbors_per_particle": lmp.get(2, (None, None))[1] if lmp.get(2, (None,))[0] else None}
         for k in (1, 2):
@@ -170,14 +205,17 @@ def main():
                 print(f"LAMMPS {k} rank(s) did not run: {lmp[k][1]}")
         rows.append(row)
         print(row, flush=True)
-    print("\n| N | jaxdem [p-steps/s] | contacts/particle | rebuilds/step | jax-md soft sphere | LAMMPS 1 rank | "
-          "LAMMPS 2 ranks | jaxdem / LAMMPS-2 |")
-    print("|---|---|---|---|---|---|---|---|")
     f = lambda x: f"{x:.3g}" if x else "n/a"  # noqa: E731
+    print("\n| N | jaxdem JKR + vdW [p-steps/s] | jaxdem JKR (reach 2r + skin) | jax-md soft sphere | JKR + vdW / jax-md "
+          "| JKR / jax-md | contacts/particle (JKR + vdW, JKR) | rebuilds/step (JKR + vdW, JKR) | LAMMPS 1 rank "
+          "| LAMMPS 2 ranks | JKR / LAMMPS-2 |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        ratio = r["jaxdem"] / r["lammps_2"] if r["lammps_2"] else None
-        print(f"| {r['N']} | {f(r['jaxdem'])} | {r['contacts_per_particle']:.2f} | {r['rebuilds_per_step']:.3f} | "
-              f"{f(r['jax_md'])} | {f(r['lammps_1'])} | {f(r['lammps_2'])} | {f(ratio)} |")
+        lam = r["jaxdem_jkr"] / r["lammps_2"] if r["lammps_2"] else None
+        print(f"| {r['N']} | {f(r['jaxdem'])} | {f(r['jaxdem_jkr'])} | {f(r['jax_md'])} | {r['jaxdem_over_jax_md']:.2f} "
+              f"| {r['jkr_over_jax_md']:.2f} | {r['contacts_per_particle']:.2f}, {r['jkr_contacts_per_particle']:.2f} "
+              f"| {r['rebuilds_per_step']:.3f}, {r['jkr_rebuilds_per_step']:.3f} | {f(r['lammps_1'])} "
+              f"| {f(r['lammps_2'])} | {f(lam)} |")
 
 
 if __name__ == "__main__":
