@@ -86,7 +86,13 @@ def _setup(mods, n, cubes, seed=0, stragglers=None, walls=False):
         ps = M["make_spheres"](pos, r_eq, mat.density, velocity=vel)
     if "geometry" in inspect.signature(M["make_engine"]).parameters:  # trees with pluggable pair geometries
         option = {} if stragglers is None else {"stragglers": stragglers}
-        shape = {"geometry": M["pair_geometry"]("superquadric", shape_exponent=8, **option) if cubes else None}
+        geometry = None
+        if cubes:  # the paper's cubes as a case builds them: isotropic rotation in the trees that have it
+            try:
+                geometry = M["pair_geometry"]("superquadric", shape_exponent=8, isotropic=True, **option)
+            except TypeError:
+                geometry = M["pair_geometry"]("superquadric", shape_exponent=8, **option)
+        shape = {"geometry": geometry}
     else:
         shape = {"superquadric": cubes, "shape_exponent": 8 if cubes else None}
     sim = M["make_engine"](dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,

@@ -44,7 +44,7 @@ def engines():
     out["sphere"] = (eng, eng.initial_state(ps, params, pair_capacity=PAIRS), 1)
     ps = make_superquadrics(pos, [EDGE / 2] * 3 + [8.0, 8.0], mat.density, velocity=vel, orientation=q)
     eng = make_engine(dom, ForceModel("jkr+vdw"), max_radius=float(ps.bounding_radius[0]), d_max=mat.d_max,
-                      skin=0.5e-6, geometry=pair_geometry("superquadric", shape_exponent=8))
+                      skin=0.5e-6, geometry=pair_geometry("superquadric", shape_exponent=8, isotropic=True))
     out["superquadric cube"] = (eng, eng.initial_state(ps, params, pair_capacity=PAIRS), 1)
     for n in PER_EDGE:
         fam = pair_geometry("clump", **dict(zip(("offsets", "radii"), cube_template(EDGE, n))))

@@ -4,7 +4,8 @@ Work: N superquadric cubes (a = b = c = 1.5 um, n1 = n2 = 8) or N spheres (r = 1
 the cubes' volume-equivalent radius), JKR + vdW, gamma = 0.004 J/m^2, the same centres
 (random, bounding spheres not overlapping, volume fraction 0.15), random orientations,
 random velocities sigma 0.3 m/s, fully periodic box, dt = 0.2 Rayleigh time, neighbour
-rebuilds included, compile excluded. Every engine is built and warmed up first, then the
+rebuilds included, compile excluded; the cubes turn as isotropic bodies (a = b = c, n1 = n2: the
+geometry a case of them builds). Every engine is built and warmed up first, then the
 variants are timed in turns (spheres, cubes, cubes with stragglers "solve", cubes any-n; one
 chunk each, `--repeats` rounds), so that the machine's load changes hit all of them alike; the
 cost ratio is the median over the rounds of each round's cube/sphere time ratio (a chunk that regrew
@@ -65,7 +66,8 @@ def prepare(n, cubes, steps, seed=0, shape_exponent=None, stragglers=DEFAULT_STR
     else:
         ps = make_spheres(pos, R_EQ, MAT.density, velocity=vel)
     sim = make_engine(dom, ForceModel("jkr+vdw"), R_B if cubes else R_EQ, MAT.d_max, skin=0.4 * R_EQ,
-                      geometry=pair_geometry("superquadric", shape_exponent=shape_exponent, stragglers=stragglers)
+                      geometry=pair_geometry("superquadric", shape_exponent=shape_exponent, stragglers=stragglers,
+                                           isotropic=True)
                       if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
     box = {"state": sim.initial_state(ps, params)}

@@ -53,7 +53,7 @@ def setup(shape, n, steps, seed=0):
         ps = (make_superquadrics(pos, CUBE, MAT.density, velocity=vel, orientation=q) if cubes
               else make_spheres(pos, R_EQ, MAT.density, velocity=vel))
         sim = make_engine(dom, ForceModel("jkr+vdw", precision=precision), R_B if cubes else R_EQ, MAT.d_max,
-                          skin=0.4 * R_EQ, geometry=pair_geometry("superquadric", shape_exponent=8) if cubes else None)
+                          skin=0.4 * R_EQ, geometry=pair_geometry("superquadric", shape_exponent=8, isotropic=True) if cubes else None)
         params = make_params(MAT, DT, gravity=(0, 0, 0))
         s = sim.initial_state(ps, params)
         for _ in range(2):  # compile, and let the buffers settle (a regrown buffer recompiles)

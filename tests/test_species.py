@@ -59,7 +59,7 @@ def test_superquadric_species_have_their_own_shape_size_distribution_and_materia
     """Cubes, spheres (n1 = n2 = 2) and lognormal rods in one superquadric case, placed without overlap."""
     from jaxdem.device.quaternion import quaternion_to_matrix
     from jaxdem.device.shapes.superquadric import obb_overlap, superquadric_volume, volume_equivalent_radius
-    from jaxdem.host.case_engine import shape_exponent_of
+    from jaxdem.host.case_engine import isotropic_of, shape_exponent_of
     from jaxdem.host.initial_state import initial_particles, params_of, particle_sizes_of
     species = """
 [[species]]
@@ -96,6 +96,7 @@ gsd = 1.3
     case = _case(species, count=48, particles='shape = "superquadric"',
                  **{"lx = 24e-6": "lx = 40e-6", "ly = 24e-6": "ly = 40e-6"})
     assert shape_exponent_of(case) is None  # unlike blockiness: the general path
+    assert not isotropic_of(case)  # the rods' inertia is not: the rigid-body rotation
     p = initial_particles(case)
     sid, shape = np.asarray(p.material_id), np.asarray(p.shape)
     assert (np.bincount(sid) == [24, 12, 12]).all()
@@ -106,6 +107,7 @@ gsd = 1.3
     two = _case(species.split("[[species]]\nname = \"rods\"")[0].replace("number_fraction = 0.25", "number_fraction = 0.5"),
                 count=48, particles='shape = "superquadric"', **{"lx = 24e-6": "lx = 40e-6", "ly = 24e-6": "ly = 40e-6"})
     assert shape_exponent_of(two) == 8  # cubes and spheres: the cubes' integer-power path
+    assert isotropic_of(two)  # and both isotropic: the exact rotation of omega dt
     rods = shape[sid == 2]
     np.testing.assert_allclose(rods[:, 0] / rods[:, 1], 3.0, rtol=1e-14)  # scaled at their aspect ratio
     assert rods[:, 0].std() > 0  # drawn sizes

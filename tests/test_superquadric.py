@@ -1,5 +1,6 @@
 """Superquadric shape, midway-point contact, rigid-body rotation."""
 import math
+import types
 
 import jax
 import jax.numpy as jnp
@@ -210,6 +211,42 @@ def test_torque_free_asymmetric_body_conserves_energy_and_angular_momentum():
     np.testing.assert_allclose(l1, l0, rtol=0, atol=1e-6 * np.linalg.norm(l0))
     assert float(jnp.linalg.norm(q1[0])) == pytest.approx(1.0, abs=1e-12)
     assert float(jnp.abs(jnp.dot(q1[0], q0[0]))) < 0.99  # it did turn
+
+
+def test_an_isotropic_body_turns_by_the_exact_rotation_of_its_angular_velocity():
+    """A cube (a = b = c, n1 = n2) has an isotropic inertia tensor, so a free cube turns at a constant angular
+    velocity. The step of the ``isotropic`` superquadric geometry (``kick_drift`` and ``kick_after`` of
+    jaxdem.device.step, no torque) turns it by exactly omega t about omega; the body-frame splitting of the
+    general geometry agrees to its own error. The isotropic geometry refuses a body that is not."""
+    from jaxdem.device.step import kick_after, kick_drift
+    q0 = np.array([[0.8, 0.2, -0.4, 0.4]]) / np.linalg.norm([0.8, 0.2, -0.4, 0.4])
+    w = np.array([[3000.0, -5000.0, 8000.0]])
+    p = replace(make_superquadrics(np.array([[20e-6, 20e-6, 20e-6]]), CUBE, 2730.0, orientation=q0),
+                angular_velocity=jnp.asarray(w))
+    inertia = np.asarray(p.inertia[0])
+    np.testing.assert_allclose(inertia, inertia[0], rtol=1e-14)  # isotropic, as the geometry assumes
+    dom, dt, n = Domain(lx=40e-6, ly=40e-6, z_bottom=0.0, z_top=40e-6), 5e-8, 20_000
+    none = types.SimpleNamespace(force=jnp.zeros((1, 3)), torque=jnp.zeros((1, 3)))
+
+    def run(geometry):
+        def step(p, _):
+            moved, _ = kick_drift(dom, geometry, p, dt)
+            return kick_after(geometry, moved, none, dt), None
+        return jit(lambda p: jax.lax.scan(step, p, None, length=n)[0])(p)
+    iso = pair_geometry("superquadric", shape_exponent=8, isotropic=True)
+    assert not iso.rigid_rotation and pair_geometry("superquadric", shape_exponent=8).rigid_rotation
+    end_iso, end_rigid = run(iso), run(pair_geometry("superquadric", shape_exponent=8))
+    angle = np.linalg.norm(w[0]) * dt * n  # 0.99 rad
+    axis = w[0] / np.linalg.norm(w[0])
+    turn = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis])
+    a, b = turn, q0[0]  # the exact orientation: turn * q0 (lab-frame rotation first applied to the body's)
+    exact = np.array([a[0] * b[0] - a[1:] @ b[1:], *(a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:]))])
+    np.testing.assert_allclose(np.asarray(end_iso.orientation[0]), exact, rtol=0, atol=1e-12)  # measured 3e-14
+    np.testing.assert_allclose(np.asarray(end_iso.angular_velocity), w, rtol=1e-13)
+    np.testing.assert_allclose(np.asarray(end_rigid.orientation[0]), exact, rtol=0, atol=1e-6)  # measured 4.7e-8
+    rod = make_superquadrics(np.array([[20e-6, 20e-6, 20e-6]]), [3e-6, 1e-6, 1e-6, 8.0, 8.0], 2730.0)
+    assert "isotropic=True" in iso.unsupported(rod.shape_id, rod.shape)
+    assert iso.unsupported(p.shape_id, p.shape) is None
 
 
 def _upright(q):

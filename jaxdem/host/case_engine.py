@@ -22,14 +22,23 @@ def shape_exponent_of(spec):
     return found.pop() if len(found) == 1 else None
 
 
+def isotropic_of(spec):
+    """True when every superquadric of the case (of every species) has a = b = c and n1 = n2: an isotropic
+    inertia tensor (the paper's cubes)."""
+    return all(v["particles"]["a"] == v["particles"]["b"] == v["particles"]["c"]
+               and v["particles"]["n1"] == v["particles"]["n2"] for v in species_views(spec) if not sphere_species(v))
+
+
 def geometry_of(spec):
-    """The pair geometry of the case's ``[particles] shape`` (the integer-power path where it applies)."""
+    """The pair geometry of the case's ``[particles] shape`` (the integer-power path and the isotropic
+    rotation where they apply)."""
     shape = spec["particles"]["shape"]
     if shape == "clump":
         return clump_geometry_of(spec["particles"])
     if shape != "superquadric":
         return pair_geometry(shape)
-    return pair_geometry(shape, shape_exponent=shape_exponent_of(spec), stragglers=spec["particles"]["stragglers"])
+    return pair_geometry(shape, shape_exponent=shape_exponent_of(spec), stragglers=spec["particles"]["stragglers"],
+                         isotropic=isotropic_of(spec))
 
 
 def domain_of(spec) -> Domain:

@@ -9,7 +9,8 @@ force model. It declares
     name            the ``[particles] shape`` it serves
     pair_state      doubles of state each listed pair carries across steps and neighbour rebuilds
                     (0 for spheres; the midway-point warm start and gap bound for superquadrics)
-    rigid_rotation  True: bodies need the rigid-body rotation with a general inertia tensor
+    rigid_rotation  True: bodies need the rigid-body rotation with a general inertia tensor (False: they
+                    turn as isotropic bodies, by the exact rotation of omega dt)
     tracks_motion   True: the pair pass wants each body's surface motion bound of this step
     buffered        True: the pass compacts the pairs in range into a buffer of ``near_capacity`` slots
     contacts_per_pair  contacts of one listed pair (1; K^2 for clumps of K spheres): each has its own
