@@ -8,8 +8,10 @@ take and return ``SimState``:
     state = engine.initial_state(particles, params)   # neighbour list allocated, forces at t = 0
     state, regrowths = advance(engine, [state], params, n_steps)   # one chunk, overflow recovered
 
-``engine.run_chunk(state, params, n)`` is the jitted ``lax.scan`` of ``engine.step`` (over the
-member axis when ``batch_size > 1``: ``jax.vmap`` with the neighbour rebuild decision shared).
+``engine.run_chunk(state, params, n)`` is the jitted loop of up to n steps (``step.run_until``: it ends
+at a failed state or at ``params.end_step``; over the member axis when ``batch_size > 1``: ``jax.vmap``
+with the neighbour rebuild decision shared). ``engine.step`` is the same step as a pure function that
+keeps a stopped state as it was, for a caller's own (differentiable) scan: ``step.run_chunk``, ``rollout``.
 A neighbour overflow is recovered by ``advance``: larger capacities at the chunk's start, the
 chunk redone (so the result is that of a run with ample capacity); a non-finite value or an
 excessive overlap raises ``SimulationFailure`` naming the step and the particle, with the last
@@ -35,7 +37,8 @@ from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.neighbors import (NeighborFns, NeighborList, all_pairs_list, capacity_bucket, neighbor_list,
                                      remap_pair_history)
-from jaxdem.device.step import STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_step, run_chunk
+from jaxdem.device.step import (STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_advance_step,
+                                make_step, run_until)
 
 AXIS = "ensemble"  # the member axis of a batched engine
 MAX_REGROWTHS = 20  # capacity regrowths of one chunk before giving up
@@ -145,7 +148,7 @@ class Engine:
 
     def forces_by_chunk(self, sim: SimState, params: Params, n_steps: int) -> SimState:
         """``refresh_forces`` computed by the program of ``run_chunk(., ., n_steps)``: one step of dt = 0
-        taken (``end_step`` = step + 1; the other n_steps - 1 are computed and not taken), its forces, torques,
+        taken (``end_step`` = step + 1: the loop ends there), its forces, torques,
         pair state, contact counts and wall forces kept, everything else as it was. A force pass costs about
         as much to compile as half a chunk; this costs one chunk's run instead (worth it when the next chunk
         is that program and a chunk is cheap; the forces equal the force pass's, bit for bit in the tests, but
@@ -226,12 +229,13 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
     nfns = all_pairs_list(domain, cutoff, skin) if all_pairs else neighbor_list(domain, cutoff, skin, pair_reach=reach)
     axis = AXIS if batch_size > 1 else None
     step = make_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
+    advance_step = make_advance_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
     if batch_size > 1:
         def dem_chunk(s, prm, n):  # the name compilation logs show (host/compilation.CHUNK_NAME)
-            return jax.vmap(lambda a, b: run_chunk(step, a, b, n), axis_name=AXIS)(s, prm)
+            return jax.vmap(lambda a, b: run_until(advance_step, a, b, n), axis_name=AXIS)(s, prm)
     else:
         def dem_chunk(s, prm, n):
-            return run_chunk(step, s, prm, n)
+            return run_until(advance_step, s, prm, n)
     own = geometry.xla_default_emitters  # the family's choice of XLA fusion emitters (device/compiler.py)
     chunk = jit(dem_chunk, own, static_argnums=2)  # a static count: a traced one ran ~5 % slower here
     def force_pass(p, pi, pj, t, wt, state, prm, step=0):  # all listed pairs (walls where they are at step)

@@ -186,9 +186,27 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
     return step
 
 
+def make_advance_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=0.0, batch_axis=None):
+    """``advance_step(sim, params) -> sim``: ``make_step``'s step without its keep-a-stopped-state select, for
+    ``run_until``, whose loop takes no step from a stopped state."""
+    advance = make_advance(domain, model, geometry, max_overlap_fraction, OneDevice(neighbor_fns, batch_axis),
+                           reach=reach, batch_axis=batch_axis)
+    return lambda sim, params: advance(sim, params)[0]
+
+
 def run_chunk(step, sim, params, n_steps):
-    """``n_steps`` steps as one ``lax.scan`` (n_steps static)."""
+    """``n_steps`` steps as one ``lax.scan`` (n_steps static): reverse-differentiable (``rollout``)."""
     return jax.lax.scan(lambda c, _: (step(c, params), None), sim, None, length=n_steps)[0]
+
+
+def run_until(advance_step, sim, params, n_steps):
+    """Up to ``n_steps`` steps of ``advance_step`` (``make_advance_step``), ending early at the first state that
+    stops (failed, or at ``params.end_step``): the result of ``run_chunk(step, ...)`` without a select per state
+    array each step (a 300-cube step: ~30 kernels). A ``while_loop``: forward only (``run_chunk`` is
+    the reverse-differentiable one); vmapped, it runs while any member runs, the others kept as they were."""
+    def more(c):
+        return (c[0] < n_steps) & running(c[1], params)
+    return jax.lax.while_loop(more, lambda c: (c[0] + 1, advance_step(c[1], params)), (jnp.asarray(0), sim))[1]
 
 
 def rollout(step, sim, params, n_chunks, chunk_steps):

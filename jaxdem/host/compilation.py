@@ -29,7 +29,7 @@ import threading
 
 import jax
 
-CHUNK_NAME = "dem_chunk"  # the jitted lax.scan of the step (device/engine.py names its function so)
+CHUNK_NAME = "dem_chunk"  # the jitted loop of steps (device/engine.py names its function so)
 MIN_COMPILE_SECONDS = 0.0  # store every compiled program (see the module docstring)
 _OFF = ("", "0", "off", "none", "false", "no")
 

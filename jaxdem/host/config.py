@@ -164,7 +164,7 @@ SCHEMA = {
         "duration": Key(float, REQUIRED, "simulated time", _positive, "s"),
         "dt": Key((str, float), "auto", 'time step; "auto" = dt_fraction x Rayleigh time', _dt, "s"),
         "dt_fraction": Key(float, 0.2, "fraction of the Rayleigh time used when dt = \"auto\"", _in(0, 0.5)),
-        "chunk_steps": Key(int, 1000, "steps per jitted lax.scan chunk (the last chunk of a run stops at its last "
+        "chunk_steps": Key(int, 1000, "steps per jitted chunk (the last chunk of a run stops at its last "
                            "step: the duration is run to the step, not rounded up to whole chunks)",
                            _int_in(1, MAX_CHUNK_STEPS)),
         "snapshots": Key(int, 10, "number of state snapshots written over the run: evenly spaced chunk ends, the "
