@@ -579,12 +579,16 @@ def _on_flagged(flag, size, compute, full, batch_axis=None, rarely=False):
     return jax.lax.cond(passes > 0, flagged_passes, lambda: tuple(full))
 
 
+FALLBACK_PASS = 16  # pairs the support fallback takes per pass
+
+
 def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry, batch_axis=None):
     """(overlap, normal, contact point) of ``_support_fallback`` where ``need``, else the midway values.
 
-    Rare: nothing is computed when no pair needs it; the pairs that do are compacted, 1/32 of the
-    pairs at a time (at least 16), since the fallback costs about as much as the midway solve of
-    all pairs. In an ensemble the passes follow the member with the most such pairs.
+    Rare: nothing is computed when no pair needs it; the pairs that do are compacted, 16 at a time
+    (a gas of 2 000-4 000 cubes flags a few a step: passes of 1/32 of the pairs made the step 1.06x
+    slower at 2 000; a burst of many flagged pairs takes as many passes as it needs). In an ensemble the
+    passes follow the member with the most such pairs.
     """
     if d.ndim != 2 or d.shape[0] < 64:
         def everywhere():
@@ -596,7 +600,7 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
     def compute(k, _):
         return _support_fallback(d[k], R_A[k], shape_A[k], R_B[k], shape_B[k], midway_geometry[1][k])
 
-    return _on_flagged(need, max(16, d.shape[0] // 32), compute, midway_geometry, batch_axis, rarely=True)
+    return _on_flagged(need, FALLBACK_PASS, compute, midway_geometry, batch_axis, rarely=True)
 
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
