@@ -92,7 +92,7 @@ def build_superquadrics(positions, shape, orientations=None, velocities=None, mo
                         chunk_steps=None, capacities=(None, None)):
     """(engine, params, state) of superquadrics (shape: (a, b, c, n1, n2) of each, or one for all); chunk_steps:
     as ``build``'s (the first step then solves the pairs within reach as a time step does); capacities:
-    (pair list, cell) instead of the measured ones."""
+    (pair list, cell-search candidates) instead of the measured ones."""
     from jaxdem.device.shapes.superquadric import make_superquadrics
     material = material or Material()
     dom = Domain(lx=box[0], ly=box[1], z_bottom=0.0, z_top=box[2], periodic_z=periodic_z)

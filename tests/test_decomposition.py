@@ -101,7 +101,7 @@ SCRIPT = textwrap.dedent('''
                                           orientations=random_orientations(len(pos), rng),
                                           velocities=rng.normal(0, 0.3, pos.shape), gravity=(0, 0, -9.81e4),
                                           box=(nx * sp, nx * sp, nz * sp + 10e-6), dt=4.66e-8, shape_exponent=8,
-                                          capacities=(1449, 27), near_capacity=6317, chunk_steps=50)
+                                          capacities=(1449, 10500), near_capacity=6317, chunk_steps=50)
     # ample capacities (3x those measured at the start): no regrowth rebuild shifts the one-device schedule
     ref = one_device(eng, params, s0, 4, 50)
     nudged = one_device(eng, params, replace(s0, particles=replace(s0.particles,
