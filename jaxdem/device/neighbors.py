@@ -39,6 +39,7 @@ from jaxdem.device._batch import any_over
 from jaxdem.device._pytree import pytree_dataclass
 from jaxdem.device.compiler import jit
 from jaxdem.device.domain import Domain
+from jaxdem.device.small_vectors import dot
 
 
 BUCKETS_PER_DOUBLING = 8
@@ -136,17 +137,10 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
     def key_of(cx, cy, cz):
         return (cz * ncy + cy) * ncx + cx
 
-    def candidates(position, active, candidate_capacity):
-        """The cell search's candidate pairs as flat (candidate_capacity,) arrays: ``row`` (the particle whose
-        stencil holds the candidate), ``cand`` (the other particle), ``own`` (found in the row's own cell),
-        ``valid`` (a real candidate, not padding), and whether the candidates outnumbered the slots.
-
-        Ragged, not padded per cell: the particles in the S stencil cells of every particle, counted
-        (N, S) from the cell ranges of the sorted keys, are laid end to end, row by row; slot t belongs
-        to the (row, cell) entry whose range of slots holds it (a cumulative sum of marks at the
-        entries' first slots) and is the k-th particle of that cell. So a build examines the particles
-        near each particle (~17 per particle for spheres at a solid fraction of 0.3), not S times the
-        fullest cell's count (~126 there)."""
+    def stencil_cells(position, active):
+        """(order, start, count): the particles sorted by cell key, and for each (particle, stencil cell)
+        entry, (N S,) particle-major, the cell's first position in that order and its particle count (0 for an
+        inactive particle)."""
         n = position.shape[0]
         cx, cy, cz = cell_coords(position)
         key = jnp.where(active, key_of(cx, cy, cz), sentinel)
@@ -158,9 +152,22 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
             ncz_ = ncz_ % ncz
         nkey = key_of((cx[:, None] + st[None, :, 0]) % ncx, (cy[:, None] + st[None, :, 1]) % ncy, ncz_)
         nkey = jnp.where(active[:, None], nkey, sentinel - 1)
-        start = jnp.searchsorted(sorted_key, nkey, side="left").reshape(-1)
-        count = jnp.where(active[:, None], jnp.searchsorted(sorted_key, nkey, side="right").reshape(n, -1)
-                          - start.reshape(n, -1), 0).reshape(-1)
+        start = jnp.searchsorted(sorted_key, nkey, side="left")
+        count = jnp.where(active[:, None], jnp.searchsorted(sorted_key, nkey, side="right") - start, 0)
+        return order, start.reshape(-1), count.reshape(-1)
+
+    def candidates(position, active, candidate_capacity):
+        """The cell search's candidate pairs as flat (candidate_capacity,) arrays: ``row`` (the particle whose
+        stencil holds the candidate), ``cand`` (the other particle), ``own`` (found in the row's own cell),
+        ``valid`` (a real candidate, not padding), and whether the candidates outnumbered the slots.
+
+        Ragged, not padded per cell: the particles in the S stencil cells of every particle
+        (``stencil_cells``) are laid end to end, row by row; slot t belongs to the (row, cell) entry whose
+        range of slots holds it (a cumulative sum of marks at the entries' first slots) and is the k-th
+        particle of that cell. So a build examines the particles near each particle (~17 per particle for
+        spheres at a solid fraction of 0.3), not S times the fullest cell's count (~126 there)."""
+        n = position.shape[0]
+        order, start, count = stencil_cells(position, active)
         ends = jnp.cumsum(count)
         total = ends[-1]
         first = ends - count  # each (row, cell) entry's first slot; empty entries share the next one's
@@ -174,15 +181,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
 
     def candidate_count(position, active):
         """The candidates a build examines at these positions (what ``candidate_capacity`` must hold)."""
-        cx, cy, cz = cell_coords(position)
-        sorted_key = jnp.sort(jnp.where(active, key_of(cx, cy, cz), sentinel))
-        st = jnp.asarray(stencil)
-        ncz_ = cz[:, None] + st[None, :, 2]
-        if domain.periodic_z:
-            ncz_ = ncz_ % ncz
-        nkey = key_of((cx[:, None] + st[None, :, 0]) % ncx, (cy[:, None] + st[None, :, 1]) % ncy, ncz_)
-        count = jnp.searchsorted(sorted_key, nkey, side="right") - jnp.searchsorted(sorted_key, nkey, side="left")
-        return jnp.sum(jnp.where(active[:, None], count, 0))
+        return jnp.sum(stencil_cells(position, active)[2])
 
     def build(position, active, capacity, candidate_capacity, radius=None):
         """Fresh pair list (jittable); returns (i, j, n_pairs, overflow). radius: the bounding radii (N,).
@@ -190,7 +189,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
         n = position.shape[0]
         row, cand, own, valid, cand_overflow = candidates(position, active, candidate_capacity)
         d = domain.displacement(position[row], position[cand])
-        dist2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]  # written out: XLA's reduce is slower
+        dist2 = dot(d, d)  # written out: XLA's CPU reduce over 3 is a slower library kernel
         if radius is None or pair_reach is None:
             close = dist2 < r_list**2
         else:
@@ -207,7 +206,7 @@ def neighbor_list(domain: Domain, cutoff: float, skin: float, pair_reach: float 
     def needs_rebuild(position, active, reference_position, reference_active):
         """True when a particle moved more than skin/2 since the reference positions or the active set changed."""
         d = domain.displacement(reference_position, position)
-        moved = jnp.max(jnp.where(active, d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2], 0.0), initial=0.0)
+        moved = jnp.max(jnp.where(active, dot(d, d), 0.0), initial=0.0)
         return (moved > (0.5 * skin) ** 2) | jnp.any(active != reference_active)
 
     def update(position, active, nbrs: NeighborList, force=False, batch_axis=None, radius=None, history=()):
