@@ -192,12 +192,12 @@ def main():
         rate = {k: n * steps / float(np.median(v)) for k, v in times.items()}
         ratio = {k: float(np.median(np.asarray(times["jax_md"]) / np.asarray(times[k]))) for k in runs}
         lmp = {} if args.no_lammps else {k: bench_lammps(dom, pos, vel, steps, k) for k in (1, 2)}
+        vdw, jkr = runs["jkr+vdw"][1](), runs["jkr"][1]()  # each engine's counts, read once
         row = {"N": n, "jaxdem": rate["jkr+vdw"], "jaxdem_jkr": rate["jkr"], "jax_md": rate["jax_md"],
                "jaxdem_over_jax_md": ratio["jkr+vdw"], "jkr_over_jax_md": ratio["jkr"],
-               "contacts_per_particle": runs["jkr+vdw"][1]()["contacts_per_particle"],
-               "rebuilds_per_step": runs["jkr+vdw"][1]()["rebuilds_per_step"],
-               "jkr_contacts_per_particle": runs["jkr"][1]()["contacts_per_particle"],
-               "jkr_rebuilds_per_step": runs["jkr"][1]()["rebuilds_per_step"],
+               "contacts_per_particle": vdw["contacts_per_particle"], "rebuilds_per_step": vdw["rebuilds_per_step"],
+               "jkr_contacts_per_particle": jkr["contacts_per_particle"],
+               "jkr_rebuilds_per_step": jkr["rebuilds_per_step"],
                "lammps_1": lmp.get(1, (None,))[0], "lammps_2": lmp.get(2, (None,))[0],
                "lammps_neighbors_per_particle": lmp.get(2, (None, None))[1] if lmp.get(2, (None,))[0] else None}
         for k in (1, 2):

@@ -37,8 +37,8 @@ from jaxdem.device.domain import Domain
 from jaxdem.device.forces import Params, compute_forces
 from jaxdem.device.neighbors import (NeighborFns, NeighborList, all_pairs_list, capacity_bucket, neighbor_list,
                                      remap_pair_history)
-from jaxdem.device.step import (STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, make_advance_step,
-                                make_step, run_until)
+from jaxdem.device.step import (STATUS_NEIGHBOR_OVERFLOW, STATUS_OK, STATUS_TEXT, SimState, keep_stopped,
+                                make_advance_step, run_until)
 
 AXIS = "ensemble"  # the member axis of a batched engine
 MAX_REGROWTHS = 20  # capacity regrowths of one chunk before giving up
@@ -228,8 +228,8 @@ def make_engine(domain: Domain, model: ForceModel, max_radius: float, d_max: flo
     cutoff = 2.0 * max_radius + reach
     nfns = all_pairs_list(domain, cutoff, skin) if all_pairs else neighbor_list(domain, cutoff, skin, pair_reach=reach)
     axis = AXIS if batch_size > 1 else None
-    step = make_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
     advance_step = make_advance_step(domain, model, geometry, nfns, max_overlap_fraction, reach=reach, batch_axis=axis)
+    step = keep_stopped(advance_step)
     if batch_size > 1:
         def dem_chunk(s, prm, n):  # the name compilation logs show (host/compilation.CHUNK_NAME)
             return jax.vmap(lambda a, b: run_until(advance_step, a, b, n), axis_name=AXIS)(s, prm)

@@ -172,13 +172,16 @@ def make_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach
     by the rigid-body rotation with a general inertia tensor (body-frame splitting), else as isotropic
     spheres. batch_axis: name of the vmap axis when the step runs an ensemble (``jaxdem.host.ensemble``).
     """
-    advance_step = make_advance_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=reach,
-                                     batch_axis=batch_axis)
+    return keep_stopped(make_advance_step(domain, model, geometry, neighbor_fns, max_overlap_fraction, reach=reach,
+                                          batch_axis=batch_axis))
 
+
+def keep_stopped(advance_step):
+    """``step(sim, params) -> sim``: ``advance_step``'s step where the state runs (``running``), the state as it
+    was where it has failed or is at the run's last step."""
     def step(sim: SimState, params: Params) -> SimState:
-        # a failed state, or one at the run's last step, stays as it was: the step is computed and not taken, a
-        # select per array (a cond around the step copied its pass-through buffers: 158.9 -> 150.4 kernels a
-        # 1000-sphere step, cubes alike)
+        # the step is computed and not taken, a select per array (a cond around the step copied its pass-through
+        # buffers: 158.9 -> 150.4 kernels a 1000-sphere step, cubes alike)
         new = advance_step(sim, params)
         ok = running(sim, params)
         return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, sim)
