@@ -1,7 +1,7 @@
 """Kernels a step executes: counted in a profile of a running chunk, and in its optimized HLO (not a timed test).
 
     python benchmarks/step_kernels.py [--tree PATH] [--cubes 300] [--spheres 1000] [--steps 50]
-        [--stragglers solve|next_step] [--by-function]
+        [--stragglers solve|next_step] [--by-function] [--unrolled auto|on|off]
 
 **Executed** (the measure that matters on a GPU, where every kernel is a launch): the work of
 benchmarks/ab_engines.py is advanced twice (capacities grown, warm starts in place), then one chunk of
@@ -9,7 +9,9 @@ benchmarks/ab_engines.py is advanced twice (capacities grown, warm starts in pla
 executes, so the profile holds each fusion and each other kernel as many times as it ran, loops' real
 trip counts and the steps that rebuilt the neighbour list included. Printed per step: fusions, other
 kernels (sort, scatter, gather, copy, ...) and their sum; control flow (while, conditional) is not a
-kernel and is left out. ``--stragglers``: the cube geometry's option (trees that have it).
+kernel and is left out. ``--stragglers``: the cube geometry's option (trees that have it). ``--unrolled on``:
+the midway solve's first stage in the written-out form taken off the CPU (``UNROLLED_FIRST_STAGE``), to count
+that program's kernels here.
 ``--by-function``: also the executed kernels of the cube step by the function of the step they come from
 (each of a list of the step's functions traced under a ``jax.named_scope``; nested names joined by /,
 "(unscoped)": copies, the loop counters and what lies outside those functions).
@@ -165,10 +167,14 @@ def scope_functions(sim):
     import jax
 
     def scoped(f, name):
+        if getattr(f, "_scoped", False):  # already (an earlier engine's call)
+            return f
+
         @functools.wraps(f)
         def g(*a, **k):
             with jax.named_scope("S_" + name):
                 return f(*a, **k)
+        g._scoped = True
         return g
     for module, names in SCOPED.items():
         try:
@@ -182,7 +188,7 @@ def scope_functions(sim):
 
 
 def by_function(kernels, hlo_text, n_steps):
-    """{function path: kernels per step} from the profile's kernel counts and the HLO's op names."""
+    """{function path: per step} of the profile's per-kernel values (counts, or durations) by the HLO's op names."""
     import collections
     op_of = {}
     for line in hlo_text.splitlines():
@@ -197,10 +203,10 @@ def by_function(kernels, hlo_text, n_steps):
     return dict(out.most_common())
 
 
-def executed(sim, params, s0, n_steps, functions=False):
-    """(fusions, other kernels) per step executed by ``n_steps`` steps of the chunk, from a CPU profile
-    (and with ``functions``, the kernels per step by function, ``by_function``)."""
-    import collections
+def _profiled_chunk(sim, params, s0, n_steps):
+    """(kernel events, chunk, its input state) of one profiled chunk of ``n_steps`` steps (the work advanced
+    twice first: capacities grown, warm starts in place; compiled outside the profile). Kernel events: the
+    trace's complete events of the kernels (thunks) XLA's CPU runtime ran, control flow left out."""
     import glob
     import gzip
     import shutil
@@ -220,15 +226,34 @@ def executed(sim, params, s0, n_steps, functions=False):
         shutil.rmtree(where, ignore_errors=True)
     if int(out.status) != 0:
         raise SystemExit(f"the profiled chunk stopped (status {int(out.status)}): counts would be of a frozen state")
-    names = collections.Counter(e["name"] for e in trace["traceEvents"] if e.get("ph") == "X")
-    kernels = {k: v for k, v in names.items() if re.fullmatch(r"[a-z][\w.-]*", k or "")
-               and not k.startswith(CONTROL)}
+    events = [e for e in trace["traceEvents"] if e.get("ph") == "X" and re.fullmatch(r"[a-z][\w.-]*", e["name"] or "")
+              and not e["name"].startswith(CONTROL)]
+    return events, chunk, s1
+
+
+def executed(sim, params, s0, n_steps, functions=False):
+    """(fusions, other kernels) per step executed by ``n_steps`` steps of the chunk, from a CPU profile
+    (and with ``functions``, the kernels per step by function, ``by_function``)."""
+    import collections
+    events, chunk, s1 = _profiled_chunk(sim, params, s0, n_steps)
+    kernels = collections.Counter(e["name"] for e in events)
     fusions = sum(v for k, v in kernels.items() if "fusion" in k or k.startswith("wrapped_"))
     other = sum(kernels.values()) - fusions
     if functions:
         text = chunk.lower(s1, params, n_steps).compile().as_text()
         return fusions / n_steps, other / n_steps, by_function(kernels, text, n_steps)
     return fusions / n_steps, other / n_steps
+
+
+def kernel_time_by_function(sim, params, s0, n_steps):
+    """{function path: kernel time per step [us]} of a profiled chunk (functions as in ``by_function``; call
+    ``scope_functions(sim)`` before the engine first compiles). Kernel time: the sum of the kernels'
+    durations, which leaves out the runtime's overhead between them (the profile's own is large)."""
+    events, chunk, s1 = _profiled_chunk(sim, params, s0, n_steps)
+    durations = {}
+    for e in events:
+        durations[e["name"]] = durations.get(e["name"], 0.0) + e.get("dur", 0.0)
+    return by_function(durations, chunk.lower(s1, params, n_steps).compile().as_text(), n_steps)
 
 
 def main(argv=None):
@@ -239,11 +264,18 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=50, help="steps of the profiled chunk")
     ap.add_argument("--stragglers", default=None, help="the cube geometry's option (default: its default)")
     ap.add_argument("--by-function", action="store_true", help="the cube step's kernels by function")
+    ap.add_argument("--unrolled", choices=("auto", "on", "off"), default="auto",
+                    help="the midway solve's first stage written out (on: the form taken off the CPU) or a loop "
+                         "(off: the CPU's); auto: as this backend takes it (trees that have the option)")
     args = ap.parse_args(argv)
     import ab_engines
     mods = ab_engines._load(args.tree)
+    superquadric = mods["shapes.superquadric"]
+    if args.unrolled != "auto" and hasattr(superquadric, "UNROLLED_FIRST_STAGE"):
+        superquadric.UNROLLED_FIRST_STAGE = args.unrolled == "on"
     out = {"tree": os.path.abspath(args.tree)}
     out["stragglers"] = args.stragglers or "default"
+    out["unrolled"] = args.unrolled
     for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
         if n <= 0:  # --spheres 0 / --cubes 0: that kind left out
             continue

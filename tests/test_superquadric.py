@@ -351,6 +351,33 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
         pair_geometry("superquadric", stragglers="later")
 
 
+def test_the_written_out_first_stage_equals_the_loop(monkeypatch):
+    """The time step's first 3 Newton iterations written out (the form taken off the CPU, fewer kernels) and
+    as a while loop (the CPU's) give the same geometry and warm state to round-off (XLA fuses the two forms
+    differently: 3e-13 relative measured) and the same convergence and iteration counts, on a batch of cold
+    pairs and then the same pairs moved, warm-started."""
+    import jaxdem.device.shapes.superquadric as sq
+    p = 400
+    qa, qb, d, sh, rb = _pairs_at_distance(p, 11, 3.2e-6, 4.4e-6)
+    results = {}
+    for unrolled in (False, True):
+        monkeypatch.setattr(sq, "UNROLLED_FIRST_STAGE", unrolled)
+        solve = jit(lambda d, state: superquadric_pair(d, qa, sh, rb, qb, sh, rb, 1e-6, state, max_iterations=12,
+                                                       staged=True, stragglers="next_step", exponent=8))
+        state = jnp.zeros((p, MIDWAY_STATE))  # cold; warm at the second call
+        calls = []
+        for moved in (d, d * (1 + 2e-3)):
+            geom, state, conv, iters = solve(moved, state)
+            calls.append([np.asarray(a) for a in (geom.overlap, geom.normal, state, conv, iters)])
+        results[unrolled] = calls
+    assert results[False][1][4].sum() > 0  # the second call iterated (warm pairs moved)
+    for loop, written in zip(results[False], results[True]):
+        for a, b in zip(loop[:3], written[:3]):  # overlap [m], normal, warm state (points [m], lambda, d [m])
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-20)
+        for a, b in zip(loop[3:], written[3:]):  # converged, iterations
+            np.testing.assert_array_equal(a, b)
+
+
 def test_integer_power_path_equals_the_general_path():
     """shape_exponent = 8 (n1 = n2 = 8 with integer powers) gives the general path's geometry,
     iterations and flags; a simulation refuses particles whose exponents differ from it."""

@@ -50,9 +50,7 @@ class Domain:
 
     def wrap(self, position):
         """Map positions into [0, Lx) x [0, Ly) (and [z_bottom, z_top) if periodic_z)."""
-        x = jnp.mod(position[..., 0], self.lx)
-        y = jnp.mod(position[..., 1], self.ly)
-        z = position[..., 2]
-        if self.periodic_z:
-            z = self.z_bottom + jnp.mod(z - self.z_bottom, self.height)
-        return jnp.stack([x, y, z], axis=-1)
+        # on the (..., 3) array at once (one kernel; column by column, XLA ran one for each and one to stack)
+        low = jnp.array([0.0, 0.0, self.z_bottom])
+        wrapped = low + jnp.mod(position - low, jnp.array(self.lengths))
+        return jnp.where(jnp.array([True, True, self.periodic_z]), wrapped, position)

@@ -147,13 +147,18 @@ def _powers_even(X, shape, n):
     return (a, b, c), (xa, yb, zc), (qx, qy, qz), (qx * xa * xa, qy * yb * yb, qz * zc * zc)
 
 
+def _check_even(n):
+    """ValueError naming n unless it is an even integer >= 2 (the integer-power fast path's exponent)."""
+    if not (isinstance(n, int) and n >= 2 and n % 2 == 0):
+        raise ValueError(f"exponent = {n!r} is not allowed: the fast path needs n1 = n2 = an even integer >= 2 "
+                         "(or exponent=None for any n1, n2 >= 2)")
+
+
 def _even_terms(X, shape, n):
     """h, dh/dX and the shared terms for n1 = n2 = n even (static): with xi = X / (a, b, c),
     w = sum xi^n, s = w^(1/n - 1), u = xi^(n-1) / (a, b, c): h = s w, g = s u.
     Returns (h, g, w, s, u, xi^(n-2), (a, b, c))."""
-    if not (isinstance(n, int) and n >= 2 and n % 2 == 0):
-        raise ValueError(f"exponent = {n!r} is not allowed: the fast path needs n1 = n2 = an even integer >= 2 "
-                         "(or exponent=None for any n1, n2 >= 2)")
+    _check_even(n)
     (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, n)
     w = jnp.maximum(ex + ey + ez, 1e-300)
     s = w ** (1.0 / n - 1.0)
@@ -254,6 +259,9 @@ TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point
 ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
 FIRST_STAGE_ITERATIONS = 3  # iterations for every pair in a time step; then the stragglers (see STRAGGLERS)
+UNROLLED_FIRST_STAGE = None  # those iterations written out (True) or a while loop (False); None: by backend,
+# written out off the CPU (fewer kernels: on a GPU each is a launch), the loop on the CPU, where it measured
+# 1.02-1.07x faster than the written-out form although it runs 13 more kernels (benchmarks/RESULTS.md)
 STRAGGLERS = ("solve", "next_step")  # what a time step does with the pairs unconverged after those iterations:
 # "solve": go on with them, compacted, up to their cap (the geometry of a full solve; the loop runs as long as
 # its slowest pair); "next_step": leave them to the next step's iterations (fewer kernels: no second loop) and
@@ -296,9 +304,20 @@ def _mtv_dot(R, v):
 
 
 def _hg(x, centre, R, shape, exponent=None):
-    """(h, grad h) at lab points x, the gradient in the lab frame (one evaluation of the powers)."""
-    h, g = inside_outside_value_and_gradient(_mtv(R, x - centre), shape, exponent)
-    return h, _mv(R, g)
+    """(h, grad h) at lab points x, the gradient in the lab frame (one evaluation of the powers).
+
+    For exponent = n (``_even_terms``) written on (..., 3) arrays with 1 / (a, b, c) as a factor, as
+    ``_derivatives_even`` is: each costly value (the power) reaches the results by one path, few kernels."""
+    if exponent is None:
+        h, g = inside_outside_value_and_gradient(_mtv(R, x - centre), shape)
+        return h, _mv(R, g)
+    _check_even(exponent)
+    inverse_axes = 1.0 / shape[..., :3]
+    xi = _mtv(R, x - centre) * inverse_axes
+    q = xi ** (exponent - 2)
+    w = jnp.maximum(dot(q * xi, xi), 1e-300)
+    s = w ** (1.0 / exponent - 1.0)
+    return s * w, s[..., None] * _mv(R, xi * q * inverse_axes)
 
 
 def obb_gap(d, R_A, half_A, R_B, half_B):
@@ -316,11 +335,16 @@ def obb_gap(d, R_A, half_A, R_B, half_B):
     a, b = half_A, half_B
     face_A = jnp.abs(T) - a - dot(A, b[..., None, :])  # (..., 3) along a_i
     face_B = jnp.abs(dot(T[..., None, :], jnp.swapaxes(C, -1, -2))) - dot(jnp.swapaxes(A, -1, -2), a[..., None, :]) - b
-    up, down = [1, 2, 0], [2, 0, 1]  # i1 = i + 1, i2 = i + 2 (mod 3), the same for j
-    C1, C2, A1, A2 = C[..., up, :], C[..., down, :], A[..., up, :], A[..., down, :]  # rows i1, i2
-    proj = T[..., down, None] * C1 - T[..., up, None] * C2  # (d . (a_i x b_j)) for each i (rows), j (columns)
-    r = (a[..., up, None] * A2 + a[..., down, None] * A1 + b[..., None, up] * A[..., :, down]
-         + b[..., None, down] * A[..., :, up])
+    # i1 = i + 1, i2 = i + 2 (mod 3), the same for j: static rolls (slices; index lists would be gathers)
+    def up(v, axis):
+        return jnp.roll(v, -1, axis)
+
+    def down(v, axis):
+        return jnp.roll(v, 1, axis)
+    C1, C2, A1, A2 = up(C, -2), down(C, -2), up(A, -2), down(A, -2)  # rows i1, i2
+    proj = down(T, -1)[..., None] * C1 - up(T, -1)[..., None] * C2  # (d . (a_i x b_j)) for each i (rows), j (columns)
+    r = (up(a, -1)[..., None] * A2 + down(a, -1)[..., None] * A1 + up(b, -1)[..., None, :] * down(A, -1)
+         + down(b, -1)[..., None, :] * up(A, -1))
     length = jnp.sqrt(jnp.maximum(1.0 - C**2, 0.0))
     ok = length > 1e-6
     edge = jnp.where(ok, (jnp.abs(proj) - r) / jnp.where(ok, length, 1.0), -jnp.inf)
@@ -509,10 +533,14 @@ def _lambda_start(gA, gB):
     return norm(gA) / jnp.maximum(norm(gB), 1e-300)
 
 
-def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
+def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, unrolled=False, batch_axis=None):
     """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
     midway-point equations, with a step limit; returns (x, lambda, iterations). A pair with
-    lambda <= 0 (no warm start) starts from ``_lambda_start`` at x."""
+    lambda <= 0 (no warm start) starts from ``_lambda_start`` at x.
+
+    unrolled (a few iterations, the time step's first stage): the first iteration always runs and the
+    others, written out one after the other, only if a pair is left unconverged (one test instead of
+    one a loop iteration; XLA fuses across the iterations: fewer kernels than a loop)."""
     both = _both_bodies(geometry)
     inverse_axes = 1.0 / both[2][..., :3]  # fixed over the iterations
 
@@ -547,8 +575,22 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None):
 
     init = jnp.concatenate([x, jnp.stack([lam, (~active | (iters >= cap)).astype(x.dtype), iters.astype(x.dtype)],
                                          -1)], -1)
-    y, _ = jax.lax.while_loop(cond, body, (init, jnp.asarray(0)))
+    if unrolled:
+        y, _ = body((init, 0))  # a settled bed's pairs converge here
+
+        def the_rest(y):
+            for k in range(1, n_iterations):
+                y, _ = body((y, k))
+            return y
+        y = jax.lax.cond(any_over(jnp.any(y[..., 4] == 0.0), batch_axis), the_rest, lambda y: y, y)
+    else:
+        y, _ = jax.lax.while_loop(cond, body, (init, jnp.asarray(0)))
     return y[..., :3], y[..., 3], y[..., 5].astype(iters.dtype)
+
+
+def _unrolled_first_stage() -> bool:
+    """``UNROLLED_FIRST_STAGE``, or by the default backend where it is None (written out off the CPU)."""
+    return jax.default_backend() != "cpu" if UNROLLED_FIRST_STAGE is None else bool(UNROLLED_FIRST_STAGE)
 
 
 def _on_flagged(flag, size, compute, full, batch_axis=None, rarely=False):
@@ -660,7 +702,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         # stage 1: every pair, a few iterations; with "solve", stage 2: the pairs still unconverged, compacted
         # (the few cold or hard pairs no longer make every pair iterate)
         x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
-                                FIRST_STAGE_ITERATIONS, exponent)
+                                FIRST_STAGE_ITERATIONS, exponent, _unrolled_first_stage(), batch_axis)
         residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
         hA, gA, hB, gB, err = residual
     if staged and not deferring:
