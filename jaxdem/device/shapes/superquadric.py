@@ -471,10 +471,15 @@ def _equations(hA, gA, hB, gB, lam):
 
 
 def _both_bodies(geometry):
-    """(centres, rotations, shapes) of A and B stacked along the pair axis (A's P pairs, then B's):
-    both bodies' shape functions are then evaluated as one batch, half the kernels of two."""
+    """(centres, rotations, shapes) of A and B stacked along a new leading axis of 2 (A, then B): both
+    bodies' shape functions are then evaluated as one batch, half the kernels of two."""
     R_A, R_B, sA, sB, dB = geometry
-    return (jnp.concatenate([jnp.zeros_like(dB), dB]), jnp.concatenate([R_A, R_B]), jnp.concatenate([sA, sB]))
+    return jnp.stack([jnp.zeros_like(dB), dB]), jnp.stack([R_A, R_B]), jnp.stack([sA, sB])
+
+
+def _both(x):
+    """x for both bodies of a stacked evaluation (``_both_bodies``): broadcast along the leading axis."""
+    return jnp.broadcast_to(x, (2,) + x.shape)
 
 
 def _split_bodies(values):
@@ -482,15 +487,14 @@ def _split_bodies(values):
     def split(v):
         if isinstance(v, dict):
             return {k: split(a) for k, a in v.items()}
-        p = v.shape[0] // 2
-        return v[:p], v[p:]
+        return v[0], v[1]
     return tuple(split(v) for v in values)
 
 
 def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
     """Midway-point equations g_A + lambda g_B = 0, h_A = h_B at x: (h_A, g_A, h_B, g_B, scaled residual norm)."""
     centres, R, shapes = _both_bodies((R_A, R_B, sA, sB, dB))
-    (hA, hB), (gA, gB) = _split_bodies(_hg(jnp.concatenate([x, x]), centres, R, shapes, exponent))
+    (hA, hB), (gA, gB) = _split_bodies(_hg(_both(x), centres, R, shapes, exponent))
     return hA, gA, hB, gB, _equations(hA, gA, hB, gB, lam)[2]
 
 
@@ -553,7 +557,7 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, u
     def body(c):
         y, it = c
         x, lam, done, iters = y[..., :3], y[..., 3], y[..., 4] > 0.0, y[..., 5]
-        xx = jnp.concatenate([x, x])
+        xx = _both(x)
         terms = (_derivatives(xx, *both, exponent) if exponent is None else
                  _derivatives_even(xx, both[0], both[1], inverse_axes, exponent))
         (hA, hB), (gA, gB), H = _split_bodies(terms)
@@ -650,8 +654,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
                       staged=False, exponent=None, stragglers=DEFAULT_STRAGGLERS):
     """Geometry of pairs of superquadrics.
 
-    d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4); shape (P, 5) =
-    (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
+    d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4) or their rotation matrices
+    (P, 3, 3); shape (P, 5) = (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
     contact [m] (D_max with vdW); warm: (P, MIDWAY_STATE) previous midway point relative to A in
     A's body frame [m], lambda (<= 0: no warm start), the d it was found for, and a clearance
     (read by ``superquadric_pairs``); columns MID_POINT, MID_LAMBDA, MID_D, MID_CLEARANCE;
@@ -671,7 +675,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     the bounding spheres' gap, the boxes' ``obb_gap`` and ``midway_gap_bound``, times
     CLEARANCE_SAFETY when positive; <= 0 for pairs in contact or unresolved).
     """
-    R_A, R_B = quaternion_to_matrix(q_A), quaternion_to_matrix(q_B)
+    R_A, R_B = (q if q.shape[-1] == 3 else quaternion_to_matrix(q) for q in (q_A, q_B))
     dist = norm(d)
     sphere_gap = dist - bound_A - bound_B  # the bounding spheres' gap: a lower bound of the bodies' gap
     box_gap = obb_gap(d, R_A, shape_A[..., :3], R_B, shape_B[..., :3])
@@ -701,7 +705,10 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     if staged:
         # stage 1: every pair, a few iterations; with "solve", stage 2: the pairs still unconverged, compacted
         # (the few cold or hard pairs no longer make every pair iterate)
-        x, lam, iters = _newton(x, lam, iters, geometry, near, jnp.minimum(cap, FIRST_STAGE_ITERATIONS),
+        # every pair's cap at least the stage's iterations (the usual caps): one scalar, not a per-pair array
+        stage_cap = (FIRST_STAGE_ITERATIONS if min(max_iterations, max_iterations_warm) >= FIRST_STAGE_ITERATIONS
+                     else jnp.minimum(cap, FIRST_STAGE_ITERATIONS))
+        x, lam, iters = _newton(x, lam, iters, geometry, near, stage_cap,
                                 FIRST_STAGE_ITERATIONS, exponent, _unrolled_first_stage(), batch_axis)
         residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
         hA, gA, hB, gB, err = residual
@@ -728,8 +735,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     t0A = (1.0 - hA) / dot(gA, n)
     t0B = (1.0 - hB) / jnp.minimum(dot(gB, n), -1e-12)
     centres, R_AB, shapes = _both_bodies(geometry)  # both bodies' surface points in one batch
-    ((tA, tB),) = _split_bodies((_surface_parameter(jnp.concatenate([x, x]), jnp.concatenate([n, n]), centres, R_AB,
-                                                    shapes, jnp.concatenate([t0A, t0B]), exponent),))
+    ((tA, tB),) = _split_bodies((_surface_parameter(_both(x), _both(n), centres, R_AB,
+                                                    shapes, jnp.stack([t0A, t0B]), exponent),))
     overlap = (tA - tB) * L
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
     # a root of the midway equations that no two bodies inside their bounding spheres can have: the normal
@@ -788,9 +795,10 @@ def superquadric_plane(position, q, shape, point, normal):
     return ContactGeometry(overlap=overlap, normal=n_lab, arm_i=arm, arm_j=jnp.zeros_like(arm))
 
 
-def within_reach(p, i, j, d, valid, reach):
-    """(P,) the listed pairs whose bounding spheres are within ``reach`` [m] (d: x_j - x_i, minimum image)."""
-    return valid & (norm(d) < p.bounding_radius[i] + p.bounding_radius[j] + reach)
+def within_reach(bound_i, bound_j, d, valid, reach):
+    """(P,) the listed pairs whose bounding spheres (radii bound_i, bound_j [m]) are within ``reach`` [m]
+    (d: x_j - x_i, minimum image)."""
+    return valid & (norm(d) < bound_i + bound_j + reach)
 
 
 def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
@@ -806,7 +814,7 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     both_spheres = (p.shape_id[i] == 0) & (p.shape_id[j] == 0)
     need = valid & ~both_spheres
     clearance = midway[:, MID_CLEARANCE] - (0.0 if motion is None else motion[i] + motion[j])
-    within = within_reach(p, i, j, d, valid, reach)
+    within = within_reach(p.bounding_radius[i], p.bounding_radius[j], d, valid, reach)
     retired = within & need & (clearance > reach)
     candidate = within & ~retired
     n_near = jnp.sum(candidate)
@@ -820,16 +828,22 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     ok = (sel < npair) & valid[k]
     solve = ok & candidate[k] & need[k]
     ik, jk = i[k], j[k]
+    R = quaternion_to_matrix(p.orientation)  # once per particle, read at the pair ends
+    d_k, r_i, r_j = d[k], p.radius[ik], p.radius[jk]
     gq, mid_k, conv_k, iters = superquadric_pair(
-        d[k], p.orientation[ik], p.shape[ik], p.bounding_radius[ik], p.orientation[jk], p.shape[jk],
-        p.bounding_radius[jk], reach, midway[k], mask=solve, max_iterations=NEWTON_COLD_PER_STEP,
-        batch_axis=batch_axis, staged=staged, exponent=shape_exponent, stragglers=stragglers)
-    geom = select(both_spheres[k], sphere_sphere(d[k], p.radius[ik], p.radius[jk]), gq)
+        d_k, R[ik], p.shape[ik], p.bounding_radius[ik], R[jk], p.shape[jk], p.bounding_radius[jk], reach, midway[k],
+        mask=solve, max_iterations=NEWTON_COLD_PER_STEP, batch_axis=batch_axis, staged=staged, exponent=shape_exponent,
+        stragglers=stragglers)
+    geom = select(both_spheres[k], sphere_sphere(d_k, r_i, r_j), gq)
     # retired pairs keep their warm start; the others out of the buffer restart cold (lambda 0)
-    kept = midway.at[:, MID_LAMBDA].set(jnp.where(retired, midway[:, MID_LAMBDA], 0.0))
-    kept = kept.at[:, MID_CLEARANCE].set(clearance)
-    mid_k = jnp.where(solve[:, None], mid_k, kept[k])
-    midway = kept.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
+    column = jnp.arange(MIDWAY_STATE)
+
+    def kept(m, retired, clearance):  # elementwise over the columns (fuses; .at[].set is a kernel each)
+        m = jnp.where((column == MID_LAMBDA) & ~retired[:, None], 0.0, m)
+        return jnp.where(column == MID_CLEARANCE, clearance[:, None], m)
+    kept_all = kept(midway, retired, clearance)
+    mid_k = jnp.where(solve[:, None], mid_k, kept_all[k])
+    midway = kept_all.at[jnp.where(ok, sel, npair)].set(mid_k, mode="drop")
     # the pass's three counts as one sum over the buffer (one reduction, not three)
     counts = jnp.sum(jnp.stack([jnp.where(solve, iters, 0), solve & ~conv_k, solve & (gq.overlap > 0.5 * FAR)],
                                -1).astype(jnp.int64), axis=0)
@@ -922,7 +936,8 @@ class SuperquadricGeometry:
 
     def start_buffer_need(self, particles, i, j, d, valid, reach) -> int:
         """Pairs the buffer must hold at a first pass (none retired yet): every listed pair within reach."""
-        return int(jnp.sum(within_reach(particles, i, j, d, valid, reach)))
+        b = particles.bounding_radius
+        return int(jnp.sum(within_reach(b[i], b[j], d, valid, reach)))
 
     def wall_radius(self, particles):
         """(N,) the radius [m] a wall's van der Waals law sees: the volume-equivalent radius."""
