@@ -12,7 +12,8 @@ Prints one markdown row per case:
     python benchmarks/bench_precision.py [--cases spheres:4000 spheres:32000 cubes:300 cubes:4000]
                                          [--steps 100] [--turns 5] [--by-function]
 
-``--by-function``: after each row, one profiled chunk of each engine: the kernel time per step by function
+``--by-function``: after each row, three profiled chunks of each engine in turns: the median kernel time per
+step by function
 of the step (``step_kernels.kernel_time_by_function``) and the bound the contact laws' share sets on what
 float32 laws can gain for the step (Amdahl: the rest of the step is the same work in both).
 """
@@ -83,11 +84,17 @@ def interleaved(engines, n, steps, turns):
     return {p: n * steps / float(np.median(t)) for p, t in times.items()}
 
 
-def by_function(engines, steps):
-    """Kernel time per step [us] by function of the step for each precision (one profiled chunk each), and
+def by_function(engines, steps, rounds=3):
+    """Kernel time per step [us] by function of the step for each precision (the median of ``rounds`` profiled
+    chunks each, in turns), and
     what bounds mixed's gain: the contact laws' share s of a double step's kernel time and the laws' own
     ratio g (double / mixed) give at most 1 / (1 - s + s / g) for the step, the rest left as it is."""
-    times = {p: step_kernels.kernel_time_by_function(*engines[p], steps) for p in PRECISIONS}
+    runs = {p: [] for p in PRECISIONS}
+    for _ in range(rounds):  # in turns, as the rates: the machine's load falls on both alike
+        for p in PRECISIONS:
+            runs[p].append(step_kernels.kernel_time_by_function(*engines[p], steps))
+    times = {p: {f: float(np.median([r.get(f, 0.0) for r in rs])) for f in set().union(*rs)}
+             for p, rs in runs.items()}
     rows = sorted(set(times["double"]) | set(times["mixed"]), key=lambda f: -times["double"].get(f, 0.0))
     total = {p: sum(t.values()) for p, t in times.items()}
     print("| function | double [us/step] | mixed [us/step] | mixed/double time |")

@@ -205,7 +205,8 @@ def by_function(kernels, hlo_text, n_steps):
 
 def _profiled_chunk(sim, params, s0, n_steps):
     """(kernel events, chunk, its input state) of one profiled chunk of ``n_steps`` steps (the work advanced
-    twice first: capacities grown, warm starts in place; compiled outside the profile). Kernel events: the
+    twice first, and again while a chunk from it would overflow: capacities grown, warm starts in place;
+    compiled outside the profile). Kernel events: the
     trace's complete events of the kernels (thunks) XLA's CPU runtime ran, control flow left out."""
     import glob
     import gzip
@@ -215,7 +216,10 @@ def _profiled_chunk(sim, params, s0, n_steps):
     s1 = jax.block_until_ready(sim.advance(s0, params, n_steps))  # grow what overflows, warm starts
     s1 = jax.block_until_ready(sim.advance(s1, params, n_steps))
     chunk = sim.run_chunk  # the engine's own program (its compile options: jaxdem/device/compiler.py)
-    jax.block_until_ready(chunk(s1, params, n_steps))  # compile outside the profile
+    for _ in range(5):  # compile outside the profile; a chunk that would overflow a capacity: grow it first
+        if int(jax.block_until_ready(chunk(s1, params, n_steps)).status) == 0:
+            break
+        s1 = jax.block_until_ready(sim.advance(s1, params, n_steps))
     where = tempfile.mkdtemp(prefix="step_kernels_")
     try:
         with jax.profiler.trace(where, create_perfetto_trace=True):
