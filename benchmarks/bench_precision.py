@@ -13,9 +13,8 @@ Prints one markdown row per case:
                                          [--steps 100] [--turns 5] [--by-function]
 
 ``--by-function``: after each row, three profiled chunks of each engine in turns: the median kernel time per
-step by function
-of the step (``step_kernels.kernel_time_by_function``) and the bound the contact laws' share sets on what
-float32 laws can gain for the step (Amdahl: the rest of the step is the same work in both).
+step by function of the step (``step_kernels.kernel_time_by_function``) and the bound the contact laws' share
+sets on what float32 laws can gain for the step (Amdahl: the rest of the step is the same work in both).
 """
 from __future__ import annotations
 
@@ -86,9 +85,9 @@ def interleaved(engines, n, steps, turns):
 
 def by_function(engines, steps, rounds=3):
     """Kernel time per step [us] by function of the step for each precision (the median of ``rounds`` profiled
-    chunks each, in turns), and
-    what bounds mixed's gain: the contact laws' share s of a double step's kernel time and the laws' own
-    ratio g (double / mixed) give at most 1 / (1 - s + s / g) for the step, the rest left as it is."""
+    chunks each, in turns), and what bounds mixed's gain: the contact laws' share s of a double step's kernel
+    time and the laws' own ratio g (double / mixed) give at most 1 / (1 - s + s / g) for the step, the rest
+    left as it is."""
     runs = {p: [] for p in PRECISIONS}
     for _ in range(rounds):  # in turns, as the rates: the machine's load falls on both alike
         for p in PRECISIONS:
@@ -116,8 +115,8 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--turns", type=int, default=5)
     ap.add_argument("--by-function", action="store_true",
-                    help="also profile one chunk of each precision: kernel time by function of the step and the "
-                         "bound it sets on mixed's gain")
+                    help="also profile three chunks of each precision in turns: kernel time by function of the step "
+                         "and the bound the laws' share sets on mixed's gain")
     args = ap.parse_args(argv)
     print(f"jax {jax.__version__} on {jax.devices()[0].device_kind} ({platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores); {args.steps} steps a turn, {args.turns} turns, medians")
