@@ -36,6 +36,7 @@ from jaxdem.host.insertion import random_positions  # noqa: E402
 from jaxdem.device.materials import Material, rayleigh_time  # noqa: E402
 from jaxdem.device.shapes.superquadric import bounding_radius, volume_equivalent_radius  # noqa: E402
 from jaxdem.device.shapes import pair_geometry  # noqa: E402
+from jaxdem.device.shapes import superquadric  # noqa: E402
 from jaxdem.device.shapes.superquadric import DEFAULT_STRAGGLERS  # noqa: E402
 from jaxdem.device.engine import advance, make_engine  # noqa: E402
 from jaxdem.device.shapes.sphere import make_spheres  # noqa: E402
@@ -110,9 +111,14 @@ def arguments(sizes, steps, repeats):
     ap.add_argument("--sizes", type=int, nargs="+", default=sizes)
     ap.add_argument("--steps", type=int, default=steps)
     ap.add_argument("--repeats", type=int, default=repeats)
+    ap.add_argument("--unrolled", choices=("auto", "on", "off"), default="auto",
+                    help="the cubes' midway solve's first stage written out (on) or a loop (off); auto: as this "
+                         "backend takes it (written out off the CPU)")
     args = ap.parse_args()
+    if args.unrolled != "auto":
+        superquadric.UNROLLED_FIRST_STAGE = args.unrolled == "on"
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__} on "
-          f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}")
+          f"{jax.devices()[0].platform}; dt = {DT:.4g} s, volume fraction {PHI}; first stage unrolled: {args.unrolled}")
     return args
 
 

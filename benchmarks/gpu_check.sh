@@ -5,13 +5,14 @@
 # bench_cubes.py (spheres and the paper's cubes, particle-steps/s, compile excluded) at SIZES, then
 # bench_precision.py (double against mixed precision, interleaved; PRECISION_CASES), then step_kernels.py (the kernels a running chunk executes, from a jax.profiler trace, and the fusions of the
 # compiled HLO; on a GPU the trace also holds host-side events: compare its names with the HLO's before
-# quoting the executed count), with the cube geometry's default stragglers = "next_step" and with "solve".
+# quoting the executed count), then bench_cubes.py at UNROLLED_SIZE (4000) with the midway solve's first stage
+# as a loop (the CPU's form; the GPU's default writes it out: compare the two runs' cube / sphere ratios).
 # Then PAPER_STEPS (1000) steps of cases/paper/4_2_4_force_model_equivalence.toml at full width (180 um x
 # 180 um, capacity 360 000 cubes; `jaxdem run`, its summary.json: steps, particle-steps/s, compile seconds).
 # At most 200 + 120 + 2 x 80 + 100 s of timeouts (under 10 minutes with the start).
 # Plain python only (the device has JAX, h5py, scipy, matplotlib; nothing is installed there).
 # Tested on the CPU with: SIZES="300" STEPS=4 REPEATS=1 KERNEL_SPHERES=200 KERNEL_CUBES=100 PAPER_STEPS=20 \
-#   PAPER_COUNT=3000 PRECISION_CASES="spheres:500 cubes:100" bash benchmarks/gpu_check.sh
+#   PAPER_COUNT=3000 PRECISION_CASES="spheres:500 cubes:100" UNROLLED_SIZE=300 bash benchmarks/gpu_check.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-benchmarks/gpu_out}
@@ -31,9 +32,9 @@ timeout "${PRECISION_TIMEOUT:-120}" "$PY" benchmarks/bench_precision.py --cases 
   --steps "$STEPS" --turns "${PRECISION_TURNS:-3}" | tee "$OUT/bench_precision.txt" || echo "bench_precision.py did not finish"
 timeout "${KERNELS_TIMEOUT:-80}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
   --cubes "${KERNEL_CUBES:-4000}" | tee "$OUT/step_kernels.txt" || echo "step_kernels.py did not finish"
-timeout "${KERNELS_TIMEOUT:-80}" "$PY" benchmarks/step_kernels.py --spheres "${KERNEL_SPHERES:-4000}" \
-  --cubes "${KERNEL_CUBES:-4000}" --stragglers solve | tee "$OUT/step_kernels_solve.txt" \
-  || echo "step_kernels.py --stragglers solve did not finish"
+# the cubes' midway solve with its first stage as the CPU's loop (the GPU writes it out by default): which is faster here
+timeout "${KERNELS_TIMEOUT:-80}" "$PY" benchmarks/bench_cubes.py --sizes "${UNROLLED_SIZE:-4000}" --steps "$STEPS" \
+  --repeats "$REPEATS" --unrolled off | tee "$OUT/bench_cubes_loop.txt" || echo "bench_cubes.py --unrolled off did not finish"
 CASE=cases/paper/4_2_4_force_model_equivalence.toml
 DURATION=$("$PY" -c "from jaxdem.host.config import load_case; print(${PAPER_STEPS:-1000} * load_case('$CASE').resolved.dt)")
 rm -rf "$OUT/paper_4_2_4"
