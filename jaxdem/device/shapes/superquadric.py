@@ -306,18 +306,13 @@ def _mtv_dot(R, v):
 def _hg(x, centre, R, shape, exponent=None):
     """(h, grad h) at lab points x, the gradient in the lab frame (one evaluation of the powers).
 
-    For exponent = n (``_even_terms``) written on (..., 3) arrays with 1 / (a, b, c) as a factor, as
-    ``_derivatives_even`` is: each costly value (the power) reaches the results by one path, few kernels."""
+    For exponent = n: the first two results of ``_derivatives_even`` (on (..., 3) arrays with 1 / (a, b, c)
+    as a factor: few kernels; its Hessian, unused, is left out of the program by XLA)."""
     if exponent is None:
         h, g = inside_outside_value_and_gradient(_mtv(R, x - centre), shape)
         return h, _mv(R, g)
     _check_even(exponent)
-    inverse_axes = 1.0 / shape[..., :3]
-    xi = _mtv(R, x - centre) * inverse_axes
-    q = xi ** (exponent - 2)
-    w = jnp.maximum(dot(q * xi, xi), 1e-300)
-    s = w ** (1.0 / exponent - 1.0)
-    return s * w, s[..., None] * _mv(R, xi * q * inverse_axes)
+    return _derivatives_even(x, centre, R, 1.0 / shape[..., :3], exponent)[:2]
 
 
 def obb_gap(d, R_A, half_A, R_B, half_B):
