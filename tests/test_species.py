@@ -106,7 +106,7 @@ gsd = 1.3
     assert (kind[sid == 1] == 0).all() and (kind[sid != 1] == 1).all()
     two = _case(species.split("[[species]]\nname = \"rods\"")[0].replace("number_fraction = 0.25", "number_fraction = 0.5"),
                 count=48, particles='shape = "superquadric"', **{"lx = 24e-6": "lx = 40e-6", "ly = 24e-6": "ly = 40e-6"})
-    assert shape_exponent_of(two) == 8  # cubes and spheres: the cubes' integer-power path
+    assert shape_exponent_of(two) is None  # cubes and spheres: the general path (one n serves both bodies)
     assert isotropic_of(two)  # and both isotropic: the exact rotation of omega dt
     rods = shape[sid == 2]
     np.testing.assert_allclose(rods[:, 0] / rods[:, 1], 3.0, rtol=1e-14)  # scaled at their aspect ratio
@@ -261,3 +261,47 @@ def test_a_blend_runs_and_writes_each_particles_species(tmp_path):
     by = analysis["species"]
     assert by["coarse"]["particles"] + by["fine"]["particles"] == 40
     assert by["coarse"]["particles"] == int(np.sum(sid == 0))
+
+
+def test_a_sphere_against_a_cube_is_solved_as_a_sphere_and_the_fast_path_refuses_the_blend():
+    """A sphere among the paper's cubes: its pairs with cubes take the general path, where its own n = 2
+    holds (the integer-power path takes one n for both bodies: a sphere would be solved as a cube of its
+    radius, up to 0.4 r off); an engine on that path refuses such particles by name."""
+    from jaxdem.device.shapes import pair_geometry
+    from jaxdem.device.shapes.sphere import make_spheres
+    from jaxdem.device.quaternion import quaternion_to_matrix
+    from jaxdem.device.shapes.superquadric import bounding_radius, make_superquadrics, superquadric_pair
+    a, r, n_pairs = 1.5e-6, 1.8e-6, 40
+    rng = np.random.default_rng(5)
+    # the cube's surface, densely: a 6 x 301 x 301 grid on the faces of [-1, 1]^3 projected along its rays
+    # (h has degree one: v / h(v) lies on the surface), spacing about 0.01 um
+    t = np.linspace(-1.0, 1.0, 301)
+    s1, s2 = (g.ravel() for g in np.meshgrid(t, t))
+    ones = np.ones_like(s1)
+    v = np.concatenate([np.stack(np.roll([sign * ones, s1, s2], k, axis=0), -1) for k in range(3) for sign in (-1, 1)])
+    surface = a * v / (np.sum(v**8, axis=1) ** 0.125)[:, None]
+    # the sphere's centre along a random body-frame direction u, where the ray leaves the cube (1 / h(u) a) plus
+    # r less up to 0.05 r: a shallow contact (at least that deep)
+    u = rng.normal(size=(n_pairs, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    centre = u * (a / np.sum(u**8, axis=1) ** 0.125 + r * (1.0 - rng.uniform(0.0, 0.05, n_pairs)))[:, None]
+    reference = np.array([r - np.sqrt(np.min(np.sum((surface - c) ** 2, axis=1))) for c in centre])
+    q = rng.normal(size=(n_pairs, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    d = np.einsum("pij,pj->pi", np.asarray(quaternion_to_matrix(jnp.asarray(q))), centre)  # to the lab frame
+    b = float(bounding_radius(a, a, a, 8.0, 8.0))
+    g, _, ok, _ = superquadric_pair(jnp.asarray(d), jnp.asarray(q), jnp.tile(jnp.array([a, a, a, 8.0, 8.0]), (n_pairs, 1)),
+                                    jnp.full(n_pairs, b), jnp.tile(jnp.array([1.0, 0, 0, 0]), (n_pairs, 1)),
+                                    jnp.tile(jnp.array([r, r, r, 2.0, 2.0]), (n_pairs, 1)), jnp.full(n_pairs, r), 0.0,
+                                    jnp.zeros((n_pairs, 8)))
+    assert np.all(np.asarray(ok)) and np.all(reference > 0)
+    # the midway point's overlap is the sphere's depth to second order: measured within 0.9 % (0.14 r deep);
+    # solved as a cube of radius r (the integer-power path) some pairs go unconverged, others are 40 % off
+    np.testing.assert_allclose(np.asarray(g.overlap), reference, rtol=0.02)
+    cube, sphere = make_superquadrics(np.zeros((1, 3)), [a, a, a, 8.0, 8.0], 2730.0), make_spheres(np.ones((1, 3)), r, 2730.0)
+    shape_id = np.concatenate([cube.shape_id, sphere.shape_id])
+    shape = np.concatenate([cube.shape, sphere.shape])
+    why = pair_geometry("superquadric", shape_exponent=8).unsupported(shape_id, shape)
+    assert "shape_exponent=8" in why and "shape_exponent=None" in why
+    assert pair_geometry("superquadric").unsupported(shape_id, shape) is None
+    assert pair_geometry("superquadric", shape_exponent=8).unsupported(cube.shape_id, cube.shape) is None

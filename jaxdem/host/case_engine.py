@@ -14,11 +14,12 @@ from jaxdem.host.config import clump_geometry_of, largest_d_max, species_views, 
 
 def shape_exponent_of(spec):
     """n when every superquadric of the case (of every species) has n1 = n2 = n, an even integer (the fast
-    path), else None."""
+    path), else None. A species of spheres counts with its n = 2: the fast path takes one n for both bodies
+    of a pair, so a sphere among n = 8 cubes needs the general path (its pairs with cubes would otherwise be
+    solved as if it were a cube of its radius)."""
     if spec["particles"]["shape"] != "superquadric":
         return None
-    found = {even_exponent(v["particles"]["n1"], v["particles"]["n2"]) for v in species_views(spec)
-             if not sphere_species(v)}  # made of spheres: not superquadrics
+    found = {even_exponent(v["particles"]["n1"], v["particles"]["n2"]) for v in species_views(spec)}
     return found.pop() if len(found) == 1 else None
 
 

@@ -966,6 +966,11 @@ class SuperquadricGeometry:
                         f"{tuple(float(v) for v in s[odd[0]])}: use isotropic=False for these shapes")
         if self.shape_exponent is None:
             return None
+        if self.shape_exponent != 2 and (shape_id == 0).any():
+            return (f"an engine built with shape_exponent={self.shape_exponent} solves both bodies of a pair with "
+                    f"n1 = n2 = {self.shape_exponent}, and these particles have spheres (n1 = n2 = 2) among the "
+                    "superquadrics: their pairs would be solved as if the sphere were a superquadric of that n; "
+                    "use shape_exponent=None for a blend of spheres and superquadrics")
         n12 = np.asarray(shape)[shape_id != 0, 3:]
         bad = np.nonzero(np.any(n12 != self.shape_exponent, axis=1))[0]
         if bad.size:
