@@ -1,4 +1,5 @@
-"""Speed of `[run] precision = "mixed"` (the contact laws in float32) against "double", interleaved in one process.
+"""Speed of `[run] precision = "mixed"` (the contact laws and the superquadric midway solve in float32) against
+"double", interleaved in one process.
 
 Work (as bench_cubes.py): N spheres (r = 1.8228 um) or the paper's cubes (a = 1.5 um, n1 = n2 = 8, the
 integer-power path), JKR + vdW at gamma = 0.004 J/m^2, random centres at a volume fraction of 0.15, random

@@ -1,8 +1,10 @@
-"""[run] precision = "mixed": the contact laws in float32, in each pair's own units, against "double" (float64,
-SI units). Tolerances of docs/physics.md: restitution 1e-4 (relative), the JKR forces and pull-off 1e-5, the
-energy of an elastic collision 1e-5, the tangential spring of an oblique impact 1e-4."""
+"""[run] precision = "mixed": the contact laws in float32, in each pair's own units, and the superquadric midway
+solve in float32, against "double" (float64, SI units). Tolerances of docs/physics.md: restitution 1e-4
+(relative), the JKR forces and pull-off 1e-5, the energy of an elastic collision 1e-5, the tangential spring of
+an oblique impact 1e-4, the cube overlap 0.5 %."""
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -100,13 +102,41 @@ def test_an_oblique_impact_spins_the_pair_as_in_double_precision():
 
 
 def test_a_cube_pairs_restitution_is_the_doubles_within_1e_4():
-    """Two of the paper's cubes face to face (the midway solve in float64, the laws in float32)."""
+    """Two of the paper's cubes face to face (the midway solve and the laws in float32)."""
     a = 1.5e-6
     e = _restitutions(lambda precision: build_superquadrics(
         [[20e-6 - a - 1e-8, 20e-6, 20e-6], [20e-6 + a + 1e-8, 20e-6, 20e-6]], [a, a, a, 8, 8],
         velocities=[[0.25, 0, 0], [-0.25, 0, 0]], model="jkr", material=Material(restitution=0.3, surface_energy=0.0002),
         dt=2e-9, shape_exponent=8, precision=precision, chunk_steps=2000), 2000)
     assert abs(e["mixed"] / e["double"] - 1) < 1e-4, e
+
+
+@pytest.mark.parametrize("exponent", [8, None])
+def test_the_cube_overlap_of_the_float32_midway_solve_is_the_doubles_within_half_a_percent(exponent):
+    """Random touching pairs of the paper's cubes (random orientations, centre distance 1.9 a to the bounding
+    spheres' reach), each solved cold in both precisions, on the integer-power path and the general one."""
+    from jaxdem.device.shapes import superquadric as sq
+    rng = np.random.default_rng(3)
+    a, n_pairs = 1.5e-6, 1000
+    bound = float(sq.bounding_radius(a, a, a, 8.0, 8.0))
+    q = rng.normal(size=(2, n_pairs, 4))
+    q = jnp.asarray(q / np.linalg.norm(q, axis=-1, keepdims=True))
+    u = rng.normal(size=(n_pairs, 3))
+    d = jnp.asarray(u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(1.9 * a, 2 * bound, (n_pairs, 1)))
+    shape, b = jnp.tile(jnp.array([a, a, a, 8.0, 8.0]), (n_pairs, 1)), jnp.full(n_pairs, bound)
+    solve = jax.jit(lambda precision: sq.superquadric_pair(d, q[0], shape, b, q[1], shape, b, 0.0,
+                                                            jnp.zeros((n_pairs, sq.MIDWAY_STATE)), exponent=exponent,
+                                                            precision=precision), static_argnums=0)
+    out = {precision: solve(precision) for precision in ("double", "mixed")}
+    (g64, _, ok64, _), (g32, _, ok32, _) = out["double"], out["mixed"]
+    np.testing.assert_array_equal(ok32, ok64)
+    touching = np.asarray(ok64 & (g64.overlap > 0))
+    assert touching.sum() > 400
+    o64, o32 = np.asarray(g64.overlap)[touching], np.asarray(g32.overlap)[touching]
+    assert o64.min() < 1e-3 * bound  # grazing contacts among them
+    assert np.all(np.abs(o32 - o64) <= 5e-3 * o64), np.max(np.abs(o32 / o64 - 1))
+    cos = np.sum(np.asarray(g32.normal)[touching] * np.asarray(g64.normal)[touching], axis=1)
+    assert np.all(cos > 1 - 1e-6)
 
 
 def test_a_resumed_run_may_not_change_its_precision():

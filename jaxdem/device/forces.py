@@ -114,7 +114,7 @@ def compute_forces(domain: Domain, model: ForceModel, geometry, particles, pair_
     if pair_state is None:
         pair_state = jnp.zeros(pair_i.shape + (geometry.pair_state,))
     pp = geometry.pairs(p, i, j, d, valid, pair_state, motion=motion, reach=reach, near_capacity=near_capacity,
-                        batch_axis=batch_axis, staged=staged)
+                        batch_axis=batch_axis, staged=staged, precision=model.precision)
     ok, geom = pp.ok, pp.geometry
     per_pair = geometry.contacts_per_pair
     pair_of = None  # the listed pair of each contact (None: contact k is pair k)

@@ -178,9 +178,10 @@ SCHEMA = {
         "max_steps": Key(int, DEFAULT_MAX_STEPS, "the most time steps (duration / dt) a run may take: a case that "
                          "needs more is refused before it starts (a run that cannot end); raise it knowingly",
                          _positive),
-        "precision": Key(str, "double", 'arithmetic of the contact laws: "double" (float64) or "mixed" (the laws '
-                         "in float32, in each pair's own units; positions, velocities, geometry, sums and the "
-                         "integrator in float64; docs/physics.md)", _one_of(PRECISIONS)),
+        "precision": Key(str, "double", 'arithmetic of the contact work: "double" (float64) or "mixed" (the contact '
+                         "laws in float32, in each pair's own units, and the superquadric midway solve in float32; "
+                         "positions, velocities, the tests before the solve, sums and the integrator in float64; "
+                         "docs/physics.md)", _one_of(PRECISIONS)),
         "max_memory_gb": Key((str, float), "machine", 'the most memory a run may be estimated to need, checked '
                              'before it starts ("machine": the physical memory of the machine running it; a '
                              "number to allow more, knowingly)", _word_or_number("machine"), "GB"),

@@ -40,7 +40,7 @@ from jaxdem.device.contact.tangential.spring_history import tangential_force
 from jaxdem.device.small_vectors import dot
 
 DAMPING_STIFFNESS = ("overlap", "contact_radius")
-PRECISIONS = ("double", "mixed")  # of the contact laws' work (``pair_force``); positions and sums stay float64
+PRECISIONS = ("double", "mixed")  # of the contact work (the laws, the midway solve); positions and sums stay float64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,7 +56,8 @@ class ForceModel:
     name: str = "jkr+vdw"
     damping_stiffness: str = "overlap"
     rolling: str = NO_ROLLING  # the rolling-resistance law (registry.ROLLING_LAWS), "none": not resisted
-    precision: str = "double"  # "mixed": the contact laws in float32 in each pair's own units (``pair_force``)
+    precision: str = "double"  # "mixed": the contact laws in float32 in each pair's own units (``pair_force``), and
+    # the superquadric midway solve in float32 (``superquadric_pair``)
 
     def __post_init__(self):
         split_model(self.name)  # ValueError naming what is allowed

@@ -160,8 +160,9 @@ class ClumpGeometry:
         return jnp.einsum("nij,kj->nki", quaternion_to_matrix(orientation), jnp.asarray(self.offsets))
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
-              staged=True) -> PairPass:
-        """K^2 sphere contacts per listed pair, pair-major (contact p K^2 + a K + b: sphere a of i, b of j)."""
+              staged=True, precision="double") -> PairPass:
+        """K^2 sphere contacts per listed pair, pair-major (contact p K^2 + a K + b: sphere a of i, b of j); in
+        float64 whatever the ``precision`` (closed form)."""
         k = self.spheres
         u = self._lab_offsets(particles.orientation)
         u_i, w_j = u[i][:, :, None, :], u[j][:, None, :, :]  # (P, K, 1, 3), (P, 1, K, 3)

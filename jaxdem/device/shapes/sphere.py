@@ -84,8 +84,9 @@ class SphereGeometry:
     xla_default_emitters = False  # the LLVM-IR emitters compile it faster and run it as fast (device/compiler.py)
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
-              staged=True) -> PairPass:
-        """The sphere-sphere geometry of the listed pairs in closed form (``PairPass``; no pair state, no statistics)."""
+              staged=True, precision="double") -> PairPass:
+        """The sphere-sphere geometry of the listed pairs in closed form (``PairPass``; no pair state, no statistics;
+        in float64 whatever the ``precision``: it costs a few operations a pair)."""
         p = particles
         return PairPass(slot=None, ok=valid, geometry=sphere_sphere(d, p.radius[i], p.radius[j]), state=state,
                         stats=NoStats(), overflow=jnp.asarray(False))

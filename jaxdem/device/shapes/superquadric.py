@@ -68,6 +68,14 @@ from jaxdem.device.small_vectors import all_finite, dot, norm
 from jaxdem.device.state import SUPERQUADRIC, particle_state
 
 TINY = 1e-100  # floor for |x| in powers |x|^(n-2): finite values and derivatives at x = 0
+TINY_FLOAT32 = 1e-30  # the same in float32 (where 1e-100 rounds to 0)
+
+
+def _floor(x, double=1e-300):
+    """A floor against division by zero in the precision of ``x``: ``double`` for float64, float32's
+    smallest normal number (1.2e-38) for float32, where 1e-300 rounds to 0 (the midway solve of
+    ``precision = "mixed"`` runs in float32)."""
+    return double if x.dtype == jnp.float64 else float(jnp.finfo(x.dtype).tiny)
 
 
 def _beta(x, y):
@@ -126,7 +134,7 @@ def make_superquadrics(position, shape, density, velocity=None, orientation=None
 
 
 def _safe_abs(x):
-    return jnp.maximum(jnp.abs(x), TINY)
+    return jnp.maximum(jnp.abs(x), TINY if x.dtype == jnp.float64 else TINY_FLOAT32)
 
 
 def _powers(X, shape):
@@ -154,14 +162,27 @@ def _check_even(n):
                          "(or exponent=None for any n1, n2 >= 2)")
 
 
+def _root_factor(w, n):
+    """w^(1/n - 1) for the even integer n (static): for n a power of two by log2(n) square roots and one
+    division (w^(1/n) = sqrt(...sqrt(w)); on the CPU about 7x faster than the power, exp(log) in float64, and
+    the same to round-off), else the power."""
+    if n & (n - 1):
+        return w ** (1.0 / n - 1.0)
+    root = w
+    for _ in range(n.bit_length() - 1):
+        root = jnp.sqrt(root)
+    return root / w
+
+
 def _even_terms(X, shape, n):
     """h, dh/dX and the shared terms for n1 = n2 = n even (static): with xi = X / (a, b, c),
     w = sum xi^n, s = w^(1/n - 1), u = xi^(n-1) / (a, b, c): h = s w, g = s u.
     Returns (h, g, w, s, u, xi^(n-2), (a, b, c))."""
     _check_even(n)
     (a, b, c), (xa, yb, zc), (qx, qy, qz), (ex, ey, ez) = _powers_even(X, shape, n)
-    w = jnp.maximum(ex + ey + ez, 1e-300)
-    s = w ** (1.0 / n - 1.0)
+    w = ex + ey + ez
+    w = jnp.maximum(w, _floor(w))
+    s = _root_factor(w, n)
     axes = jnp.stack([a, b, c], -1)
     u = jnp.stack([xa * qx, yb * qy, zc * qz], -1) / axes
     return s * w, s[..., None] * u, w, s, u, jnp.stack([qx, qy, qz], -1), axes
@@ -257,6 +278,8 @@ MAX_ITERATIONS = 30  # for a pair without a warm start
 MAX_ITERATIONS_WARM = 6  # per step for a warm-started pair; it goes on converging next step
 TOLERANCE = 1e-9  # on the scaled residual (x 2 um: ~1e-15 m on the midway point)
 ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap error is second order)
+TOLERANCE_FLOAT32 = 1e-5  # the same two for the solve in float32 (precision = "mixed"): float32's residual
+ACCEPT_FLOAT32 = 1e-4  # floor is about 1e-6 (40 iterations on 20 000 random cube pairs: 99 % below 9.6e-7)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
 FIRST_STAGE_ITERATIONS = 3  # iterations for every pair in a time step; then the stragglers (see STRAGGLERS)
 UNROLLED_FIRST_STAGE = None  # those iterations written out (True) or a while loop (False); None: by backend,
@@ -357,23 +380,25 @@ def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
     return obb_gap(d, R_A, half_A, R_B, half_B) <= margin
 
 
-def _support_lower_bound(u, shape):
+def _support_lower_bound(u, shape, exponent=None):
     """Lower bound of the support extent e(u) = max over the body of X.u for a unit body-frame
     direction u: the body holds its axis points (a, 0, 0), (0, b, 0), (0, 0, c) and the box of
     corners (k a, k b, k c) on its surface, k = (2^(n1/n2) + 1)^(-1/n1) (n1, n2 >= 2: convex), so
-    e(u) >= max(a|u_x|, b|u_y|, c|u_z|, k (a|u_x| + b|u_y| + c|u_z|))."""
+    e(u) >= max(a|u_x|, b|u_y|, c|u_z|, k (a|u_x| + b|u_y| + c|u_z|)). exponent: n1 = n2 = n (static),
+    then k = 3^(-1/n), a constant (no powers per pair)."""
     p = [shape[..., k] * jnp.abs(u[..., k]) for k in range(3)]
-    k = (2.0 ** (shape[..., 3] / shape[..., 4]) + 1.0) ** (-1.0 / shape[..., 3])
+    k = (3.0 ** (-1.0 / exponent) if exponent is not None else
+         (2.0 ** (shape[..., 3] / shape[..., 4]) + 1.0) ** (-1.0 / shape[..., 3]))
     return jnp.maximum(jnp.maximum(jnp.maximum(p[0], p[1]), p[2]), k * (p[0] + p[1] + p[2]))
 
 
-def midway_gap_bound(t_star, n, R_A, shape_A, R_B, shape_B):
+def midway_gap_bound(t_star, n, R_A, shape_A, R_B, shape_B, exponent=None):
     """Lower bound of the distance between two separated bodies from their midway point [units
     of the shapes]: with h of degree one, {h_A <= t*} is body A scaled by t* about its centre,
     and the plane through the midway point with normal n separates the two scaled bodies, so
     the gap is at least (t* - 1) (e_A(n) + e_B(-n)) >= (t* - 1) (lower bounds of e). Valid where
     the midway equations hold and t* > 1 (else returns -inf)."""
-    e = _support_lower_bound(_mtv(R_A, n), shape_A) + _support_lower_bound(_mtv(R_B, n), shape_B)
+    e = _support_lower_bound(_mtv(R_A, n), shape_A, exponent) + _support_lower_bound(_mtv(R_B, n), shape_B, exponent)
     return jnp.where(t_star > 1.0, (t_star - 1.0) * e, -jnp.inf)
 
 
@@ -414,15 +439,15 @@ def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
     return pick(s), pick(u), pick(0.5 * (p_A + p_B))
 
 
-def _surface_parameter(x, n, centre, R, shape, t0, exponent=None):
-    """t with h(x + t n) = 1 by 1-D Newton from t0."""
+def _surface_parameter(x, n, centre, R, shape, t0, exponent=None, iterations=SURFACE_ITERATIONS):
+    """t with h(x + t n) = 1 by ``iterations`` steps of 1-D Newton from t0."""
     def body(_, t):
         h, g = _hg(x + t[..., None] * n, centre, R, shape, exponent)
         slope = dot(g, n)
         slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
         return t - (h - 1.0) / slope
     t = t0
-    for k in range(SURFACE_ITERATIONS):  # unrolled: XLA fuses across the iterations (fewer kernels than a loop)
+    for k in range(iterations):  # unrolled: XLA fuses across the iterations (fewer kernels than a loop)
         t = body(k, t)
     return t
 
@@ -438,8 +463,9 @@ def _derivatives_even(x, centre, R, inverse_axes, n):
     results by one path, so XLA keeps them in few kernels."""
     xi = _mtv(R, x - centre) * inverse_axes
     q = xi ** (n - 2)
-    w = jnp.maximum(dot(q * xi, xi), 1e-300)
-    s = w ** (1.0 / n - 1.0)
+    w = dot(q * xi, xi)
+    w = jnp.maximum(w, _floor(w))
+    s = _root_factor(w, n)
     U = _mv(R, xi * q * inverse_axes)
     D = (n - 1.0) * s[..., None] * q * inverse_axes**2
     s_w = (n - 1.0) * s / w
@@ -462,7 +488,7 @@ def _equations(hA, gA, hB, gB, lam):
     """Midway-point equations r1 = g_A + lambda g_B, r2 = h_A - h_B and the scaled residual norm."""
     r1 = gA + lam[..., None] * gB
     r2 = hA - hB
-    return r1, r2, jnp.sqrt(dot(r1, r1) / jnp.maximum(dot(gA, gA), 1e-300) + r2**2)
+    return r1, r2, jnp.sqrt(dot(r1, r1) / jnp.maximum(dot(gA, gA), _floor(gA)) + r2**2)
 
 
 def _both_bodies(geometry):
@@ -506,7 +532,8 @@ def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
     adjugate of H' (cofactors, no pivoting), then dlambda from the second row. Same solution as the
     4 x 4 system; several times cheaper than eliminating it with pivoting."""
     cc = dot(c, c)
-    mu = 1.0 / jnp.maximum(cc, 1e-300)
+    tiny = _floor(cc)
+    mu = 1.0 / jnp.maximum(cc, tiny)
     Hp = {(r, k): H[r, k] + mu * c[..., r] * c[..., k] + (eps if r == k else 0.0) for r, k in _UPPER}
     a, b, e, d, f, q = (Hp[rk] for rk in _UPPER)  # [[a, b, e], [b, d, f], [e, f, q]]
     adj = {(0, 0): d * q - f * f, (0, 1): e * f - b * q, (0, 2): b * f - e * d,
@@ -520,8 +547,8 @@ def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
     W = jnp.stack(adj_times(g_B + (mu * eps)[..., None] * c), -1)  # det H'^-1 (g_B + mu eps c)
     # second row: c . dx + eps dlambda = -r2 with dx = -(U + dlambda W) / det
     den = eps * det - dot(c, W)
-    dl = (dot(c, U) - r2 * det) / jnp.where(jnp.abs(den) > 1e-300, den, 1e-300)
-    det = jnp.where(jnp.abs(det) > 1e-300, det, 1e-300)
+    dl = (dot(c, U) - r2 * det) / jnp.where(jnp.abs(den) > tiny, den, tiny)
+    det = jnp.where(jnp.abs(det) > tiny, det, tiny)
     # as (P, 3) arrays with dl and det broadcast: each divided value reaches dx by one path (fewer kernels)
     dx = -(U + dl[..., None] * W) / det[..., None]
     return dx, dl
@@ -529,7 +556,7 @@ def _newton_step(H, g_B, c, r1, r2, eps=1e-14):
 
 def _lambda_start(gA, gB):
     """lambda = |g_A| / |g_B|: the multiplier that balances the two gradients' lengths (a cold start)."""
-    return norm(gA) / jnp.maximum(norm(gB), 1e-300)
+    return norm(gA) / jnp.maximum(norm(gB), _floor(gB))
 
 
 def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, unrolled=False, batch_axis=None):
@@ -559,11 +586,11 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, u
         HA, HB = {rc: h[0] for rc, h in H.items()}, {rc: h[1] for rc, h in H.items()}
         lam = jnp.where(lam > 0, lam, _lambda_start(gA, gB))
         r1, r2, err = _equations(hA, gA, hB, gB, lam)
-        now = done | (err < TOLERANCE) | ~active | (iters >= cap)
+        now = done | (err < _tolerance(err)) | ~active | (iters >= cap)
         # Jacobian in (x, lambda): [[H_A + lambda H_B, g_B], [g_A - g_B, 0]] (+1e-14 on the diagonal)
         dx, dl = _newton_step({rc: HA[rc] + lam * HB[rc] for rc in _UPPER}, gB, gA - gB, r1, r2)
         size = norm(dx)
-        scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, 1e-300), 1.0)
+        scale = jnp.where(size > MAX_STEP, MAX_STEP / jnp.maximum(size, _floor(size)), 1.0)
         ok = all_finite(dx) & jnp.isfinite(dl) & ~now
         x_new = jnp.where(ok[..., None], x + scale[..., None] * dx, x)
         lam_new = lam + scale * dl
@@ -585,6 +612,16 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, u
     else:
         y, _ = jax.lax.while_loop(cond, body, (init, jnp.asarray(0)))
     return y[..., :3], y[..., 3], y[..., 5].astype(iters.dtype)
+
+
+def _tolerance(x):
+    """The midway solve's convergence tolerance in the precision of ``x`` (float64 or float32)."""
+    return TOLERANCE if x.dtype == jnp.float64 else TOLERANCE_FLOAT32
+
+
+def _accept(x):
+    """The residual below which a midway point's geometry is used, in the precision of ``x``."""
+    return ACCEPT if x.dtype == jnp.float64 else ACCEPT_FLOAT32
 
 
 def _unrolled_first_stage() -> bool:
@@ -646,7 +683,7 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
                       max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, batch_axis=None,
-                      staged=False, exponent=None, stragglers=DEFAULT_STRAGGLERS):
+                      staged=False, exponent=None, stragglers=DEFAULT_STRAGGLERS, precision="double"):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4) or their rotation matrices
@@ -665,6 +702,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     for the time step, where nearly all pairs are warm.
     exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
     integer-power fast path of the shape function, shapes/superquadric.py).
+    precision (static): "double", or "mixed": the midway solve and the surface points in float32 (lengths are
+    in units of the mean bounding radius there: no underflow), with TOLERANCE_FLOAT32 and ACCEPT_FLOAT32;
+    the tests before it, the fallback, the clearance and every result in float64.
     Returns (ContactGeometry, new warm (P, MIDWAY_STATE), converged (P,), iterations (P,)); the
     new warm state's last column is a lower bound of the pair's surface gap [m] (the largest of
     the bounding spheres' gap, the boxes' ``obb_gap`` and ``midway_gap_bound``, times
@@ -692,8 +732,10 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     lam0 = jnp.where(has_warm, warm[..., MID_LAMBDA], 0.0)  # cold: set in the first Newton iteration
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
     n_max = max(max_iterations, max_iterations_warm)
-    geometry = (R_A, R_B, sA, sB, dB)
-    x, lam, iters = x0, lam0, jnp.zeros(dist.shape, jnp.int32)
+    solve_dtype = jnp.float32 if precision == "mixed" else d.dtype
+    geometry_double = (R_A, R_B, sA, sB, dB)
+    geometry = tuple(a.astype(solve_dtype) for a in geometry_double)
+    x, lam, iters = x0.astype(solve_dtype), lam0.astype(solve_dtype), jnp.zeros(dist.shape, jnp.int32)
     check_stragglers(stragglers)
     staged = staged and d.ndim == 2 and d.shape[0] >= 64 and n_max > FIRST_STAGE_ITERATIONS
     deferring = staged and stragglers == "next_step"  # the unconverged pairs go on at the next call
@@ -708,7 +750,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
         hA, gA, hB, gB, err = residual
     if staged and not deferring:
-        left = near & (residual[-1] >= TOLERANCE) & (iters < cap)
+        left = near & (residual[-1] >= _tolerance(residual[-1])) & (iters < cap)
         p = d.shape[0]
 
         def go_on(k, real):
@@ -723,15 +765,22 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     if not staged:
         x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
         hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
-    converged = (err < ACCEPT) & all_finite(x) & (lam > 0)
+    converged = (err < _accept(err)) & all_finite(x) & (lam > 0)
     usable = (err < ACCEPT_NEXT_STEP) & all_finite(x) & (lam > 0) if deferring else converged
 
-    n = gA / jnp.maximum(norm(gA), 1e-300)[..., None]
+    n = gA / jnp.maximum(norm(gA), _floor(gA))[..., None]
     t0A = (1.0 - hA) / dot(gA, n)
     t0B = (1.0 - hB) / jnp.minimum(dot(gB, n), -1e-12)
-    centres, R_AB, shapes = _both_bodies(geometry)  # both bodies' surface points in one batch
-    ((tA, tB),) = _split_bodies((_surface_parameter(_both(x), _both(n), centres, R_AB,
-                                                    shapes, jnp.stack([t0A, t0B]), exponent),))
+    # both bodies' surface points in one batch; in mixed precision the last Newton step in float64 (it squares
+    # float32's error of ~1e-7 L: the overlap as accurate as in double, for one iteration's cost)
+    last = 1 if solve_dtype != d.dtype else 0
+    t = _surface_parameter(_both(x), _both(n), *_both_bodies(geometry), jnp.stack([t0A, t0B]), exponent,
+                           SURFACE_ITERATIONS - last)
+    if last:  # back to float64: the normal made unit again there
+        x, lam, hA, hB, gA, gB, err, n, t = (a.astype(d.dtype) for a in (x, lam, hA, hB, gA, gB, err, n, t))
+        n = n / jnp.maximum(norm(n), 1e-300)[..., None]
+        t = _surface_parameter(_both(x), _both(n), *_both_bodies(geometry_double), t, exponent, last)
+    tA, tB = t[0], t[1]
     overlap = (tA - tB) * L
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
     # a root of the midway equations that no two bodies inside their bounding spheres can have: the normal
@@ -755,7 +804,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     keep = near & all_finite(x) & (lam > 0) & plausible
     if not deferring:
         keep = keep & (err < 1.0)
-    mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B), -jnp.inf)
+    mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B, exponent),
+                        -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
     clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
     new_warm = jnp.concatenate([_mtv(R_A, x * L[..., None]), jnp.where(keep, lam, 0.0)[..., None], d,
@@ -797,7 +847,7 @@ def within_reach(bound_i, bound_j, d, valid, reach):
 
 
 def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
-                       shape_exponent, stragglers=DEFAULT_STRAGGLERS) -> PairPass:
+                       shape_exponent, stragglers=DEFAULT_STRAGGLERS, precision="double") -> PairPass:
     """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
 
     A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
@@ -828,7 +878,7 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     gq, mid_k, conv_k, iters = superquadric_pair(
         d_k, R[ik], p.shape[ik], p.bounding_radius[ik], R[jk], p.shape[jk], p.bounding_radius[jk], reach, midway[k],
         mask=solve, max_iterations=NEWTON_COLD_PER_STEP, batch_axis=batch_axis, staged=staged, exponent=shape_exponent,
-        stragglers=stragglers)
+        stragglers=stragglers, precision=precision)
     geom = select(both_spheres[k], sphere_sphere(d_k, r_i, r_j), gq)
     # retired pairs keep their warm start; the others out of the buffer restart cold (lambda 0)
     column = jnp.arange(MIDWAY_STATE)
@@ -909,11 +959,12 @@ class SuperquadricGeometry:
         return self.shape_exponent is None
 
     def pairs(self, particles, i, j, d, valid, state, motion=None, reach=0.0, near_capacity=0, batch_axis=None,
-              staged=True) -> PairPass:
+              staged=True, precision="double") -> PairPass:
         """The listed pairs' geometry by the midway-point solve (warm-started from ``state``; far pairs
-        retired by their gap bound, the rest through the ``near_capacity`` buffer; ``PairPass``)."""
+        retired by their gap bound, the rest through the ``near_capacity`` buffer; ``PairPass``); precision
+        "mixed": the solve in float32 (``superquadric_pair``)."""
         return superquadric_pairs(particles, i, j, d, valid, state, motion, reach, near_capacity, batch_axis,
-                                  staged, self.shape_exponent, self.stragglers)
+                                  staged, self.shape_exponent, self.stragglers, precision)
 
     def empty_stats(self):
         """Zero midway-solve counters (iterations, failures, pairs solved, pairs in the buffer), typed as a chunk returns them."""
