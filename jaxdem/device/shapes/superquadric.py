@@ -293,8 +293,7 @@ DEFAULT_STRAGGLERS = "next_step"  # ("solve" formerly) a mini 4.1.2 pour over 6 
 # bed with either, with ~30 % fewer kernels a cube step and no loss of speed on the CPU (benchmarks/RESULTS.md)
 ACCEPT_NEXT_STEP = 0.1  # measured on a cube gas (benchmarks/stragglers_accuracy.py): such an iterate's contact
 # overlap was within 3.6 % of the converged one, where the support fallback for every unconverged pair gave 18 %
-SURFACE_ITERATIONS = 2  # Newton steps on h(x + t n) = 1 from t0 (itself one): on 20 000 random touching cube pairs a third
-# changed the overlap by 4e-12 (relative) at most for overlaps below 0.05 L, 1.4e-9 for the deepest (0.7 L)
+SURFACE_ITERATIONS = 3
 FAR = -1.0
 NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a warm start (all of 1e5 cold
 # near-contact cube pairs converge within 12, tests)
