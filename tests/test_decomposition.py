@@ -32,7 +32,7 @@ from helpers import R, SMALL_CASE
 
 SCRIPT = textwrap.dedent('''
     import json
-    import numpy as np, jax
+    import numpy as np, jax, jax.numpy as jnp
     from helpers import build, build_superquadrics, R
     from jaxdem.device._pytree import replace
     from jaxdem.device.decomposition import slab_decomposition
@@ -52,8 +52,8 @@ SCRIPT = textwrap.dedent('''
             states.append(s)
         return states
 
-    def compare(eng, params, ref, devices, steps, lists=True):
-        slabs = slab_decomposition(eng, jax.devices()[:devices])
+    def compare(slabs, params, ref, steps, lists=True):
+        eng = slabs.engine
         s, rec = ref[0], dict(same_contacts=True, same_pairs=True, dx=0.0, migrated=0, seam=0)
         for r in ref[1:]:
             x0 = np.asarray(s.particles.position)
@@ -78,16 +78,17 @@ SCRIPT = textwrap.dedent('''
     eng, params, s0 = build(pos, rng.normal(0, 2.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9,
                             chunk_steps=50)
     ref = one_device(eng, params, s0, 4, 50)
-    out["spheres"] = {d: compare(eng, params, ref, d, 50) for d in (4,)}
+    slabs = slab_decomposition(eng, jax.devices()[:4])
+    out["spheres"] = {4: compare(slabs, params, ref, 50)}
     out["sphere_contacts"] = int(ref[-1].contacts)
 
-    # a blow-up: the same step and particle
-    fast = build(pos, rng.normal(0, 4.0, pos.shape), gravity=(0, 0, -9.81e5), box=box, dt=2e-9, chunk_steps=50)
+    # a blow-up: the same step and particle (the same engines, twice the speeds: no particle touches at the
+    # start, so the state at t = 0 differs from s0 by its velocities only)
+    fast = replace(s0, particles=replace(s0.particles, velocity=jnp.asarray(rng.normal(0, 4.0, pos.shape))))
     stops = {}
     for d in (0, 4):
         try:
-            one_device(fast[0], fast[1], fast[2], 4, 50) if d == 0 else \\
-                compare(fast[0], fast[1], [fast[2]] * 5, d, 50)
+            one_device(eng, params, fast, 4, 50) if d == 0 else compare(slabs, params, [fast] * 5, 50)
         except SimulationFailure as e:
             stops[d] = [e.step, e.particle, e.reason]
     out["failure"] = stops
@@ -108,7 +109,7 @@ SCRIPT = textwrap.dedent('''
                                              velocity=s0.particles.velocity * (1 + 1e-15))), 4, 50)
     out["cube_roundoff_dx"] = max(float(np.abs(np.asarray(a.particles.position) - np.asarray(b.particles.position)).max())
                                   for a, b in zip(ref, nudged))
-    out["cubes"] = {d: compare(eng, params, ref, d, 50, lists=False) for d in (2,)}  # 4 slabs: the spheres' check
+    out["cubes"] = {2: compare(slab_decomposition(eng, jax.devices()[:2]), params, ref, 50, lists=False)}  # 4: spheres
     out["cube_contacts"] = int(ref[-1].contacts)
     print(json.dumps(out))
 ''')
