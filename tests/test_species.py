@@ -59,7 +59,7 @@ def test_superquadric_species_have_their_own_shape_size_distribution_and_materia
     """Cubes, spheres (n1 = n2 = 2) and lognormal rods in one superquadric case, placed without overlap."""
     from jaxdem.device.quaternion import quaternion_to_matrix
     from jaxdem.device.shapes.superquadric import obb_overlap, superquadric_volume, volume_equivalent_radius
-    from jaxdem.host.case_engine import isotropic_of, shape_exponent_of
+    from jaxdem.host.case_engine import geometry_of, isotropic_of, shape_exponent_of
     from jaxdem.host.initial_state import initial_particles, params_of, particle_sizes_of
     species = """
 [[species]]
@@ -106,7 +106,8 @@ gsd = 1.3
     assert (kind[sid == 1] == 0).all() and (kind[sid != 1] == 1).all()
     two = _case(species.split("[[species]]\nname = \"rods\"")[0].replace("number_fraction = 0.25", "number_fraction = 0.5"),
                 count=48, particles='shape = "superquadric"', **{"lx = 24e-6": "lx = 40e-6", "ly = 24e-6": "ly = 40e-6"})
-    assert shape_exponent_of(two) is None  # cubes and spheres: the general path (one n serves both bodies)
+    assert shape_exponent_of(two) == 8  # cubes and spheres: the cubes' integer-power path, each body its own n
+    assert geometry_of(two).spheres and not geometry_of(case).spheres
     assert isotropic_of(two)  # and both isotropic: the exact rotation of omega dt
     rods = shape[sid == 2]
     np.testing.assert_allclose(rods[:, 0] / rods[:, 1], 3.0, rtol=1e-14)  # scaled at their aspect ratio
@@ -263,10 +264,10 @@ def test_a_blend_runs_and_writes_each_particles_species(tmp_path):
     assert by["coarse"]["particles"] == int(np.sum(sid == 0))
 
 
-def test_a_sphere_against_a_cube_is_solved_as_a_sphere_and_the_fast_path_refuses_the_blend():
-    """A sphere among the paper's cubes: its pairs with cubes take the general path, where its own n = 2
-    holds (the integer-power path takes one n for both bodies: a sphere would be solved as a cube of its
-    radius, up to 0.4 r off); an engine on that path refuses such particles by name."""
+def test_a_sphere_against_a_cube_is_solved_as_a_sphere_on_both_paths():
+    """A sphere among the paper's cubes: its pairs with cubes solved with its own n = 2, on the general path and
+    on the integer-power path built with spheres=True (built without, that path takes n = 8 for both bodies: a
+    sphere would be a cube of its radius, up to 0.4 r off, and such an engine refuses the blend by name)."""
     from jaxdem.device.shapes import pair_geometry
     from jaxdem.device.shapes.sphere import make_spheres
     from jaxdem.device.quaternion import quaternion_to_matrix
@@ -290,18 +291,21 @@ def test_a_sphere_against_a_cube_is_solved_as_a_sphere_and_the_fast_path_refuses
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     d = np.einsum("pij,pj->pi", np.asarray(quaternion_to_matrix(jnp.asarray(q))), centre)  # to the lab frame
     b = float(bounding_radius(a, a, a, 8.0, 8.0))
-    g, _, ok, _ = superquadric_pair(jnp.asarray(d), jnp.asarray(q), jnp.tile(jnp.array([a, a, a, 8.0, 8.0]), (n_pairs, 1)),
-                                    jnp.full(n_pairs, b), jnp.tile(jnp.array([1.0, 0, 0, 0]), (n_pairs, 1)),
-                                    jnp.tile(jnp.array([r, r, r, 2.0, 2.0]), (n_pairs, 1)), jnp.full(n_pairs, r), 0.0,
-                                    jnp.zeros((n_pairs, 8)))
-    assert np.all(np.asarray(ok)) and np.all(reference > 0)
-    # the midway point's overlap is the sphere's depth to second order: measured within 0.9 % (0.14 r deep);
-    # solved as a cube of radius r (the integer-power path) some pairs go unconverged, others are 40 % off
-    np.testing.assert_allclose(np.asarray(g.overlap), reference, rtol=0.02)
+    assert np.all(reference > 0)
+    for exponent, spheres in ((None, False), (8, True)):  # the general path; the integer-power one, each body its n
+        g, _, ok, _ = superquadric_pair(
+            jnp.asarray(d), jnp.asarray(q), jnp.tile(jnp.array([a, a, a, 8.0, 8.0]), (n_pairs, 1)), jnp.full(n_pairs, b),
+            jnp.tile(jnp.array([1.0, 0, 0, 0]), (n_pairs, 1)), jnp.tile(jnp.array([r, r, r, 2.0, 2.0]), (n_pairs, 1)),
+            jnp.full(n_pairs, r), 0.0, jnp.zeros((n_pairs, 8)), exponent=exponent, spheres=spheres)
+        assert np.all(np.asarray(ok)), exponent
+        # the midway point's overlap is the sphere's depth to second order: measured within 0.9 % (0.14 r deep);
+        # solved as a cube of radius r (n = 8 for both bodies) some pairs go unconverged, others are 40 % off
+        np.testing.assert_allclose(np.asarray(g.overlap), reference, rtol=0.02, err_msg=str(exponent))
     cube, sphere = make_superquadrics(np.zeros((1, 3)), [a, a, a, 8.0, 8.0], 2730.0), make_spheres(np.ones((1, 3)), r, 2730.0)
     shape_id = np.concatenate([cube.shape_id, sphere.shape_id])
     shape = np.concatenate([cube.shape, sphere.shape])
     why = pair_geometry("superquadric", shape_exponent=8).unsupported(shape_id, shape)
-    assert "shape_exponent=8" in why and "shape_exponent=None" in why
+    assert "shape_exponent=8" in why and "spheres=True" in why
     assert pair_geometry("superquadric").unsupported(shape_id, shape) is None
+    assert pair_geometry("superquadric", shape_exponent=8, spheres=True).unsupported(shape_id, shape) is None
     assert pair_geometry("superquadric", shape_exponent=8).unsupported(cube.shape_id, cube.shape) is None

@@ -14,13 +14,20 @@ from jaxdem.host.config import clump_geometry_of, largest_d_max, species_views, 
 
 def shape_exponent_of(spec):
     """n when every superquadric of the case (of every species) has n1 = n2 = n, an even integer (the fast
-    path), else None. A species of spheres counts with its n = 2: the fast path takes one n for both bodies
-    of a pair, so a sphere among n = 8 cubes needs the general path (its pairs with cubes would otherwise be
-    solved as if it were a cube of its radius)."""
+    path), else None (species of spheres left out: see ``spheres_among_of``)."""
     if spec["particles"]["shape"] != "superquadric":
         return None
-    found = {even_exponent(v["particles"]["n1"], v["particles"]["n2"]) for v in species_views(spec)}
+    found = {even_exponent(v["particles"]["n1"], v["particles"]["n2"]) for v in species_views(spec)
+             if not sphere_species(v)}  # made of spheres: not superquadrics
     return found.pop() if len(found) == 1 else None
+
+
+def spheres_among_of(spec):
+    """True when a superquadric case has species of spheres beside others: the integer-power path must then
+    take each body's own n (a sphere solved with n = 8 would be a cube of its radius)."""
+    views = species_views(spec)
+    return (spec["particles"]["shape"] == "superquadric" and any(sphere_species(v) for v in views)
+            and not all(sphere_species(v) for v in views))
 
 
 def isotropic_of(spec):
@@ -38,8 +45,9 @@ def geometry_of(spec):
         return clump_geometry_of(spec["particles"])
     if shape != "superquadric":
         return pair_geometry(shape)
-    return pair_geometry(shape, shape_exponent=shape_exponent_of(spec), stragglers=spec["particles"]["stragglers"],
-                         isotropic=isotropic_of(spec))
+    exponent = shape_exponent_of(spec)
+    return pair_geometry(shape, shape_exponent=exponent, stragglers=spec["particles"]["stragglers"],
+                         isotropic=isotropic_of(spec), spheres=exponent is not None and spheres_among_of(spec))
 
 
 def domain_of(spec) -> Domain:

@@ -326,7 +326,7 @@ def _mtv_dot(R, v):
     return jnp.einsum("...ji,...j->...i", R, v)
 
 
-def _hg(x, centre, R, shape, exponent=None):
+def _hg(x, centre, R, shape, exponent=None, spheres=False):
     """(h, grad h) at lab points x, the gradient in the lab frame (one evaluation of the powers).
 
     For exponent = n: the first two results of ``_derivatives_even`` (on (..., 3) arrays with 1 / (a, b, c)
@@ -335,7 +335,7 @@ def _hg(x, centre, R, shape, exponent=None):
         h, g = inside_outside_value_and_gradient(_mtv(R, x - centre), shape)
         return h, _mv(R, g)
     _check_even(exponent)
-    return _derivatives_even(x, centre, R, 1.0 / shape[..., :3], exponent)[:2]
+    return _derivatives_even(x, centre, R, 1.0 / shape[..., :3], exponent, _spheres_among(shape, exponent, spheres))[:2]
 
 
 def obb_gap(d, R_A, half_A, R_B, half_B):
@@ -380,25 +380,30 @@ def obb_overlap(d, R_A, half_A, R_B, half_B, margin):
     return obb_gap(d, R_A, half_A, R_B, half_B) <= margin
 
 
-def _support_lower_bound(u, shape, exponent=None):
+def _support_lower_bound(u, shape, exponent=None, spheres=False):
     """Lower bound of the support extent e(u) = max over the body of X.u for a unit body-frame
     direction u: the body holds its axis points (a, 0, 0), (0, b, 0), (0, 0, c) and the box of
     corners (k a, k b, k c) on its surface, k = (2^(n1/n2) + 1)^(-1/n1) (n1, n2 >= 2: convex), so
     e(u) >= max(a|u_x|, b|u_y|, c|u_z|, k (a|u_x| + b|u_y| + c|u_z|)). exponent: n1 = n2 = n (static),
     then k = 3^(-1/n), a constant (no powers per pair)."""
     p = [shape[..., k] * jnp.abs(u[..., k]) for k in range(3)]
-    k = (3.0 ** (-1.0 / exponent) if exponent is not None else
-         (2.0 ** (shape[..., 3] / shape[..., 4]) + 1.0) ** (-1.0 / shape[..., 3]))
+    if exponent is None:
+        k = (2.0 ** (shape[..., 3] / shape[..., 4]) + 1.0) ** (-1.0 / shape[..., 3])
+    else:
+        k = 3.0 ** (-1.0 / exponent)
+        sphere = _spheres_among(shape, exponent, spheres)
+        k = k if sphere is None else jnp.where(sphere, 3.0 ** -0.5, k)
     return jnp.maximum(jnp.maximum(jnp.maximum(p[0], p[1]), p[2]), k * (p[0] + p[1] + p[2]))
 
 
-def midway_gap_bound(t_star, n, R_A, shape_A, R_B, shape_B, exponent=None):
+def midway_gap_bound(t_star, n, R_A, shape_A, R_B, shape_B, exponent=None, spheres=False):
     """Lower bound of the distance between two separated bodies from their midway point [units
     of the shapes]: with h of degree one, {h_A <= t*} is body A scaled by t* about its centre,
     and the plane through the midway point with normal n separates the two scaled bodies, so
     the gap is at least (t* - 1) (e_A(n) + e_B(-n)) >= (t* - 1) (lower bounds of e). Valid where
     the midway equations hold and t* > 1 (else returns -inf)."""
-    e = _support_lower_bound(_mtv(R_A, n), shape_A, exponent) + _support_lower_bound(_mtv(R_B, n), shape_B, exponent)
+    e = (_support_lower_bound(_mtv(R_A, n), shape_A, exponent, spheres)
+         + _support_lower_bound(_mtv(R_B, n), shape_B, exponent, spheres))
     return jnp.where(t_star > 1.0, (t_star - 1.0) * e, -jnp.inf)
 
 
@@ -439,10 +444,10 @@ def _support_fallback(d, R_A, shape_A, R_B, shape_B, n_guess):
     return pick(s), pick(u), pick(0.5 * (p_A + p_B))
 
 
-def _surface_parameter(x, n, centre, R, shape, t0, exponent=None, iterations=SURFACE_ITERATIONS):
+def _surface_parameter(x, n, centre, R, shape, t0, exponent=None, iterations=SURFACE_ITERATIONS, spheres=False):
     """t with h(x + t n) = 1 by ``iterations`` steps of 1-D Newton from t0."""
     def body(_, t):
-        h, g = _hg(x + t[..., None] * n, centre, R, shape, exponent)
+        h, g = _hg(x + t[..., None] * n, centre, R, shape, exponent, spheres)
         slope = dot(g, n)
         slope = jnp.where(jnp.abs(slope) > 1e-12, slope, 1e-12)
         return t - (h - 1.0) / slope
@@ -455,20 +460,33 @@ def _surface_parameter(x, n, centre, R, shape, t0, exponent=None, iterations=SUR
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # the entries of a symmetric 3 x 3 matrix
 
 
-def _derivatives_even(x, centre, R, inverse_axes, n):
+def _spheres_among(shape, n, spheres):
+    """(...,) True for the bodies of ``shape`` with n1 = 2, spheres among superquadrics of n1 = n2 = n, where
+    ``spheres`` (static) says there may be some; else None (no per-body choice: it costs the cube step 1.2x)."""
+    return shape[..., 3] == 2.0 if spheres and n != 2 else None
+
+
+def _derivatives_even(x, centre, R, inverse_axes, n, sphere=None):
     """``_derivatives`` for n1 = n2 = n even (static), given 1 / (a, b, c) (fixed over a solve): with
     X = R^T (x - centre), xi = X / (a, b, c), w = sum xi^n, s = w^(1/n - 1), u = xi^(n-1) / (a, b, c) and
     U = R u: h = s w, grad h = s U, H = (n - 1) [R diag(s xi^(n-2) / (a, b, c)^2) R^T - (s / w) U U^T].
     As (..., 3) arrays with the scalars broadcast: each costly value (the power, s / w) reaches the
-    results by one path, so XLA keeps them in few kernels."""
+    results by one path, so XLA keeps them in few kernels. sphere: (...,) True for bodies with n1 = n2 = 2 among
+    them (a sphere in a blend; ``_spheres_among``): their terms are those of n = 2 (q = 1, s = w^(-1/2))."""
     xi = _mtv(R, x - centre) * inverse_axes
     q = xi ** (n - 2)
+    if sphere is not None:
+        q = jnp.where(sphere[..., None], 1.0, q)
     w = dot(q * xi, xi)
     w = jnp.maximum(w, _floor(w))
     s = _root_factor(w, n)
+    n1 = n - 1.0
+    if sphere is not None:
+        s = jnp.where(sphere, jnp.sqrt(w) / w, s)  # (the square root the power-of-two chain starts with)
+        n1 = jnp.where(sphere, 1.0, n1)[..., None]
     U = _mv(R, xi * q * inverse_axes)
-    D = (n - 1.0) * s[..., None] * q * inverse_axes**2
-    s_w = (n - 1.0) * s / w
+    D = n1 * s[..., None] * q * inverse_axes**2
+    s_w = (n1 if sphere is None else n1[..., 0]) * s / w
     RD = R * D[..., None, :]  # R_rk D_k
     H = (sum(RD[..., :, k, None] * R[..., None, :, k] for k in range(3))
          - s_w[..., None, None] * U[..., :, None] * U[..., None, :])
@@ -512,10 +530,10 @@ def _split_bodies(values):
     return tuple(split(v) for v in values)
 
 
-def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None):
+def _residual(x, lam, R_A, R_B, sA, sB, dB, exponent=None, spheres=False):
     """Midway-point equations g_A + lambda g_B = 0, h_A = h_B at x: (h_A, g_A, h_B, g_B, scaled residual norm)."""
     centres, R, shapes = _both_bodies((R_A, R_B, sA, sB, dB))
-    (hA, hB), (gA, gB) = _split_bodies(_hg(_both(x), centres, R, shapes, exponent))
+    (hA, hB), (gA, gB) = _split_bodies(_hg(_both(x), centres, R, shapes, exponent, spheres))
     return hA, gA, hB, gB, _equations(hA, gA, hB, gB, lam)[2]
 
 
@@ -559,7 +577,8 @@ def _lambda_start(gA, gB):
     return norm(gA) / jnp.maximum(norm(gB), _floor(gB))
 
 
-def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, unrolled=False, batch_axis=None):
+def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, unrolled=False, batch_axis=None,
+            spheres=False):
     """Up to n_iterations Newton steps (each pair at most ``cap`` in all, counting ``iters``) on the
     midway-point equations, with a step limit; returns (x, lambda, iterations). A pair with
     lambda <= 0 (no warm start) starts from ``_lambda_start`` at x.
@@ -569,6 +588,7 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, u
     one a loop iteration; XLA fuses across the iterations: fewer kernels than a loop)."""
     both = _both_bodies(geometry)
     inverse_axes = 1.0 / both[2][..., :3]  # fixed over the iterations
+    sphere = None if exponent is None else _spheres_among(both[2], exponent, spheres)
 
     # The carry is one (P, 6) array, columns x, lambda, done, iterations (as floats): each array a loop
     # body returns is a kernel of its own on the CPU.
@@ -581,7 +601,7 @@ def _newton(x, lam, iters, geometry, active, cap, n_iterations, exponent=None, u
         x, lam, done, iters = y[..., :3], y[..., 3], y[..., 4] > 0.0, y[..., 5]
         xx = _both(x)
         terms = (_derivatives(xx, *both, exponent) if exponent is None else
-                 _derivatives_even(xx, both[0], both[1], inverse_axes, exponent))
+                 _derivatives_even(xx, both[0], both[1], inverse_axes, exponent, sphere))
         (hA, hB), (gA, gB), H = _split_bodies(terms)
         HA, HB = {rc: h[0] for rc, h in H.items()}, {rc: h[1] for rc, h in H.items()}
         lam = jnp.where(lam > 0, lam, _lambda_start(gA, gB))
@@ -683,7 +703,7 @@ def _fallback_where_needed(need, d, R_A, shape_A, R_B, shape_B, midway_geometry,
 
 def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, warm, mask=None,
                       max_iterations=MAX_ITERATIONS, max_iterations_warm=MAX_ITERATIONS_WARM, batch_axis=None,
-                      staged=False, exponent=None, stragglers=DEFAULT_STRAGGLERS, precision="double"):
+                      staged=False, exponent=None, stragglers=DEFAULT_STRAGGLERS, precision="double", spheres=False):
     """Geometry of pairs of superquadrics.
 
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4) or their rotation matrices
@@ -702,6 +722,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     for the time step, where nearly all pairs are warm.
     exponent (static): n when every shape here has n1 = n2 = n, an even integer (the
     integer-power fast path of the shape function, shapes/superquadric.py).
+    spheres (static, with ``exponent``): spheres (n1 = n2 = 2) may be among the bodies; each body's terms are
+    then those of its own n (a per-body choice the pure case does without: it costs 1.2x).
     precision (static): "double", or "mixed": the midway solve and the surface points in float32 (lengths are
     in units of the mean bounding radius there: no underflow), with TOLERANCE_FLOAT32 and ACCEPT_FLOAT32;
     the tests before it, the fallback, the clearance and every result in float64.
@@ -746,8 +768,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         stage_cap = (FIRST_STAGE_ITERATIONS if min(max_iterations, max_iterations_warm) >= FIRST_STAGE_ITERATIONS
                      else jnp.minimum(cap, FIRST_STAGE_ITERATIONS))
         x, lam, iters = _newton(x, lam, iters, geometry, near, stage_cap,
-                                FIRST_STAGE_ITERATIONS, exponent, _unrolled_first_stage(), batch_axis)
-        residual = _residual(x, lam, *geometry, exponent)  # (h_A, g_A, h_B, g_B, err), kept for stage 2's result
+                                FIRST_STAGE_ITERATIONS, exponent, _unrolled_first_stage(), batch_axis, spheres)
+        residual = _residual(x, lam, *geometry, exponent, spheres)  # (h_A, g_A, h_B, g_B, err), kept for stage 2
         hA, gA, hB, gB, err = residual
     if staged and not deferring:
         left = near & (residual[-1] >= _tolerance(residual[-1])) & (iters < cap)
@@ -756,15 +778,15 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
         def go_on(k, real):
             sub = jax.tree.map(lambda a: a[k], geometry)
             xk, lk, ik = _newton(x[k], lam[k], iters[k], sub, left[k] & real, cap[k], n_max - FIRST_STAGE_ITERATIONS,
-                                 exponent)
-            return (xk, lk, ik) + _residual(xk, lk, *sub, exponent)
+                                 exponent, spheres=spheres)
+            return (xk, lk, ik) + _residual(xk, lk, *sub, exponent, spheres)
 
         # 1/32 of the pairs at a time: one pass in the usual step (a handful left), more after many new pairs
         x, lam, iters, hA, gA, hB, gB, err = _on_flagged(left, max(16, p // 32), go_on, (x, lam, iters) + residual,
                                                          batch_axis)
     if not staged:
-        x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent)
-        hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent)
+        x, lam, iters = _newton(x, lam, iters, geometry, near, cap, n_max, exponent, spheres=spheres)
+        hA, gA, hB, gB, err = _residual(x, lam, *geometry, exponent, spheres)
     converged = (err < _accept(err)) & all_finite(x) & (lam > 0)
     usable = (err < ACCEPT_NEXT_STEP) & all_finite(x) & (lam > 0) if deferring else converged
 
@@ -775,11 +797,11 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     # float32's error of ~1e-7 L: the overlap as accurate as in double, for one iteration's cost)
     last = 1 if solve_dtype != d.dtype else 0
     t = _surface_parameter(_both(x), _both(n), *_both_bodies(geometry), jnp.stack([t0A, t0B]), exponent,
-                           SURFACE_ITERATIONS - last)
+                           SURFACE_ITERATIONS - last, spheres)
     if last:  # back to float64: the normal made unit again there
         x, lam, hA, hB, gA, gB, err, n, t = (a.astype(d.dtype) for a in (x, lam, hA, hB, gA, gB, err, n, t))
         n = n / jnp.maximum(norm(n), 1e-300)[..., None]
-        t = _surface_parameter(_both(x), _both(n), *_both_bodies(geometry_double), t, exponent, last)
+        t = _surface_parameter(_both(x), _both(n), *_both_bodies(geometry_double), t, exponent, last, spheres)
     tA, tB = t[0], t[1]
     overlap = (tA - tB) * L
     contact_point = (x + (0.5 * (tA + tB))[..., None] * n) * L[..., None]
@@ -804,7 +826,8 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     keep = near & all_finite(x) & (lam > 0) & plausible
     if not deferring:
         keep = keep & (err < 1.0)
-    mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B, exponent),
+    mid_gap = jnp.where(near & converged, midway_gap_bound(0.5 * (hA + hB), n, R_A, shape_A, R_B, shape_B, exponent,
+                                                             spheres),
                         -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
     clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
@@ -847,7 +870,7 @@ def within_reach(bound_i, bound_j, d, valid, reach):
 
 
 def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, batch_axis, staged,
-                       shape_exponent, stragglers=DEFAULT_STRAGGLERS, precision="double") -> PairPass:
+                       shape_exponent, stragglers=DEFAULT_STRAGGLERS, precision="double", spheres=False) -> PairPass:
     """The listed pairs that may interact this step, compacted into a buffer, with their geometry.
 
     A pair is a candidate when its bounding spheres are within ``reach`` and, unless both are
@@ -878,7 +901,7 @@ def superquadric_pairs(p, i, j, d, valid, midway, motion, reach, near_capacity, 
     gq, mid_k, conv_k, iters = superquadric_pair(
         d_k, R[ik], p.shape[ik], p.bounding_radius[ik], R[jk], p.shape[jk], p.bounding_radius[jk], reach, midway[k],
         mask=solve, max_iterations=NEWTON_COLD_PER_STEP, batch_axis=batch_axis, staged=staged, exponent=shape_exponent,
-        stragglers=stragglers, precision=precision)
+        stragglers=stragglers, precision=precision, spheres=spheres)
     geom = select(both_spheres[k], sphere_sphere(d_k, r_i, r_j), gq)
     # retired pairs keep their warm start; the others out of the buffer restart cold (lambda 0)
     column = jnp.arange(MIDWAY_STATE)
@@ -918,7 +941,10 @@ class SuperquadricGeometry:
     isotropic: every superquadric has a = b = c and n1 = n2 (the paper's cubes), so its inertia tensor is
     isotropic and a free body turns at a constant angular velocity: the bodies rotate by the exact
     rotation of omega dt, as spheres do, instead of the body-frame splitting a general inertia needs
-    (the same motion to the splitting's error, fewer kernels: cubes 0.90x the time of a step)."""
+    (the same motion to the splitting's error, fewer kernels: cubes 0.90x the time of a step).
+    spheres: with shape_exponent, spheres (shape_id 0, n1 = n2 = 2) may be among the bodies (a blend): the
+    integer-power path then takes each body's own n (about 1.2x the cost of a pure step; needed: a sphere
+    solved with n = 8 would be a cube of its radius). Not needed with shape_exponent=None."""
 
     CASE_KEYS = {
         "a": ShapeKey(float, 1.5e-6, "superquadric half-axis along body x (paper: 1.5e-6)", ("positive",), "m"),
@@ -937,6 +963,7 @@ class SuperquadricGeometry:
     shape_exponent: int | None = None
     stragglers: str = DEFAULT_STRAGGLERS
     isotropic: bool = False
+    spheres: bool = False  # spheres (n1 = n2 = 2) among the superquadrics of shape_exponent (a blend)
     name: str = "superquadric"
     pair_state: int = MIDWAY_STATE
     tracks_motion: bool = True
@@ -964,7 +991,7 @@ class SuperquadricGeometry:
         retired by their gap bound, the rest through the ``near_capacity`` buffer; ``PairPass``); precision
         "mixed": the solve in float32 (``superquadric_pair``)."""
         return superquadric_pairs(particles, i, j, d, valid, state, motion, reach, near_capacity, batch_axis,
-                                  staged, self.shape_exponent, self.stragglers, precision)
+                                  staged, self.shape_exponent, self.stragglers, precision, self.spheres)
 
     def empty_stats(self):
         """Zero midway-solve counters (iterations, failures, pairs solved, pairs in the buffer), typed as a chunk returns them."""
@@ -1017,11 +1044,11 @@ class SuperquadricGeometry:
                         f"{tuple(float(v) for v in s[odd[0]])}: use isotropic=False for these shapes")
         if self.shape_exponent is None:
             return None
-        if self.shape_exponent != 2 and (shape_id == 0).any():
-            return (f"an engine built with shape_exponent={self.shape_exponent} solves both bodies of a pair with "
-                    f"n1 = n2 = {self.shape_exponent}, and these particles have spheres (n1 = n2 = 2) among the "
-                    "superquadrics: their pairs would be solved as if the sphere were a superquadric of that n; "
-                    "use shape_exponent=None for a blend of spheres and superquadrics")
+        if self.shape_exponent != 2 and not self.spheres and (shape_id == 0).any():
+            return (f"an engine built with shape_exponent={self.shape_exponent} and spheres=False solves both bodies "
+                    f"of a pair with n1 = n2 = {self.shape_exponent}, and these particles have spheres (n1 = n2 = 2) "
+                    "among the superquadrics: their pairs would be solved as if the sphere were a superquadric of "
+                    "that n; build it with spheres=True for a blend of spheres and superquadrics")
         n12 = np.asarray(shape)[shape_id != 0, 3:]
         bad = np.nonzero(np.any(n12 != self.shape_exponent, axis=1))[0]
         if bad.size:
