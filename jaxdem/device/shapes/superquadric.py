@@ -794,7 +794,7 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     t0A = (1.0 - hA) / dot(gA, n)
     t0B = (1.0 - hB) / jnp.minimum(dot(gB, n), -1e-12)
     # both bodies' surface points in one batch; in mixed precision the last Newton step in float64 (it squares
-    # float32's error of ~1e-7 L: the overlap as accurate as in double, for one iteration's cost)
+    # float32's error of ~1e-7 L: on 20 000 random touching cube pairs the overlap within 1.8e-5 of double's)
     last = 1 if solve_dtype != d.dtype else 0
     t = _surface_parameter(_both(x), _both(n), *_both_bodies(geometry), jnp.stack([t0A, t0B]), exponent,
                            SURFACE_ITERATIONS - last, spheres)
