@@ -480,13 +480,12 @@ def _derivatives_even(x, centre, R, inverse_axes, n, sphere=None):
     w = dot(q * xi, xi)
     w = jnp.maximum(w, _floor(w))
     s = _root_factor(w, n)
-    n1 = n - 1.0
     if sphere is not None:
         s = jnp.where(sphere, jnp.sqrt(w) / w, s)  # (the square root the power-of-two chain starts with)
-        n1 = jnp.where(sphere, 1.0, n1)[..., None]
+    ns = (n - 1.0 if sphere is None else jnp.where(sphere, 1.0, n - 1.0)) * s  # (n - 1) s, n = 2 for a sphere
     U = _mv(R, xi * q * inverse_axes)
-    D = n1 * s[..., None] * q * inverse_axes**2
-    s_w = (n1 if sphere is None else n1[..., 0]) * s / w
+    D = ns[..., None] * q * inverse_axes**2
+    s_w = ns / w
     RD = R * D[..., None, :]  # R_rk D_k
     H = (sum(RD[..., :, k, None] * R[..., None, :, k] for k in range(3))
          - s_w[..., None, None] * U[..., :, None] * U[..., None, :])
