@@ -294,14 +294,16 @@ def test_a_sphere_against_a_cube_is_solved_as_a_sphere_on_both_paths():
     assert np.all(reference > 0)
     for exponent, spheres in ((None, False), (8, True)):  # the general path; the integer-power one, each body its n
         g, _, ok, _ = superquadric_pair(
-            jnp.asarray(d), jnp.asarray(q), jnp.tile(jnp.array([a, a, a, 8.0, 8.0]), (n_pairs, 1)), jnp.full(n_pairs, b),
+            jnp.asarray(d), jnp.asarray(q), jnp.tile(jnp.array([a, a, a, 8.0, 8.0]), (n_pairs, 1)),
+            jnp.full(n_pairs, b),
             jnp.tile(jnp.array([1.0, 0, 0, 0]), (n_pairs, 1)), jnp.tile(jnp.array([r, r, r, 2.0, 2.0]), (n_pairs, 1)),
             jnp.full(n_pairs, r), 0.0, jnp.zeros((n_pairs, 8)), exponent=exponent, spheres=spheres)
         assert np.all(np.asarray(ok)), exponent
         # the midway point's overlap is the sphere's depth to second order: measured within 0.9 % (0.14 r deep);
         # solved as a cube of radius r (n = 8 for both bodies) some pairs go unconverged, others are 40 % off
         np.testing.assert_allclose(np.asarray(g.overlap), reference, rtol=0.02, err_msg=str(exponent))
-    cube, sphere = make_superquadrics(np.zeros((1, 3)), [a, a, a, 8.0, 8.0], 2730.0), make_spheres(np.ones((1, 3)), r, 2730.0)
+    cube = make_superquadrics(np.zeros((1, 3)), [a, a, a, 8.0, 8.0], 2730.0)
+    sphere = make_spheres(np.ones((1, 3)), r, 2730.0)
     shape_id = np.concatenate([cube.shape_id, sphere.shape_id])
     shape = np.concatenate([cube.shape, sphere.shape])
     why = pair_geometry("superquadric", shape_exponent=8).unsupported(shape_id, shape)

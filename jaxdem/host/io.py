@@ -206,7 +206,8 @@ class RunWriter:
         f.attrs["quaternion"] = "(w, x, y, z): the rotation from the body frame to the lab frame"
         f.attrs["shape_columns"] = "a, b, c [m] (half-axes along body x, y, z), n1, n2 [-] (blockiness)"
         f.attrs["precision"] = (f"{self.precision}: every stored array float64" + (
-            "; the contact laws and the superquadric midway solve were evaluated in float32" if self.precision == "mixed" else ""))
+            "; the contact laws and the superquadric midway solve were evaluated in float32"
+            if self.precision == "mixed" else ""))
 
     def store_case(self):
         """Write the case into run.h5 (a resumed run: once its checkpoint holds it, not before)."""
