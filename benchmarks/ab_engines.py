@@ -62,10 +62,10 @@ def _load(tree):
     return mods
 
 
-def _setup(mods, n, cubes, seed=0, stragglers=None, walls=False):
+def _setup(mods, n, cubes, seed=0, stragglers=None, walls=False, precision="double"):
     """(engine, params, state at t = 0) of the work: N spheres or paper cubes in a periodic box
     (stragglers: the cube geometry's option, trees that have it; None: its default; walls: between a floor
-    and a lid, periodic in x and y only, under gravity)."""
+    and a lid, periodic in x and y only, under gravity; precision: the force model's, trees that have it)."""
     M = mods
     mat = M["materials"].Material(surface_energy=0.004)
     cube = (1.5e-6, 1.5e-6, 1.5e-6, 8.0, 8.0)
@@ -95,7 +95,9 @@ def _setup(mods, n, cubes, seed=0, stragglers=None, walls=False):
         shape = {"geometry": geometry}
     else:
         shape = {"superquadric": cubes, "shape_exponent": 8 if cubes else None}
-    sim = M["make_engine"](dom, M["contact.force_model"].ForceModel("jkr+vdw"), r_b, mat.d_max,
+    model = (M["contact.force_model"].ForceModel("jkr+vdw") if precision == "double" else
+             M["contact.force_model"].ForceModel("jkr+vdw", precision=precision))
+    sim = M["make_engine"](dom, model, r_b, mat.d_max,
                            skin=(0.4 if cubes else 0.3) * r_eq, **shape)
     params = M["forces"].make_params(mat, dt, gravity=(0, 0, -9.81 if walls else 0))
     return sim, params, sim.initial_state(ps, params)

@@ -1,7 +1,7 @@
 """Kernels a step executes: counted in a profile of a running chunk, and in its optimized HLO (not a timed test).
 
     python benchmarks/step_kernels.py [--tree PATH] [--cubes 300] [--spheres 1000] [--steps 50]
-        [--stragglers solve|next_step] [--by-function] [--unrolled auto|on|off]
+        [--stragglers solve|next_step] [--by-function] [--unrolled auto|on|off] [--precision double|mixed]
 
 **Executed** (the measure that matters on a GPU, where every kernel is a launch): the work of
 benchmarks/ab_engines.py is advanced twice (capacities grown, warm starts in place), then one chunk of
@@ -271,6 +271,8 @@ def main(argv=None):
     ap.add_argument("--unrolled", choices=("auto", "on", "off"), default="auto",
                     help="the midway solve's first stage written out (on: the form taken off the CPU) or a loop "
                          "(off: the CPU's); auto: as this backend takes it (trees that have the option)")
+    ap.add_argument("--precision", choices=("double", "mixed"), default="double",
+                    help="[run] precision of the engines (mixed: the laws and the midway solve in float32)")
     args = ap.parse_args(argv)
     import ab_engines
     mods = ab_engines._load(args.tree)
@@ -280,11 +282,12 @@ def main(argv=None):
     out = {"tree": os.path.abspath(args.tree)}
     out["stragglers"] = args.stragglers or "default"
     out["unrolled"] = args.unrolled
+    out["precision"] = args.precision
     for kind, n in (("spheres", args.spheres), ("cubes", args.cubes)):
         if n <= 0:  # --spheres 0 / --cubes 0: that kind left out
             continue
         sim, params, s0 = ab_engines._setup(mods, n, kind == "cubes", stragglers=args.stragglers if kind == "cubes"
-                                            else None)
+                                            else None, precision=args.precision)
         text = sim.run_chunk.lower(s0, params, 10).compile().as_text()
         comps, entry = parse(text)
         step_f, step_o = count(comps, entry, True)
