@@ -84,18 +84,30 @@ def test_an_elastic_collision_keeps_its_energy_to_1e_5_in_mixed_precision():
     assert abs(kinetic_energy(s) / ke0 - 1) < 1e-5
 
 
-def test_an_oblique_impact_spins_the_pair_as_in_double_precision():
+@pytest.mark.parametrize("skin", [None, 0.01])
+def test_an_oblique_impact_spins_the_pair_as_in_double_precision(skin):
     """The tangential spring over the contact's life: the spin and the sliding velocity after an oblique
-    impact (friction and its history) within 1e-4 of double precision."""
+    impact (friction and its history) within 1e-4 of double precision; with a skin of 0.01 R (a cell list
+    rebuilt every few tens of steps) the spring is carried across the rebuilds during the contact."""
     out = {}
-    for precision in ("double", "mixed"):
+    runs = [("double", None), ("mixed", skin)] + ([("double", skin)] if skin else [])  # (+ double across rebuilds)
+    for precision, run_skin in runs:
         pos = [[20e-6 - R - 1e-8, 20e-6, 20e-6], [20e-6 + R + 1e-8, 20e-6 + 0.8 * R, 20e-6]]
+        lists = {} if run_skin is None else dict(skin=run_skin * R, all_pairs=False)
+        chunk = 4000 if run_skin is None else 250
         sim, params, s = build(pos, [[0.25, 0.0, 0.0], [-0.25, 0.0, 0.0]], model="jkr",
                                material=Material(surface_energy=0.001), dt=1e-9, precision=precision,
-                               chunk_steps=4000)
-        s = run_until(sim, params, s, 4000, chunk=4000)
-        out[precision] = (np.asarray(s.particles.angular_velocity), np.asarray(s.particles.velocity))
-    (w_d, v_d), (w_m, v_m) = out["double"], out["mixed"]
+                               chunk_steps=chunk, **lists)
+        rebuilt_in_contact = 0
+        for _ in range(4000 // chunk):
+            builds, touching = int(s.neighbors.n_builds), int(s.contacts) > 0
+            s = run_until(sim, params, s, chunk, chunk=chunk)
+            rebuilt_in_contact += (int(s.neighbors.n_builds) - builds) if touching and int(s.contacts) > 0 else 0
+        assert run_skin is None or rebuilt_in_contact >= 3, rebuilt_in_contact  # measured 6
+        out[precision, run_skin] = (np.asarray(s.particles.angular_velocity), np.asarray(s.particles.velocity))
+    (w_d, v_d), (w_m, v_m) = out["double", None], out["mixed", skin]
+    if skin:  # the spring carried across the rebuilds: the spin of the run without them, to round-off
+        np.testing.assert_allclose(out["double", skin][0], w_d, rtol=0, atol=1e-9 * np.abs(w_d).max())
     assert np.abs(w_d).max() * R > 1e-3  # it spun
     assert np.abs(w_m - w_d).max() < 1e-4 * np.abs(w_d).max()
     assert np.abs(v_m - v_d).max() < 1e-4 * np.abs(v_d).max()
