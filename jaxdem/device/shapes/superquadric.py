@@ -71,11 +71,13 @@ TINY = 1e-100  # floor for |x| in powers |x|^(n-2): finite values and derivative
 TINY_FLOAT32 = 1e-30  # the same in float32 (where 1e-100 rounds to 0)
 
 
-def _floor(x, double=1e-300):
-    """A floor against division by zero in the precision of ``x``: ``double`` for float64, float32's
-    smallest normal number (1.2e-38) for float32, where 1e-300 rounds to 0 (the midway solve of
-    ``precision = "mixed"`` runs in float32)."""
-    return double if x.dtype == jnp.float64 else float(jnp.finfo(x.dtype).tiny)
+def _floor(x, double=1e-300, single=None):
+    """A floor in the precision of ``x``: ``double`` for float64, ``single`` for float32 (default: its smallest
+    normal number, 1.2e-38), where 1e-300 rounds to 0 (the midway solve of ``precision = "mixed"`` runs in
+    float32)."""
+    if x.dtype == jnp.float64:
+        return double
+    return float(jnp.finfo(x.dtype).tiny) if single is None else single
 
 
 def _beta(x, y):
@@ -134,7 +136,7 @@ def make_superquadrics(position, shape, density, velocity=None, orientation=None
 
 
 def _safe_abs(x):
-    return jnp.maximum(jnp.abs(x), TINY if x.dtype == jnp.float64 else TINY_FLOAT32)
+    return jnp.maximum(jnp.abs(x), _floor(x, TINY, TINY_FLOAT32))
 
 
 def _powers(X, shape):
