@@ -10,7 +10,7 @@ import pytest
 from helpers import build, build_superquadrics, kinetic_energy, run_until
 from jaxdem.device._pytree import replace
 from jaxdem.device.contact.force_model import ForceModel
-from jaxdem.device.shapes.superquadric import MIDWAY_STATE, quaternion_to_matrix, superquadric_pair
+from jaxdem.device.shapes.superquadric import FIRST_STAGE_ITERATIONS, MIDWAY_STATE, quaternion_to_matrix, superquadric_pair
 from jaxdem.device.domain import Domain
 from jaxdem.device.forces import compute_forces, make_params
 from jaxdem.device.materials import Material
@@ -305,11 +305,11 @@ def _pairs_at_distance(p, seed, lo, hi):
 
 
 def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
-    """The time step's two-stage solve (3 iterations for all, then only the unconverged, compacted
+    """The time step's two-stage solve (FIRST_STAGE_ITERATIONS for all, then only the unconverged, compacted
     1/32 of the pairs at a time, in as many passes as they need) gives the geometry of the one-stage
     solve when most pairs are warm and some are cold. With stragglers = "next_step" the pairs converged
-    within the 3 iterations have that geometry at once and the rest go on from their iterate at the next
-    calls (never more than 3 iterations a call), reaching the full solve's geometry."""
+    within the first stage have that geometry at once and the rest go on from their iterate at the next
+    calls (never more than the first stage's iterations a call), reaching the full solve's geometry."""
     p = 4000
     qa, qb, d, sh, rb = _pairs_at_distance(p, 7, 3.2e-6, 4.4e-6)
     args = (sh, rb)
@@ -330,23 +330,28 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
         ok = np.asarray(conv_ref)
         np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(ref.overlap)[ok], rtol=0, atol=1e-15)
         np.testing.assert_array_equal(np.asarray(it_got), np.asarray(it_ref))
-        assert np.asarray(it_ref)[::stride].mean() > 3  # the cold ones did need the second stage
+        assert np.asarray(it_ref)[::stride].mean() > FIRST_STAGE_ITERATIONS  # the cold ones needed stage 2
     # the stragglers left to the next step: the configuration held fixed, the warm state carried from call to call,
     # against the one-stage solve of the last configuration (its program, not one more with other caps)
     full, conv_full, it_full = ref, conv_ref, it_ref
     ok = np.asarray(conv_full)
-    within = ok & (np.asarray(it_full) <= 3)
+    first = FIRST_STAGE_ITERATIONS
+    within = ok & (np.asarray(it_full) <= first)
     state = cold
-    for call in range(4):
+    # the cold pairs' 12 iterations, a first stage a call, and two calls more: each call's start extrapolates the
+    # point's last move (here the fixed configuration's corrections), so the last few pairs settle a call later
+    for call in range(-(-12 // first) + 2):
         got, state, conv_got, it_got = solve(moved, qa, sh, rb, qb, *args, 1e-6, state, max_iterations=12,
                                              max_iterations_warm=6, staged=True, stragglers="next_step")
-        assert int(np.max(np.asarray(it_got))) <= 3
+        assert int(np.max(np.asarray(it_got))) <= first
         if call == 0:
             assert (ok & ~within).sum() > 100  # pairs that need more than one call
             np.testing.assert_allclose(np.asarray(got.overlap)[within], np.asarray(full.overlap)[within], rtol=0,
                                        atol=1e-15)
     np.testing.assert_array_equal(np.asarray(conv_got)[ok], True)
-    np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(full.overlap)[ok], rtol=0, atol=1e-15)
+    # two solutions converged (residual < TOLERANCE, x 2 um: ~2e-15 m on the midway point) from different starts
+    # (measured: within 2.4e-15 m from 8 calls on; 4e-14 m after 6)
+    np.testing.assert_allclose(np.asarray(got.overlap)[ok], np.asarray(full.overlap)[ok], rtol=0, atol=1e-14)
     with pytest.raises(ValueError, match=r"stragglers = 'later' is not allowed: one of solve, next_step"):
         pair_geometry("superquadric", stragglers="later")
 

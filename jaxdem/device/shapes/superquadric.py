@@ -283,7 +283,9 @@ ACCEPT = 1e-6  # residual below which the midway geometry is used (the overlap e
 TOLERANCE_FLOAT32 = 1e-5  # the same two for the solve in float32 (precision = "mixed"): float32's residual
 ACCEPT_FLOAT32 = 1e-4  # floor is about 1e-6 (40 iterations on 20 000 random cube pairs: 99 % below 9.6e-7)
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
-FIRST_STAGE_ITERATIONS = 3  # iterations for every pair in a time step; then the stragglers (see STRAGGLERS)
+FIRST_STAGE_ITERATIONS = 2  # iterations for every pair in a time step; then the stragglers (see STRAGGLERS).
+# With the extrapolated warm start 2 leave 9 % of a cube gas's warm pairs above TOLERANCE (3 without it: 3 %);
+# the contact overlaps as close to a full solve's (benchmarks/RESULTS.md), 0.935x the time of a 2 000-cube step
 UNROLLED_FIRST_STAGE = None  # those iterations written out (True) or a while loop (False); None: by backend,
 # written out off the CPU (fewer kernels: on a GPU each is a launch), the loop on the CPU, where it measured
 # 1.02-1.07x faster than the written-out form although it runs 13 more kernels (benchmarks/RESULTS.md)
@@ -302,10 +304,12 @@ NEWTON_COLD_PER_STEP = 12  # midway iterations per step for a pair without a war
 # The pair state of a superquadric pair (MIDWAY_STATE doubles per listed pair), by column:
 MID_POINT = slice(0, 3)  # the midway point relative to A, in A's body frame [m]
 MID_LAMBDA = 3  # lambda of that point (<= 0: no warm start)
-MID_D = slice(4, 7)  # the centre-to-centre vector d it was found for [m]
+MID_STEP = slice(4, 7)  # how far that point moved in A's body frame over its last solve [m] (0: no such move)
 MID_CLEARANCE = 7  # a lower bound of the pair's surface gap [m] (<= 0: in contact or unresolved)
 MIDWAY_STATE = 8
 CLEARANCE_SAFETY = 0.99  # a positive gap bound is stored times this (the midway point is an iterate)
+MAX_EXTRAPOLATION = 0.1  # a stored move of the midway point larger than this (in units of the pair's mean
+# bounding radius) is not extrapolated (a jump, or a state written before MID_STEP held a move: there it held d)
 
 
 def check_stragglers(stragglers):
@@ -342,37 +346,35 @@ def _hg(x, centre, R, shape, exponent=None, spheres=False):
 
 def obb_gap(d, R_A, half_A, R_B, half_B):
     """Lower bound of the distance between two oriented boxes (centres 0 and d, rotations R_A,
-    R_B, half extents half_A, half_B) [same units as d]: the largest separation along the 15
+    R_B, half extents half_A, half_B) [same units as d]: the largest separation found along the 15
     axes of the separating-axis test (3 + 3 face normals, 9 edge cross products), <= 0 where
     the boxes overlap. Along a unit axis u the separation is |d.u| - r_A(u) - r_B(u) with
     r(u) = sum_k half_k |u . axis_k|; everything in A's frame with C = R_A^T R_B
-    (Gottschalk, Lin & Manocha 1996), scalar by scalar. A cross axis of nearly parallel
-    edges (|a_i x b_j| < 1e-6) is left out (the face axes cover that case)."""
-    # as (..., 3) and (..., 3, 3) arrays (rows i, columns j) rather than 9 scalars: few kernels on the CPU
-    C = sum(R_A[..., k, :, None] * R_B[..., k, None, :] for k in range(3))  # C_ij = a_i . b_j
-    A = jnp.abs(C)
-    T = _mtv(R_A, d)  # d in A's frame
-    a, b = half_A, half_B
-    face_A = jnp.abs(T) - a - dot(A, b[..., None, :])  # (..., 3) along a_i
-    face_B = jnp.abs(dot(T[..., None, :], jnp.swapaxes(C, -1, -2))) - dot(jnp.swapaxes(A, -1, -2), a[..., None, :]) - b
-    # i1 = i + 1, i2 = i + 2 (mod 3), the same for j: static rolls (slices; index lists would be gathers)
-    def up(v, axis):
-        return jnp.roll(v, -1, axis)
+    (Gottschalk, Lin & Manocha 1996). Along an edge axis w = a_i x b_j (not unit: |w| <= 1) the
+    value taken is that separation times |w|, still a lower bound where positive and <= 0 where the
+    separation is: no square root or division, and no degenerate axis for parallel edges (w = 0 gives
+    -r <= 0). Where the boxes may overlap the value is <= 0 but not a distance.
 
-    def down(v, axis):
-        return jnp.roll(v, 1, axis)
-    C1, C2, A1, A2 = up(C, -2), down(C, -2), up(A, -2), down(A, -2)  # rows i1, i2
-    proj = down(T, -1)[..., None] * C1 - up(T, -1)[..., None] * C2  # (d . (a_i x b_j)) for each i (rows), j (columns)
-    r = (up(a, -1)[..., None] * A2 + down(a, -1)[..., None] * A1 + up(b, -1)[..., None, :] * down(A, -1)
-         + down(b, -1)[..., None, :] * up(A, -1))
-    length = jnp.sqrt(jnp.maximum(1.0 - C**2, 0.0))
-    ok = length > 1e-6
-    edge = jnp.where(ok, (jnp.abs(proj) - r) / jnp.where(ok, length, 1.0), -jnp.inf)
-    gap = jnp.maximum(jnp.maximum(face_A[..., 0], face_A[..., 1]), face_A[..., 2])
-    for j in range(3):
-        gap = jnp.maximum(gap, face_B[..., j])
-        for i in range(3):
-            gap = jnp.maximum(gap, edge[..., i, j])
+    Written scalar by scalar ((...,) arrays): XLA CPU makes it one elementwise kernel (as (..., 3, 3)
+    arrays with rolled rows it made 15, with the intermediates written out: 3.6x the time alone)."""
+    C = [[sum(R_A[..., k, i] * R_B[..., k, j] for k in range(3)) for j in range(3)] for i in range(3)]  # a_i . b_j
+    A = [[jnp.abs(c) for c in row] for row in C]
+    T = [sum(R_A[..., k, i] * d[..., k] for k in range(3)) for i in range(3)]  # d in A's frame
+    a = [half_A[..., i] for i in range(3)]
+    b = [half_B[..., j] for j in range(3)]
+    gap = jnp.abs(T[0]) - a[0] - sum(A[0][j] * b[j] for j in range(3))
+    for i in (1, 2):  # A's face normals
+        gap = jnp.maximum(gap, jnp.abs(T[i]) - a[i] - sum(A[i][j] * b[j] for j in range(3)))
+    for j in range(3):  # B's
+        gap = jnp.maximum(gap, jnp.abs(sum(T[i] * C[i][j] for i in range(3))) - sum(A[i][j] * a[i] for i in range(3))
+                          - b[j])
+    for i in range(3):  # the edge axes a_i x b_j (i1 = i + 1, i2 = i + 2 mod 3, the same for j)
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            proj = T[i2] * C[i1][j] - T[i1] * C[i2][j]  # d . (a_i x b_j)
+            r = a[i1] * A[i2][j] + a[i2] * A[i1][j] + b[j1] * A[i][j2] + b[j2] * A[i][j1]
+            gap = jnp.maximum(gap, jnp.abs(proj) - r)
     return gap
 
 
@@ -710,8 +712,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     d: x_B - x_A (minimum image) [m], (P, 3); q: orientations (P, 4) or their rotation matrices
     (P, 3, 3); shape (P, 5) = (a, b, c, n1, n2); bound: bounding radii (P,); reach: interaction range beyond
     contact [m] (D_max with vdW); warm: (P, MIDWAY_STATE) previous midway point relative to A in
-    A's body frame [m], lambda (<= 0: no warm start), the d it was found for, and a clearance
-    (read by ``superquadric_pairs``); columns MID_POINT, MID_LAMBDA, MID_D, MID_CLEARANCE;
+    A's body frame [m], lambda (<= 0: no warm start), that point's move over its solve (the next start
+    extrapolates it), and a clearance (read by ``superquadric_pairs``); columns MID_POINT, MID_LAMBDA, MID_STEP,
+    MID_CLEARANCE;
     mask: pairs to consider (others FAR). max_iterations(_warm): Newton iterations allowed
     this call for a cold (warm-started) pair; an unconverged pair keeps its progress as
     the next call's warm start and uses the support fallback meanwhile.
@@ -746,11 +749,14 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     dB = d / L[..., None]
 
     # start: previous midway point, else the point dividing the centre line by the bounding radii
-    # warm start: the previous midway point, carried in A's body frame (so it turns with A)
-    # and moved by half the change of the centre-to-centre vector since then
+    # warm start: the previous midway point, carried in A's body frame (so it turns with A) and moved on by its
+    # last move there (a linear extrapolation in time: on a cube gas at 1 % of L relative motion a step, the
+    # start's residual 6e-4 in the median against 2e-2 for the point moved by half the change of d)
     has_warm = warm[..., MID_LAMBDA] > 0
     x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
-    x_prev = (_mv(R_A, warm[..., MID_POINT]) + 0.5 * (d - warm[..., MID_D])) / L[..., None]
+    move = warm[..., MID_STEP]
+    move = jnp.where((dot(move, move) < (MAX_EXTRAPOLATION * L) ** 2)[..., None], move, 0.0)
+    x_prev = _mv(R_A, warm[..., MID_POINT] + move) / L[..., None]
     x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
     lam0 = jnp.where(has_warm, warm[..., MID_LAMBDA], 0.0)  # cold: set in the first Newton iteration
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
@@ -832,7 +838,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
                         -jnp.inf)
     clearance = jnp.maximum(jnp.maximum(sphere_gap, box_gap), mid_gap)
     clearance = jnp.where(clearance > 0, CLEARANCE_SAFETY * clearance, clearance)
-    new_warm = jnp.concatenate([_mtv(R_A, x * L[..., None]), jnp.where(keep, lam, 0.0)[..., None], d,
+    x_body = _mtv(R_A, x * L[..., None])
+    move = jnp.where(has_warm[..., None], x_body - warm[..., MID_POINT], 0.0)  # this solve's, for the next start
+    new_warm = jnp.concatenate([x_body, jnp.where(keep, lam, 0.0)[..., None], move,
                                 jax.lax.stop_gradient(clearance)[..., None]], -1)
     geom = ContactGeometry(overlap=overlap, normal=n, arm_i=contact_point, arm_j=contact_point - d)
     return geom, new_warm, good | ~near, iters
