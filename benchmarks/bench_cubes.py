@@ -7,14 +7,16 @@ random velocities sigma 0.3 m/s, fully periodic box, dt = 0.2 Rayleigh time, nei
 rebuilds included, compile excluded; the cubes turn as isotropic bodies (a = b = c, n1 = n2: the
 geometry a case of them builds). Every engine is built and warmed up first, then the
 variants are timed in turns (spheres, cubes, cubes with stragglers "solve", cubes any-n; one
-chunk each, `--repeats` rounds), so that the machine's load changes hit all of them alike; the
-cost ratio is the median over the rounds of each round's cube/sphere time ratio (a chunk that regrew
+chunk each, `--repeats` rounds, every chunk from the variant's same warmed-up start; the spheres' chunk 3
+times a round, its mean taken, so that each variant's turn takes about as long), so that the machine's load
+changes hit all of them alike; the cost ratio is the median over the rounds of each round's cube/sphere
+ratio of the time a step (a chunk that regrew
 a buffer, and so recompiled, is left out of the medians). Reports
 particle-steps/s (medians), the cube/sphere cost ratio (cubes on the n1 = n2 = 8 integer-power
 path that runs use, and on the any-n path) and the mean midway-point Newton iterations per pair
 per step.
 
-    python benchmarks/bench_cubes.py [--sizes 4000 32000] [--steps 100] [--repeats 3]
+    python benchmarks/bench_cubes.py [--sizes 4000 32000] [--steps 100] [--repeats 3] [--settle STEPS]
 """
 from __future__ import annotations
 
@@ -50,11 +52,13 @@ R_B = float(bounding_radius(*CUBE))
 MAT = Material(surface_energy=0.004)
 DT = 0.2 * rayleigh_time(R_EQ, MAT.density, MAT.youngs_modulus, MAT.poisson_ratio)
 PHI = 0.15
+SPHERE_CHUNKS = 3  # a sphere step costs about a third of a cube step: its chunk runs 3 times a round
 
 
-def prepare(n, cubes, steps, seed=0, shape_exponent=None, stragglers=DEFAULT_STRAGGLERS):
+def prepare(n, cubes, steps, seed=0, shape_exponent=None, stragglers=DEFAULT_STRAGGLERS, settle=0):
     """A variant built, compiled and warmed up: returns ``chunk()``, which advances it one chunk of ``steps``
-    and returns (seconds, its state, buffer regrowths)."""
+    from the same start each time (the same work in every round: a sticky gas left to run on clusters, and its
+    buffers regrow, so its step's cost drifts) and returns (seconds, the state reached, buffer regrowths)."""
     L = (n * 4 / 3 * np.pi * R_EQ**3 / PHI) ** (1 / 3)
     dom = Domain(lx=L, ly=L, z_bottom=0.0, z_top=L, periodic_z=True)
     rng = np.random.default_rng(seed)
@@ -71,17 +75,32 @@ def prepare(n, cubes, steps, seed=0, shape_exponent=None, stragglers=DEFAULT_STR
                                            isotropic=True)
                       if cubes else None)
     params = make_params(MAT, DT, gravity=(0, 0, 0))
-    box = {"state": sim.initial_state(ps, params)}
+    start = sim.initial_state(ps, params)
     for _ in range(2):  # compile, and let the buffers settle (a regrown buffer recompiles)
-        box["state"] = jax.block_until_ready(sim.advance(box["state"], params, steps))
+        start = jax.block_until_ready(sim.advance(start, params, steps))
+    if settle:  # the gas left to cluster first (its contacts grow: a sticky gas)
+        start = jax.block_until_ready(sim.advance(start, params, settle))
+    for _ in range(4):  # the start of every timed chunk: one whose chunk regrows nothing
+        (s,), grown = advance(sim, [start], params, steps)
+        if not grown:
+            break
+        start = jax.block_until_ready(s)
 
     def chunk():
         t = time.perf_counter()
-        (s,), grown = advance(sim, [box["state"]], params, steps)
-        box["state"] = jax.block_until_ready(s)
-        return time.perf_counter() - t, box["state"], grown
+        (s,), grown = advance(sim, [start], params, steps)
+        s = jax.block_until_ready(s)
+        return time.perf_counter() - t, s, grown
 
     return chunk
+
+
+def repeated(chunk, k):
+    """``chunk`` run k times in a row: (the mean seconds, the last state, the regrowths summed)."""
+    def run():
+        out = [chunk() for _ in range(k)]
+        return float(np.mean([o[0] for o in out])), out[-1][1], sum(o[2] for o in out)
+    return run
 
 
 def timed_in_turns(chunks, repeats):
@@ -111,6 +130,8 @@ def arguments(sizes, steps, repeats):
     ap.add_argument("--sizes", type=int, nargs="+", default=sizes)
     ap.add_argument("--steps", type=int, default=steps)
     ap.add_argument("--repeats", type=int, default=repeats)
+    ap.add_argument("--settle", type=int, default=0,
+                    help="steps the gas runs (and clusters) after the two warm-up chunks, before the timed start")
     ap.add_argument("--unrolled", choices=("auto", "on", "off"), default="auto",
                     help="the cubes' midway solve's first stage written out (on) or a loop (off); auto: as this "
                          "backend takes it (written out off the CPU)")
@@ -130,12 +151,17 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         steps = args.steps if n <= 8000 else max(10, args.steps // 4)
-        chunks = {"spheres": prepare(n, False, steps), "cubes": prepare(n, True, steps, shape_exponent=8),
-                  "solve": prepare(n, True, steps, shape_exponent=8, stragglers="solve"),
-                  "any_n": prepare(n, True, steps)}
+        # the spheres' chunk SPHERE_CHUNKS times a round (its mean taken): each variant's time in a round is then
+        # about as long, so that a burst of load on this shared machine weighs on a round's ratio as little as it can
+        settle = args.settle
+        chunks = {"spheres": repeated(prepare(n, False, steps, settle=settle), SPHERE_CHUNKS),
+                  "cubes": prepare(n, True, steps, shape_exponent=8, settle=settle),
+                  "solve": prepare(n, True, steps, shape_exponent=8, stragglers="solve", settle=settle),
+                  "any_n": prepare(n, True, steps, settle=settle)}
         res = timed_in_turns(chunks, args.repeats)
-        rate = {k: n * steps / np.nanmedian(t) for k, (t, _, _) in res.items()}
-        ratio = {k: float(np.nanmedian(np.asarray(res[k][0]) / np.asarray(res["spheres"][0]))) for k in res}
+        per_step = {k: np.asarray(t) / steps for k, (t, _, _) in res.items()}  # [s] a step
+        rate = {k: n / np.nanmedian(t) for k, t in per_step.items()}
+        ratio = {k: float(np.nanmedian(per_step[k] / per_step["spheres"])) for k in res}
         iters, z, fails = stats(res["cubes"][1])
         grown = " / ".join(str(res[k][2]) for k in ("spheres", "cubes", "solve", "any_n"))
         print(f"| {n} | {rate['spheres']:.3g} | {rate['cubes']:.3g} | {ratio['cubes']:.2f} | {rate['solve']:.3g} "

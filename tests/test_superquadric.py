@@ -357,7 +357,7 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
 
 
 def test_the_written_out_first_stage_equals_the_loop(monkeypatch):
-    """The time step's first 3 Newton iterations written out (the form taken off the CPU, fewer kernels) and
+    """The time step's first-stage Newton iterations written out (the form taken off the CPU, fewer kernels) and
     as a while loop (the CPU's) give the same geometry and warm state to round-off (XLA fuses the two forms
     differently: 3e-13 relative measured) and the same convergence and iteration counts, on a batch of cold
     pairs and then the same pairs moved, warm-started."""

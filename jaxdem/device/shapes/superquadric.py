@@ -963,7 +963,7 @@ class SuperquadricGeometry:
                        "faster integer-power path", ("in", 2, 100)),
         "n2": ShapeKey(float, 8.0, "superquadric blockiness n2 (x-y)", ("in", 2, 100)),
         "stragglers": ShapeKey(str, DEFAULT_STRAGGLERS, "superquadric pairs whose midway solve is unconverged after a "
-                               'step\'s 3 Newton iterations: "next_step" leaves them to the next one (their iterate\'s '
+                               'step\'s first 2 Newton iterations: "next_step" leaves them to the next one (their iterate\'s '
                                "or the support fallback's geometry meanwhile; fewer GPU kernels), \"solve\" goes on "
                                "with them that step (the geometry of a full solve; the former default: runs made with "
                                'it store "solve" and resume with `--set particles.stragglers=solve`)',
