@@ -356,6 +356,39 @@ def test_staged_midway_solve_matches_the_full_solve_on_a_mostly_warm_batch():
         pair_geometry("superquadric", stragglers="later")
 
 
+def test_the_warm_start_extrapolates_the_midway_points_last_move():
+    """The pair state carries the midway point's move over its last solve (MID_STEP, in A's body frame) and the
+    next start is the point moved on by it: for pairs that keep moving at a constant velocity the warm starts
+    then need fewer Newton iterations than the same starts with the move left out (zeroed); a stored move
+    longer than MAX_EXTRAPOLATION length scales (as in a state written when those columns held d) is not used."""
+    from jaxdem.device.shapes.superquadric import MAX_EXTRAPOLATION, MID_STEP
+    p = 400
+    qa, qb, d, sh, rb = _pairs_at_distance(p, 5, 3.2e-6, 4.4e-6)
+    solve = jit(lambda d, state: superquadric_pair(d, qa, sh, rb, qb, sh, rb, 1e-6, state, max_iterations=30,
+                                                   max_iterations_warm=30, exponent=8))
+    _, state, conv, _ = solve(d, jnp.zeros((p, MIDWAY_STATE)))
+    velocity = 0.005 * d  # 0.5 % of the centre distance a call: a hot gas's relative motion
+    iterations = {}
+    for extrapolate in (True, False):
+        s, its = state, []
+        for k in range(1, 5):
+            s = s if extrapolate else s.at[:, MID_STEP].set(0.0)
+            g, s, c, it = solve(d + k * velocity, s)
+            its.append(int(jnp.sum(it)))
+        assert float(jnp.mean(c)) > 0.99
+        iterations[extrapolate] = its
+    # the first warm call has no move yet (the cold solve stores none): the same iterations either way
+    assert iterations[True][0] == iterations[False][0]
+    assert all(a < 0.8 * b for a, b in zip(iterations[True][1:], iterations[False][1:])), iterations
+    # a move too long to be one (here the centre vector, as states written before MID_STEP held): not used
+    stale = state.at[:, MID_STEP].set(d)
+    assert float(jnp.min(jnp.linalg.norm(d, axis=1) / (0.5 * (rb + rb)))) > MAX_EXTRAPOLATION
+    g_stale, _, _, it_stale = solve(d + velocity, stale)
+    g_none, _, _, it_none = solve(d + velocity, state.at[:, MID_STEP].set(0.0))
+    np.testing.assert_array_equal(np.asarray(it_stale), np.asarray(it_none))
+    np.testing.assert_array_equal(np.asarray(g_stale.overlap), np.asarray(g_none.overlap))
+
+
 def test_the_written_out_first_stage_equals_the_loop(monkeypatch):
     """The time step's first-stage Newton iterations written out (the form taken off the CPU, fewer kernels) and
     as a while loop (the CPU's) give the same geometry and warm state to round-off (XLA fuses the two forms

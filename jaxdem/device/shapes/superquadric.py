@@ -285,10 +285,11 @@ ACCEPT_FLOAT32 = 1e-4  # floor is about 1e-6 (40 iterations on 20 000 random cub
 MAX_STEP = 0.25  # largest Newton step, in units of the mean radius
 FIRST_STAGE_ITERATIONS = 2  # iterations for every pair in a time step; then the stragglers (see STRAGGLERS).
 # With the extrapolated warm start 2 leave 9 % of a cube gas's warm pairs above TOLERANCE (3 without it: 3 %);
-# the contact overlaps as close to a full solve's (benchmarks/RESULTS.md), 0.935x the time of a 2 000-cube step
+# 0.935x the time of a 2 000-cube step, the contact overlaps a little further from a full solve's (benchmarks/
+# RESULTS.md, "The stragglers of the midway solve")
 UNROLLED_FIRST_STAGE = None  # those iterations written out (True) or a while loop (False); None: by backend,
 # written out off the CPU (fewer kernels: on a GPU each is a launch), the loop on the CPU, where it measured
-# 1.02-1.07x faster than the written-out form although it runs 13 more kernels (benchmarks/RESULTS.md)
+# 1.016-1.017x faster than the written-out form although it runs 8 more kernels (benchmarks/RESULTS.md)
 STRAGGLERS = ("solve", "next_step")  # what a time step does with the pairs unconverged after those iterations:
 # "solve": go on with them, compacted, up to their cap (the geometry of a full solve; the loop runs as long as
 # its slowest pair); "next_step": leave them to the next step's iterations (fewer kernels: no second loop) and
