@@ -755,9 +755,9 @@ def superquadric_pair(d, q_A, shape_A, bound_A, q_B, shape_B, bound_B, reach, wa
     # start's residual 6e-4 in the median against 2e-2 for the point moved by half the change of d)
     has_warm = warm[..., MID_LAMBDA] > 0
     x_cold = dB * (bound_A / (bound_A + bound_B))[..., None]
-    move = warm[..., MID_STEP]
-    move = jnp.where((dot(move, move) < (MAX_EXTRAPOLATION * L) ** 2)[..., None], move, 0.0)
-    x_prev = _mv(R_A, warm[..., MID_POINT] + move) / L[..., None]
+    last_move = warm[..., MID_STEP]
+    last_move = jnp.where((dot(last_move, last_move) < (MAX_EXTRAPOLATION * L) ** 2)[..., None], last_move, 0.0)
+    x_prev = _mv(R_A, warm[..., MID_POINT] + last_move) / L[..., None]
     x0 = jnp.where(has_warm[..., None], x_prev, x_cold)
     lam0 = jnp.where(has_warm, warm[..., MID_LAMBDA], 0.0)  # cold: set in the first Newton iteration
     cap = jnp.where(has_warm, max_iterations_warm, max_iterations)
