@@ -360,7 +360,8 @@ def obb_gap(d, R_A, half_A, R_B, half_B):
     arrays with rolled rows it made 15, with the intermediates written out: 3.6x the time alone)."""
     C = [[sum(R_A[..., k, i] * R_B[..., k, j] for k in range(3)) for j in range(3)] for i in range(3)]  # a_i . b_j
     A = [[jnp.abs(c) for c in row] for row in C]
-    T = [sum(R_A[..., k, i] * d[..., k] for k in range(3)) for i in range(3)]  # d in A's frame
+    T = _mtv(R_A, d)  # d in A's frame
+    T = [T[..., i] for i in range(3)]
     a = [half_A[..., i] for i in range(3)]
     b = [half_B[..., j] for j in range(3)]
     gap = jnp.abs(T[0]) - a[0] - sum(A[0][j] * b[j] for j in range(3))
